@@ -25,11 +25,12 @@ setup(
             'tse = tse_bringup.cli:main'
         ],
         'tse.commands': [
-            'up = tse_bringup.cli_commands:register_up',
-            'record = tse_bringup.cli_commands:register_record',
-            'export = tse_bringup.cli_commands:register_export',
-            'recover = tse_bringup.cli_commands:register_recover',
-            'bag-info = tse_bringup.cli_commands:register_bag_info'
+            'up = tse_bringup.cli_graph:register_up',
+            'graphs = tse_bringup.cli_graph:register_graphs',
+            'record = tse_bringup.cli_bag:register_record',
+            'export = tse_bringup.cli_bag:register_export',
+            'recover = tse_bringup.cli_bag:register_recover',
+            'bag-info = tse_bringup.cli_bag:register_bag_info'
         ],
     },
 )

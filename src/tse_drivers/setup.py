@@ -21,7 +21,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            
+            'plc_bridge_node = tse_drivers.plc_bridge_node:main',
+            'feeder_bridge_node = tse_drivers.feeder_bridge_node:main'
         ],
         'tse.commands': [
             

@@ -21,7 +21,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'tse-ident = tse_ident.cli:main'
+            'tse-ident = tse_ident.cli:main',
+            'excitation_node = tse_ident.excitation_node:main'
         ],
         'tse.commands': [
             'ident = tse_ident.cli:register'

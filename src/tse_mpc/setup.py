@@ -23,7 +23,10 @@ setup(
         'console_scripts': [
             'ewma_filter_node = tse_mpc.ewma_filter_node:main',
             'mpc_node = tse_mpc.mpc_node:main',
-            'pi_node = tse_mpc.pi_node:main'
+            'pi_node = tse_mpc.pi_node:main',
+            'scheduler_node = tse_mpc.scheduler_node:main',
+            'npi_node = tse_mpc.npi_node:main',
+            'nmpc_node = tse_mpc.nmpc_node:main'
         ],
         'tse.commands': [
             'scenario = tse_mpc.scenario_cli:register'

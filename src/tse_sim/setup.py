@@ -21,7 +21,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'sim_node = tse_sim.sim_node:main'
+            'sim_node = tse_sim.sim_node:main',
+            'virtual_devices_node = tse_sim.virtual_devices_node:main'
         ],
         'tse.commands': [
             

@@ -1,0 +1,298 @@
+"""Base class of every node of the workspace: declared parameters, validation, diagnostics.
+
+A node lists its tunables as :class:`ParamSpec` rows. :class:`TseNode` declares each with a
+``ParameterDescriptor`` (description with unit, range, read-only), rejects a live change that
+fails its type, range, choices or validator with a reason (``SetParametersResult``), refuses a
+params-file key that no spec declares (rclpy would silently ignore it), and publishes
+``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` about once a second of wall time (so
+diagnostics keep flowing when sim time is paused or accelerated).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+__all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status']
+
+
+class DiagLevel:
+    """``DiagnosticStatus`` levels, as plain ints (the message constants are bytes)."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+class ParamFileError(ValueError):
+    """A params file or override names a key no spec declares, or has the wrong type."""
+
+
+_PY_TO_ROS = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name (dots for groups, e.g. ``setpoint.melt_temperature``).
+    default : bool | int | float | str | list
+        Default value; its Python type fixes the parameter type (write floats as ``1.0``).
+    description : str
+        What it does; the unit is appended to the descriptor's description.
+    unit : str
+        Engineering unit ('' when dimensionless).
+    min_value, max_value : float, optional
+        Inclusive range (numbers only), published in the descriptor.
+    read_only : bool
+        True where a change needs a restart (structure, horizons, sample time).
+    choices : tuple, optional
+        Allowed values (strings or numbers).
+    validator : callable, optional
+        ``validator(value) -> str | None``; a string is the rejection reason.
+    """
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    min_value: float | None = None
+    max_value: float | None = None
+    read_only: bool = False
+    choices: tuple | None = None
+    validator: Callable[[Any], str | None] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ValueError('ParamSpec.name must not be empty')
+        if (self.min_value is not None and self.max_value is not None
+                and self.min_value > self.max_value):
+            raise ValueError(f'ParamSpec {self.name}: min_value > max_value')
+        reason = self.check(self.default)
+        if reason:
+            raise ValueError(f'ParamSpec {self.name}: default rejected: {reason}')
+
+    @property
+    def ros_type(self) -> int:
+        """The ROS parameter type implied by the default."""
+        if isinstance(self.default, (list, tuple)):
+            inner = {type(x) for x in self.default} or {float}
+            if inner <= {float, int} and float in inner:
+                return ParameterType.PARAMETER_DOUBLE_ARRAY
+            if inner == {int}:
+                return ParameterType.PARAMETER_INTEGER_ARRAY
+            if inner == {str}:
+                return ParameterType.PARAMETER_STRING_ARRAY
+            if inner == {bool}:
+                return ParameterType.PARAMETER_BOOL_ARRAY
+            raise ValueError(f'ParamSpec {self.name}: mixed-type list default')
+        return _PY_TO_ROS[type(self.default)]
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ``ParameterDescriptor`` that ``ros2 param describe`` shows."""
+        text = self.description + (f' [{self.unit}]' if self.unit else '')
+        d = ParameterDescriptor(
+            name=self.name, type=self.ros_type, description=text, read_only=self.read_only)
+        if self.choices:
+            d.additional_constraints = 'one of: ' + ', '.join(str(c) for c in self.choices)
+        is_num = self.ros_type in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
+        if is_num and self.min_value is not None and self.max_value is not None:
+            if self.ros_type == ParameterType.PARAMETER_DOUBLE:
+                d.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.min_value), to_value=float(self.max_value), step=0.0)]
+            else:
+                d.integer_range = [IntegerRange(
+                    from_value=int(self.min_value), to_value=int(self.max_value), step=0)]
+        elif is_num and (self.min_value is not None or self.max_value is not None):
+            lo = '-inf' if self.min_value is None else self.min_value
+            hi = 'inf' if self.max_value is None else self.max_value
+            d.additional_constraints = (d.additional_constraints + '; ' if
+                                        d.additional_constraints else '') + f'range [{lo}, {hi}]'
+        return d
+
+    def check(self, value: Any) -> str | None:
+        """Rejection reason for ``value``, or None when it is acceptable."""
+        if isinstance(self.default, float) and isinstance(value, int) and not isinstance(
+                value, bool):
+            value = float(value)
+        if isinstance(self.default, (list, tuple)):
+            if not isinstance(value, (list, tuple)):
+                return f'{self.name} must be a list'
+        elif type(value) is not type(self.default):
+            return (f'{self.name} must be of type {type(self.default).__name__}, '
+                    f'got {type(value).__name__}')
+        if isinstance(value, float) and not math.isfinite(value):
+            return f'{self.name} must be finite, got {value}'
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if self.min_value is not None and value < self.min_value:
+                return f'{self.name}={value} is below its minimum {self.min_value} {self.unit}'
+            if self.max_value is not None and value > self.max_value:
+                return f'{self.name}={value} is above its maximum {self.max_value} {self.unit}'
+        if self.choices is not None and value not in self.choices:
+            return f'{self.name}={value!r} is not one of {list(self.choices)}'
+        if self.validator is not None:
+            return self.validator(value)
+        return None
+
+
+def diag_status(name: str, level: int, message: str, hardware_id: str = '',
+                values: dict[str, Any] | None = None) -> DiagnosticStatus:
+    """Build a ``DiagnosticStatus`` with key/values rendered as strings."""
+    status = DiagnosticStatus(
+        level=bytes([int(level)]), name=name, message=message, hardware_id=hardware_id)
+    status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in (values or {}).items()]
+    return status
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+@dataclass
+class _OnceLog:
+    active: set[str] = field(default_factory=set)
+
+
+class TseNode(Node):
+    """rclpy ``Node`` with declared parameter specs, validation and diagnostics.
+
+    Subclasses pass their specs, read ``self.params`` (name -> current value), override
+    :meth:`on_parameters_changed` to apply accepted live changes, :meth:`validate_parameters`
+    for cross-parameter checks and :meth:`diagnostics` to report their state.
+    """
+
+    def __init__(self, node_name: str, *, param_specs: Sequence[ParamSpec] = (),
+                 diagnostics_period_s: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._specs: dict[str, ParamSpec] = {}
+        self.params: dict[str, Any] = {}
+        self._once = _OnceLog()
+        self.declare_specs(param_specs)
+        self._check_overrides_declared()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_timer = self.create_timer(
+            diagnostics_period_s, self.publish_diagnostics, clock=self._wall_clock)
+
+    # -- parameters -------------------------------------------------------------------------
+    def declare_specs(self, specs: Iterable[ParamSpec]) -> None:
+        """Declare each spec; a wrong-typed or out-of-range override raises ParamFileError."""
+        for spec in specs:
+            if spec.name in self._specs:
+                raise ValueError(f'parameter {spec.name} declared twice')
+            self._specs[spec.name] = spec
+            try:
+                param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            except Exception as exc:  # rclpy raises several types for a bad override
+                raise ParamFileError(f'parameter {spec.name}: {exc}') from exc
+            value = param.value
+            if isinstance(spec.default, tuple):
+                value = tuple(value)
+            reason = spec.check(value)
+            if reason:
+                raise ParamFileError(f'parameter {spec.name}: {reason}')
+            self.params[spec.name] = value
+
+    def _check_overrides_declared(self) -> None:
+        overrides = getattr(self, '_parameter_overrides', {}) or {}
+        unknown = sorted(k for k in overrides if k not in self._specs and k != 'use_sim_time')
+        if unknown:
+            raise ParamFileError(
+                f'node {self.get_name()}: unknown parameter(s) {unknown} in params file or '
+                f'overrides; declared: {sorted(self._specs)}')
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        proposed = dict(self.params)
+        for p in parameters:
+            if p.name == 'use_sim_time':
+                continue
+            spec = self._specs.get(p.name)
+            if spec is None:
+                continue
+            if spec.read_only:
+                return SetParametersResult(
+                    successful=False, reason=f'{p.name} is read-only: restart the node')
+            value = p.value
+            if isinstance(spec.default, float) and p.type_ == Parameter.Type.INTEGER:
+                value = float(value)
+            reason = spec.check(value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            proposed[p.name] = value
+        reason = self.validate_parameters(proposed)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        changed = {k: v for k, v in proposed.items() if self.params.get(k) != v}
+        self.params = proposed
+        if changed:
+            self.on_parameters_changed(changed)
+        return SetParametersResult(successful=True)
+
+    def validate_parameters(self, proposed: dict[str, Any]) -> str | None:
+        """Cross-parameter check on the proposed full set; return a reason to reject."""
+        return None
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        """Apply accepted live changes (name -> new value)."""
+
+    # -- logging ----------------------------------------------------------------------------
+    def log_once(self, key: str, message: str, level: str = 'warn') -> bool:
+        """Log ``message`` once per episode of ``key``; True when it was logged now."""
+        if key in self._once.active:
+            return False
+        self._once.active.add(key)
+        getattr(self.get_logger(), level)(message)
+        return True
+
+    def end_episode(self, key: str, message: str | None = None) -> None:
+        """Close the episode of ``key`` (log the recovery if one was logged)."""
+        if key in self._once.active:
+            self._once.active.discard(key)
+            if message:
+                self.get_logger().info(message)
+
+    def episode_active(self, key: str) -> bool:
+        """Whether ``key`` has an open episode."""
+        return key in self._once.active
+
+    # -- diagnostics ------------------------------------------------------------------------
+    def diagnostics(self) -> list[DiagnosticStatus]:
+        """Override: the node's current statuses (default: one OK status)."""
+        return [self.make_status(DiagLevel.OK, 'running')]
+
+    def make_status(self, level: int, message: str, values: dict[str, Any] | None = None,
+                    component: str = '') -> DiagnosticStatus:
+        """A status named ``<fully qualified node name>[: component]``."""
+        name = self.get_fully_qualified_name() + (f': {component}' if component else '')
+        return diag_status(name, level, message, hardware_id=self.get_namespace(),
+                           values=values)
+
+    def publish_diagnostics(self) -> None:
+        """Publish :meth:`diagnostics` as one ``DiagnosticArray``."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        try:
+            msg.status = list(self.diagnostics())
+        except Exception as exc:  # a broken report must not kill the node
+            msg.status = [self.make_status(DiagLevel.ERROR, f'diagnostics failed: {exc}')]
+        self._diag_pub.publish(msg)
