@@ -1,0 +1,214 @@
+#!/usr/bin/env python3
+"""Scenario ``speed_range`` in pure Python: n-PI, n-MPC (fused, blended), linear MPC at 130 rpm.
+
+Each controller runs against its own ``tse_sim`` ``thesis_ch7`` plant (same seed, 0.1 s
+step, full noise and disturbances, F held at 6 kg/h) on the T_m staircase of
+:func:`tse_mpc.speed_range.speed_range_staircase`; the scheduler's weights come from the
+measured screw speed (triangular memberships unless ``--shape``). Prints the metrics table
+and writes ``metrics.json`` and one PNG per controller (T_m, set-point, noise band, N, h_i)
+plus ``overview.png`` to ``--out``.
+
+Usage::
+
+    .venv/bin/python bench/bench_multimodel_speed_range.py [--out runs/speed_range/]
+        [--seed 3] [--controllers npi,nmpc_fused,nmpc_blended,mpc_130] [--shape triangular]
+        [--move-weight 1.0] [--hold 900]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from tse_mpc.memberships import RegimeMemberships
+from tse_mpc.multimodel import thesis_ch7_spec
+from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings, linear_mpc
+from tse_mpc.npi_control import SpeedLimits, npi_from_spec
+from tse_mpc.speed_range import (
+    ClosedLoopRecord, noise_band_c, speed_range_metrics, speed_range_staircase)
+from tse_sim.plant import Commands, ExtruderPlant
+from tse_sim.profile import load_profile
+
+CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130')
+DT = 0.1
+FEED = 6.0
+
+
+def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
+    """Return ``(step(t, y, n_meas, r, h) -> u, initialise(y, u))`` for ``name``."""
+    spec = thesis_ch7_spec()
+    mpc_settings = dict(ts_s=args.ts, limits=limits, move_weight=args.move_weight,
+                        input_weight=args.input_weight, output_weight=1.0,
+                        horizon=args.horizon, disturbance_noise_ratio=args.dist_ratio)
+    if name == 'npi':
+        c = npi_from_spec(spec, limits=limits, ts_s=args.ts,
+                          setpoint_weight=args.setpoint_weight)
+        return (lambda t, y, n, r, h: c.step(r, y, h)), (lambda y, u: c.initialise(u))
+    if name in ('nmpc_fused', 'nmpc_blended'):
+        c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
+    elif name == 'mpc_130':
+        c = linear_mpc(spec, 'regime2', NmpcSettings(**mpc_settings))
+    else:
+        raise SystemExit(f'unknown controller {name!r}; choose from {CONTROLLERS}')
+    single = c.n_regimes == 1
+
+    def step(t, y, n, r, h):
+        move = c.step(y, r, [1.0] if single else h, t)
+        if move.level.value >= 2:
+            print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
+        return float(move.commands[0])
+
+    return step, (lambda y, u: c.initialise(y, u))
+
+
+def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
+    """One closed loop; returns the record and the wall time (s)."""
+    limits = SpeedLimits(args.n_min, args.n_max, args.rate)
+    spec = thesis_ch7_spec()
+    mem = RegimeMemberships(spec.membership_settings(args.shape))
+    stair = speed_range_staircase(hold_s=args.hold, settle_s=args.settle)
+    plant = ExtruderPlant(load_profile('thesis_ch7'), seed=args.seed, dt_s=DT)
+    m = plant.reset()
+    u = plant.held_commands.screw_speed_rpm
+    step, init = make_controller(name, args, limits)
+    init(m.die_melt_temperature_c, u)
+    n_steps = int(round(stair.duration_s / DT))
+    every = int(round(args.ts / DT))
+    rec = {k: np.empty(n_steps) for k in ('t', 'y', 'r', 'n', 'u')}
+    w = np.empty((n_steps, mem.n_regimes))
+    h = mem.weights(m.screw_speed_rpm)
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        t = k * DT
+        r = stair.setpoint_at(t)
+        h = mem.weights(m.screw_speed_rpm)
+        if k % every == 0:
+            u = step(t, m.die_melt_temperature_c, m.screw_speed_rpm, r, h)
+        rec['t'][k], rec['y'][k], rec['r'][k] = t, m.die_melt_temperature_c, r
+        rec['n'][k], rec['u'][k] = m.screw_speed_rpm, u
+        w[k] = h
+        m = plant.step(Commands(u, FEED))
+    wall = time.perf_counter() - t0
+    return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w), wall
+
+
+def plot(name: str, rec: ClosedLoopRecord, band: float, path: Path, names) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(3, 1, figsize=(11, 8), sharex=True,
+                           gridspec_kw={'height_ratios': [3, 2, 1.3]})
+    tm = rec.time_s / 60.0
+    ax[0].plot(tm, rec.melt_temperature_c, lw=0.5, color='tab:blue', label='T_m measured')
+    ax[0].step(tm, rec.setpoint_c, where='post', color='k', lw=1.0, label='set-point')
+    ax[0].fill_between(tm, rec.setpoint_c - band, rec.setpoint_c + band, step='post',
+                       color='k', alpha=0.12, label=f'noise band +-{band:.2f} degC')
+    ax[0].set_ylabel('T_m [degC]')
+    ax[0].legend(loc='upper right', fontsize=8)
+    ax[0].set_title(f'speed_range: {name}')
+    ax[1].plot(tm, rec.screw_speed_rpm, lw=0.5, color='tab:gray', label='N measured')
+    ax[1].step(tm, rec.command_rpm, where='post', lw=1.0, color='tab:red', label='N command')
+    for c in (110.0, 130.0, 150.0):
+        ax[1].axhline(c, color='k', lw=0.4, ls=':')
+    ax[1].set_ylabel('N [rpm]')
+    ax[1].legend(loc='upper right', fontsize=8)
+    for i, n in enumerate(names):
+        ax[2].plot(tm, rec.weights[:, i], lw=0.8, label=f'h {n}')
+    ax[2].set_ylabel('h_i')
+    ax[2].set_ylim(-0.05, 1.05)
+    ax[2].legend(loc='upper right', fontsize=8, ncol=3)
+    ax[2].set_xlabel('time [min]')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def overview(recs: dict[str, ClosedLoopRecord], band: float, path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    first = next(iter(recs.values()))
+    tm = first.time_s / 60.0
+    ax[0].step(tm, first.setpoint_c, where='post', color='k', lw=1.2, label='set-point')
+    ax[0].fill_between(tm, first.setpoint_c - band, first.setpoint_c + band, step='post',
+                       color='k', alpha=0.12)
+    for name, rec in recs.items():
+        ax[0].plot(tm, np.convolve(rec.melt_temperature_c, np.ones(50) / 50, mode='same'),
+                   lw=0.8, label=f'{name} (5 s mean)')
+        ax[1].step(tm, rec.command_rpm, where='post', lw=0.8, label=name)
+    ax[0].set_ylabel('T_m [degC]')
+    ax[1].set_ylabel('N command [rpm]')
+    ax[1].set_xlabel('time [min]')
+    ax[0].legend(fontsize=8)
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--out', default='runs/speed_range/')
+    ap.add_argument('--seed', type=int, default=3)
+    ap.add_argument('--controllers', default=','.join(CONTROLLERS))
+    ap.add_argument('--shape', default='triangular')
+    ap.add_argument('--ts', type=float, default=4.0)
+    ap.add_argument('--horizon', type=int, default=10)
+    ap.add_argument('--move-weight', type=float, default=1.0)
+    ap.add_argument('--input-weight', type=float, default=0.01)
+    ap.add_argument('--dist-ratio', type=float, default=1.0)
+    ap.add_argument('--setpoint-weight', type=float, default=1.0)
+    ap.add_argument('--hold', type=float, default=900.0)
+    ap.add_argument('--settle', type=float, default=600.0)
+    ap.add_argument('--n-min', type=float, default=95.0)
+    ap.add_argument('--n-max', type=float, default=165.0)
+    ap.add_argument('--rate', type=float, default=5.0)
+    ap.add_argument('--no-plots', action='store_true')
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    prof = load_profile('thesis_ch7')
+    band = noise_band_c(prof.noise.white_std['die/melt_temperature'],
+                        prof.noise.surging.melt_temperature_std_c)
+    spec = thesis_ch7_spec()
+    mem = RegimeMemberships(spec.membership_settings(args.shape))
+    limits = SpeedLimits(args.n_min, args.n_max, args.rate)
+    stair = speed_range_staircase(hold_s=args.hold, settle_s=args.settle)
+    results, recs = {}, {}
+    for name in args.controllers.split(','):
+        rec, wall = run(name, args)
+        met = speed_range_metrics(rec, stair, mem, limits, band, controller_ts_s=args.ts)
+        results[name] = {'metrics': met.row(), 'wall_s': wall,
+                         'steps': [asdict(s) for s in met.steps]}
+        recs[name] = rec
+        if not args.no_plots:
+            plot(name, rec, band, out / f'{name}.png', spec.names)
+    if not args.no_plots:
+        overview(recs, band, out / 'overview.png')
+    cols = list(next(iter(results.values()))['metrics'])
+    print(f'speed_range on thesis_ch7, seed {args.seed}, shape {args.shape}, '
+          f'move weight {args.move_weight}, noise band +-{band:.3f} degC, '
+          f'{stair.duration_s:.0f} s')
+    print(f'{"controller":<14}' + ''.join(f'{c:>18}' for c in cols) + f'{"wall s":>9}')
+    for name, res in results.items():
+        print(f'{name:<14}' + ''.join(f'{res["metrics"][c]:>18.3f}' for c in cols)
+              + f'{res["wall_s"]:>9.1f}')
+    print('per step (dip / overshoot degC, regimes visited):')
+    for name, res in results.items():
+        cells = [f'{s["setpoint_c"]:.2f}:{s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
+                 f'{"".join(str(v + 1) for v in s["regimes_crossed"])}'
+                 for s in res['steps'][1:]]
+        print(f'  {name:<12} ' + ' '.join(cells))
+    (out / 'metrics.json').write_text(json.dumps(
+        {'args': vars(args), 'noise_band_c': band, 'results': results}, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,585 @@
+"""The PLC bridge's device side: an asyncua client with reconnect, screening and guarded writes.
+
+:class:`PlcLink` runs in its own asyncio thread (:class:`~tse_drivers.loop_thread.LoopThread`)
+and talks to the PLC through OPC UA:
+
+- measurements: one subscription with a monitored item per tag (data-change trigger
+  StatusValueTimestamp, so every fresh sample of the PLC is reported even when its value
+  repeats), or polling with one Read of all tags per period when ``acquisition='poll'`` or
+  when the server refuses the subscription (automatic fallback);
+- every value is screened (:func:`~tse_drivers.sample_screen.screen_value`): status code,
+  source timestamp, NaN / inf, plausibility range; rejects are counted by reason;
+- commands: one :class:`~tse_drivers.command_guard.CommandGuard` per command tag, stepped
+  every ``command_period_s`` in the I/O thread (so the watchdog works whatever the ROS side
+  does); the output is written when it changed (and re-written every ``command_refresh_s``);
+  in two-way mode the set-point tag is read back and compared, in one-way mode (the thesis's
+  DAC path) nothing is read back and the guard starts from the measured tag;
+- the connection: on loss (socket closed, failed health probe, request error) the session is
+  torn down and re-opened after an exponential backoff (:class:`~tse_drivers.backoff.Backoff`);
+  the subscription is re-created on the new session and the guards re-synchronised to the
+  device's present set-point, so a reconnect never steps the actuator.
+
+Accepted samples go to ``on_sample(sample)`` in the I/O thread; the ROS adapter hands them to
+its executor through a thread-safe queue.  Nothing here imports rclpy.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+
+from tse_drivers.backoff import Backoff, BackoffSettings
+from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
+from tse_drivers.command_guard import CommandGuard, CommandVerdict
+from tse_drivers.interface import DriverConfigError
+from tse_drivers.loop_thread import LoopThread
+from tse_drivers.opcua_security import SecuritySettings
+from tse_drivers.sample_screen import ScreenSettings, screen_value
+from tse_drivers.staleness import RateMeter, StalenessTracker
+from tse_drivers.tag_table import CommandTag, TagTable
+
+__all__ = ['PlcLinkSettings', 'Sample', 'PlcLink', 'variant_type_name', 'posix_time']
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlcLinkSettings:
+    """Connection, acquisition and command settings of the PLC link.
+
+    Parameters
+    ----------
+    url : str
+        Endpoint, ``opc.tcp://host:port/path``.
+    acquisition : {'subscription', 'poll'}
+        Monitored items or cyclic reads.
+    publishing_interval_ms, sampling_interval_ms : float
+        Subscription parameters, ms (10 Hz data: 100 ms).
+    poll_period_s : float
+        Period of the cyclic read, s.
+    request_timeout_s : float
+        Timeout of every OPC UA request, s.
+    connect_timeout_s : float
+        Timeout of the whole connect sequence, s.
+    health_check_s : float
+        Period of the client's server-state probe, s (detects a silent server).
+    command_period_s : float
+        Period of the guard step and command write, s.
+    command_refresh_s : float
+        An unchanged command is written again after this long, s.
+    one_way : bool
+        DAC-like command path: no read-back, the guard starts from the measured tag.
+    remote : bool
+        Start in remote mode (commands written) or local mode (device tracked).
+    screen : ScreenSettings
+        Acceptance rules of values.
+    backoff : BackoffSettings
+        Reconnect schedule.
+    security : SecuritySettings
+        Policy, mode, certificates, login.
+    """
+
+    url: str
+    acquisition: str = 'subscription'
+    publishing_interval_ms: float = 100.0
+    sampling_interval_ms: float = 100.0
+    poll_period_s: float = 0.1
+    request_timeout_s: float = 2.0
+    connect_timeout_s: float = 5.0
+    health_check_s: float = 1.0
+    command_period_s: float = 0.1
+    command_refresh_s: float = 1.0
+    one_way: bool = False
+    remote: bool = True
+    screen: ScreenSettings = field(default_factory=ScreenSettings)
+    backoff: BackoffSettings = field(default_factory=BackoffSettings)
+    security: SecuritySettings = field(default_factory=SecuritySettings)
+
+    def __post_init__(self) -> None:
+        if not self.url.startswith('opc.tcp://'):
+            raise DriverConfigError(f'url must start with opc.tcp://, got {self.url!r}')
+        if self.acquisition not in ('subscription', 'poll'):
+            raise DriverConfigError(
+                f"acquisition must be 'subscription' or 'poll', got {self.acquisition!r}")
+        for name in ('publishing_interval_ms', 'sampling_interval_ms', 'poll_period_s',
+                     'request_timeout_s', 'connect_timeout_s', 'health_check_s',
+                     'command_period_s', 'command_refresh_s'):
+            v = getattr(self, name)
+            if not v > 0.0:
+                raise DriverConfigError(f'{name} must be > 0, got {v}')
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One accepted value.
+
+    Attributes
+    ----------
+    topic : str
+        Interface topic.
+    value : float
+        Engineering value.
+    source_time : float
+        Source timestamp, POSIX s (device clock).
+    received_wall : float
+        Arrival at the bridge, POSIX s.
+    received_mono : float
+        Arrival at the bridge, monotonic s.
+    """
+
+    topic: str
+    value: float
+    source_time: float
+    received_wall: float
+    received_mono: float
+
+
+def posix_time(ts: datetime | None) -> float | None:
+    """POSIX seconds of an OPC UA timestamp (asyncua gives aware or naive-UTC datetimes)."""
+    if ts is None:
+        return None
+    if ts.tzinfo is None:
+        ts = ts.replace(tzinfo=timezone.utc)
+    if ts.year < 1602 or ts.year >= 9999:  # OPC UA 'null' DateTime
+        return None
+    return ts.timestamp()
+
+
+def variant_type_name(data_type: str) -> Any:
+    """The asyncua ``VariantType`` of a tag data type name."""
+    from asyncua import ua
+    return getattr(ua.VariantType, data_type)
+
+
+class _CommandChannel:
+    """Guard + write bookkeeping of one command tag (guarded by the link's lock)."""
+
+    def __init__(self, tag: CommandTag, remote: bool) -> None:
+        self.tag = tag
+        self.guard = CommandGuard(tag.guard, remote=remote)
+        self.needs_sync = True
+        self.last_written: float | None = None
+        self.t_written: float | None = None
+        self.readback: float | None = None
+        self.mismatch = False
+
+
+class PlcLink:
+    """Device side of the PLC bridge (see the module docstring).
+
+    Parameters
+    ----------
+    table : TagTable
+        Tags and commands.
+    settings : PlcLinkSettings
+        Connection settings.
+    on_sample : callable
+        ``on_sample(Sample)``, called in the I/O thread for every accepted value.
+    on_log : callable, optional
+        ``on_log(level, message)`` with level 'info' | 'warn' | 'error', I/O thread.
+    rng : numpy.random.Generator, optional
+        Jitter of the reconnect backoff (default seeded with 0).
+    """
+
+    def __init__(self, table: TagTable, settings: PlcLinkSettings,
+                 on_sample: Callable[[Sample], None],
+                 on_log: Callable[[str, str], None] | None = None,
+                 rng: np.random.Generator | None = None) -> None:
+        self.table = table
+        self.settings = settings
+        self._on_sample = on_sample
+        self._on_log = on_log or (lambda level, msg: getattr(_logger, {
+            'warn': 'warning'}.get(level, level))('%s', msg))
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._lock = threading.Lock()
+        now = time.monotonic()
+        self.history = ConnectionHistory(now)
+        self.counters = Counters(('samples', 'reconnect_attempts', 'writes', 'write_errors',
+                                  'readback_mismatches', 'readback_errors', 'subscription_'
+                                  'fallbacks'))
+        self.transport_latency = LatencyWindow()
+        self._stale = StalenessTracker({t.topic: t.stale_timeout_s for t in table.tags}, now)
+        self._rates = {t.topic: RateMeter(2.0) for t in table.tags}
+        self._last_source: dict[str, float] = {}
+        self._last_value: dict[str, float] = {}
+        self._commands = {c.topic: _CommandChannel(c, settings.remote) for c in table.commands}
+        self._mode = 'none'
+        self._thread = LoopThread('plc_link')
+        self._task: asyncio.Future | None = None
+        self._stop_event: asyncio.Event | None = None
+
+    # -- life cycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the I/O thread and the connection loop."""
+        logging.getLogger('asyncua').setLevel(logging.WARNING)
+        for w in self.settings.security.warnings():
+            self._on_log('warn', w)
+        self._thread.start()
+        self._task = self._thread.submit(self._main())
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Close the session and stop the thread."""
+        if self._stop_event is not None:
+            self._thread.call_soon(self._stop_event.set)
+        if self._task is not None:
+            try:
+                self._task.result(timeout=timeout_s)
+            except Exception:  # cancelled, timed out or failed: the thread goes anyway
+                pass
+        self._thread.stop(timeout_s)
+        self.history.set_state('stopped', time.monotonic())
+
+    # -- ROS-side API (any thread) -------------------------------------------------------
+    def command(self, topic: str, value: float) -> CommandVerdict:
+        """Offer a command for ``topic``; the I/O thread writes it through the guard."""
+        with self._lock:
+            ch = self._commands.get(topic)
+            if ch is None:
+                return CommandVerdict(False, None, f'no command tag for {topic}')
+            return ch.guard.command(value, time.monotonic())
+
+    def set_remote(self, remote: bool) -> None:
+        """Switch every command between remote and local mode (bumpless)."""
+        with self._lock:
+            for ch in self._commands.values():
+                ch.guard.set_remote(remote, time.monotonic())
+                if not remote:
+                    ch.needs_sync = True
+
+    def stale_transitions(self) -> tuple[list[str], list[str]]:
+        """Topics that went stale / recovered since the previous call."""
+        with self._lock:
+            return self._stale.transitions(time.monotonic())
+
+    def snapshot(self) -> dict[str, Any]:
+        """State for the diagnostics: connection, channels, counters, commands."""
+        now = time.monotonic()
+        with self._lock:
+            channels = {
+                t.topic: {'age_s': self._stale.age(t.topic, now),
+                          'stale': self._stale.is_stale(t.topic, now),
+                          'rate_hz': self._rates[t.topic].rate_hz(now),
+                          'value': self._last_value.get(t.topic)}
+                for t in self.table.tags}
+            commands = {
+                topic: {'state': ch.guard.state.value, 'output': ch.guard.output,
+                        'target': ch.guard.target, 'last_written': ch.last_written,
+                        'readback': ch.readback, 'readback_mismatch': ch.mismatch,
+                        'command_age_s': ch.guard.command_age(now),
+                        'watchdog_tripped': ch.guard.watchdog_tripped,
+                        **{f'guard_{k}': v for k, v in ch.guard.counters.items()}}
+                for topic, ch in self._commands.items()}
+            mode = self._mode
+        return {'connection': self.history.snapshot(now), 'acquisition': mode,
+                'channels': channels, 'commands': commands,
+                'counters': self.counters.snapshot(),
+                'transport_latency_p99_ms': self.transport_latency.percentile_ms(99.0)}
+
+    # -- I/O thread ------------------------------------------------------------------------
+    def _log(self, level: str, msg: str) -> None:
+        try:
+            self._on_log(level, msg)
+        except Exception:  # a broken logger must not kill the link
+            _logger.exception('on_log failed')
+
+    async def _main(self) -> None:
+        self._stop_event = asyncio.Event()
+        backoff = Backoff(self.settings.backoff, self._rng)
+        reported = False
+        while not self._stop_event.is_set():
+            self.history.set_state('connecting', time.monotonic())
+            self.counters.incr('reconnect_attempts')
+            try:
+                await self._session(backoff)
+                error = 'session ended'
+            except asyncio.CancelledError:
+                raise
+            except DriverConfigError as exc:
+                error = f'configuration mismatch: {exc}'
+                self._log('error', f'PLC {self.settings.url}: {error}')
+                reported = True
+            except Exception as exc:  # every transport / protocol error ends the session
+                error = f'{type(exc).__name__}: {exc}'.strip(': ')
+            was_connected = self.history.state == 'connected'
+            self.history.set_state('backoff', time.monotonic(), error=error)
+            with self._lock:
+                self._mode = 'none'
+                for ch in self._commands.values():
+                    ch.needs_sync = True
+            if was_connected:
+                self._log('error', f'PLC {self.settings.url}: connection lost ({error}); '
+                                   'reconnecting')
+                reported = True
+            elif not reported:
+                self._log('warn', f'PLC {self.settings.url}: cannot connect ({error}); retrying')
+                reported = True
+            delay = backoff.next_delay()
+            try:
+                await asyncio.wait_for(self._stop_event.wait(), timeout=delay)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _session(self, backoff: Backoff) -> None:
+        from asyncua import Client
+
+        s = self.settings
+        client = Client(s.url, timeout=s.request_timeout_s, watchdog_intervall=s.health_check_s)
+        client.session_timeout = 30_000  # ms: a dead bridge's session is freed soon
+        lost = asyncio.Event()
+        lost_reason: list[str] = []
+
+        async def _on_lost(exc: Exception) -> None:
+            lost_reason.append(f'{type(exc).__name__}: {exc}')
+            lost.set()
+
+        client.connection_lost_callback = _on_lost
+        await s.security.apply(client)
+        await asyncio.wait_for(client.connect(), timeout=s.connect_timeout_s)
+        tasks: list[asyncio.Task] = []
+        try:
+            await self._check_namespace(client)
+            nodes = {t.topic: client.get_node(str(t.node_id)) for t in self.table.tags}
+            now = time.monotonic()
+            with self._lock:
+                self._stale.restart(now)
+                for ch in self._commands.values():
+                    ch.needs_sync = True
+            acquire = await self._start_acquisition(client, nodes)
+            tasks = [asyncio.create_task(acquire, name='plc_acquire'),
+                     asyncio.create_task(self._command_loop(client), name='plc_commands'),
+                     asyncio.create_task(lost.wait(), name='plc_lost'),
+                     asyncio.create_task(self._stop_event.wait(), name='plc_stop')]
+            self.history.set_state('connected', time.monotonic())
+            backoff.reset()
+            self._log('info', f'PLC {s.url}: connected ({self._mode}, security '
+                              f'{s.security.policy}/{s.security.mode})')
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if t.get_name() in ('plc_acquire', 'plc_commands') and t.exception():
+                    raise t.exception()  # type: ignore[misc]
+            if lost.is_set():
+                raise ConnectionError(lost_reason[0] if lost_reason else 'connection lost')
+        finally:
+            for t in tasks:
+                t.cancel()
+            if tasks:
+                await asyncio.gather(*tasks, return_exceptions=True)
+            try:
+                await asyncio.wait_for(client.disconnect(), timeout=1.0)
+            except Exception:  # the server may be gone: drop the socket regardless
+                try:
+                    client.disconnect_socket()
+                except Exception:
+                    pass
+
+    async def _check_namespace(self, client: Any) -> None:
+        uri = self.table.namespace_uri
+        if not uri:
+            return
+        ns_array = await client.get_namespace_array()
+        used = sorted({t.node_id.namespace for t in (*self.table.tags, *self.table.commands)
+                       if t.node_id.namespace > 1})
+        for idx in used:
+            if idx >= len(ns_array) or ns_array[idx] != uri:
+                have = ns_array[idx] if idx < len(ns_array) else 'nothing'
+                raise DriverConfigError(
+                    f'namespace index {idx} of the tag table is {have!r} on the server, '
+                    f'expected {uri!r}')
+
+    # -- acquisition -----------------------------------------------------------------------
+    async def _start_acquisition(self, client: Any, nodes: dict[str, Any]) -> Any:
+        if self.settings.acquisition == 'subscription':
+            try:
+                sub = await self._subscribe(client, nodes)
+            except (ConnectionError, OSError, asyncio.TimeoutError):
+                raise
+            except Exception as exc:  # the server refuses subscriptions: poll instead
+                self.counters.incr('subscription_fallbacks')
+                self._log('warn', f'PLC subscription refused ({exc}); falling back to polling')
+                with self._lock:
+                    self._mode = 'poll (fallback)'
+                return self._poll_loop(client, nodes)
+            with self._lock:
+                self._mode = 'subscription'
+            return self._consume(sub)
+        with self._lock:
+            self._mode = 'poll'
+        return self._poll_loop(client, nodes)
+
+    async def _subscribe(self, client: Any, nodes: dict[str, Any]) -> Any:
+        from asyncua import ua
+
+        s = self.settings
+        sub = await client.create_subscription(s.publishing_interval_ms, handler=None,
+                                               queue_maxsize=10_000)
+        flt = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
+        mirs = []
+        self._handles: dict[int, str] = {}
+        for i, (topic, node) in enumerate(nodes.items()):
+            handle = 1000 + i
+            self._handles[handle] = topic
+            rv = ua.ReadValueId(NodeId=node.nodeid, AttributeId=ua.AttributeIds.Value)
+            mp = ua.MonitoringParameters(ClientHandle=handle,
+                                         SamplingInterval=s.sampling_interval_ms,
+                                         Filter=flt, QueueSize=10, DiscardOldest=True)
+            mirs.append(ua.MonitoredItemCreateRequest(
+                ItemToMonitor=rv, MonitoringMode=ua.MonitoringMode.Reporting,
+                RequestedParameters=mp))
+        results = await sub.create_monitored_items(mirs)
+        bad = [f'{self._handles[1000 + i]}: {r}' for i, r in enumerate(results)
+               if isinstance(r, ua.StatusCode)]
+        if bad:
+            raise ua.UaError(f'monitored items refused: {bad}')
+        return sub
+
+    async def _consume(self, sub: Any) -> None:
+        from asyncua.common.subscription import DataChangeEvent, StatusChangeEvent
+
+        async for ev in sub:
+            if isinstance(ev, DataChangeEvent):
+                item = ev.data.monitored_item
+                topic = self._handles.get(item.ClientHandle)
+                if topic is not None:
+                    self._ingest(topic, item.Value)
+            elif isinstance(ev, StatusChangeEvent):
+                raise ConnectionError(f'subscription status change {ev.notification.Status}')
+        raise ConnectionError('subscription closed')
+
+    async def _poll_loop(self, client: Any, nodes: dict[str, Any]) -> None:
+        from asyncua import ua
+
+        params = ua.ReadParameters(TimestampsToReturn=ua.TimestampsToReturn.Both)
+        topics = list(nodes)
+        params.NodesToRead = [ua.ReadValueId(NodeId=nodes[t].nodeid,
+                                             AttributeId=ua.AttributeIds.Value) for t in topics]
+        period = self.settings.poll_period_s
+        t_next = time.monotonic()
+        while True:
+            results = await client.uaclient.read(params)
+            for topic, dv in zip(topics, results):
+                self._ingest(topic, dv)
+            t_next += period
+            delay = t_next - time.monotonic()
+            if delay < -period:  # fell behind (slow server): do not burst to catch up
+                t_next = time.monotonic()
+                delay = 0.0
+            await asyncio.sleep(max(delay, 0.0))
+
+    def _ingest(self, topic: str, dv: Any) -> None:
+        tag = self.table.tag(topic)
+        wall = time.time()
+        mono = time.monotonic()
+        raw = None if dv.Value is None else dv.Value.Value
+        code = 0 if dv.StatusCode is None else int(dv.StatusCode.value)
+        src = posix_time(dv.SourceTimestamp)
+        with self._lock:
+            last = self._last_source.get(topic)
+        value, stamp, reason = screen_value(raw, code, src, wall, last, tag.scale, tag.valid,
+                                            self.settings.screen)
+        if reason is not None:
+            self.counters.incr(f'dropped_{reason}')
+            return
+        with self._lock:
+            self._last_source[topic] = stamp
+            self._last_value[topic] = value
+            self._stale.mark(topic, mono)
+            self._rates[topic].mark(mono)
+        self.counters.incr('samples')
+        self.transport_latency.add(wall - stamp)
+        self._on_sample(Sample(topic, value, stamp, wall, mono))
+
+    # -- commands ----------------------------------------------------------------------------
+    async def _command_loop(self, client: Any) -> None:
+        period = self.settings.command_period_s
+        t_next = time.monotonic()
+        while True:
+            for ch in self._commands.values():
+                await self._service_command(client, ch)
+            t_next += period
+            delay = t_next - time.monotonic()
+            if delay < -period:
+                t_next = time.monotonic()
+                delay = 0.0
+            await asyncio.sleep(max(delay, 0.0))
+
+    async def _read_eng(self, client: Any, node_id: str, scale: Any) -> float | None:
+        dv = await client.get_node(node_id).read_data_value(raise_on_bad_status=False)
+        if dv.StatusCode is not None and not dv.StatusCode.is_good():
+            return None
+        raw = None if dv.Value is None else dv.Value.Value
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            return None
+        return scale.to_engineering(raw)
+
+    async def _sync_channel(self, client: Any, ch: _CommandChannel) -> None:
+        tag = ch.tag
+        if self.settings.one_way:
+            if tag.measured_topic is None:
+                raise DriverConfigError(
+                    f'{tag.topic}: one-way mode needs measured_topic in the tag table')
+            mtag = self.table.tag(tag.measured_topic)
+            value = await self._read_eng(client, str(mtag.node_id), mtag.scale)
+            source = f'measured tag {mtag.node_id}'
+        else:
+            value = await self._read_eng(client, str(tag.node_id), tag.scale)
+            source = f'set-point tag {tag.node_id}'
+        if value is None:
+            return
+        with self._lock:
+            if ch.guard.sync(value, time.monotonic()):
+                ch.needs_sync = False
+                ch.last_written = None
+        self._log('info', f'{tag.topic}: synchronised to {value:g} {tag.unit} from {source}')
+
+    async def _service_command(self, client: Any, ch: _CommandChannel) -> None:
+        from asyncua import ua
+
+        with self._lock:
+            needs_sync = ch.needs_sync or not ch.guard.remote
+        if needs_sync:
+            # Unsynced, or local mode: follow the device so that remote starts bumpless.
+            await self._sync_channel(client, ch)
+        now = time.monotonic()
+        with self._lock:
+            y = ch.guard.step(now)
+            due = y is not None and (
+                ch.last_written is None or y != ch.last_written
+                or ch.t_written is None or now - ch.t_written >= self.settings.command_refresh_s)
+        if not due:
+            return
+        tag = ch.tag
+        raw = tag.raw_for(y)
+        dv = ua.DataValue(ua.Variant(raw, variant_type_name(tag.data_type)))
+        try:
+            await client.get_node(str(tag.node_id)).write_value(dv)
+        except ua.UaStatusCodeError as exc:
+            self.counters.incr('write_errors')
+            self._log('error', f'{tag.topic}: write of {y:g} refused: {exc}')
+            return
+        self.counters.incr('writes')
+        with self._lock:
+            ch.last_written = y
+            ch.t_written = now
+        if self.settings.one_way:
+            return
+        back = await self._read_eng(client, str(tag.node_id), tag.scale)
+        with self._lock:
+            ch.readback = back
+            if back is None:
+                self.counters.incr('readback_errors')
+                ch.mismatch = True
+            elif abs(back - y) > tag.readback_tolerance:
+                self.counters.incr('readback_mismatches')
+                ch.mismatch = True
+                # The device holds another value (it refused or limited the write): follow
+                # it, so that a later acceptance does not step the actuator.
+                ch.guard.sync(back, time.monotonic())
+            else:
+                ch.mismatch = False

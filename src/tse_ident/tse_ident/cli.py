@@ -1,0 +1,439 @@
+"""``tse-ident`` (and ``tse ident``): design, excite, fit, validate, report.
+
+Examples::
+
+    tse-ident design rbs --tau-p 10 --ts 1 --k 2.5 --n-values 120 --levels 120 160 \\
+        --hold 60 --seed 1 --channel drive/screw_speed/command --out rbs_n.json
+    tse-ident fit run.mcap --input drive/screw_speed --output die/melt_temperature \\
+        --transform 'N**1.8' --ts 1 --structure armax --na 2 --nb 2 --nc 2 --nk 1 --json
+    tse-ident validate other_run/ --model tm.json
+    tse-ident report run/ --model tm.json --out report_tm/
+
+Errors in the data or the request end with exit code 2 and one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from . import excitation_design as xd
+from .errors import DataError, IdentificationError
+from .order_search import order_grid, order_search
+from .pem import STRUCTURES, ModelOrders, PolyModel, estimate
+from .preprocess import Pipeline, Prepared, parse_transform
+from .records import align, load_series
+from .validation import compare, residual_tests
+
+__all__ = ['build_parser', 'main', 'register']
+
+
+# ---------------------------------------------------------------------------------------------
+# design
+
+def _design(args) -> int:
+    rng = np.random.default_rng(args.seed)
+    kw = {'unit': args.unit, 'channel': args.channel}
+    if args.kind == 'rbs':
+        if args.band is not None:
+            band = tuple(args.band)
+        else:
+            if args.tau_p is None or args.ts is None:
+                raise ValueError('rbs needs --band or both --tau-p and --ts (eq. 4.9)')
+            band = (0.0, xd.upper_band_edge(args.tau_p, args.ts, args.k))
+        seq = xd.rbs(args.n_values, band, args.levels, args.hold, rng=rng, **kw)
+    elif args.kind == 'prbs':
+        seq = xd.prbs(args.bits, args.levels, args.hold, clock_period=args.clock_period,
+                      n_periods=args.periods, rng=rng, **kw)
+    elif args.kind == 'steps':
+        seq = xd.steps(args.values, args.hold, **kw)
+    elif args.kind == 'step-test':
+        seq = xd.step_test(args.nominal, args.amplitude, args.hold, **kw)
+    else:
+        seq = xd.stairs(args.center, args.step, args.n_steps, args.hold, **kw)
+    if args.lower is not None or args.upper is not None:
+        seq.check_bounds(-math.inf if args.lower is None else args.lower,
+                         math.inf if args.upper is None else args.upper)
+    d = seq.to_dict()
+    if args.tau_p is not None:
+        lo, hi = xd.sample_time_bounds(args.tau_p)
+        d['design']['tau_p'] = args.tau_p
+        d['design']['ts_bounds'] = [lo, hi]
+        if args.ts is not None:
+            d['design']['ts'] = args.ts
+            d['design']['ts_ok'] = xd.sample_time_ok(args.tau_p, args.ts)
+            d['design']['omega_u_range'] = list(xd.upper_band_range(args.tau_p, args.ts))
+    text = json.dumps(d, indent=1)
+    if args.out:
+        Path(args.out).write_text(text + '\n', encoding='utf-8')
+        print(f'{seq.kind}: {seq.n_values} values x {seq.hold_s:g} s = {seq.duration_s:g} s, '
+              f'mean {d["mean"]:.4g}, std {d["std"]:.4g} -> {args.out}', file=sys.stderr)
+    else:
+        print(text)
+    return 0
+
+
+def _timing(args) -> int:
+    lo, hi = xd.sample_time_bounds(args.tau_p)
+    out = {'tau_p': args.tau_p, 'ts_min': lo, 'ts_max': hi}
+    if args.ts is not None:
+        out['ts'] = args.ts
+        out['ts_ok'] = xd.sample_time_ok(args.tau_p, args.ts)
+        out['omega_u_k2'], out['omega_u_k3'] = xd.upper_band_range(args.tau_p, args.ts)
+    print(json.dumps(out))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+
+def _add_data_args(p: argparse.ArgumentParser, with_names: bool = True) -> None:
+    p.add_argument('data', help='CSV file or rosbag2 bag (directory, .mcap or .db3)')
+    if with_names:
+        p.add_argument('--input', required=True, help='input column or topic (e.g. '
+                       'drive/screw_speed)')
+        p.add_argument('--output', required=True, help='output column or topic (e.g. '
+                       'die/melt_temperature)')
+        p.add_argument('--transform', default='identity',
+                       help="input transform, e.g. 'N**1.8' (eq. 4.5) or 'N**-0.2' (eq. 4.7)")
+        p.add_argument('--ewma-alpha', type=float, default=None,
+                       help='EWMA weight on the output at the raw rate (eq. 4.11)')
+        p.add_argument('--ts', type=float, default=None,
+                       help='model sample time (s); resampled with anti-aliasing')
+        p.add_argument('--no-anti-alias', action='store_true',
+                       help='downsample by picking samples (no low-pass)')
+        p.add_argument('--detrend', choices=('linear', 'constant', 'none'), default='linear')
+    p.add_argument('--raw-ts', type=float, default=None,
+                   help='common time base of the raw channels (s); default: median interval')
+    p.add_argument('--time-column', default=None, help='CSV time column (s)')
+    p.add_argument('--t-start', type=float, default=None, help='window start (s)')
+    p.add_argument('--t-end', type=float, default=None, help='window end (s)')
+    p.add_argument('--max-gap', type=float, default=None, help='largest allowed gap (s)')
+
+
+def _load(args, pipe: Pipeline) -> Prepared:
+    series = load_series(args.data, [pipe.input, pipe.output], time_column=args.time_column)
+    raw_ts = args.raw_ts
+    if raw_ts is None:
+        raw_ts = float(np.median(np.diff(series[pipe.output].t)))
+        raw_ts = float(f'{raw_ts:.6g}')
+    data = align(series, raw_ts, t_start=args.t_start, t_end=args.t_end,
+                 max_gap_s=args.max_gap)
+    return pipe.run(data)
+
+
+def _pipeline(args) -> Pipeline:
+    return Pipeline(input=args.input, output=args.output,
+                    transform=parse_transform(args.transform), ewma_alpha_output=args.ewma_alpha,
+                    ts=args.ts, anti_alias=not args.no_anti_alias, detrend=args.detrend)
+
+
+def _orders(args) -> ModelOrders:
+    s = args.structure
+    vals = {'na': args.na, 'nb': args.nb, 'nc': args.nc, 'nd': args.nd, 'nf': args.nf}
+    defaults = {'arx': dict(na=2, nb=2), 'armax': dict(na=2, nb=2, nc=2),
+                'oe': dict(nb=2, nf=2), 'bj': dict(nb=2, nc=2, nd=2, nf=2)}[s]
+    kw = {k: (v if v is not None else defaults.get(k, 0)) for k, v in vals.items()}
+    return ModelOrders(s, nk=args.nk, **kw)
+
+
+def _parse_range(text: str) -> list[int]:
+    """'1:3' -> [1, 2, 3]; '2' -> [2]; '0,2' -> [0, 2]."""
+    out: list[int] = []
+    for part in text.split(','):
+        if ':' in part:
+            a, b = part.split(':')
+            out.extend(range(int(a), int(b) + 1))
+        else:
+            out.append(int(part))
+    return out
+
+
+def _grid(args) -> list[ModelOrders]:
+    spec = {'na': '0', 'nb': '1', 'nc': '0', 'nd': '0', 'nf': '0', 'nk': '1'}
+    for item in args.search.split(';') if args.search else []:
+        if not item.strip():
+            continue
+        key, _, val = item.partition('=')
+        key = key.strip()
+        if key not in spec:
+            raise ValueError(f'--search: unknown order {key!r} (use na, nb, nc, nd, nf, nk)')
+        spec[key] = val
+    return order_grid(args.structure, **{k: _parse_range(v) for k, v in spec.items()})
+
+
+def _split(prep: Prepared, args) -> tuple[slice, int]:
+    n = prep.y.size
+    k = int(round(n * args.estimation_fraction))
+    if not 0 < k <= n:
+        raise DataError(f'--estimation-fraction {args.estimation_fraction} leaves no data')
+    start = k if args.validate_on == 'rest' and k < n else 0
+    return slice(0, k), start
+
+
+def _fit(args) -> int:
+    pipe = _pipeline(args)
+    prep = _load(args, pipe)
+    est, vstart = _split(prep, args)
+    meta = {'pipeline': pipe.to_dict(), 'source': str(args.data),
+            'u_mean': prep.u_mean, 'y_mean': prep.y_mean,
+            'input_nominal': float(pipe.transform.inverse(prep.u_mean)),
+            'estimation': {'start': 0, 'stop': est.stop}, 'validate_on': args.validate_on,
+            'estimation_fraction': args.estimation_fraction, 't0': prep.t0}
+    search_table = None
+    if args.search:
+        res = order_search(prep.y, prep.u, _grid(args), prep.ts, estimation=est,
+                           validation=slice(vstart, None))
+        best = res.best(args.criterion)
+        orders = best.orders
+        search_table = [c.row() for c in res.ranked(args.criterion)]
+    else:
+        orders = _orders(args)
+    model = estimate(prep.y[est], prep.u[est], orders, prep.ts, input_name=pipe.input,
+                     output_name=pipe.output, metadata=meta)
+    c = compare(model, prep.y, prep.u, start=vstart)
+    model = model.replace(fit_percent=c.fit_percent, fit_one_step_percent=c.fit_one_step_percent)
+    if args.save:
+        Path(args.save).write_text(model.to_json(indent=1) + '\n', encoding='utf-8')
+    if args.model_file:
+        _export(args, model, pipe, prep)
+    if args.json:
+        d = model.to_dict()
+        if search_table is not None:
+            d['search'] = search_table
+        print(json.dumps(d, allow_nan=False))
+    else:
+        _print_model(model, search_table)
+    return 0
+
+
+def _export(args, model: PolyModel, pipe: Pipeline, prep: Prepared) -> None:
+    from .model_export import ExportEntry, write_model_file
+
+    in_name = args.input_name or pipe.input.strip('/').split('/')[-1]
+    parts = pipe.output.strip('/').split('/')
+    out_name = args.output_name or (parts[-2] if parts[-1] == 'filtered' and len(parts) > 1
+                                    else parts[-1])
+    nominal_in = (args.input_nominal if args.input_nominal is not None
+                  else float(pipe.transform.inverse(prep.u_mean)))
+    nominal_out = args.output_nominal if args.output_nominal is not None else prep.y_mean
+    entry = ExportEntry(model=model, input_name=in_name, output_name=out_name,
+                        input_nominal=nominal_in, output_nominal=nominal_out,
+                        transform=pipe.transform, form=args.form)
+    write_model_file(args.model_file, [entry], name=args.name or f'{out_name}_{in_name}',
+                     description=f'{model.label} identified by tse-ident from {args.data}',
+                     provenance={'source': str(args.data), 'pipeline': pipe.to_dict()})
+    print(f'model file written: {args.model_file}', file=sys.stderr)
+
+
+def _print_model(model: PolyModel, search_table=None) -> None:
+    if search_table:
+        print(f'{"model":<22}{"p":>3}{"AIC":>14}{"FPE":>12}{"fit %":>9}')
+        for r in search_table[:15]:
+            print(f'{r["model"]:<22}{r["n_params"]:>3}{r["aic"]:>14.6g}{r["fpe"]:>12.4g}'
+                  f'{r["fit_percent"]:>9.2f}')
+        print()
+    print(f'{model.label}  ts={model.ts:g} s  N={model.n_samples}')
+    stds = np.concatenate([model.A_std[1:], model.B_std[model.nk:], model.C_std[1:],
+                           model.D_std[1:], model.F_std[1:]])
+    for nm, v, s in zip(model.parameter_names, model.parameters, stds):
+        print(f'  {nm:<5} {v: .6g}  +- {s:.3g}')
+    print(f'  fit (simulated, eq. 4.8) {model.fit_percent:.2f} %   one-step '
+          f'{model.fit_one_step_percent:.2f} %')
+    print(f'  AIC {model.aic:.6g}   FPE {model.fpe:.4g}   loss {model.loss:.4g}')
+
+
+def _read_model(path: str) -> PolyModel:
+    try:
+        return PolyModel.from_json(Path(path).read_text(encoding='utf-8'))
+    except (OSError, json.JSONDecodeError, KeyError) as exc:
+        raise DataError(f'{path}: not a tse-ident model JSON ({exc})') from None
+
+
+def _model_data(args) -> tuple[PolyModel, Prepared, Pipeline]:
+    model = _read_model(args.model)
+    meta = model.metadata.get('pipeline')
+    if meta is None:
+        raise DataError(f'{args.model}: no preprocessing pipeline in the model metadata')
+    pipe = Pipeline.from_dict(meta)
+    prep = _load(args, pipe)
+    if abs(prep.ts - model.ts) > 1e-9 * model.ts:
+        raise DataError(f'data sample time {prep.ts} s differs from the model ts {model.ts} s')
+    return model, prep, pipe
+
+
+def _validate(args) -> int:
+    model, prep, _ = _model_data(args)
+    start = int(round(prep.y.size * args.start_fraction))
+    c = compare(model, prep.y, prep.u, start=start)
+    r = residual_tests(model, prep.y, prep.u, max_lag=args.max_lag, start=start)
+    out = {'model': model.label, 'n': int(prep.y.size - start), 'fit_percent': c.fit_percent,
+           'fit_one_step_percent': c.fit_one_step_percent, 'ljung_box_q': r.q, 'dof': r.dof,
+           'p_value': r.p_value, 'white': r.white, 'acf_outside': r.acf_outside,
+           'ccf_outside': r.ccf_outside, 'bound': r.bound}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f'{model.label} on {args.data} ({out["n"]} samples)')
+        print(f'  fit (simulated, eq. 4.8) {c.fit_percent:.2f} %   one-step '
+              f'{c.fit_one_step_percent:.2f} %')
+        print(f'  residuals: Ljung-Box Q={r.q:.2f} dof={r.dof} p={r.p_value:.4f} '
+              f'({"white" if r.white else "NOT white"}), ACF outside 99 %: {r.acf_outside}, '
+              f'CCF outside: {r.ccf_outside}')
+    return 0
+
+
+def _report(args) -> int:
+    from .report import write_report
+
+    model, prep, _ = _model_data(args)
+    est = model.metadata.get('estimation', {}).get('stop')
+    res = write_report(model, prep.y, prep.u, args.out, title=args.title,
+                       estimation_stop=est)
+    print(str(res.markdown))
+    return 0
+
+
+def _excite(args) -> int:
+    try:
+        from .excitation_node import main as node_main
+    except ImportError as exc:
+        raise IdentificationError(f'the excitation node needs ROS 2 (rclpy): {exc}') from None
+    ros_args = ['--ros-args', '-p', f'sequence_file:={Path(args.sequence).resolve()}']
+    for item in args.param or []:
+        ros_args += ['-p', item]
+    return int(node_main(ros_args) or 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# parser
+
+def _safe(fn):
+    """Run a subcommand; bad data or requests give one line on stderr and exit code 2."""
+    def run(args) -> int:
+        try:
+            return int(fn(args) or 0)
+        except (DataError, IdentificationError, ValueError, OSError) as exc:
+            print(f'tse-ident: error: {exc}', file=sys.stderr)
+            return 2
+    run.__name__ = fn.__name__
+    return run
+
+
+def _fill(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest='ident_command', metavar='SUBCOMMAND', required=True)
+
+    d = sub.add_parser('design', help='design an excitation sequence (JSON)')
+    dsub = d.add_subparsers(dest='kind', metavar='KIND', required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument('--hold', type=float, required=True, help='hold time per value (s)')
+    common.add_argument('--unit', default='')
+    common.add_argument('--channel', default='', help='command topic the sequence is for')
+    common.add_argument('--seed', type=int, default=0)
+    common.add_argument('--tau-p', type=float, default=None, help='process time constant (s)')
+    common.add_argument('--ts', type=float, default=None, help='design sample time (s)')
+    common.add_argument('--lower', type=float, default=None, help='refuse values below')
+    common.add_argument('--upper', type=float, default=None, help='refuse values above')
+    common.add_argument('--out', default=None, help='write JSON here instead of stdout')
+    p = dsub.add_parser('rbs', parents=[common], help='random binary sequence')
+    p.add_argument('--n-values', type=int, required=True)
+    p.add_argument('--levels', type=float, nargs=2, required=True)
+    p.add_argument('--band', type=float, nargs=2, default=None,
+                   help='omega_L omega_U as fractions of Nyquist')
+    p.add_argument('--k', type=float, default=2.5, help='K of eq. 4.9 (2..3)')
+    p = dsub.add_parser('prbs', parents=[common], help='maximum-length PRBS')
+    p.add_argument('--bits', type=int, required=True)
+    p.add_argument('--levels', type=float, nargs=2, required=True)
+    p.add_argument('--clock-period', type=int, default=1)
+    p.add_argument('--periods', type=int, default=1)
+    p = dsub.add_parser('steps', parents=[common], help='explicit list of values')
+    p.add_argument('--values', type=float, nargs='+', required=True)
+    p = dsub.add_parser('step-test', parents=[common], help='nominal, +a, nominal, -a, nominal')
+    p.add_argument('--nominal', type=float, required=True)
+    p.add_argument('--amplitude', type=float, required=True)
+    p = dsub.add_parser('stairs', parents=[common], help='stairs up and down around a centre')
+    p.add_argument('--center', type=float, required=True)
+    p.add_argument('--step', type=float, required=True)
+    p.add_argument('--n-steps', type=int, required=True)
+    d.set_defaults(func=_safe(_design))
+    for p in dsub.choices.values():
+        p.set_defaults(func=_safe(_design))
+    p = dsub.add_parser('timing', help='sample-time rule and eq. 4.9 band for tau_p')
+    p.add_argument('--tau-p', type=float, required=True)
+    p.add_argument('--ts', type=float, default=None)
+    p.set_defaults(func=_safe(_timing))
+
+    e = sub.add_parser('excite', help='play a designed sequence into the plant (ROS node)')
+    e.add_argument('sequence', help='sequence JSON from `design`')
+    e.add_argument('-p', '--param', action='append', help='extra node parameter name:=value')
+    e.set_defaults(func=_safe(_excite))
+
+    f = sub.add_parser('fit', help='estimate a polynomial model')
+    _add_data_args(f)
+    f.add_argument('--structure', choices=STRUCTURES, default='armax')
+    for name in ('na', 'nb', 'nc', 'nd', 'nf'):
+        f.add_argument(f'--{name}', type=int, default=None)
+    f.add_argument('--nk', type=int, default=1, help='input delay (samples)')
+    f.add_argument('--search', default=None,
+                   help="order grid, e.g. 'na=1:3;nb=1:3;nc=0:2;nk=1:4' (ranked by --criterion)")
+    f.add_argument('--criterion', choices=('aic', 'fpe', 'fit'), default='aic')
+    f.add_argument('--estimation-fraction', type=float, default=0.5,
+                   help='first part used for estimation (thesis: 0.5)')
+    f.add_argument('--validate-on', choices=('whole', 'rest'), default='whole')
+    f.add_argument('--json', action='store_true', help='print one JSON object')
+    f.add_argument('--save', default=None, help='write the model JSON here')
+    f.add_argument('--model-file', default=None, help='write a tse-model/1 YAML file here')
+    f.add_argument('--form', choices=('discrete', 'continuous'), default='discrete')
+    f.add_argument('--name', default=None, help='model name in the model file')
+    f.add_argument('--input-name', default=None)
+    f.add_argument('--output-name', default=None)
+    f.add_argument('--input-nominal', type=float, default=None)
+    f.add_argument('--output-nominal', type=float, default=None)
+    f.set_defaults(func=_safe(_fit))
+
+    v = sub.add_parser('validate', help='fit and residual tests of a saved model on a record')
+    _add_data_args(v, with_names=False)
+    v.add_argument('--model', required=True, help='model JSON from `fit --save`')
+    v.add_argument('--start-fraction', type=float, default=0.0,
+                   help='score from this fraction of the record on')
+    v.add_argument('--max-lag', type=int, default=25)
+    v.add_argument('--json', action='store_true')
+    v.set_defaults(func=_safe(_validate))
+
+    r = sub.add_parser('report', help='figures and a Markdown page for a saved model')
+    _add_data_args(r, with_names=False)
+    r.add_argument('--model', required=True)
+    r.add_argument('--out', required=True, help='output directory')
+    r.add_argument('--title', default='')
+    r.set_defaults(func=_safe(_report))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tse-ident`` parser."""
+    parser = argparse.ArgumentParser(prog='tse-ident', description=__doc__.split('\n')[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    _fill(parser)
+    return parser
+
+
+def register(subparsers) -> None:
+    """Add ``ident`` to the ``tse`` umbrella command line."""
+    p = subparsers.add_parser('ident', help='system identification (design, excite, fit, '
+                              'validate, report)')
+    _fill(p)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``tse-ident``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

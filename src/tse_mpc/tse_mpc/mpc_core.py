@@ -1,0 +1,561 @@
+"""Offset-free linear MPC of thesis ch. 6 (eq. 6.12) with an OSQP quadratic program.
+
+Per sample (thesis ch. 6, steps 4-8): validate and deviate the measurement, correct the
+offset-free estimator (:mod:`tse_mpc.estimator`), solve
+
+.. math::
+
+    \\min_{\\Delta u} \\sum_{j=1}^{P} \\lVert r(k+j) - \\hat y(k+j) \\rVert_Q^2
+    + \\sum_{j=0}^{M-1} \\lVert \\Delta u(k+j) \\rVert_R^2
+    + \\rho \\lVert \\epsilon \\rVert^2 + \\rho_1 \\mathbf{1}^T \\epsilon
+
+subject to the hard input bounds and rate limits (engineering units mapped through the input
+transform, :mod:`tse_mpc.limits`) and optional soft output bounds
+``y_min - eps <= y(k+j) <= y_max + eps`` (eq. 6.2) with slack ``eps >= 0``, so the QP is
+always feasible. Inputs are held constant after the control horizon. The first move is
+clamped in engineering units, applied, and fed to the estimator's time update.
+
+The prediction matrices and the QP (OSQP, upper-triangular CSC Hessian) are built once;
+each step only updates ``q``, ``l`` and ``u`` and warm-starts. Decision variables are
+scaled by each input's model-unit range and the cost by the Hessian's largest entry, so the
+solver sees numbers of order one although ``u1 = N^1.8`` spans thousands.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+import time
+
+import numpy as np
+import osqp
+import scipy.sparse as sps
+
+from .control_move import ControlMove, Level, Mode
+from .estimator import EstimatorSettings, OffsetFreeEstimator
+from .limits import InputLimits
+from .lti_model import DiscreteModel, discretise
+from .measurement_guard import GuardResult, GuardSettings, MeasurementGuard
+from .model_file import ModelSpec, load_model_file
+
+__all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices']
+
+_OK_STATUS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+def _floats(name: str, values, *, allow_inf: bool = False) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in values)
+    except TypeError:
+        raise ValueError(f'{name}: expected a sequence of numbers, got {values!r}') from None
+    bad = [v for v in out if math.isnan(v) or (not allow_inf and math.isinf(v))]
+    if not out or bad:
+        raise ValueError(f'{name}: expected {"" if allow_inf else "finite "}numbers, '
+                         f'got {values!r}')
+    return out
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """MPC tuning; defaults are the thesis's (ch. 6, eq. 6.12 and 6.14).
+
+    Parameters
+    ----------
+    ts : float
+        Sample time, s (1 s).
+    prediction_horizon : int
+        P, samples (70; longer than both dead times 24 s and 56 s).
+    control_horizon : int
+        M, samples (1).
+    output_weights : tuple of float
+        Diagonal of Q per output, 1/(output unit)^2 ([T_m, P_m]: 3, 1).
+    move_weights : tuple of float
+        Diagonal of R per input in *model* units ([u1 = N^1.8, F]: 0.01, 0.1).
+    limits : InputLimits
+        Hard bounds and rate limits in engineering units (N 110-170 rpm, 5 rpm/s;
+        F 2-10 kg/h, 0.1 kg/h/s).
+    output_min, output_max : tuple of float or None
+        Soft output bounds, engineering units (+-inf for none); None for no soft bounds.
+    soft_weight, soft_linear_weight : float
+        Quadratic and linear penalty on the slack (per output unit); the linear term makes
+        the penalty exact for small violations.
+    reference_time_constant_s : tuple of float
+        First-order reference trajectory per output: ``r(k+j) = sp - a^j (sp - y(k))`` with
+        ``a = exp(-ts/tau)``; 0 gives a step to the set-point.
+    estimator : EstimatorSettings
+        Noise ratios of the offset-free Kalman filter.
+    guard : GuardSettings
+        Plausibility bands and fault timeout of the controlled variables.
+    solver_eps : float
+        OSQP ``eps_abs`` and ``eps_rel``.
+    solver_max_iter : int
+        OSQP iteration limit.
+    solver_time_limit_s : float
+        OSQP time limit (0 = none).
+    """
+
+    ts: float = 1.0
+    prediction_horizon: int = 70
+    control_horizon: int = 1
+    output_weights: tuple[float, ...] = (3.0, 1.0)
+    move_weights: tuple[float, ...] = (0.01, 0.1)
+    limits: InputLimits = field(default_factory=InputLimits)
+    output_min: tuple[float, ...] | None = None
+    output_max: tuple[float, ...] | None = None
+    soft_weight: float = 1.0e3
+    soft_linear_weight: float = 1.0e3
+    reference_time_constant_s: tuple[float, ...] = (0.0, 0.0)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    guard: GuardSettings = field(default_factory=GuardSettings)
+    solver_eps: float = 1.0e-8
+    solver_max_iter: int = 4000
+    solver_time_limit_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.ts, (int, float)) and math.isfinite(self.ts) and self.ts > 0):
+            raise ValueError(f'ts: must be a positive number, got {self.ts!r}')
+        for name in ('prediction_horizon', 'control_horizon'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'{name}: must be an integer >= 1, got {value!r}')
+        if self.control_horizon > self.prediction_horizon:
+            raise ValueError('control_horizon: must not exceed prediction_horizon '
+                             f'({self.control_horizon} > {self.prediction_horizon})')
+        q = _floats('output_weights', self.output_weights)
+        r = _floats('move_weights', self.move_weights)
+        if any(v < 0 for v in q) or not any(v > 0 for v in q):
+            raise ValueError(f'output_weights: must be >= 0 and not all zero, got {q}')
+        if any(v <= 0 for v in r):
+            raise ValueError(f'move_weights: must be > 0 (R positive definite), got {r}')
+        object.__setattr__(self, 'output_weights', q)
+        object.__setattr__(self, 'move_weights', r)
+        if not isinstance(self.limits, InputLimits):
+            raise ValueError('limits: expected an InputLimits')
+        for name in ('output_min', 'output_max'):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _floats(name, value, allow_inf=True))
+        if self.output_min is not None and self.output_max is not None:
+            if len(self.output_min) != len(self.output_max):
+                raise ValueError('output_min/output_max: must have the same length')
+            if any(a >= b for a, b in zip(self.output_min, self.output_max)):
+                raise ValueError('output_min/output_max: need output_min < output_max')
+        for name in ('soft_weight', 'soft_linear_weight'):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name}: must be > 0, got {value}')
+        tau = _floats('reference_time_constant_s', self.reference_time_constant_s)
+        if any(v < 0 for v in tau):
+            raise ValueError(f'reference_time_constant_s: must be >= 0, got {tau}')
+        object.__setattr__(self, 'reference_time_constant_s', tau)
+        if not isinstance(self.estimator, EstimatorSettings):
+            raise ValueError('estimator: expected an EstimatorSettings')
+        if not isinstance(self.guard, GuardSettings):
+            raise ValueError('guard: expected a GuardSettings')
+        if not (math.isfinite(self.solver_eps) and 0 < self.solver_eps < 1e-2):
+            raise ValueError(f'solver_eps: must be in (0, 1e-2), got {self.solver_eps}')
+        if int(self.solver_max_iter) < 10:
+            raise ValueError(f'solver_max_iter: must be >= 10, got {self.solver_max_iter}')
+        if not (math.isfinite(self.solver_time_limit_s) and self.solver_time_limit_s >= 0):
+            raise ValueError('solver_time_limit_s: must be >= 0')
+
+    def check_dimensions(self, n_outputs: int, n_inputs: int) -> None:
+        """Raise ValueError when a per-output or per-input tuple has the wrong length."""
+        for name, n in (('output_weights', n_outputs), ('reference_time_constant_s', n_outputs),
+                        ('move_weights', n_inputs)):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f'{name}: {len(getattr(self, name))} entries for a model '
+                                 f'with {n}')
+        for name in ('output_min', 'output_max'):
+            value = getattr(self, name)
+            if value is not None and len(value) != n_outputs:
+                raise ValueError(f'{name}: {len(value)} entries for {n_outputs} outputs')
+        if self.limits.n != n_inputs:
+            raise ValueError(f'limits: {self.limits.n} entries for {n_inputs} inputs')
+        if len(self.guard.plausible_min) != n_outputs:
+            raise ValueError(f'guard.plausible_min: {len(self.guard.plausible_min)} entries '
+                             f'for {n_outputs} outputs')
+
+
+@dataclass(frozen=True)
+class PredictionMatrices:
+    """``Y = Phi [x; d] + Psi u(k-1) + Theta dU`` over ``j = 1..P`` (stacked, time-major)."""
+
+    Phi: np.ndarray     # (P*ny, n+ny)
+    Psi: np.ndarray     # (P*ny, nu)
+    Theta: np.ndarray   # (P*ny, M*nu)
+
+
+def prediction_matrices(model: DiscreteModel, P: int, M: int) -> PredictionMatrices:
+    """Prediction matrices of the disturbance-augmented model (inputs held after M moves)."""
+    n, nu, ny = model.n_states, model.n_inputs, model.n_outputs
+    A, B, C = model.A, model.B, model.C
+    phi = np.zeros((P * ny, n + ny))
+    steps = np.zeros((P + 1, ny, nu))       # steps[j] = sum_{i<j} C A^i B
+    ca = C.copy()
+    for j in range(1, P + 1):
+        steps[j] = steps[j - 1] + ca @ B
+        ca = ca @ A
+        phi[(j - 1) * ny:j * ny, :n] = ca
+        phi[(j - 1) * ny:j * ny, n:] = np.eye(ny)
+    psi = np.vstack([steps[j] for j in range(1, P + 1)])
+    theta = np.zeros((P * ny, M * nu))
+    for j in range(1, P + 1):
+        for m in range(min(M, j)):
+            theta[(j - 1) * ny:j * ny, m * nu:(m + 1) * nu] = steps[j - m]
+    return PredictionMatrices(phi, psi, theta)
+
+
+class MpcController:
+    """Offset-free MPC with manual/auto, bumpless transfer and measurement-fault hold.
+
+    Parameters
+    ----------
+    model : ModelSpec, DiscreteModel, str or Path
+        The model (a model file path or shipped name, a spec, or a discretised model with its
+        ``spec``).
+    settings : MpcSettings, optional
+        Defaults are the thesis's.
+    minimal : str
+        Passed to :func:`~tse_mpc.lti_model.discretise` (``'check'`` raises on a
+        non-minimal realisation).
+
+    Notes
+    -----
+    The controller starts in MANUAL. Call :meth:`step` every ``ts`` seconds with the measured
+    outputs (engineering units; NaN for a missing/stale one) and, in manual, the measured
+    inputs. :meth:`set_auto` switches to AUTO (bumpless: the first move starts from the last
+    measured inputs, within the rate limits).
+    """
+
+    def __init__(self, model: ModelSpec | DiscreteModel | str | Path,
+                 settings: MpcSettings | None = None, *, minimal: str = 'check') -> None:
+        self.settings = settings or MpcSettings()
+        if isinstance(model, (str, Path)):
+            model = load_model_file(model)
+        if isinstance(model, ModelSpec):
+            model = discretise(model, self.settings.ts, minimal=minimal)
+        if not isinstance(model, DiscreteModel) or model.spec is None:
+            raise ValueError('model: expected a ModelSpec, a model file or a DiscreteModel '
+                             'with its spec')
+        if abs(model.ts - self.settings.ts) > 1e-9 * self.settings.ts:
+            raise ValueError(f'model: sampled at {model.ts} s but settings.ts is '
+                             f'{self.settings.ts} s')
+        self.model = model
+        self.spec = model.spec
+        self.ny, self.nu = model.n_outputs, model.n_inputs
+        self._y_nom = self.spec.output_nominal()
+        self.setpoint = self._y_nom.copy()
+        self.mode = Mode.MANUAL
+        self._prev_cmd: np.ndarray | None = None
+        self._last_measured: np.ndarray | None = None
+        self._last_guard: GuardResult | None = None
+        self._estimator: OffsetFreeEstimator | None = None
+        self._build()
+
+    # ----------------------------------------------------------------- construction
+    def _build(self) -> None:
+        s = self.settings
+        s.check_dimensions(self.ny, self.nu)
+        s.limits.validate_for(self.spec, s.ts)
+        P, M, ny, nu = s.prediction_horizon, s.control_horizon, self.ny, self.nu
+        old = self._estimator
+        self._estimator = OffsetFreeEstimator(self.model, s.estimator)
+        if old is not None and old.initialised:
+            self._estimator.x = old.x.copy()
+            self._estimator.initialised = True
+        self._guard = MeasurementGuard(s.guard, self.spec.output_names)
+        self.pred = prediction_matrices(self.model, P, M)
+        self._u_lo, self._u_hi = s.limits.model_amplitude(self.spec)
+        self._scale = np.tile(self._u_hi - self._u_lo, M)       # z = dU / scale
+        qbar = np.tile(np.asarray(s.output_weights), P)
+        rbar = np.tile(np.asarray(s.move_weights), M)
+        theta_s = self.pred.Theta * self._scale
+        hess = 2.0 * (theta_s.T @ (qbar[:, None] * theta_s) + np.diag(rbar * self._scale ** 2))
+        self._cost_scale = 1.0 / np.max(np.abs(np.diag(hess)))
+        # q = G (Rref - Yfree) for the move variables
+        self._G = -2.0 * self._cost_scale * theta_s.T * qbar
+        self._theta_s = theta_s
+        lo = s.output_min if s.output_min is not None else (-np.inf,) * ny
+        hi = s.output_max if s.output_max is not None else (np.inf,) * ny
+        self._soft_lo = np.asarray(lo) - self._y_nom
+        self._soft_hi = np.asarray(hi) - self._y_nom
+        soft = [i for i in range(ny) if np.isfinite(lo[i]) or np.isfinite(hi[i])]
+        self._soft = soft
+        n_eps = len(soft)
+        nz = M * nu + n_eps
+        p_full = np.zeros((nz, nz))
+        p_full[:M * nu, :M * nu] = hess * self._cost_scale
+        for e in range(n_eps):
+            p_full[M * nu + e, M * nu + e] = 2.0 * s.soft_weight * self._cost_scale
+        rows = [np.hstack([np.eye(M * nu), np.zeros((M * nu, n_eps))])]
+        if M > 1:
+            cum = np.kron(np.tril(np.ones((M - 1, M)), 1), np.eye(nu))  # rows i=1..M-1
+            rows.append(np.hstack([cum * self._scale, np.zeros(((M - 1) * nu, n_eps))]))
+        self._soft_rows = []
+        for e, i in enumerate(soft):
+            sel = theta_s[i::ny]                                          # (P, M*nu)
+            for sign, bound in ((1.0, self._soft_lo[i]), (-1.0, self._soft_hi[i])):
+                if not np.isfinite(bound):
+                    continue
+                eps_col = np.zeros((P, n_eps))
+                eps_col[:, e] = sign
+                rows.append(np.hstack([sel, eps_col]))
+                self._soft_rows.append((i, sign, bound))
+        if n_eps:
+            rows.append(np.hstack([np.zeros((n_eps, M * nu)), np.eye(n_eps)]))
+        a_full = np.vstack(rows)
+        self._nz, self._n_eps, self._m = nz, n_eps, a_full.shape[0]
+        self._q = np.zeros(nz)
+        self._q[M * nu:] = s.soft_linear_weight * self._cost_scale
+        self._l = np.zeros(self._m)
+        self._u = np.zeros(self._m)
+        options = dict(verbose=False, polish=False, warm_starting=True, eps_abs=s.solver_eps,
+                       eps_rel=s.solver_eps, max_iter=int(s.solver_max_iter),
+                       check_termination=5)
+        if s.solver_time_limit_s > 0:
+            options['time_limit'] = float(s.solver_time_limit_s)
+        self._solver = osqp.OSQP()
+        self._solver.setup(sps.triu(sps.csc_matrix(p_full), format='csc'), self._q,
+                           sps.csc_matrix(a_full), self._l, self._u, **options)
+        tau = np.asarray(s.reference_time_constant_s)
+        a = np.where(tau > 0, np.exp(-s.ts / np.where(tau > 0, tau, 1.0)), 0.0)
+        self._ref_pow = a[None, :] ** np.arange(1, P + 1)[:, None]          # (P, ny)
+        self._last_dU = np.zeros(M * nu)
+
+    def update_settings(self, settings: MpcSettings) -> None:
+        """Apply new settings (weights, bounds, horizons...) keeping mode and estimate.
+
+        Raises
+        ------
+        ValueError
+            Invalid settings for this model, or the previous command lies outside new
+            bounds in AUTO (the change is then not applied).
+        """
+        if abs(settings.ts - self.model.ts) > 1e-9 * settings.ts:
+            raise ValueError('ts: cannot change the sample time of a built controller')
+        if self.mode is Mode.AUTO and self._prev_cmd is not None and \
+                not np.all(settings.limits.contains(self._prev_cmd)):
+            raise ValueError(f'limits: current command {self._prev_cmd.tolist()} lies outside '
+                             'the new bounds; switch to manual first')
+        old = self.settings
+        self.settings = settings
+        try:
+            self._build()
+        except Exception:
+            self.settings = old
+            self._build()
+            raise
+
+    # ----------------------------------------------------------------- commands
+    @property
+    def estimator(self) -> OffsetFreeEstimator:
+        """The offset-free estimator (read access for diagnostics and tests)."""
+        return self._estimator
+
+    @property
+    def last_command(self) -> np.ndarray | None:
+        """Last command sent in AUTO (engineering units) or None."""
+        return None if self._prev_cmd is None else self._prev_cmd.copy()
+
+    def set_setpoint(self, setpoint: np.ndarray) -> None:
+        """Set-points of the outputs, engineering units.
+
+        Raises
+        ------
+        ValueError
+            Wrong shape, not finite, or outside the plausibility band.
+        """
+        sp = np.asarray(setpoint, dtype=float).reshape(-1)
+        if sp.shape != (self.ny,):
+            raise ValueError(f'setpoint: expected {self.ny} values, got {sp.shape}')
+        lo = np.asarray(self.settings.guard.plausible_min)
+        hi = np.asarray(self.settings.guard.plausible_max)
+        if not np.all(np.isfinite(sp)) or np.any(sp < lo) or np.any(sp > hi):
+            raise ValueError(f'setpoint: {sp.tolist()} must be finite and inside the '
+                             f'plausibility band {lo.tolist()}..{hi.tolist()}')
+        self.setpoint = sp
+
+    def _valid_inputs(self, measured) -> np.ndarray | None:
+        if measured is None:
+            return None
+        u = np.asarray(measured, dtype=float).reshape(-1)
+        if u.shape != (self.nu,):
+            raise ValueError(f'measured_inputs: expected {self.nu} values, got {u.shape}')
+        if not np.all(np.isfinite(u)):
+            return None
+        for inp, v in zip(self.spec.inputs, u):
+            if inp.transform.kind == 'power' and v <= 0.0:
+                return None
+        return u
+
+    def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None
+                 ) -> tuple[bool, str]:
+        """Switch AUTO (True) or MANUAL (False); returns ``(accepted, reason)``.
+
+        AUTO is refused while the estimator has no valid measurement yet, no valid measured
+        inputs are known, a measurement fault is active, or the measured inputs lie outside
+        the bounds (the first command would have to jump).
+        """
+        u = self._valid_inputs(measured_inputs)
+        if u is not None:
+            self._last_measured = u
+        if not auto:
+            self.mode = Mode.MANUAL
+            return True, ''
+        if self.mode is Mode.AUTO:
+            return True, 'already in auto'
+        if self._last_measured is None:
+            return False, 'no valid measured inputs yet'
+        if not self._estimator.initialised:
+            return False, 'estimator not initialised: no valid measurement yet'
+        if self._last_guard is not None and self._last_guard.fault:
+            return False, 'measurement fault: ' + '; '.join(self._last_guard.reasons)
+        inside = self.settings.limits.contains(self._last_measured)
+        if not np.all(inside):
+            names = [n for n, ok in zip(self.spec.input_names, inside) if not ok]
+            return False, (f'measured inputs {self._last_measured.tolist()} outside the bounds '
+                           f'for {names}; bring them inside in manual first')
+        self._prev_cmd = self._last_measured.copy()
+        self.mode = Mode.AUTO
+        return True, ''
+
+    def reset(self) -> None:
+        """Reset the estimator (re-initialised from the next valid measurement)."""
+        self._estimator.reset()
+        self._guard.reset()
+        self._last_dU = np.zeros_like(self._last_dU)
+
+    # ----------------------------------------------------------------- step
+    def _reference(self, y_dev_now: np.ndarray) -> np.ndarray:
+        sp = self.setpoint - self._y_nom
+        return (sp[None, :] + self._ref_pow * (y_dev_now - sp)[None, :]).reshape(-1)
+
+    def step(self, measurement: np.ndarray, time_s: float,
+             measured_inputs: np.ndarray | None = None) -> ControlMove:
+        """One sample: estimate, optimise, clamp, apply.
+
+        Parameters
+        ----------
+        measurement : ndarray, shape (ny,)
+            Measured (filtered) outputs, engineering units; NaN for missing/stale.
+        time_s : float
+            Time of the sample, s (drives the fault timeout).
+        measured_inputs : ndarray, shape (nu,), optional
+            Measured inputs (rpm, kg/h). In MANUAL they are the inputs the estimator assumes
+            applied; in AUTO the controller's own last command is used.
+
+        Returns
+        -------
+        ControlMove
+        """
+        t0 = time.perf_counter()
+        y = np.asarray(measurement, dtype=float).reshape(-1)
+        if y.shape != (self.ny,):
+            raise ValueError(f'measurement: expected {self.ny} values, got {y.shape}')
+        u_meas = self._valid_inputs(measured_inputs)
+        if u_meas is not None:
+            self._last_measured = u_meas
+        guard = self._guard.check(y, float(time_s))
+        self._last_guard = guard
+        y_dev = np.where(guard.valid, y - self._y_nom, np.nan)
+        auto = self.mode is Mode.AUTO
+        applied = self._prev_cmd if auto else self._last_measured
+        est = self._estimator
+        if not est.initialised:
+            if applied is None or not np.all(guard.valid):
+                why = 'no valid measured inputs' if applied is None else \
+                    'waiting for valid outputs: ' + '; '.join(guard.reasons)
+                cmd = applied.copy() if applied is not None else np.full(self.nu, np.nan)
+                return ControlMove(cmd, auto and applied is not None, self.mode,
+                                   Level.ERROR if auto else Level.WARN, 'waiting', why,
+                                   float(time_s), valid_outputs=guard.valid,
+                                   step_time_s=time.perf_counter() - t0)
+            est.initialise(y_dev, self.spec.inputs_to_model(applied))
+        est.correct(y_dev, guard.valid)
+        u_prev = self.spec.inputs_to_model(applied)
+        s = self.settings
+        level, status, message = Level.OK, 'ok', ''
+        solver_status, iters, solve_time = 'none', 0, 0.0
+        dU = np.zeros(s.control_horizon * self.nu)
+        clamped = False
+        yfree = self.pred.Phi @ est.x + self.pred.Psi @ u_prev
+        if not auto:
+            status = 'manual'
+            cmd = applied.copy()
+        elif guard.fault:
+            level, status = Level.ERROR, 'hold_measurement'
+            message = 'holding inputs: ' + '; '.join(guard.reasons)
+            cmd = self._prev_cmd.copy()
+        else:
+            y_now = np.where(guard.valid, y_dev, (self.model.C @ est.x_plant) + est.disturbance)
+            ok, dU, solver_status, iters, solve_time = self._solve(yfree, u_prev, y_now)
+            if not ok:
+                level, status = Level.ERROR, 'hold_solver'
+                message = f'QP failed ({solver_status}): holding inputs'
+                dU = np.zeros_like(dU)
+                cmd = self._prev_cmd.copy()
+            else:
+                raw = self.spec.inputs_from_model(u_prev + dU[:self.nu])
+                cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
+                clamped = bool(np.any(np.abs(cmd - raw) > 1e-9 * np.maximum(1, np.abs(raw))))
+                if solver_status != 'solved':
+                    level, status = Level.WARN, 'degraded'
+                    message = f'solver: {solver_status}'
+                if not np.all(guard.valid):
+                    level, status = Level.WARN, 'degraded'
+                    message = 'predicting without: ' + '; '.join(guard.reasons)
+            self._prev_cmd = cmd
+        u_applied = self.spec.inputs_to_model(cmd)
+        if auto:
+            dU[:self.nu] = u_applied - u_prev
+        pred = (yfree + self.pred.Theta @ dU).reshape(s.prediction_horizon, self.ny) \
+            + self._y_nom
+        planned = np.array([self.spec.inputs_from_model(v) for v in
+                            u_prev + np.cumsum(dU.reshape(s.control_horizon, self.nu), axis=0)])
+        disturbance = est.disturbance.copy()
+        est.predict(u_applied)
+        return ControlMove(cmd, auto, self.mode, level, status, message, float(time_s),
+                           solver_status, solve_time, iters, pred, planned, guard.valid,
+                           clamped, disturbance, step_time_s=time.perf_counter() - t0)
+
+    def _solve(self, yfree: np.ndarray, u_prev: np.ndarray, y_now: np.ndarray
+               ) -> tuple[bool, np.ndarray, str, int, float]:
+        s = self.settings
+        M, nu = s.control_horizon, self.nu
+        err = self._reference(y_now) - yfree
+        q = self._q.copy()
+        q[:M * nu] = self._G @ err
+        l, u = self._l, self._u
+        prev = self._prev_cmd
+        lo0, hi0 = s.limits.model_first_move(self.spec, prev, s.ts)
+        l[:nu], u[:nu] = lo0 - u_prev, hi0 - u_prev
+        for m in range(1, M):
+            lo, hi = s.limits.model_later_rate(self.spec, prev, s.ts, m)
+            l[m * nu:(m + 1) * nu], u[m * nu:(m + 1) * nu] = lo, hi
+        l[:M * nu] /= self._scale
+        u[:M * nu] /= self._scale
+        row = M * nu
+        if M > 1:
+            l[row:row + (M - 1) * nu] = np.tile(self._u_lo - u_prev, M - 1)
+            u[row:row + (M - 1) * nu] = np.tile(self._u_hi - u_prev, M - 1)
+            row += (M - 1) * nu
+        P = s.prediction_horizon
+        for i, sign, bound in self._soft_rows:
+            free = yfree[i::self.ny]
+            if sign > 0:
+                l[row:row + P], u[row:row + P] = bound - free, np.inf
+            else:
+                l[row:row + P], u[row:row + P] = -np.inf, bound - free
+            row += P
+        if self._n_eps:
+            l[row:], u[row:] = 0.0, np.inf
+        self._solver.update(q=q, l=l, u=u)
+        t0 = time.perf_counter()
+        res = self._solver.solve(raise_error=False)
+        solve_time = time.perf_counter() - t0
+        status_val = res.info.status_val
+        x = res.x
+        ok = status_val in _OK_STATUS and x is not None and np.all(np.isfinite(x))
+        dU = x[:M * nu] * self._scale if ok else np.zeros(M * nu)
+        return ok, dU, str(res.info.status), int(res.info.iter), solve_time

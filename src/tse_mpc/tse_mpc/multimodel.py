@@ -1,0 +1,383 @@
+"""Local first-order ARMAX models of T_m vs N and their fuzzy global model (thesis ch. 7).
+
+Each regime i has the local model of eq. 7.5 (t_s = 4 s, deviations from the regime centre)
+
+.. math:: T'_m(k) = \\frac{\\gamma_i q^{-1}}{1 + \\beta_i q^{-1}} N'(k)
+          + \\frac{1 + \\delta_i q^{-1}}{1 + \\beta_i q^{-1}} e(k),
+
+with N' = N - N_i and T'_m = T_m - T_i (centres of Table 7.2). The global model (eq. 7.3)
+blends the local outputs with the normalised membership weights h_i[z(k)] of
+:mod:`tse_mpc.memberships`:
+
+.. math:: y_m(k) = \\sum_i h_i[z(k)] (\\Delta y_i(k) + \\bar y_i).
+
+The regimes are read from a ``tse-multimodel/1`` YAML file (``models/thesis_ch7_local.yaml``
+holds Tables 7.1-7.4); :func:`local_tse_model` turns one regime into a 1x1 ``tse-model/1``
+mapping for the MPC core.
+"""
+from __future__ import annotations
+
+import importlib.resources
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from tse_mpc.memberships import MembershipSettings, RegimeMemberships
+
+__all__ = ['MultimodelError', 'LocalArmax', 'PiTuning', 'Regime', 'MultimodelSpec',
+           'GlobalModel', 'load_multimodel', 'thesis_ch7_spec', 'local_tse_model',
+           'THESIS_CH7_FILE']
+
+SCHEMA = 'tse-multimodel/1'
+THESIS_CH7_FILE = 'thesis_ch7_local.yaml'
+
+
+class MultimodelError(ValueError):
+    """A multimodel file or a local model is malformed; the message names the field."""
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise MultimodelError(f'{name} must be a number, got {value!r}') from exc
+    if not math.isfinite(v):
+        raise MultimodelError(f'{name} must be finite, got {value!r}')
+    return v
+
+
+@dataclass(frozen=True)
+class LocalArmax:
+    """First-order ARMAX model of eq. 7.5 around one operating point.
+
+    Parameters
+    ----------
+    beta : float
+        Denominator coefficient, A(q) = 1 + beta q^-1; -1 < beta < 0 (stable, non-oscillating).
+    gamma : float
+        Numerator coefficient, B(q) = gamma q^-1 (degC per rpm per sample).
+    delta : float
+        Noise numerator, C(q) = 1 + delta q^-1.
+    ts_s : float
+        Sample time of the model (s).
+    centre_input : float
+        Screw speed at the regime centre N_i (rpm).
+    centre_output : float
+        Melt temperature at the regime centre T_i (degC).
+    state_b : float
+        Input matrix B of the state-space form of Table 7.4 (the state scale); C = gamma / B.
+    """
+
+    beta: float
+    gamma: float
+    delta: float
+    ts_s: float
+    centre_input: float
+    centre_output: float
+    state_b: float = 0.125
+
+    def __post_init__(self) -> None:
+        for f in ('beta', 'gamma', 'delta', 'ts_s', 'centre_input', 'centre_output',
+                  'state_b'):
+            object.__setattr__(self, f, _finite(f, getattr(self, f)))
+        if not -1.0 < self.beta < 0.0:
+            raise MultimodelError(
+                f'beta must be in (-1, 0) (stable first-order pole -beta in (0, 1)), '
+                f'got {self.beta}')
+        if not -1.0 < self.delta < 1.0:
+            raise MultimodelError(f'delta must be in (-1, 1) (invertible noise model), '
+                                  f'got {self.delta}')
+        if self.ts_s <= 0.0:
+            raise MultimodelError(f'ts_s must be > 0, got {self.ts_s}')
+        if self.state_b == 0.0:
+            raise MultimodelError('state_b must be non-zero')
+
+    @property
+    def pole(self) -> float:
+        """Discrete pole a = -beta (Table 7.4's A)."""
+        return -self.beta
+
+    @property
+    def gain(self) -> float:
+        """Steady-state gain K = gamma / (1 + beta) (degC/rpm; Table 7.2)."""
+        return self.gamma / (1.0 + self.beta)
+
+    @property
+    def time_constant_s(self) -> float:
+        """Time constant tau_p = -t_s / ln(-beta) (s; Table 7.2 rounds 48.2, 46.7, 55.9)."""
+        return -self.ts_s / math.log(self.pole)
+
+    def state_space(self) -> tuple[float, float, float]:
+        """(A, B, C) of eq. 7.9 / Table 7.4: A = -beta, B = state_b, C = gamma / B."""
+        return self.pole, self.state_b, self.gamma / self.state_b
+
+    def resampled(self, dt_s: float) -> tuple[float, float]:
+        """Pole and input coefficient (a, g) of the same model at sample time ``dt_s``.
+
+        The first-order model is the ZOH image of K / (tau s + 1); its ZOH image at another
+        sample time is exact in closed form (a^(dt/ts), K (1 - a^(dt/ts))), so no c2d/d2c
+        round trip is needed.
+        """
+        dt = _finite('dt_s', dt_s)
+        if dt <= 0.0:
+            raise MultimodelError(f'dt_s must be > 0, got {dt_s}')
+        a = self.pole ** (dt / self.ts_s)
+        return a, self.gain * (1.0 - a)
+
+
+@dataclass(frozen=True)
+class PiTuning:
+    """Local velocity-form PI tuning (Table 7.3).
+
+    Parameters
+    ----------
+    kc : float
+        Proportional gain K_c (rpm per degC), > 0 (T_m rises with N).
+    tau_i_s : float
+        Integral time tau_I (s), > 0.
+    """
+
+    kc: float
+    tau_i_s: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'kc', _finite('kc', self.kc))
+        object.__setattr__(self, 'tau_i_s', _finite('tau_i_s', self.tau_i_s))
+        if self.kc <= 0.0:
+            raise MultimodelError(f'kc must be > 0, got {self.kc}')
+        if self.tau_i_s <= 0.0:
+            raise MultimodelError(f'tau_i_s must be > 0, got {self.tau_i_s}')
+
+
+@dataclass(frozen=True)
+class Regime:
+    """One operating regime: label, range, local model and local PI tuning."""
+
+    name: str
+    model: LocalArmax
+    pi: PiTuning
+    range: tuple[float, float] | None = None
+    fit_percent: float | None = None
+
+
+@dataclass(frozen=True)
+class MultimodelSpec:
+    """All regimes of a multimodel description, ordered by centre."""
+
+    name: str
+    regimes: tuple[Regime, ...]
+    description: str = ''
+    scheduling_variable: str = 'screw_speed'
+    ts_s: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not self.regimes:
+            raise MultimodelError('regimes: at least one regime is needed')
+        centres = [r.model.centre_input for r in self.regimes]
+        if any(b <= a for a, b in zip(centres, centres[1:])):
+            raise MultimodelError(f'regimes must be ordered by increasing centre, got {centres}')
+        names = [r.name for r in self.regimes]
+        if len(set(names)) != len(names):
+            raise MultimodelError(f'regime names must be unique, got {names}')
+        if any(abs(r.model.ts_s - self.ts_s) > 1e-12 for r in self.regimes):
+            raise MultimodelError('every regime model must have the file ts')
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Regime labels."""
+        return tuple(r.name for r in self.regimes)
+
+    @property
+    def centres(self) -> tuple[float, ...]:
+        """Regime centres of the scheduling variable (rpm)."""
+        return tuple(r.model.centre_input for r in self.regimes)
+
+    @property
+    def models(self) -> tuple[LocalArmax, ...]:
+        """Local models in regime order."""
+        return tuple(r.model for r in self.regimes)
+
+    def membership_settings(self, shape: str = 'triangular', **kwargs: float
+                            ) -> MembershipSettings:
+        """Membership settings with this spec's centres and names."""
+        return MembershipSettings(centres=self.centres, names=self.names, shape=shape,
+                                  **kwargs)
+
+
+def _get(mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    if not isinstance(mapping, Mapping) or key not in mapping:
+        raise MultimodelError(f'{where}: missing key {key!r}')
+    return mapping[key]
+
+
+def parse_multimodel(doc: Mapping[str, Any]) -> MultimodelSpec:
+    """Validate a ``tse-multimodel/1`` mapping and build the spec (errors name the key)."""
+    if not isinstance(doc, Mapping):
+        raise MultimodelError('multimodel document must be a mapping')
+    if doc.get('schema') != SCHEMA:
+        raise MultimodelError(f'schema must be {SCHEMA!r}, got {doc.get("schema")!r}')
+    ts = _finite('ts', _get(doc, 'ts', 'file'))
+    b = _finite('state_space_b', doc.get('state_space_b', 0.125))
+    raw = _get(doc, 'regimes', 'file')
+    if not isinstance(raw, Sequence) or isinstance(raw, str):
+        raise MultimodelError('regimes must be a list')
+    regimes = []
+    for i, r in enumerate(raw):
+        where = f'regimes[{i}]'
+        name = str(_get(r, 'name', where))
+        centre = _get(r, 'centre', where)
+        armax = _get(r, 'armax', where)
+        pi = _get(r, 'pi', where)
+        rng = r.get('range')
+        model = LocalArmax(
+            beta=_get(armax, 'beta', where + '.armax'),
+            gamma=_get(armax, 'gamma', where + '.armax'),
+            delta=_get(armax, 'delta', where + '.armax'),
+            ts_s=ts,
+            centre_input=_get(centre, 'screw_speed', where + '.centre'),
+            centre_output=_get(centre, 'melt_temperature', where + '.centre'),
+            state_b=b)
+        try:
+            regimes.append(Regime(
+                name=name, model=model,
+                pi=PiTuning(kc=_get(pi, 'kc', where + '.pi'),
+                            tau_i_s=_get(pi, 'tau_i_s', where + '.pi')),
+                range=None if rng is None else (float(rng[0]), float(rng[1])),
+                fit_percent=None if r.get('fit_percent') is None else float(r['fit_percent'])))
+        except MultimodelError as exc:
+            raise MultimodelError(f'{where}: {exc}') from exc
+    return MultimodelSpec(name=str(doc.get('name', '')), regimes=tuple(regimes),
+                          description=str(doc.get('description', '')),
+                          scheduling_variable=str(doc.get('scheduling', {}).get(
+                              'variable', 'screw_speed')), ts_s=ts)
+
+
+def load_multimodel(path: str | Path | None = None) -> MultimodelSpec:
+    """Load a ``tse-multimodel/1`` YAML file (default: the shipped thesis ch. 7 file)."""
+    if path is None or str(path) in ('', 'thesis_ch7', THESIS_CH7_FILE):
+        path = Path(str(importlib.resources.files('tse_mpc') / 'models' / THESIS_CH7_FILE))
+    path = Path(path)
+    if not path.is_file():
+        raise MultimodelError(f'multimodel file not found: {path}')
+    with path.open(encoding='utf-8') as fh:
+        return parse_multimodel(yaml.safe_load(fh))
+
+
+def thesis_ch7_spec() -> MultimodelSpec:
+    """The shipped thesis ch. 7 regimes (Tables 7.1-7.4)."""
+    return load_multimodel(None)
+
+
+def local_tse_model(regime: Regime, *, with_noise: bool = True) -> dict[str, Any]:
+    """One regime as a 1x1 ``tse-model/1`` mapping (N -> T_m, discrete, deviations at centre).
+
+    The channel is ``num = [0, gamma]``, ``den = [1, beta]`` (coefficients of q^0, q^-1) at
+    the model's t_s, with the ARMAX noise model C = [1, delta], D = A.
+    """
+    m = regime.model
+    channel: dict[str, Any] = {
+        'output': 'melt_temperature', 'input': 'screw_speed', 'form': 'discrete',
+        'ts': m.ts_s, 'num': [0.0, m.gamma], 'den': [1.0, m.beta], 'delay_s': 0.0}
+    if with_noise:
+        channel['noise'] = {'C': [1.0, m.delta], 'D': [1.0, m.beta]}
+    if regime.fit_percent is not None:
+        channel['fit_percent'] = regime.fit_percent
+    return {
+        'schema': 'tse-model/1',
+        'name': f'thesis_ch7_{regime.name}',
+        'description': f'thesis ch. 7 local ARMAX model of {regime.name} (eq. 7.5)',
+        'ts': m.ts_s,
+        'inputs': [{'name': 'screw_speed', 'unit': 'rpm', 'nominal': m.centre_input,
+                    'transform': {'kind': 'identity'}}],
+        'outputs': [{'name': 'melt_temperature', 'unit': 'degC',
+                     'nominal': m.centre_output}],
+        'channels': [channel],
+        'provenance': {'source': 'thesis Table 7.1 / 7.2', 'regime': regime.name},
+    }
+
+
+class GlobalModel:
+    """Fuzzy global model of eq. 7.3, simulated from the input alone (infinite horizon).
+
+    Every local model runs at every step on its own deviation input N - N_i; the output is
+    the membership-weighted sum of the local absolute outputs.
+
+    Parameters
+    ----------
+    spec : MultimodelSpec
+        Regimes (local models).
+    memberships : RegimeMemberships, optional
+        Weights (default: triangular on the spec's centres). Names must match the spec.
+    dt_s : float, optional
+        Simulation step (s); default the models' t_s. Other steps use the exact ZOH
+        re-sampling of :meth:`LocalArmax.resampled`.
+    """
+
+    def __init__(self, spec: MultimodelSpec, memberships: RegimeMemberships | None = None,
+                 dt_s: float | None = None) -> None:
+        self.spec = spec
+        self.memberships = memberships or RegimeMemberships(spec.membership_settings())
+        if tuple(self.memberships.names) != spec.names:
+            raise MultimodelError(f'membership names {self.memberships.names} differ from '
+                                  f'the regimes {spec.names}')
+        if not np.allclose(self.memberships.centres, spec.centres):
+            raise MultimodelError('membership centres differ from the regime centres')
+        self.dt_s = spec.ts_s if dt_s is None else _finite('dt_s', dt_s)
+        coeffs = [m.resampled(self.dt_s) for m in spec.models]
+        self._a = np.array([c[0] for c in coeffs])
+        self._g = np.array([c[1] for c in coeffs])
+        self._u0 = np.array([m.centre_input for m in spec.models])
+        self._y0 = np.array([m.centre_output for m in spec.models])
+        self._k = np.array([m.gain for m in spec.models])
+        self._x = np.zeros(len(spec.regimes))
+        self._z = float(self._u0[len(self._u0) // 2])
+
+    @property
+    def local_deviations(self) -> NDArray[np.float64]:
+        """Current local outputs Delta y_i (degC), shape (M,)."""
+        return self._x.copy()
+
+    def local_outputs(self) -> NDArray[np.float64]:
+        """Current local absolute outputs Delta y_i + y_i (degC), shape (M,)."""
+        return self._x + self._y0
+
+    def reset(self, u: float, z: float | None = None) -> float:
+        """Put every local model at its steady state for input ``u`` (rpm); return y_m."""
+        u = _finite('u', u)
+        self._x = self._k * (u - self._u0)
+        self._z = u if z is None else _finite('z', z)
+        return self.output()
+
+    def output(self, z: float | None = None) -> float:
+        """y_m(k) of eq. 7.3 with weights at ``z`` (default: the last scheduling value)."""
+        if z is not None:
+            self._z = _finite('z', z)
+        h = self.memberships.weights(self._z)
+        return float(h @ (self._x + self._y0))
+
+    def step(self, u: float, z: float | None = None) -> float:
+        """Apply ``u`` (rpm) over one step (ZOH) and return y_m at the end of it (degC).
+
+        Parameters
+        ----------
+        u : float
+            Screw speed held over the step (rpm).
+        z : float, optional
+            Scheduling value at the end of the step (default ``u``: scheduling on N).
+        """
+        u = _finite('u', u)
+        self._x = self._a * self._x + self._g * (u - self._u0)
+        return self.output(u if z is None else z)
+
+    def steady_state(self, u: float | NDArray[np.float64]) -> NDArray[np.float64] | float:
+        """Static map T_m(N) of the global model: sum_i h_i(N) (y_i + K_i (N - N_i))."""
+        u_arr = np.asarray(u, dtype=float)
+        h = self.memberships.weights(u_arr)
+        y = np.sum(h * (self._y0 + self._k * (u_arr[..., None] - self._u0)), axis=-1)
+        return float(y) if np.ndim(y) == 0 else y

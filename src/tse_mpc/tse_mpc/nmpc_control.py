@@ -1,0 +1,487 @@
+"""Fuzzy multimodel MPC (n-MPC) of T_m by the screw speed, thesis section 7.5.3.
+
+Two variants share the local models, estimators and the QP:
+
+``fused``
+    The thesis's n-MPC: one MPC per regime on its local state-space model (eq. 7.9, Table
+    7.4; deviations from the regime centre), each with its own offset-free estimator; the
+    first moves are fused with the membership weights, ``du = sum_i h_i du_i``.
+``blended``
+    One MPC per step on a scheduled prediction model: the local free and step responses are
+    blended with the current weights (eq. 7.3 with frozen h over the horizon) and a single
+    output disturbance, estimated on the global model's residual, makes it offset-free.
+
+Cost of every MPC (thesis ch. 7 tuning, MATLAB-style weights w, squared in the cost):
+
+.. math:: J = \\sum_{j=1}^{P} w_y^2 (r - \\hat y(k+j))^2
+            + \\sum_{j=0}^{M-1} w_{\\Delta u}^2 \\Delta u(k+j)^2
+            + \\sum_{j=0}^{P-1} w_u^2 (u(k+j) - u_{target})^2,
+
+t_s = 4 s, P = 10, M = 1, w_y = 1, w_du = 1, w_u = 0.01, u_target = the regime centre
+(MATLAB's default MV target, the nominal input). Subject to the screw-speed bounds and rate
+limit of :class:`tse_mpc.npi_control.SpeedLimits`. Every local MPC keeps estimating with the
+command actually applied, whatever its weight, so a regime that takes over starts from a
+current state (bumpless between regimes). Because each local move respects the same convex
+interval of admissible moves, their convex combination does too.
+
+Safety (as the 2x2 MPC): an invalid T_m (NaN, outside its plausibility band, stale - the
+node hands in NaN) or an invalid weight vector holds the command (WARN), for longer than
+``fault_timeout_s`` it is an ERROR; a failed QP holds too. The result is a
+:class:`tse_mpc.control_move.ControlMove`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
+import osqp
+from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
+
+from tse_mpc.control_move import ControlMove, Level, Mode
+from tse_mpc.estimator import EstimatorSettings, OffsetFreeEstimator
+from tse_mpc.lti_model import DiscreteModel, discretise
+from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
+from tse_mpc.model_file import model_from_dict
+from tse_mpc.multimodel import MultimodelSpec, Regime, local_tse_model
+from tse_mpc.npi_control import ControllerInputError, SpeedLimits, check_weights
+
+__all__ = ['VARIANTS', 'NmpcSettings', 'LocalPredictor', 'MovePlanner', 'MultimodelMpc',
+           'linear_mpc']
+
+VARIANTS = ('fused', 'blended')
+
+
+@dataclass(frozen=True)
+class NmpcSettings:
+    """n-MPC settings (defaults: thesis section 7.5.4).
+
+    Parameters
+    ----------
+    variant : str
+        ``'fused'`` (local moves fused) or ``'blended'`` (one scheduled model).
+    ts_s : float
+        Sample time (s), 4 s as the local models.
+    horizon : int
+        Prediction horizon P (samples).
+    control_horizon : int
+        Control horizon M (samples), 1 <= M <= P.
+    output_weight, move_weight, input_weight : float
+        MATLAB-style weights w_y (per degC), w_du and w_u (per rpm); squared in the cost.
+    limits : SpeedLimits
+        Screw-speed bounds and rate limit.
+    disturbance_noise_ratio : float
+        Output-disturbance increment std over measurement-noise std of the Kalman design
+        (MATLAB's default 1).
+    plausible_range_c : tuple of float
+        T_m values outside are invalid (degC).
+    fault_timeout_s : float
+        Invalid data for longer than this is an ERROR (s).
+    """
+
+    variant: str = 'fused'
+    ts_s: float = 4.0
+    horizon: int = 10
+    control_horizon: int = 1
+    output_weight: float = 1.0
+    move_weight: float = 1.0
+    input_weight: float = 0.01
+    limits: SpeedLimits = field(default_factory=SpeedLimits)
+    disturbance_noise_ratio: float = 1.0
+    plausible_range_c: tuple[float, float] = (100.0, 350.0)
+    fault_timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f'variant {self.variant!r} is not one of {list(VARIANTS)}')
+        for f in ('ts_s', 'output_weight', 'disturbance_noise_ratio'):
+            v = getattr(self, f)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f'{f} must be > 0, got {v}')
+        for f in ('move_weight', 'input_weight', 'fault_timeout_s'):
+            v = getattr(self, f)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f'{f} must be >= 0, got {v}')
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f'horizon must be an integer >= 1, got {self.horizon!r}')
+        if not (isinstance(self.control_horizon, int)
+                and 1 <= self.control_horizon <= self.horizon):
+            raise ValueError(f'control_horizon must be an integer in [1, horizon], got '
+                             f'{self.control_horizon!r}')
+        if self.move_weight == 0.0 and self.input_weight == 0.0 \
+                and self.control_horizon > 1:
+            raise ValueError('move_weight: must be > 0 when input_weight is 0 and M > 1 '
+                             '(the QP would not be strictly convex)')
+        lo, hi = (float(v) for v in self.plausible_range_c)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f'plausible_range_c must be finite (low, high), got '
+                             f'{self.plausible_range_c}')
+        object.__setattr__(self, 'plausible_range_c', (lo, hi))
+
+
+class LocalPredictor:
+    """One regime's prediction model and offset-free estimator, in absolute units.
+
+    The local model (eq. 7.5 as a ``tse-model/1`` 1x1 model, realised by
+    :func:`tse_mpc.lti_model.discretise`) works on ``u = N - N_i`` and ``y = T_m - T_i``;
+    this class adds and removes the centre values.
+
+    Parameters
+    ----------
+    regime : Regime
+        Local model and centre.
+    settings : NmpcSettings
+        Horizons, sample time, estimator tuning.
+    """
+
+    def __init__(self, regime: Regime, settings: NmpcSettings) -> None:
+        self.regime = regime
+        self.u0 = regime.model.centre_input
+        self.y0 = regime.model.centre_output
+        spec = model_from_dict(local_tse_model(regime, with_noise=False))
+        self.model: DiscreteModel = discretise(spec, settings.ts_s)
+        self.estimator = OffsetFreeEstimator(self.model, EstimatorSettings(
+            disturbance_noise_ratio=settings.disturbance_noise_ratio))
+        p = settings.horizon
+        A, B, C = self.model.A, self.model.B, self.model.C
+        phi = np.empty((p, A.shape[0]))
+        step = np.empty(p)
+        power = np.eye(A.shape[0])
+        acc = np.zeros((A.shape[0], 1))
+        for j in range(p):
+            acc = acc + power @ B      # sum_{l<=j} A^l B
+            power = power @ A          # A^(j+1)
+            phi[j] = (C @ power)[0]
+            step[j] = (C @ acc)[0, 0]
+        self.phi = phi                 # y(k+j+1) free part = phi[j] x
+        self.step_response = step      # S_{j+1}: response at k+j+1 to a unit step at k
+
+    def initialise(self, y: float, u: float) -> None:
+        """Start at rest under ``u`` (rpm) with the disturbance explaining ``y`` (degC)."""
+        self.estimator.initialise(np.array([y - self.y0]), np.array([u - self.u0]))
+
+    def correct(self, y: float) -> None:
+        """Measurement update with T_m ``y`` (degC)."""
+        self.estimator.correct(np.array([y - self.y0]))
+
+    def predict(self, u: float) -> None:
+        """Time update with the applied command ``u`` (rpm)."""
+        self.estimator.predict(np.array([u - self.u0]))
+
+    def model_output(self) -> float:
+        """Model output without the disturbance, absolute (degC)."""
+        return float(self.model.C[0] @ self.estimator.x_plant) + self.y0
+
+    @property
+    def disturbance(self) -> float:
+        """Estimated output disturbance (degC)."""
+        return float(self.estimator.disturbance[0])
+
+    def free_response(self, u_prev: float, with_disturbance: bool = True
+                      ) -> NDArray[np.float64]:
+        """Predicted T_m (degC) at k+1..k+P with the input held at ``u_prev`` (rpm)."""
+        f = self.phi @ self.estimator.x_plant + self.step_response * (u_prev - self.u0)
+        return f + self.y0 + (self.disturbance if with_disturbance else 0.0)
+
+
+class MovePlanner:
+    """The QP of one MPC: moves du(k..k+M-1) given free and step responses (OSQP).
+
+    Built once for a sparsity pattern; each solve updates ``P`` values (the step response
+    may change with the schedule), ``q``, ``l``, ``u``, warm-started.
+
+    Parameters
+    ----------
+    settings : NmpcSettings
+        Horizons, weights, limits.
+    """
+
+    def __init__(self, settings: NmpcSettings) -> None:
+        self.s = settings
+        m = settings.control_horizon
+        self.m = m
+        self._cum = np.tril(np.ones((m, m)))
+        a = sparse.csc_matrix(np.vstack([np.eye(m), self._cum]))
+        self._triu = np.triu_indices(m)
+        h0 = sparse.csc_matrix(np.triu(np.ones((m, m))))
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=h0, q=np.zeros(m), A=a, l=-np.ones(2 * m), u=np.ones(2 * m),
+                           verbose=False, warm_starting=True, polishing=False,
+                           eps_abs=1e-10, eps_rel=1e-10, max_iter=4000)
+        self.last_status = 'none'
+        self.last_iterations = 0
+
+    def _dynamic_matrix(self, step: NDArray[np.float64]) -> NDArray[np.float64]:
+        p, m = self.s.horizon, self.m
+        dm = np.zeros((p, m))
+        for l in range(m):
+            dm[l:, l] = step[:p - l]
+        return dm
+
+    def solve(self, free: NDArray[np.float64], step: NDArray[np.float64], setpoint: float,
+              u_prev: float, u_target: float) -> NDArray[np.float64] | None:
+        """Optimal moves (rpm), shape (M,), or None when the solver fails.
+
+        Parameters
+        ----------
+        free : ndarray, shape (P,)
+            T_m predicted with the input held (degC).
+        step : ndarray, shape (P,)
+            Step-response coefficients S_1..S_P (degC/rpm).
+        setpoint : float
+            r over the horizon (degC).
+        u_prev : float
+            Command applied over the last sample (rpm).
+        u_target : float
+            Target of the input weight (rpm).
+        """
+        s = self.s
+        p, m = s.horizon, self.m
+        wy, wdu, wu = s.output_weight ** 2, s.move_weight ** 2, s.input_weight ** 2
+        dm = self._dynamic_matrix(step)
+        # u(k+j) = u_prev + T du for j = 0..P-1 (held after M-1)
+        t = np.vstack([self._cum, np.tile(self._cum[-1], (p - m, 1))])
+        hess = wy * dm.T @ dm + wdu * np.eye(m) + wu * t.T @ t
+        grad = -wy * dm.T @ (setpoint - free) + wu * t.T @ np.full(p, u_prev - u_target)
+        lo0, hi0 = s.limits.move_bounds(u_prev, s.ts_s)
+        d = s.limits.rate_rpm_s * s.ts_s
+        l_rate = np.r_[lo0, np.full(m - 1, -d)]
+        u_rate = np.r_[hi0, np.full(m - 1, d)]
+        l_amp = np.full(m, s.limits.u_min_rpm - u_prev)
+        u_amp = np.full(m, s.limits.u_max_rpm - u_prev)
+        if lo0 == hi0:       # outside the bounds: forced back at the rate limit
+            l_amp, u_amp = np.full(m, -np.inf), np.full(m, np.inf)
+        self._solver.update(Px=hess[self._triu[0], self._triu[1]] if m > 1 else
+                            np.array([hess[0, 0]]), q=grad,
+                            l=np.r_[l_rate, l_amp], u=np.r_[u_rate, u_amp])
+        res = self._solver.solve(raise_error=False)
+        self.last_status = str(res.info.status)
+        self.last_iterations = int(res.info.iter)
+        if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED,
+                                       osqp.SolverStatus.OSQP_SOLVED_INACCURATE) \
+                or res.x is None or not np.all(np.isfinite(res.x)):
+            return None
+        du = np.asarray(res.x, dtype=float)
+        du[0] = min(max(du[0], lo0), hi0)   # solver tolerance: keep inside exactly
+        return du
+
+
+def _scalar_disturbance_gain(ratio: float) -> float:
+    """Current-form Kalman gain of a random-walk output disturbance in white noise."""
+    _, p, _ = ct.dlqe(np.eye(1), np.eye(1), np.eye(1), np.array([[ratio ** 2]]), np.eye(1))
+    p = float(np.asarray(p)[0, 0])
+    return p / (p + 1.0)
+
+
+class MultimodelMpc:
+    """n-MPC: ``step(measurement, setpoint, weights, time_s) -> ControlMove``.
+
+    Parameters
+    ----------
+    spec : MultimodelSpec
+        Regimes (local models). A single-regime spec gives a plain linear MPC.
+    settings : NmpcSettings
+        Variant, tuning, limits.
+    """
+
+    def __init__(self, spec: MultimodelSpec, settings: NmpcSettings | None = None) -> None:
+        self.spec = spec
+        self.settings = settings or NmpcSettings()
+        self.locals = [LocalPredictor(r, self.settings) for r in spec.regimes]
+        n_planners = len(self.locals) if self.settings.variant == 'fused' else 1
+        self.planners = [MovePlanner(self.settings) for _ in range(n_planners)]
+        lo, hi = self.settings.plausible_range_c
+        self.guard = MeasurementGuard(
+            GuardSettings((lo,), (hi,), self.settings.fault_timeout_s), ('melt_temperature',))
+        self._l_d = _scalar_disturbance_gain(self.settings.disturbance_noise_ratio)
+        self._d_global = 0.0
+        self._u: float | None = None
+        self.mode = Mode.AUTO
+        self.last_local_moves: tuple[float, ...] = ()
+        self.last_weights: tuple[float, ...] = ()
+
+    @property
+    def n_regimes(self) -> int:
+        """Number of local models."""
+        return len(self.locals)
+
+    @property
+    def command(self) -> float | None:
+        """Last applied command (rpm)."""
+        return self._u
+
+    @property
+    def initialised(self) -> bool:
+        """Whether the estimators have been started."""
+        return self._u is not None
+
+    def initialise(self, measurement: float, command: float) -> None:
+        """Start every estimator at rest under ``command`` (rpm) explaining T_m (degC)."""
+        y = float(measurement)
+        u = float(command)
+        if not (math.isfinite(y) and math.isfinite(u)):
+            raise ControllerInputError(f'initialise: need finite T_m and command, got {y}, {u}')
+        for lp in self.locals:
+            lp.initialise(y, u)
+        self._u = u
+        self._d_global = 0.0
+        self.guard.reset()
+
+    def set_mode(self, mode: Mode) -> None:
+        """MANUAL or AUTO; moves continue from the tracked command (bumpless)."""
+        self.mode = Mode(mode)
+
+    def _global_output(self, h: NDArray[np.float64]) -> float:
+        return float(sum(hi * lp.model_output() for hi, lp in zip(h, self.locals)))
+
+    def track(self, measurement: float, command: float, weights: ArrayLike,
+              time_s: float = 0.0) -> ControlMove:
+        """Manual mode: estimate with the applied ``command``; no move is sent."""
+        u = float(command)
+        if not math.isfinite(u):
+            raise ControllerInputError(f'track: command must be finite, got {command!r}')
+        if not self.initialised:
+            if not math.isfinite(float(measurement)):
+                return self._move(u, False, Mode.MANUAL, Level.WARN, 'waiting',
+                                  'no valid T_m yet', time_s)
+            self.initialise(measurement, u)
+        y = np.array([float(measurement)])
+        ok = bool(self.guard.check(y, time_s).valid[0])
+        h = self._weights_or_none(weights)
+        if ok:
+            self._correct(y[0], h)
+        self._u = u
+        self._predict(u)
+        return self._move(u, False, Mode.MANUAL, Level.OK, 'manual', '', time_s)
+
+    def _weights_or_none(self, weights: ArrayLike) -> NDArray[np.float64] | None:
+        try:
+            return check_weights(weights, self.n_regimes)
+        except (ControllerInputError, ValueError):
+            return None
+
+    def _correct(self, y: float, h: NDArray[np.float64] | None) -> None:
+        for lp in self.locals:
+            lp.correct(y)
+        if h is not None:
+            resid = y - self._global_output(h) - self._d_global
+            self._d_global += self._l_d * resid
+
+    def _predict(self, u: float) -> None:
+        for lp in self.locals:
+            lp.predict(u)
+
+    def step(self, measurement: float, setpoint: float, weights: ArrayLike,
+             time_s: float = 0.0) -> ControlMove:
+        """One controller sample.
+
+        Parameters
+        ----------
+        measurement : float
+            Die melt temperature T_m (degC); NaN when stale or missing.
+        setpoint : float
+            T_m set-point (degC).
+        weights : array_like, shape (M,)
+            Membership weights at the current screw speed.
+        time_s : float
+            Time of the sample (s).
+
+        Returns
+        -------
+        ControlMove
+            ``commands[0]`` is the screw-speed command (rpm); ``send`` True when it must be
+            sent (AUTO and initialised).
+
+        Raises
+        ------
+        ControllerInputError
+            A non-finite set-point, or no command to start from (call :meth:`initialise`).
+        """
+        t0 = time.perf_counter()
+        r = float(setpoint)
+        if not math.isfinite(r):
+            raise ControllerInputError(f'setpoint must be finite, got {setpoint!r}')
+        if self.mode is Mode.MANUAL:
+            raise RuntimeError('n-MPC is in manual mode: call track() instead of step()')
+        if not self.initialised:
+            raise ControllerInputError('n-MPC has no command to start from: call initialise()')
+        assert self._u is not None
+        u_prev = self._u
+        y = np.array([float(measurement)])
+        g = self.guard.check(y, time_s)
+        h = self._weights_or_none(weights)
+        if not g.valid[0] or h is None:
+            reason = '; '.join(g.reasons) if not g.valid[0] else \
+                f'invalid weights {np.asarray(weights).tolist()}'
+            level = Level.ERROR if g.fault else Level.WARN
+            self._predict(u_prev)
+            return self._move(u_prev, True, Mode.AUTO, level, 'hold_measurement', reason,
+                              time_s, t0=t0)
+        self._correct(y[0], h)
+        if self.settings.variant == 'fused':
+            moves = []
+            for lp, planner in zip(self.locals, self.planners):
+                du = planner.solve(lp.free_response(u_prev), lp.step_response, r, u_prev,
+                                   lp.u0)
+                if du is None:
+                    self._predict(u_prev)
+                    return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
+                                      f'QP of {lp.regime.name}: {planner.last_status}',
+                                      time_s, t0=t0)
+                moves.append(du[0])
+            du0 = float(h @ np.asarray(moves))
+            self.last_local_moves = tuple(float(v) for v in moves)
+            planner = self.planners[0]
+        else:
+            free = sum(hi * lp.free_response(u_prev, with_disturbance=False)
+                       for hi, lp in zip(h, self.locals)) + self._d_global
+            step = sum(hi * lp.step_response for hi, lp in zip(h, self.locals))
+            u_target = float(h @ np.array([lp.u0 for lp in self.locals]))
+            planner = self.planners[0]
+            du = planner.solve(np.asarray(free), np.asarray(step), r, u_prev, u_target)
+            if du is None:
+                self._predict(u_prev)
+                return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
+                                  f'QP: {planner.last_status}', time_s, t0=t0)
+            du0 = float(du[0])
+            self.last_local_moves = (du0,)
+        u, clamped = self.settings.limits.apply(u_prev, u_prev + du0, self.settings.ts_s)
+        self.last_weights = tuple(float(v) for v in h)
+        self._u = u
+        self._predict(u)
+        inaccurate = planner.last_status != 'solved'
+        return self._move(u, True, Mode.AUTO, Level.WARN if inaccurate else Level.OK,
+                          'degraded' if inaccurate else 'ok',
+                          f'solver {planner.last_status}' if inaccurate else '', time_s,
+                          t0=t0, clamped=clamped and abs(u - u_prev - du0) > 1e-6,
+                          solver=planner.last_status, iterations=planner.last_iterations)
+
+    def _move(self, u: float, send: bool, mode: Mode, level: Level, status: str, message: str,
+              time_s: float, *, t0: float | None = None, clamped: bool = False,
+              solver: str = 'none', iterations: int = 0) -> ControlMove:
+        d = self._d_global if self.settings.variant == 'blended' else (
+            float(np.dot(self.last_weights or np.ones(self.n_regimes) / self.n_regimes,
+                         [lp.disturbance for lp in self.locals])))
+        return ControlMove(
+            commands=np.array([u]), send=send, mode=mode, level=level, status=status,
+            message=message, time_s=float(time_s), solver_status=solver,
+            solve_time_s=0.0 if t0 is None else time.perf_counter() - t0,
+            iterations=iterations, planned_inputs=np.array([[u]]),
+            valid_outputs=np.array([status not in ('hold_measurement', 'waiting')]),
+            clamped=clamped, disturbance=np.array([d]))
+
+
+def linear_mpc(spec: MultimodelSpec, regime: str | int = 'regime2',
+               settings: NmpcSettings | None = None) -> MultimodelMpc:
+    """A single linear MPC on one local model (default the 130 rpm regime): the baseline.
+
+    It takes weights of length 1 (always ``[1.0]``).
+    """
+    idx = regime if isinstance(regime, int) else spec.names.index(regime)
+    single = MultimodelSpec(name=f'{spec.name}:{spec.names[idx]}',
+                            regimes=(spec.regimes[idx],), description=spec.description,
+                            scheduling_variable=spec.scheduling_variable, ts_s=spec.ts_s)
+    return MultimodelMpc(single, settings)

@@ -1,0 +1,718 @@
+"""The simulated ZSK-25 twin screw extruder: nonlinear grey-box plant of the thesis.
+
+Plain Python (no ROS).  :class:`ExtruderPlant` integrates, at a fixed internal step
+(default 0.1 s = the 10 Hz sensor rate), the model built from a :class:`PlantProfile`:
+
+.. math::
+    T_m &= \\bar T_m + g_{11}(s)\\, u_1 + g_{12}(s) e^{-56 s} F' + d_T \\\\
+    P_m &= \\bar P_m + g(s)\\, u_2 + g_{22}(s) e^{-24 s} F' + d_P
+
+with :math:`u_1 = N^{1.8} - 140^{1.8}`, :math:`u_2 = N^{-0.2} - 140^{-0.2}`,
+:math:`F' = F - 6` (thesis eq. 4.1-4.7 transforms, eq. 6.5-6.8 transfer functions; the
+N -> P_m path g is kept although the MPC ignores it).  ``thesis_ch7`` replaces the
+:math:`g_{11}` path with the blended local models of eq. 7.3-7.5.  Around that core:
+
+- drive: actual speed = command + offset (default +1 rpm, the thesis's one-way DAC path),
+  first-order lag and rate limit (default 10 rpm/s), clamp to the profile range; a torque
+  above ``trip_fraction`` x rated (115 % of 2 x 82 N*m) trips it: the screw ramps to 0 at the
+  rate limit, the feeder stops (interlock), the trip is logged and counted;
+- feeder: first-order lag to the set-point; it delivers ``bulk_density factor`` x its
+  response (the reported feed rate does not see the factor); it can stall;
+- location A/B signals: static gain + lag on the die deviations, much noisier;
+- torque: fill x viscosity x shear, ~ F N^-0.2, plus die-pressure and melt-temperature terms;
+- below the low end of ``model_speed_range_rpm`` (20 rpm) the screw is taken as at rest:
+  torque and pressures scale down to 0 with N, melt temperatures relax to the barrel's
+  (the transforms' N is clamped to that range, N^-0.2 diverging at 0);
+- five barrel zones under local PI (:mod:`tse_sim.barrel`), zone 4 oscillates above 200 rpm;
+- noise and disturbances (:mod:`tse_sim.disturbances`): P_m white noise (~ +-10 psi peak
+  with ripple and surging), ripple at N/60 Hz, surging 1-15 cycles/min, hour-scale wander,
+  T_m heat-loss drift (-0.5 degC/h), pressure spikes while N moves fast;
+- run-time events (:mod:`tse_sim.events`).
+
+Bad commands never reach the actuators: a NaN, an infinity or a non-number is ignored (the
+previous command is held); a finite value outside the profile range is clamped.  Each is
+counted in :attr:`ExtruderPlant.counters` and logged once per episode (per field and reason)
+in :attr:`ExtruderPlant.events_log` as kind ``'bad_command'``.
+
+Determinism: every random source has its own generator spawned from
+``numpy.random.SeedSequence(seed)``; the same seed gives the same trajectory after every
+:meth:`ExtruderPlant.reset`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tse_sim.barrel import BarrelZones
+from tse_sim.disturbances import BandNoise, Ripple, SpeedSpikes, Wander, WhiteNoise
+from tse_sim.events import (BulkDensityChange, DieBlockage, DriveFault, EventRecord,
+                            EventSchedule, FeederFault, PlantEvent, PolypropyleneAddition,
+                            SensorFault, event_detail)
+from tse_sim.profile import N_ZONES, TOPICS, PlantProfile
+from tse_sim.transfer import DeadTime, FirstOrderLag, LtiChannel, delay_samples
+
+__all__ = ['COUNTER_NAMES', 'Commands', 'ExtruderPlant', 'Measurements', 'memberships',
+           'measurement_topics']
+
+#: Keys of :attr:`ExtruderPlant.counters`.
+COUNTER_NAMES = ('steps', 'rejected_commands_nan', 'rejected_commands_inf',
+                 'rejected_commands_invalid', 'clamped_commands', 'drive_trips',
+                 'feeder_stalls', 'sensor_faults', 'events_injected')
+
+
+@dataclass
+class Commands:
+    """Actuator commands.
+
+    Attributes
+    ----------
+    screw_speed_rpm : float
+        Screw speed command N, rpm.  NaN/inf/non-number: ignored (previous held); outside the
+        profile's ``drive.speed_range_rpm``: clamped.
+    feed_rate_kg_h : float
+        Feed rate set-point F, kg/h.  Same rules with ``feeder.feed_range_kg_h``.
+    """
+
+    screw_speed_rpm: float
+    feed_rate_kg_h: float
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """All sensor values at ``time_s`` (units degC, psi, rpm, N*m, kg/h).
+
+    A sensor fault makes a field NaN (``'nan'``), repeats its last value (``'stuck'``) or makes
+    it None (``'dropout'``: not published this sample).
+    """
+
+    time_s: float
+    die_melt_temperature_c: float | None
+    die_melt_pressure_psi: float | None
+    zone_a_melt_temperature_c: float | None
+    zone_a_melt_pressure_psi: float | None
+    zone_b_melt_pressure_psi: float | None
+    screw_speed_rpm: float | None
+    torque_nm: float | None
+    feed_rate_kg_h: float | None
+    barrel_zone_temperatures_c: tuple[float | None, ...]
+    drive_tripped: bool
+
+
+def measurement_topics(m: Measurements) -> dict[str, float | None]:
+    """Map measurements to the topic names of common.md (relative, ``/tse`` namespace).
+
+    Returns
+    -------
+    dict
+        ``{'die/melt_temperature': ..., ..., 'barrel/zone5/temperature': ...}`` in
+        :data:`tse_sim.profile.TOPICS` order; None means "not published this sample".
+    """
+    z = m.barrel_zone_temperatures_c
+    return {
+        'die/melt_temperature': m.die_melt_temperature_c,
+        'die/melt_pressure': m.die_melt_pressure_psi,
+        'zone_a/melt_temperature': m.zone_a_melt_temperature_c,
+        'zone_a/melt_pressure': m.zone_a_melt_pressure_psi,
+        'zone_b/melt_pressure': m.zone_b_melt_pressure_psi,
+        'drive/screw_speed': m.screw_speed_rpm,
+        'drive/torque': m.torque_nm,
+        'feeder/feed_rate': m.feed_rate_kg_h,
+        'barrel/zone1/temperature': z[0],
+        'barrel/zone2/temperature': z[1],
+        'barrel/zone3/temperature': z[2],
+        'barrel/zone4/temperature': z[3],
+        'barrel/zone5/temperature': z[4],
+    }
+
+
+def memberships(speed_rpm: float, centres: tuple[float, ...]) -> list[float]:
+    """Triangular memberships normalised to sum 1 (thesis eq. 7.3-7.4).
+
+    Peaks at ``centres`` (increasing); between two neighbouring centres the weights fall
+    linearly; below the first / above the last centre the outer regime has weight 1.
+
+    Returns
+    -------
+    list of float
+        h_i in [0, 1], sum 1.
+    """
+    n = len(centres)
+    h = [0.0] * n
+    if speed_rpm <= centres[0]:
+        h[0] = 1.0
+        return h
+    if speed_rpm >= centres[-1]:
+        h[-1] = 1.0
+        return h
+    for j in range(n - 1):
+        lo, hi = centres[j], centres[j + 1]
+        if speed_rpm <= hi:
+            w = (hi - speed_rpm) / (hi - lo)
+            h[j] = w
+            h[j + 1] = 1.0 - w
+            return h
+    raise AssertionError('unreachable')  # pragma: no cover
+
+
+def _number_kind(v: Any) -> str:
+    """'ok', 'nan', 'inf' or 'invalid' for a command value."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+        return 'invalid'
+    if math.isnan(v):
+        return 'nan'
+    if math.isinf(v):
+        return 'inf'
+    return 'ok'
+
+
+class ExtruderPlant:
+    """The simulated extruder.
+
+    Parameters
+    ----------
+    profile : PlantProfile
+        From :func:`tse_sim.profile.load_profile`.
+    seed : int
+        Seed of every random source (>= 0).
+    dt_s : float
+        Internal step = sample time of the measurements, s, in (0, 1]; every dead time of the
+        profile must be a multiple of it.
+    noise : bool
+        False switches off every noise and disturbance source (events still work), e.g. for
+        step-response tests; the same as the profile override ``noise.enabled: false``.
+
+    Raises
+    ------
+    ValueError
+        Bad ``seed`` or ``dt_s``, or a dead time that is not a multiple of ``dt_s``.
+
+    Notes
+    -----
+    :meth:`reset` (also called by the constructor) puts the plant at steady state at the
+    nominal point: actual N = 140 rpm, F = 6 kg/h, T_m and P_m at their nominal values.  The
+    held speed command is then 140 - offset, so that the plant stays there until commanded;
+    a command of 140 rpm therefore settles at 140 + offset (the thesis's uncorrected offset).
+    """
+
+    def __init__(self, profile: PlantProfile, seed: int = 0, dt_s: float = 0.1,
+                 *, noise: bool = True) -> None:
+        if not isinstance(profile, PlantProfile):
+            raise TypeError(f'profile must be a PlantProfile, got {type(profile).__name__}')
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f'seed must be an integer >= 0, got {seed!r}')
+        if (isinstance(dt_s, bool) or not isinstance(dt_s, (int, float))
+                or not math.isfinite(dt_s) or not 0.0 < dt_s <= 1.0):
+            raise ValueError(f'dt_s must be in (0, 1] s, got {dt_s!r}')
+        self.profile = profile
+        self.seed = int(seed)
+        self.dt_s = float(dt_s)
+        self.noise_enabled = bool(noise) and profile.noise.enabled
+        p = profile
+        nom = p.nominal
+        self._n0 = nom.screw_speed_rpm
+        self._f0 = nom.feed_rate_kg_h
+        self._pm0 = nom.die_melt_pressure_psi
+        dt = self.dt_s
+        mt = p.melt_temperature
+        self._multimodel = mt.kind == 'multimodel'
+        # Die melt temperature.
+        if self._multimodel:
+            mm = mt.multimodel
+            assert mm is not None
+            self._mm_centres = mm.centres_rpm
+            self._mm_points = mm.operating_points_c
+            self._mm_local = [
+                LtiChannel([k / tau], [1.0, 1.0 / tau], dt, 0.0, name=f'regime{i + 1}')
+                for i, (k, tau) in enumerate(zip(mm.gains, mm.time_constants_s))]
+            self._t_speed = None
+        else:
+            sp = mt.speed
+            assert sp is not None
+            self._t_speed = LtiChannel(sp.num, sp.den, dt, sp.delay_s, name='g11')
+            self._t_speed_tr = sp.transform
+        self._t_feed = LtiChannel(mt.feed.num, mt.feed.den, dt, mt.feed.delay_s, name='g12')
+        self._t_feed_tr = mt.feed.transform
+        mp = p.melt_pressure
+        self._p_speed = LtiChannel(mp.speed.num, mp.speed.den, dt, mp.speed.delay_s, name='g')
+        self._p_speed_tr = mp.speed.transform
+        self._p_feed = LtiChannel(mp.feed.num, mp.feed.den, dt, mp.feed.delay_s, name='g22')
+        self._p_feed_tr = mp.feed.transform
+        self._nlo, self._nhi = p.model_speed_range_rpm
+        # Actuators.
+        d = p.drive
+        self._drive_a = math.exp(-dt / d.time_constant_s) if d.time_constant_s > 0 else 0.0
+        self._drive_step = d.rate_limit_rpm_s * dt
+        self._speed_offset = d.speed_offset_rpm
+        self._nmin, self._nmax = d.speed_range_rpm
+        self._trip_nm = d.trip_fraction * d.rated_torque_nm
+        fd = p.feeder
+        self._feeder = FirstOrderLag(fd.time_constant_s, dt)
+        self._fmin, self._fmax = fd.feed_range_kg_h
+        # Secondary signals.
+        la, lb = p.location_a, p.location_b
+        assert la.melt_temperature is not None
+        self._a_t = la.melt_temperature
+        self._a_p = la.melt_pressure
+        self._b_p = lb.melt_pressure
+        self._lag_at = FirstOrderLag(self._a_t.time_constant_s, dt)
+        self._lag_ap = FirstOrderLag(self._a_p.time_constant_s, dt)
+        self._lag_bp = FirstOrderLag(self._b_p.time_constant_s, dt)
+        tq = p.torque
+        self._tq = tq
+        self._fill = FirstOrderLag(tq.fill_time_constant_s, dt)
+        # Barrel.
+        self._barrel = BarrelZones(p.barrel, self._n0, dt)
+        self._coupling = FirstOrderLag(p.barrel.melt_coupling_time_constant_s, dt)
+        # Events.
+        pp = p.events.polypropylene
+        self._pp_delay = DeadTime(delay_samples(pp.transport_delay_s, dt,
+                                                'events.polypropylene.transport_delay_s'))
+        tau_pp = 0.5 * (pp.residence_time_s - pp.transport_delay_s)
+        self._pp_lag1 = FirstOrderLag(tau_pp, dt)
+        self._pp_lag2 = FirstOrderLag(tau_pp, dt)
+        self._blockage = FirstOrderLag(p.events.die_blockage.time_constant_s, dt)
+        self._schedule = EventSchedule()
+        self.reset()
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def time_s(self) -> float:
+        """Plant time, s (0 at :meth:`reset`; an exact multiple of ``dt_s`` to 1e-9 s)."""
+        return round(self._k * self.dt_s, 9)
+
+    @property
+    def events_log(self) -> list[EventRecord]:
+        """Every event of this episode, in order (a copy)."""
+        return list(self._log)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Counts of steps, rejected/clamped commands, trips, faults, events (a copy)."""
+        return dict(self._counters)
+
+    @property
+    def drive_tripped(self) -> bool:
+        """True while the drive is tripped."""
+        return self._tripped
+
+    @property
+    def held_commands(self) -> Commands:
+        """The commands the actuators currently follow (after rejection and clamping)."""
+        return Commands(self._n_cmd, self._f_cmd)
+
+    @property
+    def actual_speed_rpm(self) -> float:
+        """Actual screw speed (noise-free), rpm."""
+        return self._n
+
+    @property
+    def delivered_feed_kg_h(self) -> float:
+        """Mass rate actually delivered to the screw (includes the bulk-density factor), kg/h."""
+        return self._f_del
+
+    @property
+    def steady_melt_temperature_c(self) -> float:
+        """Noise-free steady-state die T_m at the nominal point (211 degC for ch. 6)."""
+        return self._tm_ref
+
+    def reset(self) -> Measurements:
+        """Start a new episode at steady state at the nominal point; return t = 0 measurements.
+
+        Clears time, events (active, scheduled, log), faults, trips and counters, and
+        restarts every random source from the seed.
+        """
+        p = self.profile
+        self._k = 0
+        self._log: list[EventRecord] = []
+        self._counters = {k: 0 for k in COUNTER_NAMES}
+        self._logged_bad: set[tuple[str, str]] = set()
+        self._schedule.clear()
+        n0, f0 = self._n0, self._f0
+        self._n = n0
+        self._n_cmd = min(max(n0 - self._speed_offset, self._nmin), self._nmax)
+        self._f_cmd = f0
+        self._feeder.reset(f0)
+        self._f_del = f0
+        self._bulk = 1.0
+        self._stalled = False
+        self._tripped = False
+        # Model channels at steady state (deviation inputs are zero at the nominal point).
+        if self._multimodel:
+            for ch, c in zip(self._mm_local, self._mm_centres):
+                ch.reset(n0 - c)
+            h = memberships(n0, self._mm_centres)
+            self._tm_ref = sum(hi * (ch.y + yi) for hi, ch, yi
+                               in zip(h, self._mm_local, self._mm_points))
+        else:
+            assert self._t_speed is not None
+            self._t_speed.reset(0.0)
+            self._tm_ref = p.nominal.die_melt_temperature_c
+        self._t_feed.reset(0.0)
+        self._p_speed.reset(0.0)
+        self._p_feed.reset(0.0)
+        self._lag_at.reset(0.0)
+        self._lag_ap.reset(0.0)
+        self._lag_bp.reset(0.0)
+        self._fill.reset(f0)
+        self._barrel.reset(n0)
+        self._coupling.reset(0.0)
+        self._pp_delay.reset(0.0)
+        self._pp_lag1.reset(0.0)
+        self._pp_lag2.reset(0.0)
+        self._pp_input = 0.0
+        self._pp_end: float | None = None
+        self._blockage.reset(0.0)
+        self._block_target = 0.0
+        self._block_end: float | None = None
+        # Sensor faults: topic index -> [mode, end time or None, stuck value].
+        self._faults: dict[int, list[Any]] = {}
+        self._last_pub: list[float | None] = [None] * len(TOPICS)
+        self._build_noise()
+        self._log.append(EventRecord(0.0, 'reset', {'seed': self.seed,
+                                                    'profile': p.name,
+                                                    'noise': self.noise_enabled}))
+        y = self._measure(self._process_values(n0, 0.0, f0), n0)
+        return y
+
+    def step(self, cmd: Commands | None = None) -> Measurements:
+        """Advance the plant by ``dt_s`` and return the measurements at the new time.
+
+        Parameters
+        ----------
+        cmd : Commands or None
+            New commands, held from now on (see :class:`Commands` for bad values); None keeps
+            the previous ones.
+        """
+        if cmd is not None:
+            self._accept(cmd)
+        t = self.time_s
+        if len(self._schedule):
+            for ev in self._schedule.pop_due(t):
+                self._apply(ev)
+        self._expire(t)
+        dt = self.dt_s
+        # Drive: lag + rate limit towards command + offset (0 when tripped).
+        n_prev = self._n
+        if self._tripped:
+            target = 0.0
+        else:
+            target = self._n_cmd + self._speed_offset
+            target = self._nmin if target < self._nmin else (
+                self._nmax if target > self._nmax else target)
+        a = self._drive_a
+        dn = (a * n_prev + (1.0 - a) * target) - n_prev
+        lim = self._drive_step
+        dn = lim if dn > lim else (-lim if dn < -lim else dn)
+        n = n_prev + dn
+        if abs(n - target) < 1e-9:
+            n = target
+        if n < self._nmin:
+            n = self._nmin
+        self._n = n
+        # Feeder.
+        if self._stalled or (self._tripped and self.profile.feeder.interlock_with_drive):
+            f_sp = 0.0
+        else:
+            f_sp = self._f_cmd
+        f_rep = self._feeder.step(f_sp)
+        self._f_del = f_rep * self._bulk
+        self._k += 1
+        y = self._measure(self._process_values(n, dn / dt, f_rep), n)
+        self._counters['steps'] += 1
+        return y
+
+    def inject(self, event: PlantEvent, at_s: float | None = None) -> None:
+        """Apply a run-time event now, or schedule it at plant time ``at_s``.
+
+        The event takes effect from the next :meth:`step` on and is recorded in
+        :attr:`events_log` when it takes effect.
+
+        Raises
+        ------
+        TypeError
+            If ``event`` is not one of the event classes of :mod:`tse_sim.events`.
+        ValueError
+            If ``at_s`` is not finite.
+        """
+        if not isinstance(event, (PolypropyleneAddition, BulkDensityChange, DieBlockage,
+                                  SensorFault, FeederFault, DriveFault)):
+            raise TypeError(f'event must be a tse_sim.events event, got {type(event).__name__}')
+        if at_s is None or at_s <= self.time_s:
+            self._apply(event)
+        else:
+            self._schedule.add(at_s, event)
+
+    def clear_events(self) -> None:
+        """End every active event and fault (blockage, PP feeding, bulk density, sensor,
+        feeder and drive faults) and drop scheduled ones; logged as ``'clear_all'``."""
+        self._schedule.clear()
+        self._block_target = 0.0
+        self._block_end = None
+        self._pp_input = 0.0
+        self._pp_end = None
+        self._bulk = 1.0
+        self._stalled = False
+        self._tripped = False
+        self._faults.clear()
+        self._record('clear_all', {})
+
+    # ------------------------------------------------------------------ internals
+
+    def _record(self, kind: str, detail: dict[str, Any]) -> None:
+        self._log.append(EventRecord(self.time_s, kind, detail))
+
+    def _accept(self, cmd: Commands) -> None:
+        n = self._check_cmd('screw_speed_rpm', getattr(cmd, 'screw_speed_rpm', None),
+                            self._nmin, self._nmax)
+        if n is not None:
+            self._n_cmd = n
+        f = self._check_cmd('feed_rate_kg_h', getattr(cmd, 'feed_rate_kg_h', None),
+                            self._fmin, self._fmax)
+        if f is not None:
+            self._f_cmd = f
+
+    def _check_cmd(self, name: str, v: Any, lo: float, hi: float) -> float | None:
+        kind = _number_kind(v)
+        if kind != 'ok':
+            self._counters[f'rejected_commands_{kind}'] += 1
+            self._bad_once(name, kind, v, 'ignored, previous command held')
+            return None
+        v = float(v)
+        if v < lo or v > hi:
+            self._counters['clamped_commands'] += 1
+            c = lo if v < lo else hi
+            self._bad_once(name, 'out_of_range', v, f'clamped to {c}')
+            return c
+        return v
+
+    def _bad_once(self, name: str, reason: str, value: Any, action: str) -> None:
+        key = (name, reason)
+        if key in self._logged_bad:
+            return
+        self._logged_bad.add(key)
+        self._record('bad_command', {'field': name, 'reason': reason, 'value': repr(value),
+                                     'action': action})
+
+    def _apply(self, ev: PlantEvent) -> None:
+        t = self.time_s
+        self._counters['events_injected'] += 1
+        detail = event_detail(ev)
+        if isinstance(ev, PolypropyleneAddition):
+            self._pp_input = ev.magnitude
+            self._pp_end = t + ev.duration_s
+        elif isinstance(ev, BulkDensityChange):
+            self._bulk = ev.factor
+        elif isinstance(ev, DieBlockage):
+            self._block_target = ev.pressure_jump_psi
+            self._block_end = (t + ev.duration_s if ev.duration_s is not None
+                               and ev.pressure_jump_psi > 0.0 else None)
+        elif isinstance(ev, SensorFault):
+            if ev.mode == 'clear':
+                if ev.channel_topic == '*':
+                    self._faults.clear()
+                else:
+                    self._faults.pop(TOPICS.index(ev.channel_topic), None)
+            else:
+                i = TOPICS.index(ev.channel_topic)
+                end = t + ev.duration_s if ev.duration_s is not None else None
+                self._faults[i] = [ev.mode, end, self._last_pub[i]]
+                self._counters['sensor_faults'] += 1
+        elif isinstance(ev, FeederFault):
+            if ev.mode == 'stall' and not self._stalled:
+                self._counters['feeder_stalls'] += 1
+            self._stalled = ev.mode == 'stall'
+        elif isinstance(ev, DriveFault):
+            if ev.mode == 'trip':
+                self._record(ev.KIND, detail)
+                self._trip('drive_fault', None)
+                return
+            self._tripped = False
+        self._record(ev.KIND, detail)
+
+    def _trip(self, reason: str, torque_nm: float | None) -> None:
+        if self._tripped:
+            return
+        self._tripped = True
+        self._counters['drive_trips'] += 1
+        self._record('drive_trip', {'reason': reason, 'torque_nm': torque_nm,
+                                    'limit_nm': self._trip_nm})
+
+    def _expire(self, t: float) -> None:
+        eps = 1e-9
+        if self._pp_end is not None and t >= self._pp_end - eps:
+            self._pp_input = 0.0
+            self._pp_end = None
+            self._record('event_end', {'kind': 'polypropylene'})
+        if self._block_end is not None and t >= self._block_end - eps:
+            self._block_target = 0.0
+            self._block_end = None
+            self._record('event_end', {'kind': 'die_blockage'})
+        if self._faults:
+            for i in [i for i, f in self._faults.items()
+                      if f[1] is not None and t >= f[1] - eps]:
+                del self._faults[i]
+                self._record('event_end', {'kind': 'sensor_fault', 'channel_topic': TOPICS[i]})
+
+    def _build_noise(self) -> None:
+        p = self.profile.noise
+        dt = self.dt_s
+        names = ([f'white:{t}' for t in TOPICS]
+                 + ['ripple', 'surging_p', 'surging_t', 'surging_tq', 'wander_t', 'wander_p',
+                    'spikes'])
+        rngs = dict(zip(names, (np.random.default_rng(s) for s in
+                                np.random.SeedSequence(self.seed).spawn(len(names)))))
+        on = self.noise_enabled
+        self._white = [WhiteNoise(p.white_std.get(t, 0.0) if on else 0.0, rngs[f'white:{t}'])
+                       for t in TOPICS]
+        rp = p.ripple
+        amp = rp.amplitude if (on and rp.enabled) else {}
+        phases = rngs['ripple'].uniform(0.0, 2.0 * math.pi, 3)
+        self._ripple = [Ripple(amp.get(t, 0.0), rp.harmonic, dt, ph) for t, ph in
+                        zip(('die/melt_pressure', 'zone_a/melt_pressure',
+                             'zone_b/melt_pressure'), phases)]
+        self._ripple_on = any(r.amplitude for r in self._ripple)
+        sg = p.surging
+        s_on = on and sg.enabled
+        lo, hi = (c / 60.0 for c in sg.band_cycles_per_min)
+        self._surging = [BandNoise(lo, hi, std if s_on else 0.0, dt, rngs[name]) for name, std in
+                         (('surging_p', sg.melt_pressure_std_psi),
+                          ('surging_t', sg.melt_temperature_std_c),
+                          ('surging_tq', sg.torque_std_nm))]
+        self._surging_on = s_on and any(s.std for s in self._surging)
+        wd = p.wander
+        w_on = on and wd.enabled
+        self._wander = [Wander(wd.period_s, wd.coherence_s, std if w_on else 0.0, dt,
+                               rngs[name]) for name, std in
+                        (('wander_t', wd.melt_temperature_std_c),
+                         ('wander_p', wd.melt_pressure_std_psi))]
+        self._wander_on = w_on and any(w.std for w in self._wander)
+        self._drift_c_per_s = (p.drift.melt_temperature_c_per_h / 3600.0
+                               if on and p.drift.enabled else 0.0)
+        sk = p.speed_spikes
+        self._spikes = SpeedSpikes(sk.gain_psi_per_rpm_s if on and sk.enabled else 0.0,
+                                   sk.threshold_rpm_s, sk.time_constant_s, sk.jitter, dt,
+                                   rngs['spikes'])
+
+    def _process_values(self, n: float, dn_dt: float, f_rep: float) -> list[float]:
+        """Advance the process one step (or evaluate at t = 0); return noise-free values.
+
+        Order: T_m, P_m, T_A, P_A, P_B, N, torque, F reported, zones 1-5.
+        """
+        first = self._k == 0
+        prof = self.profile
+        ne = self._nlo if n < self._nlo else (self._nhi if n > self._nhi else n)
+        n0 = self._n0
+        fdev = self._f_del - self._f0
+        # ---- die melt temperature
+        if first:
+            t_speed = self._tm_ref
+            t_feed = self._t_feed.y
+            p_speed = self._p_speed.y
+            p_feed = self._p_feed.y
+        else:
+            if self._multimodel:
+                h = memberships(ne, self._mm_centres)
+                t_speed = 0.0
+                for hi, ch, c, yi in zip(h, self._mm_local, self._mm_centres, self._mm_points):
+                    t_speed += hi * (ch.step(ne - c) + yi)
+            else:
+                tr = self._t_speed_tr
+                t_speed = self._tm_ref + self._t_speed.step(tr.apply(ne) - tr.apply(n0))
+            t_feed = self._t_feed.step(fdev)
+            trp = self._p_speed_tr
+            p_speed = self._p_speed.step(trp.apply(ne) - trp.apply(n0))
+            p_feed = self._p_feed.step(fdev)
+        # ---- events
+        if first:
+            pp = self._pp_lag2.y
+            block = self._blockage.y
+        else:
+            pp = self._pp_lag2.step(self._pp_lag1.step(self._pp_delay.step(self._pp_input)))
+            block = self._blockage.step(self._block_target)
+        ppspec = prof.events.polypropylene
+        # ---- barrel
+        if first:
+            zones = self._barrel.temperatures_c
+        else:
+            zones = self._barrel.step(n)
+        bs = prof.barrel
+        if bs.melt_coupling:
+            zdev = 0.5 * (zones[3] - bs.setpoints_c[3] + zones[4] - bs.setpoints_c[4])
+            coup = bs.melt_coupling * (self._coupling.y if first else self._coupling.step(zdev))
+        else:
+            coup = 0.0
+        # ---- disturbances
+        t_s = self._k * self.dt_s
+        d_t = self._drift_c_per_s * t_s
+        d_p = 0.0
+        d_tq = 0.0
+        if self._wander_on:
+            d_t += self._wander[0].step()
+            d_p += self._wander[1].step()
+        if self._surging_on:
+            d_p += self._surging[0].step()
+            d_t += self._surging[1].step()
+            d_tq += self._surging[2].step()
+        if not first:
+            d_p += self._spikes.step(dn_dt)
+        tm = t_speed + t_feed + ppspec.melt_temperature_c * pp + coup + d_t
+        pm = self._pm0 + p_speed + p_feed + ppspec.melt_pressure_psi * pp + block + d_p
+        tm_dev = tm - self._tm_ref
+        pm_dev = pm - self._pm0
+        # ---- location A / B
+        if first:
+            ta_l, pa_l, pb_l = self._lag_at.y, self._lag_ap.y, self._lag_bp.y
+        else:
+            ta_l = self._lag_at.step(tm_dev)
+            pa_l = self._lag_ap.step(pm_dev)
+            pb_l = self._lag_bp.step(pm_dev)
+        ta = self._a_t.nominal + self._a_t.gain * ta_l
+        pa = self._a_p.nominal + self._a_p.gain * pa_l
+        pb = self._b_p.nominal + self._b_p.gain * pb_l
+        # ---- torque
+        tq = self._tq
+        fill = self._fill.y if first else self._fill.step(self._f_del)
+        torque = (tq.nominal_nm * (tq.no_load_fraction + (1.0 - tq.no_load_fraction)
+                                   * (fill / self._f0) * (ne / n0) ** tq.speed_exponent)
+                  + tq.pressure_gain_nm_per_psi * pm_dev
+                  + tq.temperature_gain_nm_per_c * tm_dev + d_tq)
+        if n < self._nlo:
+            # Below the model's speed range the screw is (nearly) at rest: no flow, no
+            # torque; pressures fall to 0 and melt temperatures relax to the barrel's.
+            s = n / self._nlo
+            torque *= s
+            pm *= s
+            pa *= s
+            pb *= s
+            tm = s * tm + (1.0 - s) * zones[4]
+            ta = s * ta + (1.0 - s) * zones[2]
+        if torque > self._trip_nm and not self._tripped:
+            self._trip('torque', torque)
+        return [tm, pm, ta, pa, pb, n, torque, f_rep] + list(zones)
+
+    def _measure(self, vals: list[float], n: float) -> Measurements:
+        w = self._white
+        out: list[float | None] = [v + w[i].step() for i, v in enumerate(vals)]
+        if self._ripple_on:
+            r = self._ripple
+            out[1] += r[0].step(n)  # type: ignore[operator]
+            out[3] += r[1].step(n)  # type: ignore[operator]
+            out[4] += r[2].step(n)  # type: ignore[operator]
+        if self._faults:
+            for i, f in self._faults.items():
+                mode = f[0]
+                if mode == 'nan':
+                    out[i] = math.nan
+                elif mode == 'dropout':
+                    out[i] = None
+                else:  # stuck
+                    if f[2] is None or (isinstance(f[2], float) and math.isnan(f[2])):
+                        f[2] = out[i]
+                    out[i] = f[2]
+        self._last_pub = out
+        return Measurements(round(self._k * self.dt_s, 9), out[0], out[1], out[2], out[3], out[4],
+                            out[5], out[6], out[7], tuple(out[8:8 + N_ZONES]), self._tripped)
