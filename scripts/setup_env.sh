@@ -26,8 +26,9 @@ echo "[setup] creating/updating $VENV" >&2
 for pkg in "$ROOT"/src/tse_*; do
   args+=(-e "$pkg")
 done
-"$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation "${args[@]}" 2>&1 \
-    | grep -v "is ignored: it is neither" >&2 || true
+log="$VENV/.tse-editable.log"
+"$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation "${args[@]}" >"$log" 2>&1 \
+  || { cat "$log" >&2; echo "[setup] editable install failed" >&2; exit 1; }
 "$VENV/bin/python" -c 'import rclpy, numpy, scipy, control, osqp, rosbags, tse_bringup' \
   || { echo "[setup] environment is broken" >&2; exit 1; }
 echo "$want" > "$VENV/.tse-inputs"

@@ -7,7 +7,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={package_name: ['config/*.xml', 'graphs/*.yaml', 'config/*.yaml']},
+    package_data={package_name: ['config/*.xml', 'config/*.yaml', 'graphs/*.yaml', 'scenarios/*.yaml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -30,7 +30,8 @@ setup(
             'record = tse_bringup.cli_bag:register_record',
             'export = tse_bringup.cli_bag:register_export',
             'recover = tse_bringup.cli_bag:register_recover',
-            'bag-info = tse_bringup.cli_bag:register_bag_info'
+            'bag-info = tse_bringup.cli_bag:register_bag_info',
+            'scenario = tse_bringup.cli_scenario:register'
         ],
     },
 )

@@ -7,7 +7,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={package_name: ['models/*.yaml', 'config/*.yaml']},
+    package_data={package_name: ['models/*.yaml', 'config/*.yaml', 'scenarios/*.yaml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -29,7 +29,6 @@ setup(
             'nmpc_node = tse_mpc.nmpc_node:main'
         ],
         'tse.commands': [
-            'scenario = tse_mpc.scenario_cli:register'
         ],
     },
 )

@@ -202,8 +202,8 @@ class PlcLink:
         now = time.monotonic()
         self.history = ConnectionHistory(now)
         self.counters = Counters(('samples', 'reconnect_attempts', 'writes', 'write_errors',
-                                  'readback_mismatches', 'readback_errors', 'subscription_'
-                                  'fallbacks'))
+                                  'readback_mismatches', 'readback_errors',
+                                  'subscription_fallbacks'))
         self.transport_latency = LatencyWindow()
         self._stale = StalenessTracker({t.topic: t.stale_timeout_s for t in table.tags}, now)
         self._rates = {t.topic: RateMeter(2.0) for t in table.tags}
@@ -218,7 +218,7 @@ class PlcLink:
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> None:
         """Start the I/O thread and the connection loop."""
-        logging.getLogger('asyncua').setLevel(logging.WARNING)
+        logging.getLogger('asyncua').setLevel(logging.ERROR)
         for w in self.settings.security.warnings():
             self._on_log('warn', w)
         self._thread.start()
@@ -307,6 +307,8 @@ class PlcLink:
                 reported = True
             except Exception as exc:  # every transport / protocol error ends the session
                 error = f'{type(exc).__name__}: {exc}'.strip(': ')
+            if self._stop_event.is_set():
+                break
             was_connected = self.history.state == 'connected'
             self.history.set_state('backoff', time.monotonic(), error=error)
             with self._lock:

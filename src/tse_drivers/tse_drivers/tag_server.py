@@ -131,7 +131,7 @@ class TagServer:
         from asyncua import Server, ua
         from asyncua.crypto.permission_rules import SimpleRoleRuleset
 
-        logging.getLogger('asyncua').setLevel(logging.WARNING)
+        logging.getLogger('asyncua').setLevel(logging.ERROR)
         s = self.settings
         users = _PasswordUsers(s.users) if s.users else None
         server = Server(user_manager=users)

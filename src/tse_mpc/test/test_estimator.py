@@ -60,7 +60,7 @@ def test_invalid_output_is_skipped_without_poisoning(model):
     est.initialise(np.zeros(2), np.zeros(2))
     est.correct(np.array([2.0, np.nan]))
     assert abs(est.disturbance[1]) < 1e-12
-    assert est.disturbance[0] == pytest.approx(0.618034, rel=1e-5)
+    assert est.disturbance[0] == pytest.approx(0.618034 * 2.0, rel=1e-5)
     est.correct(np.array([np.inf, 5.0]), valid=np.array([False, True]))
     assert est.disturbance[1] == pytest.approx(0.618034 * 5.0, rel=1e-5)
     assert np.all(np.isfinite(est.x))

@@ -305,12 +305,13 @@ class MpcController:
         if n_eps:
             rows.append(np.hstack([np.zeros((n_eps, M * nu)), np.eye(n_eps)]))
         a_full = np.vstack(rows)
+        self._P_dense, self._A_dense = p_full, a_full
         self._nz, self._n_eps, self._m = nz, n_eps, a_full.shape[0]
         self._q = np.zeros(nz)
         self._q[M * nu:] = s.soft_linear_weight * self._cost_scale
         self._l = np.zeros(self._m)
         self._u = np.zeros(self._m)
-        options = dict(verbose=False, polish=False, warm_starting=True, eps_abs=s.solver_eps,
+        options = dict(verbose=False, polishing=False, warm_starting=True, eps_abs=s.solver_eps,
                        eps_rel=s.solver_eps, max_iter=int(s.solver_max_iter),
                        check_termination=5)
         if s.solver_time_limit_s > 0:
@@ -553,9 +554,47 @@ class MpcController:
         self._solver.update(q=q, l=l, u=u)
         t0 = time.perf_counter()
         res = self._solver.solve(raise_error=False)
-        solve_time = time.perf_counter() - t0
         status_val = res.info.status_val
         x = res.x
         ok = status_val in _OK_STATUS and x is not None and np.all(np.isfinite(x))
+        if ok:
+            x = self._polish(x, res.y, q, l, u)
+        solve_time = time.perf_counter() - t0
         dU = x[:M * nu] * self._scale if ok else np.zeros(M * nu)
         return ok, dU, str(res.info.status), int(res.info.iter), solve_time
+
+    def _polish(self, x: np.ndarray, y: np.ndarray, q: np.ndarray, l: np.ndarray,
+                u: np.ndarray) -> np.ndarray:
+        """Solve the equality-constrained QP on the active set guessed from the duals.
+
+        What OSQP's own ``polishing`` does, written here because OSQP 1.1 prints a line to
+        stdout on every polished solve. Accepted only if primal feasible, the multipliers
+        have the right signs and the cost does not rise; otherwise the ADMM point is kept.
+        """
+        P, A = self._P_dense, self._A_dense
+        tol_y = 1e-7 * max(1.0, float(np.max(np.abs(y))))
+        lower, upper = y < -tol_y, y > tol_y
+        act = lower | upper
+        n_act = int(act.sum())
+        nz = len(x)
+        if n_act >= nz + 1:
+            return x
+        rhs = np.concatenate([-q, np.where(lower, l, u)[act]])
+        Aa = A[act]
+        kkt = np.block([[P, Aa.T], [Aa, np.zeros((n_act, n_act))]])
+        try:
+            sol = np.linalg.solve(kkt, rhs)
+        except np.linalg.LinAlgError:
+            return x
+        xp, lam = sol[:nz], sol[nz:]
+        ax = A @ xp
+        span = np.maximum(1.0, np.abs(ax))
+        feasible = np.all(ax >= l - 1e-9 * span) and np.all(ax <= u + 1e-9 * span)
+        signs = np.all(lam[lower[act]] <= tol_y) and np.all(lam[upper[act]] >= -tol_y)
+
+        def cost(v):
+            return 0.5 * v @ P @ v + q @ v
+
+        if feasible and signs and cost(xp) <= cost(x) + 1e-9 * max(1.0, abs(cost(x))):
+            return xp
+        return x

@@ -130,11 +130,12 @@ class BandNoise:
 
     Notes
     -----
-    A Butterworth band-pass (``scipy.signal.butter``, zpk form turned into a state space for
-    conditioning) driven by unit white noise; the output is scaled with the stationary
-    variance from the discrete Lyapunov equation :math:`P = A P A^T + B B^T`,
-    :math:`\\sigma^2 = C P C^T + D^2`, and the state starts in its stationary distribution
-    :math:`x_0 \\sim N(0, P)`.
+    A Butterworth band-pass (``scipy.signal.butter``) run as cascaded second-order sections
+    (transposed direct form II, plain floats: the cheapest exact form per step) on unit white
+    noise.  The output is scaled with the stationary variance from the discrete Lyapunov
+    equation of the same filter, :math:`P = A P A^T + B B^T`,
+    :math:`\\sigma^2 = C P C^T + D^2`; the filter is run for five periods of the low band edge
+    at construction so that it starts in its stationary regime.
     """
 
     def __init__(self, low_hz: float, high_hz: float, std: float, dt_s: float,
@@ -146,32 +147,30 @@ class BandNoise:
         if int(order) != order or order < 1:
             raise ValueError(f'order must be an integer >= 1, got {order!r}')
         _check_nonneg('std', std)
-        z, p, k = scipy.signal.butter(int(order), [low_hz, high_hz], btype='bandpass',
-                                      fs=1.0 / dt_s, output='zpk')
+        fs = 1.0 / dt_s
+        z, p, k = scipy.signal.butter(int(order), [low_hz, high_hz], btype='bandpass', fs=fs,
+                                      output='zpk')
         A, B, C, D = scipy.signal.zpk2ss(z, p, k)
         P = scipy.linalg.solve_discrete_lyapunov(A, B @ B.T)
         var = float((C @ P @ C.T)[0, 0] + D[0, 0] ** 2)
-        scale = float(std) / math.sqrt(var)
+        sos = scipy.signal.zpk2sos(z, p, k)
+        sos[0, :3] *= float(std) / math.sqrt(var)
         self.std = float(std)
-        self._A = A.tolist()
-        self._B = B.ravel().tolist()
-        self._C = (C.ravel() * scale).tolist()
-        self._D = float(D[0, 0]) * scale
+        self._sos = [tuple(float(c) for c in row) for row in sos]
+        self._z = [[0.0, 0.0] for _ in self._sos]
         self._n = NormalStream(rng)
-        # Start in the stationary distribution: x ~ N(0, P).
-        L = np.linalg.cholesky(P + 1e-12 * np.trace(P) * np.eye(P.shape[0]))
-        self._x = (L @ rng.standard_normal(P.shape[0])).tolist()
+        for _ in range(int(math.ceil(5.0 / (low_hz * dt_s)))):
+            self.step()
 
     def step(self) -> float:
         """Return one sample."""
-        w = self._n.next()
-        x = self._x
-        y = self._D * w
-        for ci, xi in zip(self._C, x):
-            y += ci * xi
-        self._x = [sum([aij * xj for aij, xj in zip(row, x)], bi * w)
-                   for row, bi in zip(self._A, self._B)]
-        return y
+        x = self._n.next()
+        for (b0, b1, b2, _a0, a1, a2), z in zip(self._sos, self._z):
+            y = b0 * x + z[0]
+            z[0] = b1 * x - a1 * y + z[1]
+            z[1] = b2 * x - a2 * y
+            x = y
+        return x
 
 
 class Wander:

@@ -315,6 +315,11 @@ class ExtruderPlant:
         return self._f_del
 
     @property
+    def barrel(self) -> BarrelZones:
+        """The barrel zones (heater outputs, cooling relays, temperatures); read only."""
+        return self._barrel
+
+    @property
     def steady_melt_temperature_c(self) -> float:
         """Noise-free steady-state die T_m at the nominal point (211 degC for ch. 6)."""
         return self._tm_ref
@@ -561,8 +566,7 @@ class ExtruderPlant:
         p = self.profile.noise
         dt = self.dt_s
         names = ([f'white:{t}' for t in TOPICS]
-                 + ['ripple', 'surging_p', 'surging_t', 'surging_tq', 'wander_t', 'wander_p',
-                    'spikes'])
+                 + ['ripple', 'surging', 'wander_t', 'wander_p', 'spikes'])
         rngs = dict(zip(names, (np.random.default_rng(s) for s in
                                 np.random.SeedSequence(self.seed).spawn(len(names)))))
         on = self.noise_enabled
@@ -576,13 +580,12 @@ class ExtruderPlant:
                              'zone_b/melt_pressure'), phases)]
         self._ripple_on = any(r.amplitude for r in self._ripple)
         sg = p.surging
-        s_on = on and sg.enabled
         lo, hi = (c / 60.0 for c in sg.band_cycles_per_min)
-        self._surging = [BandNoise(lo, hi, std if s_on else 0.0, dt, rngs[name]) for name, std in
-                         (('surging_p', sg.melt_pressure_std_psi),
-                          ('surging_t', sg.melt_temperature_std_c),
-                          ('surging_tq', sg.torque_std_nm))]
-        self._surging_on = s_on and any(s.std for s in self._surging)
+        # One surging process (one cause: the solid bed breaking up) seen on P_m, T_m, torque.
+        self._surging = BandNoise(lo, hi, 1.0, dt, rngs['surging'])
+        self._surging_gain = ((sg.melt_pressure_std_psi, sg.melt_temperature_std_c,
+                               sg.torque_std_nm) if on and sg.enabled else (0.0, 0.0, 0.0))
+        self._surging_on = any(self._surging_gain)
         wd = p.wander
         w_on = on and wd.enabled
         self._wander = [Wander(wd.period_s, wd.coherence_s, std if w_on else 0.0, dt,
@@ -654,9 +657,11 @@ class ExtruderPlant:
             d_t += self._wander[0].step()
             d_p += self._wander[1].step()
         if self._surging_on:
-            d_p += self._surging[0].step()
-            d_t += self._surging[1].step()
-            d_tq += self._surging[2].step()
+            sv = self._surging.step()
+            g = self._surging_gain
+            d_p += g[0] * sv
+            d_t += g[1] * sv
+            d_tq += g[2] * sv
         if not first:
             d_p += self._spikes.step(dn_dt)
         tm = t_speed + t_feed + ppspec.melt_temperature_c * pp + coup + d_t

@@ -48,7 +48,7 @@ class DomainLease:
         self.release()
 
 
-def claim_domain_id(low: int = 1, high: int = 101) -> DomainLease:
+def claim_domain_id(low: int = 1, high: int = 39) -> DomainLease:
     """Claim a domain id in ``[low, high]`` no other process of this machine holds.
 
     Starts from a pid-dependent offset so that concurrent runs spread over the range.

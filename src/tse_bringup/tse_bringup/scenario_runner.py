@@ -1,0 +1,190 @@
+"""Run a scenario on the full node graph: every node its own process, accelerated sim time.
+
+Sequence: start the graph with the simulator paused, wait until every node is discoverable,
+every sim topic has delivered and the recorder subscribes to it, un-pause the simulator, play
+the timed actions in sim time (showing progress), stop the graph (the recorder closes its
+bag), then call the scenario's report function on the bag and write ``metrics.json``.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tse_bringup.graph_description import GraphDescription
+from tse_bringup.launcher import GraphLauncher
+from tse_bringup.scenario import Action, Scenario
+
+__all__ = ['ScenarioRun', 'run_scenario', 'SIM_NODE', 'RECORDER_NODE', 'SIM_TOPICS']
+
+SIM_NODE = 'extruder_sim'
+RECORDER_NODE = 'recorder'
+SIM_TOPICS = ('die/melt_temperature', 'die/melt_pressure', 'drive/screw_speed',
+              'feeder/feed_rate')
+
+
+@dataclass
+class ScenarioRun:
+    """What a finished run left behind, handed to the report function."""
+
+    scenario: Scenario
+    run_dir: Path
+    bag_path: Path
+    seed: int
+    namespace: str
+    wall_time_s: float = 0.0
+    sim_time_s: float = 0.0
+    actions_done: list[dict[str, Any]] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+
+    def topic(self, relative: str) -> str:
+        """Absolute topic name in the run's namespace."""
+        return relative if relative.startswith('/') else f"{self.namespace.rstrip('/')}/{relative}"
+
+
+class _Operator:
+    """The runner's own node: sim clock, services, parameters and publications."""
+
+    def __init__(self, domain_id: int, namespace: str) -> None:
+        from tse_bringup.testing.ros_processes import TestNode
+        self.client = TestNode(domain_id, name='scenario_operator', use_sim_time=True)
+        self.ns = namespace.rstrip('/')
+        self._pubs: dict[str, Any] = {}
+
+    def abs(self, name: str) -> str:
+        return name if name.startswith('/') else f'{self.ns}/{name}'
+
+    def sim_time_s(self) -> float:
+        return self.client.node.get_clock().now().nanoseconds * 1e-9
+
+    def recorder_subscribed(self, topics: tuple[str, ...]) -> bool:
+        node = self.client.node
+        for t in topics:
+            infos = node.get_subscriptions_info_by_topic(self.abs(t))
+            if not any(i.node_name == RECORDER_NODE for i in infos):
+                return False
+        return True
+
+    def set_param(self, node: str, param: str, value: Any) -> tuple[bool, str]:
+        res = self.client.set_parameters(self.abs(node), {param: value})[0]
+        return bool(res.successful), res.reason
+
+    def do(self, action: Action) -> tuple[bool, str]:
+        s = action.spec
+        if action.kind == 'set':
+            return self.set_param(s['node'], s['param'], s['value'])
+        if action.kind == 'publish':
+            from std_msgs.msg import Float64
+            topic = self.abs(s['topic'])
+            if topic not in self._pubs:
+                self._pubs[topic] = self.client.node.create_publisher(Float64, topic, 10)
+            self._pubs[topic].publish(Float64(data=float(s['value'])))
+            return True, ''
+        from std_srvs.srv import SetBool, Trigger
+        if s['type'] == 'SetBool':
+            res = self.client.call(SetBool, self.abs(s['service']),
+                                   SetBool.Request(data=bool(s.get('data', True))))
+        else:
+            res = self.client.call(Trigger, self.abs(s['service']), Trigger.Request())
+        return bool(res.success), res.message
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _progress(done_s: float, total_s: float, wall_s: float, stream=sys.stderr) -> None:
+    frac = min(1.0, done_s / total_s) if total_s > 0 else 1.0
+    bar = '#' * int(frac * 30)
+    rtf = done_s / wall_s if wall_s > 0 else 0.0
+    stream.write(f'\r  [{bar:<30}] {frac * 100:5.1f} %  sim {done_s:7.1f}/{total_s:.0f} s  '
+                 f'x{rtf:5.1f}')
+    stream.flush()
+
+
+def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int = 0,
+                 namespace: str | None = None, progress: bool = True,
+                 extra_overrides: dict[str, dict[str, Any]] | None = None,
+                 log_sink: Any = None) -> ScenarioRun:
+    """Run ``scenario`` once; return the run with its metrics (see module docstring)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    graph = GraphDescription.load(scenario.graph)
+    names = {n.name for n in graph.nodes}
+    overrides: dict[str, dict[str, Any]] = {}
+    for node, params in scenario.overrides.items():
+        overrides.setdefault(node, {}).update(params)
+    if SIM_NODE in names:
+        overrides.setdefault(SIM_NODE, {}).update(
+            {'real_time_factor': float(scenario.real_time_factor), 'seed': int(seed),
+             'start_paused': True})
+    if RECORDER_NODE in names:
+        overrides.setdefault(RECORDER_NODE, {}).update(
+            {'output_dir': str(run_dir), 'bag_name': 'bag'})
+    for node, params in (extra_overrides or {}).items():
+        overrides.setdefault(node, {}).update(params)
+    graph = graph.with_overrides(overrides, namespace=namespace)
+    run = ScenarioRun(scenario=scenario, run_dir=run_dir, bag_path=run_dir / 'bag', seed=seed,
+                      namespace=graph.namespace)
+    log_path = run_dir / 'graph.log'
+    log_file = open(log_path, 'w', encoding='utf-8')
+    sink = log_sink if log_sink is not None else (lambda line: log_file.write(line + '\n'))
+    launcher = GraphLauncher(graph, domain_id=domain_id, use_sim_time=True, log_sink=sink)
+    operator = None
+    t_wall0 = time.monotonic()
+    try:
+        launcher.start()
+        launcher.wait_ready(scenario.ready_timeout_s)
+        operator = _Operator(domain_id, graph.namespace)
+        client = operator.client
+        if RECORDER_NODE in names:
+            client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS),
+                              scenario.ready_timeout_s, what='recorder subscribed')
+        if SIM_NODE in names:
+            ok, reason = operator.set_param(SIM_NODE, 'start_paused', False)
+            if not ok:
+                raise RuntimeError(f'cannot start the simulator: {reason}')
+        client.wait_until(lambda: operator.sim_time_s() > 0.0, 30.0, what='sim clock')
+        t_sim0 = operator.sim_time_s()
+        t_wall0 = time.monotonic()
+        pending = list(scenario.actions)
+        last_progress = 0.0
+        while True:
+            launcher.check()
+            client.spin(0.02)
+            elapsed = operator.sim_time_s() - t_sim0
+            while pending and pending[0].t_s <= elapsed:
+                action = pending.pop(0)
+                ok, reason = operator.do(action)
+                run.actions_done.append({'t_s': round(elapsed, 2), 'action': action.describe(),
+                                         'ok': ok, 'reason': reason})
+                if not ok:
+                    raise RuntimeError(f'action {action.describe()} rejected: {reason}')
+            now = time.monotonic()
+            if progress and now - last_progress > 1.0:
+                _progress(elapsed, scenario.duration_s, now - t_wall0)
+                last_progress = now
+            if elapsed >= scenario.duration_s:
+                break
+        run.sim_time_s = elapsed
+        run.wall_time_s = time.monotonic() - t_wall0
+        if progress:
+            _progress(elapsed, scenario.duration_s, run.wall_time_s)
+            sys.stderr.write('\n')
+    finally:
+        if operator is not None:
+            operator.close()
+        launcher.close()
+        log_file.close()
+    report = scenario.report_function()
+    if report is not None:
+        run.metrics = dict(report(run) or {})
+    summary = {'scenario': scenario.name, 'controller': scenario.controller, 'seed': seed,
+               'sim_time_s': round(run.sim_time_s, 1), 'wall_time_s': round(run.wall_time_s, 1),
+               'bag': str(run.bag_path), 'figures': [str(f) for f in run.figures],
+               'actions': run.actions_done, 'metrics': run.metrics}
+    (run_dir / 'metrics.json').write_text(json.dumps(summary, indent=2, default=float))
+    return run

@@ -1,0 +1,197 @@
+"""What the two bridge nodes share: the hand-off from the I/O thread, parameters, diagnostics.
+
+The device links call ``on_sample`` / ``on_log`` in their own asyncio thread.
+:class:`Handoff` puts those events on a thread-safe queue and triggers a guard condition, so
+the executor thread drains the queue at once (no polling timer, no added period) and does all
+publishing and logging itself.
+"""
+from __future__ import annotations
+
+import math
+import queue
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_drivers.backoff import BackoffSettings
+from tse_drivers.bridge_stats import LatencyWindow
+from tse_drivers.command_guard import CommandVerdict
+
+__all__ = ['Handoff', 'RECONNECT_SPECS', 'COMMAND_MODE_SPEC', 'backoff_from', 'format_value',
+           'connection_status', 'channels_status', 'command_status', 'counters_status',
+           'on_command', 'CounterDelta']
+
+COMMAND_MODE_SPEC = ParamSpec(
+    'command_mode', 'remote', "'remote': commands are written through the guard; 'local': "
+    'nothing is written and the guard tracks the device (bumpless return to remote)',
+    choices=('remote', 'local'))
+
+RECONNECT_SPECS = (
+    ParamSpec('reconnect.initial_s', 0.5, 'first reconnect delay', 's', 0.01, 60.0,
+              read_only=True),
+    ParamSpec('reconnect.factor', 2.0, 'delay growth per failed attempt', '', 1.0, 10.0,
+              read_only=True),
+    ParamSpec('reconnect.max_s', 2.0, 'longest reconnect delay', 's', 0.01, 300.0,
+              read_only=True),
+    ParamSpec('reconnect.jitter', 0.1, 'relative random jitter of each delay', '', 0.0, 0.9,
+              read_only=True),
+    ParamSpec('seed', 0, 'seed of the reconnect jitter', '', 0, 2 ** 31 - 1, read_only=True),
+)
+
+
+def backoff_from(params: Mapping[str, Any]) -> BackoffSettings:
+    """Backoff settings from the ``reconnect.*`` parameters."""
+    return BackoffSettings(initial_s=params['reconnect.initial_s'],
+                           factor=params['reconnect.factor'], max_s=params['reconnect.max_s'],
+                           jitter=params['reconnect.jitter'])
+
+
+class Handoff:
+    """Thread-safe hand-off of link events to the node's executor.
+
+    Parameters
+    ----------
+    node : TseNode
+        The bridge node (owns the guard condition).
+    on_sample : callable
+        Called in the executor thread with each sample.
+    """
+
+    def __init__(self, node: TseNode, on_sample: Callable[[Any], None]) -> None:
+        self._node = node
+        self._on_sample = on_sample
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._gc = node.create_guard_condition(self._drain)
+        self.closed = False
+
+    def put_sample(self, sample: Any) -> None:
+        """I/O thread: queue a sample and wake the executor."""
+        self._q.put(('sample', sample))
+        self._wake()
+
+    def put_log(self, level: str, message: str) -> None:
+        """I/O thread: queue a log line."""
+        self._q.put(('log', (level, message)))
+        self._wake()
+
+    def _wake(self) -> None:
+        if self.closed:
+            return
+        try:
+            self._gc.trigger()
+        except Exception:  # the node is being destroyed
+            self.closed = True
+
+    def _drain(self) -> None:
+        log = self._node.get_logger()
+        while True:
+            try:
+                kind, item = self._q.get_nowait()
+            except queue.Empty:
+                return
+            if kind == 'sample':
+                self._on_sample(item)
+            else:
+                level, message = item
+                {'info': log.info, 'warn': log.warning, 'error': log.error}.get(
+                    level, log.info)(message)
+
+
+def on_command(node: TseNode, topic: str, verdict: CommandVerdict) -> None:
+    """Log a refused or clamped command once per episode."""
+    key = f'command:{topic}'
+    if verdict.reason:
+        node.log_once(key, f'{topic}: {verdict.reason}')
+    else:
+        node.end_episode(key, f'{topic}: commands accepted again')
+
+
+def format_value(v: Any) -> str:
+    if v is None:
+        return '-'
+    if isinstance(v, float):
+        return 'nan' if math.isnan(v) else f'{v:.6g}'
+    return str(v)
+
+
+def connection_status(node: TseNode, conn: Mapping[str, Any], extra: Mapping[str, Any]
+                      ) -> Any:
+    """ERROR unless connected; outage count and durations in the values."""
+    state = conn['state']
+    values = {**extra, 'state': state, 'state_age_s': conn['state_age_s'],
+              'connects': conn['connects'], 'outages': conn['outages'],
+              'last_outage_s': format_value(conn['last_outage_s']),
+              'current_outage_s': format_value(conn['current_outage_s']),
+              'last_error': conn['last_error'] or '-'}
+    if state == 'connected':
+        return node.make_status(DiagLevel.OK, 'connected', values, component='connection')
+    msg = f'not connected ({state})'
+    if conn['last_error']:
+        msg += f': {conn["last_error"]}'
+    return node.make_status(DiagLevel.ERROR, msg, values, component='connection')
+
+
+def channels_status(node: TseNode, channels: Mapping[str, Mapping[str, Any]]) -> Any:
+    """ERROR naming the stale topics (they are not published); age and rate of each."""
+    values: dict[str, Any] = {}
+    stale = []
+    for topic, c in channels.items():
+        age = c['age_s']
+        values[f'{topic}.age_ms'] = '-' if age is None else f'{age * 1e3:.0f}'
+        values[f'{topic}.rate_hz'] = f"{c['rate_hz']:.1f}"
+        if c['stale']:
+            stale.append(topic)
+    if stale:
+        return node.make_status(DiagLevel.ERROR, f'stale (not published): {", ".join(stale)}',
+                                values, component='channels')
+    return node.make_status(DiagLevel.OK, f'{len(channels)} channels fresh', values,
+                            component='channels')
+
+
+class CounterDelta:
+    def __init__(self) -> None:
+        self.prev: dict[str, int] = {}
+
+    def grew(self, counters: Mapping[str, int], keys: list[str]) -> dict[str, int]:
+        out = {k: counters.get(k, 0) - self.prev.get(k, 0) for k in keys}
+        self.prev = dict(counters)
+        return {k: v for k, v in out.items() if v > 0}
+
+
+def counters_status(node: TseNode, counters: Mapping[str, int], error_keys: list[str],
+                    delta: CounterDelta, latency: LatencyWindow,
+                    extra: Mapping[str, Any] | None = None) -> Any:
+    """WARN when any error counter grew since the previous report; all counters as values."""
+    grew = delta.grew(counters, error_keys)
+    values: dict[str, Any] = dict(sorted(counters.items()))
+    p50, p99 = latency.percentile_ms(50.0), latency.percentile_ms(99.0)
+    values['bridge_latency_p50_ms'] = format_value(p50)
+    values['bridge_latency_p99_ms'] = format_value(p99)
+    values.update(extra or {})
+    if grew:
+        text = ', '.join(f'{k} +{v}' for k, v in grew.items())
+        return node.make_status(DiagLevel.WARN, f'errors since last report: {text}', values,
+                                component='errors')
+    return node.make_status(DiagLevel.OK, 'no new errors', values, component='errors')
+
+
+def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: bool) -> Any:
+    """ERROR while the watchdog holds/ramps or the read-back disagrees; state and values."""
+    values = {k: format_value(v) for k, v in c.items()}
+    state = c.get('state', 'none')
+    comp = f'command {topic}'
+    if c.get('watchdog_tripped'):
+        age = c.get('command_age_s')
+        return node.make_status(
+            DiagLevel.ERROR, f'watchdog: no command for {format_value(age)} s, '
+            f'{state.replace("watchdog_", "")} at {format_value(c.get("output"))}', values,
+            component=comp)
+    if c.get('readback_mismatch'):
+        return node.make_status(DiagLevel.ERROR, f'read-back {format_value(c.get("readback"))} '
+                                f'differs from written {format_value(c.get("last_written"))}',
+                                values, component=comp)
+    if state == 'unsynced':
+        level = DiagLevel.WARN if connected else DiagLevel.ERROR
+        return node.make_status(level, 'device value unknown: nothing written', values,
+                                component=comp)
+    return node.make_status(DiagLevel.OK, state, values, component=comp)

@@ -1,0 +1,499 @@
+"""The feeder bridge's device side: a pymodbus client polling the feeder and writing set-points.
+
+:class:`FeederLink` runs in its own asyncio thread.  Every ``poll_period_s`` it reads the
+register map in the fewest requests (:meth:`RegisterMap.read_blocks`), screens the values
+(NaN, inf, plausibility range), publishes the topic fields, compares the set-point register
+with the value last written (read-back) and steps the feed-rate
+:class:`~tse_drivers.command_guard.CommandGuard`, writing its output when it changed.
+
+Transactions are spaced by at least ``request_spacing_s`` (and, on RTU, by the 3.5-character
+silent interval of the line, :class:`~tse_drivers.rtu_timing.SerialLine`), time out after
+``timeout_s`` (which must cover the frames on the wire at the configured baud rate) and are
+retried ``retries`` times.  Failures are counted by kind: ``timeouts``, ``crc_errors`` (a
+complete RTU response with a wrong CRC, seen through pymodbus's packet trace),
+``exception_<code>`` (Modbus exception responses; codes 1-3 are configuration errors and not
+retried), ``failed_transactions``.  After ``reconnect_after_failures`` failed transactions in a
+row, or when the transport drops, the connection is closed and re-opened after a backoff.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tse_drivers.backoff import Backoff, BackoffSettings
+from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
+from tse_drivers.command_guard import CommandGuard, CommandVerdict
+from tse_drivers.interface import DeviceIOError, DriverConfigError
+from tse_drivers.loop_thread import LoopThread
+from tse_drivers.registers import RegisterMap
+from tse_drivers.rtu_timing import (
+    SerialLine, read_request_bytes, read_response_bytes, rtu_frame_status, write_request_bytes,
+    write_response_bytes)
+from tse_drivers.scaling import check_value
+from tse_drivers.staleness import RateMeter, StalenessTracker
+
+__all__ = ['FeederLinkSettings', 'FeederSample', 'FeederLink', 'PERMANENT_EXCEPTIONS']
+
+_logger = logging.getLogger(__name__)
+
+#: Modbus exception codes that retrying cannot cure (illegal function, address, value).
+PERMANENT_EXCEPTIONS = frozenset({1, 2, 3})
+
+
+@dataclass(frozen=True)
+class FeederLinkSettings:
+    """Transport, timing and retry settings of the feeder link.
+
+    Parameters
+    ----------
+    transport : {'tcp', 'rtu'}
+        Modbus TCP or Modbus RTU over a serial port.
+    host, port : str, int
+        TCP server.
+    serial_port : str
+        Serial device (RTU).
+    line : SerialLine
+        Baud rate and character format (RTU).
+    poll_period_s : float
+        Period of the read cycle, s (10 Hz: 0.1).
+    timeout_s : float
+        Response timeout of one attempt, s.
+    retries : int
+        Extra attempts after a failed one (>= 0).
+    request_spacing_s : float
+        Shortest idle time between two transactions, s (>= 0; raised to t3.5 on RTU).
+    turnaround_s : float
+        Time the device may take to answer, s; ``timeout_s`` must cover the frames plus it.
+    reconnect_after_failures : int
+        Failed transactions in a row that close and re-open the connection (>= 1).
+    remote : bool
+        Start in remote mode (set-point written) or local mode (set-point tracked).
+    backoff : BackoffSettings
+        Reconnect schedule.
+    """
+
+    transport: str = 'tcp'
+    host: str = '127.0.0.1'
+    port: int = 502
+    serial_port: str = ''
+    line: SerialLine = field(default_factory=SerialLine)
+    poll_period_s: float = 0.1
+    timeout_s: float = 0.25
+    retries: int = 2
+    request_spacing_s: float = 0.0
+    turnaround_s: float = 0.02
+    reconnect_after_failures: int = 5
+    remote: bool = True
+    backoff: BackoffSettings = field(default_factory=BackoffSettings)
+
+    def __post_init__(self) -> None:
+        if self.transport not in ('tcp', 'rtu'):
+            raise DriverConfigError(f"transport must be 'tcp' or 'rtu', got {self.transport!r}")
+        if self.transport == 'rtu' and not self.serial_port:
+            raise DriverConfigError('transport rtu needs serial_port')
+        if self.transport == 'tcp' and not 1 <= self.port <= 65535:
+            raise DriverConfigError(f'port must be in 1..65535, got {self.port}')
+        for name in ('poll_period_s', 'timeout_s'):
+            if not getattr(self, name) > 0.0:
+                raise DriverConfigError(f'{name} must be > 0, got {getattr(self, name)}')
+        for name in ('request_spacing_s', 'turnaround_s'):
+            if not getattr(self, name) >= 0.0:
+                raise DriverConfigError(f'{name} must be >= 0, got {getattr(self, name)}')
+        if self.retries < 0:
+            raise DriverConfigError(f'retries must be >= 0, got {self.retries}')
+        if self.reconnect_after_failures < 1:
+            raise DriverConfigError('reconnect_after_failures must be >= 1')
+
+    @property
+    def spacing_s(self) -> float:
+        """Idle time enforced between transactions, s."""
+        if self.transport == 'rtu':
+            return max(self.request_spacing_s, self.line.t3_5_s)
+        return self.request_spacing_s
+
+
+@dataclass(frozen=True)
+class FeederSample:
+    """One accepted feeder value (times as in :class:`tse_drivers.plc_link.Sample`)."""
+
+    topic: str
+    value: float
+    source_time: float
+    received_wall: float
+    received_mono: float
+
+
+class _Failed(Exception):
+    """One attempt failed (counted already)."""
+
+
+class FeederLink:
+    """Device side of the feeder bridge (see the module docstring).
+
+    Parameters
+    ----------
+    rmap : RegisterMap
+        Fields and the command.
+    settings : FeederLinkSettings
+        Transport and timing.
+    on_sample : callable
+        ``on_sample(FeederSample)`` in the I/O thread.
+    on_log : callable, optional
+        ``on_log(level, message)``.
+    rng : numpy.random.Generator, optional
+        Jitter of the reconnect backoff.
+    """
+
+    def __init__(self, rmap: RegisterMap, settings: FeederLinkSettings,
+                 on_sample: Callable[[FeederSample], None],
+                 on_log: Callable[[str, str], None] | None = None,
+                 rng: np.random.Generator | None = None) -> None:
+        self.rmap = rmap
+        self.settings = settings
+        self._on_sample = on_sample
+        self._on_log = on_log or (lambda level, msg: getattr(_logger, {
+            'warn': 'warning'}.get(level, level))('%s', msg))
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self.blocks = rmap.read_blocks()
+        if settings.transport == 'rtu':
+            self._check_rtu_timeout()
+        self._lock = threading.Lock()
+        now = time.monotonic()
+        self.history = ConnectionHistory(now)
+        self.counters = Counters(('cycles', 'samples', 'transactions', 'retries', 'timeouts',
+                                  'crc_errors', 'failed_transactions', 'writes',
+                                  'readback_mismatches', 'reconnect_attempts'))
+        self.cycle_latency = LatencyWindow()
+        topics = {f.topic: rmap.stale_timeout_s for f in rmap.topic_fields}
+        self._stale = StalenessTracker(topics, now)
+        self._rates = {t: RateMeter(2.0) for t in topics}
+        self._last_value: dict[str, float] = {}
+        self._bits: dict[str, dict[str, bool]] = {}
+        self._extra: dict[str, float] = {}
+        cmd = rmap.command
+        self._guard = CommandGuard(cmd.guard, remote=settings.remote) if cmd else None
+        self._needs_sync = True
+        self._last_written: float | None = None
+        self._t_written: float | None = None
+        self._readback: float | None = None
+        self._mismatch = False
+        self._consecutive_failures = 0
+        self._t_last_end = 0.0
+        self._expect_len = 0
+        self._crc_seen = False
+        self._thread = LoopThread('feeder_link')
+        self._task: Any = None
+        self._stop_event: asyncio.Event | None = None
+
+    def _check_rtu_timeout(self) -> None:
+        line, s = self.settings.line, self.settings
+        need = max(line.min_timeout_s(read_request_bytes(), read_response_bytes(b.count),
+                                      s.turnaround_s) for b in self.blocks)
+        if self.rmap.command is not None:
+            n = self.rmap.command.field.count
+            need = max(need, line.min_timeout_s(write_request_bytes(n), write_response_bytes(),
+                                                s.turnaround_s))
+        if s.timeout_s < need:
+            raise DriverConfigError(
+                f'timeout_s {s.timeout_s} is shorter than the {need * 1e3:.1f} ms the frames '
+                f'need at {line.baudrate} baud (plus {s.turnaround_s * 1e3:.0f} ms turnaround)')
+
+    # -- life cycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        logging.getLogger('pymodbus').setLevel(logging.CRITICAL)
+        self._thread.start()
+        self._task = self._thread.submit(self._main())
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if self._stop_event is not None:
+            self._thread.call_soon(self._stop_event.set)
+        if self._task is not None:
+            try:
+                self._task.result(timeout=timeout_s)
+            except Exception:
+                pass
+        self._thread.stop(timeout_s)
+        self.history.set_state('stopped', time.monotonic())
+
+    # -- ROS-side API ----------------------------------------------------------------------
+    def command(self, topic: str, value: float) -> CommandVerdict:
+        with self._lock:
+            if self._guard is None or self.rmap.command.topic != topic:
+                return CommandVerdict(False, None, f'no command for {topic}')
+            return self._guard.command(value, time.monotonic())
+
+    def set_remote(self, remote: bool) -> None:
+        with self._lock:
+            if self._guard is not None:
+                self._guard.set_remote(remote, time.monotonic())
+
+    def stale_transitions(self) -> tuple[list[str], list[str]]:
+        with self._lock:
+            return self._stale.transitions(time.monotonic())
+
+    def snapshot(self) -> dict[str, Any]:
+        now = time.monotonic()
+        with self._lock:
+            channels = {t: {'age_s': self._stale.age(t, now), 'stale': self._stale.is_stale(t, now),
+                            'rate_hz': self._rates[t].rate_hz(now),
+                            'value': self._last_value.get(t)} for t in self._rates}
+            g = self._guard
+            command = {} if g is None else {
+                'state': g.state.value, 'output': g.output, 'target': g.target,
+                'last_written': self._last_written, 'readback': self._readback,
+                'readback_mismatch': self._mismatch, 'command_age_s': g.command_age(now),
+                'watchdog_tripped': g.watchdog_tripped,
+                **{f'guard_{k}': v for k, v in g.counters.items()}}
+            bits = {k: dict(v) for k, v in self._bits.items()}
+            extra = dict(self._extra)
+        return {'connection': self.history.snapshot(now), 'channels': channels,
+                'command': command, 'bits': bits, 'fields': extra,
+                'counters': self.counters.snapshot(),
+                'cycle_p99_ms': self.cycle_latency.percentile_ms(99.0)}
+
+    # -- I/O thread ------------------------------------------------------------------------
+    def _log(self, level: str, msg: str) -> None:
+        try:
+            self._on_log(level, msg)
+        except Exception:
+            _logger.exception('on_log failed')
+
+    def _where(self) -> str:
+        s = self.settings
+        return (f'{s.host}:{s.port}' if s.transport == 'tcp'
+                else f'{s.serial_port} @ {s.line.baudrate} baud')
+
+    async def _main(self) -> None:
+        self._stop_event = asyncio.Event()
+        backoff = Backoff(self.settings.backoff, self._rng)
+        reported = False
+        while not self._stop_event.is_set():
+            self.history.set_state('connecting', time.monotonic())
+            self.counters.incr('reconnect_attempts')
+            try:
+                await self._session(backoff)
+                error = ''
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:
+                error = f'{type(exc).__name__}: {exc}'
+            if self._stop_event.is_set():
+                break
+            was_connected = self.history.state == 'connected'
+            self.history.set_state('backoff', time.monotonic(), error=error)
+            with self._lock:
+                self._needs_sync = True
+            if was_connected:
+                self._log('error', f'feeder {self._where()}: connection lost ({error}); '
+                                   'reconnecting')
+                reported = True
+            elif not reported:
+                self._log('warn', f'feeder {self._where()}: cannot connect ({error}); retrying')
+                reported = True
+            try:
+                await asyncio.wait_for(self._stop_event.wait(), timeout=backoff.next_delay())
+            except asyncio.TimeoutError:
+                pass
+
+    def _make_client(self) -> Any:
+        from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
+        s = self.settings
+        common = dict(timeout=s.timeout_s, retries=0, reconnect_delay=0,
+                      trace_packet=self._trace_packet)
+        if s.transport == 'tcp':
+            return AsyncModbusTcpClient(s.host, port=s.port, **common)
+        return AsyncModbusSerialClient(
+            s.serial_port, baudrate=s.line.baudrate, bytesize=s.line.bytesize,
+            parity=s.line.parity, stopbits=s.line.stopbits, **common)
+
+    async def _session(self, backoff: Backoff) -> None:
+        s = self.settings
+        client = self._make_client()
+        try:
+            ok = await asyncio.wait_for(client.connect(), timeout=max(2.0, s.timeout_s * 4))
+            if not ok:
+                raise ConnectionError(f'cannot open {self._where()}')
+            client.set_max_no_responses(1_000_000)  # the link decides when to reconnect
+            with self._lock:
+                self._stale.restart(time.monotonic())
+                self._needs_sync = True
+            self._consecutive_failures = 0
+            first = True
+            t_next = time.monotonic()
+            while not self._stop_event.is_set():
+                t0 = time.monotonic()
+                await self._cycle(client)
+                if first:
+                    # Connected means the device answered, not only that a socket opened.
+                    self.history.set_state('connected', time.monotonic())
+                    backoff.reset()
+                    self._log('info', f'feeder {self._where()}: connected')
+                    first = False
+                self.cycle_latency.add(time.monotonic() - t0)
+                t_next += s.poll_period_s
+                delay = t_next - time.monotonic()
+                if delay < -s.poll_period_s:
+                    t_next = time.monotonic()
+                    delay = 0.0
+                try:
+                    await asyncio.wait_for(self._stop_event.wait(), timeout=max(delay, 0.0))
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            client.close()
+
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        if not sending and self.settings.transport == 'rtu' and self._expect_len:
+            if rtu_frame_status(bytes(data), self._expect_len) == 'crc_error':
+                self._crc_seen = True
+        return data
+
+    async def _transact(self, what: str, call: Callable[[], Any], expect_len: int) -> Any:
+        """Run one request with spacing, timeout classification and retries."""
+        from pymodbus.exceptions import ConnectionException, ModbusIOException
+
+        s = self.settings
+        for attempt in range(s.retries + 1):
+            if attempt:
+                self.counters.incr('retries')
+            wait = self._t_last_end + s.spacing_s - time.monotonic()
+            if wait > 0.0:
+                await asyncio.sleep(wait)
+            self._expect_len = expect_len
+            self._crc_seen = False
+            self.counters.incr('transactions')
+            try:
+                rr = await call()
+            except ConnectionException as exc:
+                raise ConnectionError(str(exc)) from exc
+            except (ModbusIOException, asyncio.TimeoutError):
+                self.counters.incr('crc_errors' if self._crc_seen else 'timeouts')
+                continue
+            finally:
+                self._t_last_end = time.monotonic()
+                self._expect_len = 0
+            if rr.isError():
+                code = int(getattr(rr, 'exception_code', 0))
+                self.counters.incr(f'exception_{code}')
+                if code in PERMANENT_EXCEPTIONS:
+                    self._consecutive_failures += 1
+                    raise DeviceIOError(f'{what}: Modbus exception {code} (not retried)')
+                continue
+            self._consecutive_failures = 0
+            return rr
+        self.counters.incr('failed_transactions')
+        self._consecutive_failures += 1
+        if self._consecutive_failures >= s.reconnect_after_failures:
+            raise ConnectionError(
+                f'{self._consecutive_failures} failed transactions in a row ({what})')
+        raise DeviceIOError(f'{what}: no valid response after {s.retries + 1} attempt(s)')
+
+    async def _cycle(self, client: Any) -> None:
+        dev = self.rmap.device_id
+        values: dict[str, Any] = {}
+        ok = True
+        for block in self.blocks:
+            fn = (client.read_holding_registers if block.table == 'holding'
+                  else client.read_input_registers)
+            try:
+                rr = await self._transact(
+                    f'read {block.table} {block.address}+{block.count}',
+                    lambda fn=fn, block=block: fn(block.address, count=block.count,
+                                                  device_id=dev),
+                    read_response_bytes(block.count))
+            except DeviceIOError as exc:
+                ok = False
+                self._log_once_error(str(exc))
+                continue
+            if len(rr.registers) != block.count:
+                self.counters.incr('short_responses')
+                ok = False
+                continue
+            values.update(block.decode(rr.registers))
+        self.counters.incr('cycles')
+        if ok:
+            self._last_error = ''
+        wall, mono = time.time(), time.monotonic()
+        self._ingest(values, wall, mono)
+        await self._service_command(client, values)
+
+    _last_error = ''
+
+    def _log_once_error(self, msg: str) -> None:
+        if msg != self._last_error:
+            self._last_error = msg
+            self._log('warn', f'feeder {self._where()}: {msg}')
+
+    def _ingest(self, values: dict[str, Any], wall: float, mono: float) -> None:
+        for f in self.rmap.fields:
+            if f.name not in values:
+                continue
+            v = values[f.name]
+            if f.kind == 'bits16':
+                with self._lock:
+                    self._bits[f.name] = v
+                continue
+            value, reason = check_value(v, f.valid)
+            if reason is not None:
+                self.counters.incr(f'dropped_{reason}')
+                continue
+            if f.topic:
+                with self._lock:
+                    self._last_value[f.topic] = value
+                    self._stale.mark(f.topic, mono)
+                    self._rates[f.topic].mark(mono)
+                self.counters.incr('samples')
+                self._on_sample(FeederSample(f.topic, value, wall, wall, mono))
+            else:
+                with self._lock:
+                    self._extra[f.name] = value
+
+    async def _service_command(self, client: Any, values: dict[str, Any]) -> None:
+        cmd = self.rmap.command
+        if cmd is None or self._guard is None:
+            return
+        sp = values.get(cmd.field.name)
+        sp_ok = sp is not None and check_value(sp, cmd.field.valid)[1] is None
+        now = time.monotonic()
+        with self._lock:
+            g = self._guard
+            if sp_ok:
+                self._readback = float(sp)
+                if self._needs_sync or not g.remote:
+                    g.sync(float(sp), now)
+                    self._needs_sync = False
+                    self._last_written = None
+                elif self._last_written is not None:
+                    if abs(float(sp) - self._last_written) > cmd.readback_tolerance:
+                        self.counters.incr('readback_mismatches')
+                        self._mismatch = True
+                        g.sync(float(sp), now)   # follow the device: never step it later
+                    else:
+                        self._mismatch = False
+            y = g.step(now)
+            due = y is not None and not self._needs_sync and (
+                self._last_written is None or y != self._last_written
+                or self._t_written is None or now - self._t_written >= 1.0)
+        if not due:
+            return
+        regs = cmd.field.encode(y)
+        try:
+            await self._transact(
+                f'write {cmd.field.name}',
+                lambda: client.write_registers(cmd.field.address, regs,
+                                               device_id=self.rmap.device_id),
+                write_response_bytes())
+        except DeviceIOError as exc:
+            self._log_once_error(str(exc))
+            return
+        self.counters.incr('writes')
+        with self._lock:
+            self._last_written = y
+            self._t_written = now
