@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from ._blas import single_threaded_blas
 from .errors import IdentificationError, RecordTooShortError
 from .polynomials import reflect_into_unit_circle
 
@@ -687,6 +688,7 @@ def _lm(y, u, o: ModelOrders, theta, n0, s: PemSettings):
     return theta, it, converged
 
 
+@single_threaded_blas
 def estimate(y, u, orders: ModelOrders, ts: float = 1.0, *,
              settings: PemSettings = PemSettings(), input_name: str = 'u',
              output_name: str = 'y', metadata: Mapping[str, Any] | None = None) -> PolyModel:

@@ -41,6 +41,9 @@ from .model_file import ModelSpec, load_model_file
 __all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices']
 
 _OK_STATUS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+# statuses whose iterate is worth polishing: a polished point that passes the KKT check is the
+# optimum even when ADMM stopped on its iteration limit
+_USABLE_STATUS = _OK_STATUS + (osqp.SolverStatus.OSQP_MAX_ITER_REACHED,)
 
 
 def _floats(name: str, values, *, allow_inf: bool = False) -> tuple[float, ...]:
@@ -500,7 +503,7 @@ class MpcController:
                 raw = self.spec.inputs_from_model(u_prev + dU[:self.nu])
                 cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
                 clamped = bool(np.any(np.abs(cmd - raw) > 1e-9 * np.maximum(1, np.abs(raw))))
-                if solver_status != 'solved':
+                if solver_status != 'solved' and not solver_status.endswith('(polished)'):
                     level, status = Level.WARN, 'degraded'
                     message = f'solver: {solver_status}'
                 if not np.all(guard.valid):
@@ -556,45 +559,48 @@ class MpcController:
         res = self._solver.solve(raise_error=False)
         status_val = res.info.status_val
         x = res.x
-        ok = status_val in _OK_STATUS and x is not None and np.all(np.isfinite(x))
-        if ok:
-            x = self._polish(x, res.y, q, l, u)
+        usable = status_val in _USABLE_STATUS and x is not None and np.all(np.isfinite(x))
+        polished = False
+        if usable:
+            x, polished = self._polish(x, res.y, q, l, u)
+        ok = usable and (polished or status_val in _OK_STATUS)
+        status = str(res.info.status) + (' (polished)' if polished else '')
         solve_time = time.perf_counter() - t0
         dU = x[:M * nu] * self._scale if ok else np.zeros(M * nu)
-        return ok, dU, str(res.info.status), int(res.info.iter), solve_time
+        return ok, dU, status, int(res.info.iter), solve_time
 
     def _polish(self, x: np.ndarray, y: np.ndarray, q: np.ndarray, l: np.ndarray,
-                u: np.ndarray) -> np.ndarray:
-        """Solve the equality-constrained QP on the active set guessed from the duals.
+                u: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Solve the equality-constrained QP on the active set guessed from the ADMM point.
 
-        What OSQP's own ``polishing`` does, written here because OSQP 1.1 prints a line to
-        stdout on every polished solve. Accepted only if primal feasible, the multipliers
-        have the right signs and the cost does not rise; otherwise the ADMM point is kept.
+        What OSQP's own ``polishing`` does (same active-set rule), written here because
+        OSQP 1.1 prints a line to stdout on every polished solve. The result is accepted only
+        if it is primal feasible and its multipliers have the right signs: it then satisfies
+        the KKT conditions exactly, i.e. it is the optimum of this convex QP, whatever the
+        ADMM status was. Otherwise the ADMM point is returned unchanged.
         """
         P, A = self._P_dense, self._A_dense
-        tol_y = 1e-7 * max(1.0, float(np.max(np.abs(y))))
-        lower, upper = y < -tol_y, y > tol_y
+        ax0 = A @ x
+        tol_y = 1e-9 * max(1.0, float(np.max(np.abs(y))))
+        lower = (ax0 - l < -y) & (y < -tol_y)
+        upper = (u - ax0 < y) & (y > tol_y)
         act = lower | upper
         n_act = int(act.sum())
         nz = len(x)
         if n_act >= nz + 1:
-            return x
+            return x, False
         rhs = np.concatenate([-q, np.where(lower, l, u)[act]])
         Aa = A[act]
         kkt = np.block([[P, Aa.T], [Aa, np.zeros((n_act, n_act))]])
         try:
             sol = np.linalg.solve(kkt, rhs)
         except np.linalg.LinAlgError:
-            return x
+            return x, False
         xp, lam = sol[:nz], sol[nz:]
         ax = A @ xp
         span = np.maximum(1.0, np.abs(ax))
         feasible = np.all(ax >= l - 1e-9 * span) and np.all(ax <= u + 1e-9 * span)
-        signs = np.all(lam[lower[act]] <= tol_y) and np.all(lam[upper[act]] >= -tol_y)
-
-        def cost(v):
-            return 0.5 * v @ P @ v + q @ v
-
-        if feasible and signs and cost(xp) <= cost(x) + 1e-9 * max(1.0, abs(cost(x))):
-            return xp
-        return x
+        signs = np.all(lam[lower[act]] <= 0.0) and np.all(lam[upper[act]] >= 0.0)
+        if feasible and signs and np.all(np.isfinite(xp)):
+            return xp, True
+        return x, False

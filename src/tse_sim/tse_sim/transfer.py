@@ -226,6 +226,16 @@ class LtiChannel:
             x[0] = x0
             x[1] = x1
             self.y = c[0] * x0 + c[1] * x1 + self._d * ud
+        elif n == 3:
+            a, b, c = self._a, self._b, self._c
+            r0, r1, r2 = a
+            x0 = r0[0] * x[0] + r0[1] * x[1] + r0[2] * x[2] + b[0] * ud
+            x1 = r1[0] * x[0] + r1[1] * x[1] + r1[2] * x[2] + b[1] * ud
+            x2 = r2[0] * x[0] + r2[1] * x[1] + r2[2] * x[2] + b[2] * ud
+            x[0] = x0
+            x[1] = x1
+            x[2] = x2
+            self.y = c[0] * x0 + c[1] * x1 + c[2] * x2 + self._d * ud
         elif n == 1:
             x[0] = self._a[0][0] * x[0] + self._b[0] * ud
             self.y = self._c[0] * x[0] + self._d * ud

@@ -1,0 +1,7 @@
+graph: sim
+description: Simulated ZSK-25 extruder alone (publishes /clock and every measurement topic).
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    wait_for_topics: [die/melt_temperature, die/melt_pressure]
