@@ -93,8 +93,13 @@ class Handoff:
                 self._on_sample(item)
             else:
                 level, message = item
-                {'info': log.info, 'warn': log.warning, 'error': log.error}.get(
-                    level, log.info)(message)
+                # rclpy wants one severity per call site: one line per level.
+                if level == 'error':
+                    log.error(message)
+                elif level == 'warn':
+                    log.warning(message)
+                else:
+                    log.info(message)
 
 
 def on_command(node: TseNode, topic: str, verdict: CommandVerdict) -> None:

@@ -190,7 +190,8 @@ class FeederLink:
         self._crc_seen = False
         self._thread = LoopThread('feeder_link')
         self._task: Any = None
-        self._stop_event: asyncio.Event | None = None
+        self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
+        self._stopped = False
 
     def _check_rtu_timeout(self) -> None:
         line, s = self.settings.line, self.settings
@@ -212,7 +213,11 @@ class FeederLink:
         self._task = self._thread.submit(self._main())
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        if self._stop_event is not None:
+        """Close the connection and stop the thread (idempotent)."""
+        if self._stopped:
+            return
+        self._stopped = True
+        if self._thread.alive:
             self._thread.call_soon(self._stop_event.set)
         if self._task is not None:
             try:
@@ -271,7 +276,6 @@ class FeederLink:
                 else f'{s.serial_port} @ {s.line.baudrate} baud')
 
     async def _main(self) -> None:
-        self._stop_event = asyncio.Event()
         backoff = Backoff(self.settings.backoff, self._rng)
         reported = False
         while not self._stop_event.is_set():

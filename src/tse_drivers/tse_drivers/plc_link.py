@@ -213,7 +213,8 @@ class PlcLink:
         self._mode = 'none'
         self._thread = LoopThread('plc_link')
         self._task: asyncio.Future | None = None
-        self._stop_event: asyncio.Event | None = None
+        self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
+        self._stopped = False
 
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> None:
@@ -226,7 +227,10 @@ class PlcLink:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Close the session and stop the thread."""
-        if self._stop_event is not None:
+        if self._stopped:
+            return
+        self._stopped = True
+        if self._thread.alive:
             self._thread.call_soon(self._stop_event.set)
         if self._task is not None:
             try:
@@ -290,7 +294,6 @@ class PlcLink:
             _logger.exception('on_log failed')
 
     async def _main(self) -> None:
-        self._stop_event = asyncio.Event()
         backoff = Backoff(self.settings.backoff, self._rng)
         reported = False
         while not self._stop_event.is_set():

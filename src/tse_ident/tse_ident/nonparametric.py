@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal, stats
 
+from ._blas import single_threaded_blas
 from .errors import RecordTooShortError
 
 __all__ = [
@@ -101,6 +102,7 @@ def _hankel_order(g: np.ndarray, sigma: float, max_order: int) -> int:
     return int(np.sum(s > threshold))
 
 
+@single_threaded_blas
 def impulse_response(y, u, ts: float = 1.0, *, n_lags: int = 30, prewhiten_order: int = 10,
                      confidence: float = 0.99, max_order: int = 6) -> ImpulseEstimate:
     """Impulse response by correlation analysis with prewhitening (MATLAB ``cra``).
@@ -196,6 +198,7 @@ def _bt(r: np.ndarray, w: np.ndarray, omega: np.ndarray, ts: float, m: int) -> n
     return ts * (kern @ (r * w))
 
 
+@single_threaded_blas
 def spectral_analysis(y, u, ts: float = 1.0, *, window: int | None = None,
                       n_freq: int = 128) -> SpectralEstimate:
     """Spectra and frequency response by Blackman-Tukey with a Hann lag window (``spa``).

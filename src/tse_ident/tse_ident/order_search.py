@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._blas import single_threaded_blas
 from .errors import DataError, IdentificationError
 from .pem import ModelOrders, PemSettings, PolyModel, arx, estimate
 from .validation import compare
@@ -75,6 +76,7 @@ def order_grid(structure: str, *, na: Iterable[int] = (0,), nb: Iterable[int] = 
     return out
 
 
+@single_threaded_blas
 def order_search(y, u, grid: Sequence[ModelOrders], ts: float = 1.0, *,
                  estimation: slice | None = None, validation: slice | None = None,
                  settings: PemSettings = PemSettings()) -> SearchResult:
@@ -109,6 +111,7 @@ def order_search(y, u, grid: Sequence[ModelOrders], ts: float = 1.0, *,
     return SearchResult(tuple(cands))
 
 
+@single_threaded_blas
 def delay_search(y, u, nk_range: Iterable[int], *, na: int = 2, nb: int = 2,
                  ts: float = 1.0) -> tuple[int, dict[int, float]]:
     """Delay with the lowest ARX(na, nb, nk) loss over ``nk_range`` (like MATLAB delayest).

@@ -11,7 +11,7 @@ from tse_mpc.limits import InputLimits
 from tse_mpc.lti_model import discretise
 from tse_mpc.measurement_guard import GuardSettings
 from tse_mpc.model_file import ChannelSpec, load_model_file
-from tse_mpc.mpc_core import MpcController, MpcSettings
+from tse_mpc.mpc_core import MpcController, MpcSettings, polish_qp
 
 SPEC = load_model_file('thesis_ch6')
 Y_NOM = SPEC.output_nominal()
@@ -334,14 +334,30 @@ def test_implausible_value_is_a_fault_too(model):
 
 
 def test_failed_solve_holds_the_last_move(model):
-    ctrl = make(model, solver_max_iter=10)
+    ctrl = make(model, solver_time_limit_s=1e-9)
     plant = Plant(model)
     t = start_auto(ctrl, plant)
     ctrl.set_setpoint([212.0, 370.0])
     mv = ctrl.step(plant.y(), t)
     assert mv.status == 'hold_solver' and mv.level is Level.ERROR
-    assert mv.solver_status == 'maximum iterations reached'
+    assert mv.solver_status == 'run time limit reached'
+    assert 'QP failed (run time limit reached): holding inputs' in mv.message
     np.testing.assert_array_equal(mv.commands, U_NOM)
+
+
+def test_iteration_limit_is_rescued_only_by_a_certified_polish(model):
+    """After 10 ADMM iterations the polished point passes the KKT check and equals the
+    fully converged move; the status says so."""
+    moves = []
+    for kwargs in (dict(solver_max_iter=10), dict(solver_eps=1e-9)):
+        ctrl = make(model, **kwargs)
+        plant = Plant(model)
+        t = start_auto(ctrl, plant)
+        ctrl.set_setpoint([212.0, 370.0])
+        moves.append(ctrl.step(plant.y(), t))
+    assert moves[0].solver_status == 'maximum iterations reached (polished)'
+    assert moves[0].status == 'ok'
+    np.testing.assert_allclose(moves[0].commands, moves[1].commands, rtol=1e-9)
 
 
 def test_soft_output_bound_is_respected_and_never_infeasible(model):
@@ -400,6 +416,37 @@ def test_manual_mode_reports_free_prediction_and_does_not_send(model):
     assert not mv.send and mv.solver_status == 'none'
     assert mv.predicted_outputs.shape == (70, 2)
     np.testing.assert_allclose(mv.predicted_outputs, np.tile(Y_NOM, (70, 1)), atol=1e-9)
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_polish_qp_matches_enumeration_on_random_box_qps(seed):
+    rng = np.random.default_rng(seed)
+    n = 3
+    L = rng.normal(size=(n, n))
+    H = L @ L.T + 0.1 * np.eye(n)
+    f = rng.normal(size=n) * 3
+    lo, hi = -rng.uniform(0.1, 1, n), rng.uniform(0.1, 1, n)
+    exact = _box_qp_by_enumeration(H, f, lo, hi)
+    # duals from the exact point: box row i has y_i = -(2 H x + f)_i at an active bound
+    grad = 2 * H @ exact + f
+    active = (np.isclose(exact, lo) | np.isclose(exact, hi))
+    y = np.where(active, -grad, 0.0)
+    x_rough = exact + rng.normal(size=n) * 1e-4
+    x, ok = polish_qp(2 * H, f, np.eye(n), lo, hi, x_rough, y)
+    assert ok
+    np.testing.assert_allclose(x, exact, atol=1e-12)
+    # a wrong active-set guess is not certified
+    _, ok_wrong = polish_qp(2 * H, f, np.eye(n), lo, hi, x_rough, -y + 1.0)
+    assert not ok_wrong or np.allclose(_, exact)
+
+
+def test_polish_qp_handles_a_degenerate_active_set():
+    """min (x - 2)^2 s.t. x <= 1 written three times: rank-deficient active rows."""
+    P, q = np.array([[2.0]]), np.array([-4.0])
+    A = np.ones((3, 1))
+    x, ok = polish_qp(P, q, A, np.full(3, -np.inf), np.ones(3), np.array([0.99]),
+                      np.array([0.7, 0.7, 0.6]))
+    assert ok and x[0] == pytest.approx(1.0, abs=1e-14)
 
 
 @pytest.mark.parametrize('kwargs, match', [

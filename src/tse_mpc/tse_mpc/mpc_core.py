@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 import osqp
+import scipy.linalg as sla
+from scipy.optimize import nnls
 import scipy.sparse as sps
 
 from .control_move import ControlMove, Level, Mode
@@ -38,7 +40,8 @@ from .lti_model import DiscreteModel, discretise
 from .measurement_guard import GuardResult, GuardSettings, MeasurementGuard
 from .model_file import ModelSpec, load_model_file
 
-__all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices']
+__all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices',
+           'polish_qp']
 
 _OK_STATUS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # statuses whose iterate is worth polishing: a polished point that passes the KKT check is the
@@ -90,7 +93,8 @@ class MpcSettings:
     guard : GuardSettings
         Plausibility bands and fault timeout of the controlled variables.
     solver_eps : float
-        OSQP ``eps_abs`` and ``eps_rel``.
+        OSQP ``eps_abs`` and ``eps_rel`` (1e-6; the active-set polish then makes the move
+        exact, see :func:`polish_qp`).
     solver_max_iter : int
         OSQP iteration limit.
     solver_time_limit_s : float
@@ -110,7 +114,7 @@ class MpcSettings:
     reference_time_constant_s: tuple[float, ...] = (0.0, 0.0)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
-    solver_eps: float = 1.0e-8
+    solver_eps: float = 1.0e-6
     solver_max_iter: int = 4000
     solver_time_limit_s: float = 0.0
 
@@ -207,6 +211,66 @@ def prediction_matrices(model: DiscreteModel, P: int, M: int) -> PredictionMatri
         for m in range(min(M, j)):
             theta[(j - 1) * ny:j * ny, m * nu:(m + 1) * nu] = steps[j - m]
     return PredictionMatrices(phi, psi, theta)
+
+
+def polish_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray,
+              x: np.ndarray, y: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, bool]:
+    """Exact solution of ``min 1/2 x'Px + q'x, l <= Ax <= u`` on the active set of an
+    approximate primal-dual point ``(x, y)`` (OSQP sign convention: ``y < 0`` lower active).
+
+    This is what OSQP's own ``polishing`` does (same active-set rule ``Ax - l < -y``), written
+    here because OSQP 1.1 prints a line to stdout on every polished solve; unlike OSQP's it
+    copes with degenerate active sets (a soft output bound tight over many horizon steps):
+    the equality-constrained QP is solved on a linearly independent subset of the active rows
+    and the multipliers of *all* active rows are then found by non-negative least squares.
+
+    Returns
+    -------
+    x : ndarray
+        The polished point, or the input ``x`` when polishing failed.
+    certified : bool
+        True when the returned point satisfies the KKT conditions (primal feasibility,
+        stationarity, dual sign feasibility, complementarity) to ``tol``: it is then *the*
+        optimum of the convex QP, whatever the ADMM status was.
+    """
+    ax0 = A @ x
+    tol_y = tol * max(1.0, float(np.max(np.abs(y)))) if y.size else tol
+    lower = (ax0 - l < -y) & (y < -tol_y)
+    upper = (u - ax0 < y) & (y > tol_y)
+    act = np.flatnonzero(lower | upper)
+    nz = len(x)
+    if act.size:
+        Aa = A[act]
+        b = np.where(lower[act], l[act], u[act])
+        # independent rows by QR with column pivoting of Aa^T
+        _, r, piv = sla.qr(Aa.T, mode='economic', pivoting=True)
+        diag = np.abs(np.diag(r))
+        rank = int(np.sum(diag > 1e-10 * max(diag[0], 1e-300))) if diag.size else 0
+        rows = piv[:rank]
+        kkt = np.block([[P, Aa[rows].T], [Aa[rows], np.zeros((rank, rank))]])
+        try:
+            xp = np.linalg.solve(kkt, np.concatenate([-q, b[rows]]))[:nz]
+        except np.linalg.LinAlgError:
+            return x, False
+    else:
+        try:
+            xp = np.linalg.solve(P, -q)
+        except np.linalg.LinAlgError:
+            return x, False
+    if not np.all(np.isfinite(xp)):
+        return x, False
+    ax = A @ xp
+    span = np.maximum(1.0, np.abs(ax))
+    if np.any(ax < l - tol * span) or np.any(ax > u + tol * span):
+        return x, False
+    if act.size:
+        # multipliers: Aa' lam = -(P xp + q), lam <= 0 on lower rows, >= 0 on upper rows
+        g = -(P @ xp + q)
+        sign = np.where(lower[act], -1.0, 1.0)
+        mu, resid = nnls(Aa.T * sign, g)
+        if resid > 1e-7 * max(1.0, float(np.linalg.norm(q)), float(np.linalg.norm(P @ xp))):
+            return x, False
+    return xp, True
 
 
 class MpcController:
@@ -569,38 +633,5 @@ class MpcController:
         dU = x[:M * nu] * self._scale if ok else np.zeros(M * nu)
         return ok, dU, status, int(res.info.iter), solve_time
 
-    def _polish(self, x: np.ndarray, y: np.ndarray, q: np.ndarray, l: np.ndarray,
-                u: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Solve the equality-constrained QP on the active set guessed from the ADMM point.
-
-        What OSQP's own ``polishing`` does (same active-set rule), written here because
-        OSQP 1.1 prints a line to stdout on every polished solve. The result is accepted only
-        if it is primal feasible and its multipliers have the right signs: it then satisfies
-        the KKT conditions exactly, i.e. it is the optimum of this convex QP, whatever the
-        ADMM status was. Otherwise the ADMM point is returned unchanged.
-        """
-        P, A = self._P_dense, self._A_dense
-        ax0 = A @ x
-        tol_y = 1e-9 * max(1.0, float(np.max(np.abs(y))))
-        lower = (ax0 - l < -y) & (y < -tol_y)
-        upper = (u - ax0 < y) & (y > tol_y)
-        act = lower | upper
-        n_act = int(act.sum())
-        nz = len(x)
-        if n_act >= nz + 1:
-            return x, False
-        rhs = np.concatenate([-q, np.where(lower, l, u)[act]])
-        Aa = A[act]
-        kkt = np.block([[P, Aa.T], [Aa, np.zeros((n_act, n_act))]])
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
-            return x, False
-        xp, lam = sol[:nz], sol[nz:]
-        ax = A @ xp
-        span = np.maximum(1.0, np.abs(ax))
-        feasible = np.all(ax >= l - 1e-9 * span) and np.all(ax <= u + 1e-9 * span)
-        signs = np.all(lam[lower[act]] <= 0.0) and np.all(lam[upper[act]] >= 0.0)
-        if feasible and signs and np.all(np.isfinite(xp)):
-            return xp, True
-        return x, False
+    def _polish(self, x, y, q, l, u) -> tuple[np.ndarray, bool]:
+        return polish_qp(self._P_dense, q, self._A_dense, l, u, x, y)

@@ -375,7 +375,7 @@ class MultimodelMpc:
             lp.predict(u)
 
     def step(self, measurement: float, setpoint: float, weights: ArrayLike,
-             time_s: float = 0.0, weight_slopes: ArrayLike | None = None) -> ControlMove:
+             time_s: float = 0.0) -> ControlMove:
         """One controller sample.
 
         Parameters
@@ -439,11 +439,6 @@ class MultimodelMpc:
             free = sum(hi * lp.free_response(u_prev, with_disturbance=False)
                        for hi, lp in zip(h, self.locals)) + self._d_global
             step = sum(hi * lp.step_response for hi, lp in zip(h, self.locals))
-            if weight_slopes is not None:
-                dh = np.asarray(weight_slopes, dtype=float)
-                step = step + sum(
-                    dhi * lp.free_response(u_prev, with_disturbance=False)
-                    for dhi, lp in zip(dh, self.locals))
             u_target = float(h @ np.array([lp.u0 for lp in self.locals]))
             planner = self.planners[0]
             du = planner.solve(np.asarray(free), np.asarray(step), r, u_prev, u_target)

@@ -290,6 +290,15 @@ class ExtruderPlant:
         return list(self._log)
 
     @property
+    def events_count(self) -> int:
+        """Number of records in this episode's event log."""
+        return len(self._log)
+
+    def events_since(self, index: int) -> list[EventRecord]:
+        """The event records from position ``index`` on (cheap incremental reading)."""
+        return self._log[index:]
+
+    @property
     def counters(self) -> dict[str, int]:
         """Counts of steps, rejected/clamped commands, trips, faults, events (a copy)."""
         return dict(self._counters)
@@ -450,6 +459,20 @@ class ExtruderPlant:
             self._apply(event)
         else:
             self._schedule.add(at_s, event)
+
+    def set_speed_offset(self, offset_rpm: float) -> None:
+        """Change the drive's command-to-speed offset (rpm) from the next step on; logged.
+
+        Raises
+        ------
+        ValueError
+            If ``offset_rpm`` is not finite or outside +-50 rpm.
+        """
+        if (isinstance(offset_rpm, bool) or not isinstance(offset_rpm, (int, float))
+                or not math.isfinite(offset_rpm) or abs(offset_rpm) > 50.0):
+            raise ValueError(f'offset_rpm must be finite and within +-50 rpm, got {offset_rpm!r}')
+        self._speed_offset = float(offset_rpm)
+        self._record('speed_offset', {'offset_rpm': self._speed_offset})
 
     def clear_events(self) -> None:
         """End every active event and fault (blockage, PP feeding, bulk density, sensor,

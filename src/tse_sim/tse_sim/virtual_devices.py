@@ -135,6 +135,7 @@ class VirtualDevices:
         self.overruns = 0
         self._thread = LoopThread('virtual_devices')
         self._run_task: Any = None
+        self._stopped = False
         self._initial = measurement_topics(self.plant.reset())
 
     # -- life cycle ----------------------------------------------------------------------
@@ -146,6 +147,9 @@ class VirtualDevices:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop the plant loop and the servers."""
+        if self._stopped:
+            return
+        self._stopped = True
         if self._run_task is not None:
             self._run_task.cancel()
         try:

@@ -1,0 +1,13 @@
+graph: closed_loop_mpc
+description: Simulated extruder, EWMA filter, 2x2 MPC and recorder (thesis ch. 6).
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    wait_for_topics: [die/melt_temperature, die/melt_pressure]
+  - name: ewma_filter
+    module: tse_mpc.ewma_filter_node
+  - name: mpc
+    module: tse_mpc.mpc_node
+  - name: recorder
+    module: tse_bringup.recorder_node

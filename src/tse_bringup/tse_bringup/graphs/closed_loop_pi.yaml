@@ -1,0 +1,13 @@
+graph: closed_loop_pi
+description: Simulated extruder, EWMA filter, decentralised PI baseline and recorder.
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    wait_for_topics: [die/melt_temperature, die/melt_pressure]
+  - name: ewma_filter
+    module: tse_mpc.ewma_filter_node
+  - name: pi
+    module: tse_mpc.pi_node
+  - name: recorder
+    module: tse_bringup.recorder_node
