@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Scenario ``speed_range`` in pure Python: n-PI, n-MPC (fused, blended), linear MPC at 130 rpm.
 
-Each controller runs against its own ``tse_sim`` ``thesis_ch7`` plant (same seed, 0.1 s
+``mpc_130`` is the project's linear MPC core (:class:`tse_mpc.mpc_core.MpcController`) on
+the 130 rpm local model with the same horizons and weights (it has no input weight). Each
+controller runs against its own ``tse_sim`` ``thesis_ch7`` plant (same seed, 0.1 s
 step, full noise and disturbances, F held at 6 kg/h) on the T_m staircase of
 :func:`tse_mpc.speed_range.speed_range_staircase`; the scheduler's weights come from the
 measured screw speed (triangular memberships unless ``--shape``). Prints the metrics table
@@ -25,9 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
+from tse_mpc.estimator import EstimatorSettings
+from tse_mpc.limits import InputLimits
+from tse_mpc.measurement_guard import GuardSettings
 from tse_mpc.memberships import RegimeMemberships
-from tse_mpc.multimodel import thesis_ch7_spec
-from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings, linear_mpc
+from tse_mpc.model_file import model_from_dict
+from tse_mpc.mpc_core import MpcController, MpcSettings
+from tse_mpc.multimodel import local_tse_model, thesis_ch7_spec
+from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
     ClosedLoopRecord, noise_band_c, speed_range_metrics, speed_range_staircase)
@@ -49,16 +56,38 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
         c = npi_from_spec(spec, limits=limits, ts_s=args.ts,
                           setpoint_weight=args.setpoint_weight)
         return (lambda t, y, n, r, h: c.step(r, y, h)), (lambda y, u: c.initialise(u))
-    if name in ('nmpc_fused', 'nmpc_blended'):
-        c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
-    elif name == 'mpc_130':
-        c = linear_mpc(spec, 'regime2', NmpcSettings(**mpc_settings))
-    else:
+    if name == 'mpc_130':
+        # the project's linear MPC core on the 130 rpm local model (no input weight w_u)
+        core = MpcController(
+            model_from_dict(local_tse_model(spec.regimes[1], with_noise=False)),
+            MpcSettings(ts=args.ts, prediction_horizon=args.horizon, control_horizon=1,
+                        output_weights=(1.0,), move_weights=(args.move_weight ** 2,),
+                        limits=InputLimits((limits.u_min_rpm,), (limits.u_max_rpm,),
+                                           (limits.rate_rpm_s,)),
+                        reference_time_constant_s=(0.0,),
+                        estimator=EstimatorSettings(disturbance_noise_ratio=args.dist_ratio),
+                        guard=GuardSettings((100.0,), (350.0,), 10.0)))
+
+        def core_init(y, u):
+            core.step(np.array([y]), 0.0, np.array([u]))
+            ok, why = core.set_auto(True, np.array([u]))
+            if not ok:
+                raise SystemExit(f'mpc_130: cannot switch to auto: {why}')
+
+        def core_step(t, y, n, r, h):
+            core.set_setpoint(np.array([r]))
+            move = core.step(np.array([y]), t)
+            if move.level.value >= 2:
+                print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
+            return float(move.commands[0])
+
+        return core_step, core_init
+    if name not in ('nmpc_fused', 'nmpc_blended'):
         raise SystemExit(f'unknown controller {name!r}; choose from {CONTROLLERS}')
-    single = c.n_regimes == 1
+    c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
 
     def step(t, y, n, r, h):
-        move = c.step(y, r, [1.0] if single else h, t)
+        move = c.step(y, r, h, t)
         if move.level.value >= 2:
             print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
         return float(move.commands[0])

@@ -16,7 +16,8 @@ from tse_sim.profile import load_profile
 
 def bench(profile: str, noise: bool, steps: int, repeats: int) -> tuple[float, float]:
     plant = ExtruderPlant(load_profile(profile), seed=1, noise=noise)
-    cmds = [Commands(139.0 + 10.0 * ((k // 600) % 2), 6.0 + ((k // 900) % 2)) for k in range(steps)]
+    cmds = [Commands(139.0 + 10.0 * ((k // 600) % 2), 6.0 + ((k // 900) % 2))
+            for k in range(steps)]
     for c in cmds[:1000]:
         plant.step(c)
     per_step = []

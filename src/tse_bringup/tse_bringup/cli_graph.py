@@ -47,6 +47,9 @@ def register_up(subparsers: argparse._SubParsersAction) -> None:
                    help='leave a node out, repeatable')
     p.add_argument('--sim-time', action=argparse.BooleanOptionalAction, default=True,
                    help='set use_sim_time on every node (the simulator publishes /clock)')
+    p.add_argument('--private-clock', action='store_true',
+                   help='remap /clock to <namespace>/clock (several simulated lines side by '
+                   'side in one domain)')
     p.add_argument('--ready-timeout', type=float, default=60.0, help='seconds (default 60)')
     p.add_argument('--duration', type=float, default=0.0,
                    help='stop after this many wall seconds (0 = until Ctrl-C)')
@@ -59,7 +62,7 @@ def _run_up(args: argparse.Namespace) -> int:
         graph = GraphDescription.load(args.graph).with_overrides(
             parse_overrides(args.set), namespace=args.namespace, without=tuple(args.without))
         launcher = GraphLauncher(graph, domain_id=args.domain_id, use_sim_time=args.sim_time,
-                                 log_dir=args.log_dir)
+                                 log_dir=args.log_dir, private_clock=args.private_clock)
     except (GraphError, MiddlewareConfigError) as exc:
         print(f'tse up: {exc}', file=sys.stderr)
         return 2

@@ -89,13 +89,17 @@ class GraphLauncher:
         Where prefixed node output goes (default ``sys.stdout``); a callable gets each line.
     log_dir : Path, optional
         Also write each node's raw output to ``<log_dir>/<node>.log``.
+    private_clock : bool
+        Remap ``/clock`` to ``<namespace>/clock`` for every node, so that several simulated
+        lines (each publishing its own sim time) run side by side in one domain.
     """
 
     def __init__(self, graph: GraphDescription, *, domain_id: int | None = None,
                  use_sim_time: bool = False,
                  log_sink: IO[str] | Callable[[str], None] | None = None,
-                 log_dir: Path | None = None) -> None:
+                 log_dir: Path | None = None, private_clock: bool = False) -> None:
         self.graph = graph
+        self.private_clock = private_clock
         if domain_id is None:
             domain_id = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
         self.domain_id = domain_id
@@ -112,6 +116,8 @@ class GraphLauncher:
     def _command(self, launch: NodeLaunch, namespace: str, params_file: Path) -> list[str]:
         cmd = [sys.executable, '-u', '-m', launch.module, *launch.extra_args, '--ros-args',
                '-r', f'__node:={launch.name}', '-r', f'__ns:={namespace}']
+        if self.private_clock:
+            cmd += ['-r', f"/clock:={namespace.rstrip('/')}/clock"]
         for f in launch.params_files:
             cmd += ['--params-file', str(f)]
         cmd += ['--params-file', str(params_file)]

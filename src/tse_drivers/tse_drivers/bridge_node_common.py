@@ -195,6 +195,9 @@ def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: b
         return node.make_status(DiagLevel.ERROR, f'read-back {format_value(c.get("readback"))} '
                                 f'differs from written {format_value(c.get("last_written"))}',
                                 values, component=comp)
+    if state == 'out_of_bounds':
+        return node.make_status(DiagLevel.ERROR, f'device at {format_value(c.get("output"))} is '
+                                'outside the bounds: not taken over', values, component=comp)
     if state == 'unsynced':
         level = DiagLevel.WARN if connected else DiagLevel.ERROR
         return node.make_status(level, 'device value unknown: nothing written', values,

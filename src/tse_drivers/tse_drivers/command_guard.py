@@ -15,15 +15,18 @@ equal).  ``Δt_max`` caps one step, so a late tick cannot produce a jump either.
 
 States::
 
-    UNSYNCED --sync(device value)--> LOCAL | REMOTE_WAITING
+    UNSYNCED --sync(device value)--> LOCAL | REMOTE_WAITING | OUT_OF_BOUNDS
     LOCAL: the output tracks the device (bumpless transfer to remote)
+    OUT_OF_BOUNDS: the device sits outside [low, high]: nothing is written until it is back
     REMOTE_WAITING --command--> REMOTE_ACTIVE
     REMOTE_* --no command for watchdog_timeout_s--> WATCHDOG_HOLD | WATCHDOG_RAMP
     WATCHDOG_* --valid command--> REMOTE_ACTIVE (ramping from the held value)
 
 ``WATCHDOG_HOLD`` keeps the last output; ``WATCHDOG_RAMP`` moves it to ``safe_value`` within
-the rate limit.  When the device starts outside ``[low, high]`` the output ramps into the
-range instead of jumping to the nearest bound.  The guard is a plain state machine (no
+the rate limit.  When the device sits outside ``[low, high]`` the guard does not take over
+(it writes nothing, neither the out-of-bounds value nor a jump to the nearest bound) until a
+later :meth:`CommandGuard.sync` finds it inside; the output therefore always stays inside
+the bounds and moves from the device's own value.  The guard is a plain state machine (no
 threads, no clock): the caller passes the time ``now`` in seconds of a monotonic clock.
 """
 from __future__ import annotations
@@ -42,6 +45,7 @@ class GuardState(str, enum.Enum):
     """Where the guard is; the value is what the diagnostics show."""
 
     UNSYNCED = 'unsynced'
+    OUT_OF_BOUNDS = 'out_of_bounds'
     LOCAL = 'local'
     REMOTE_WAITING = 'remote_waiting'
     REMOTE_ACTIVE = 'remote_active'
@@ -129,7 +133,7 @@ class CommandGuard:
         self.counters: dict[str, int] = {
             'accepted': 0, 'clamped': 0, 'rejected': 0, 'ignored_local': 0,
             'watchdog_trips': 0, 'watchdog_recoveries': 0, 'rate_limited_steps': 0,
-            'resyncs': 0,
+            'resyncs': 0, 'out_of_bounds_steps': 0,
         }
 
     # -- inspection -----------------------------------------------------------------------
@@ -140,6 +144,8 @@ class CommandGuard:
             return GuardState.UNSYNCED
         if not self._remote:
             return GuardState.LOCAL
+        if not self._inside(self._y):
+            return GuardState.OUT_OF_BOUNDS
         if self._tripped:
             return (GuardState.WATCHDOG_RAMP if self.settings.on_timeout == 'ramp'
                     else GuardState.WATCHDOG_HOLD)
@@ -166,6 +172,9 @@ class CommandGuard:
     def watchdog_tripped(self) -> bool:
         """Whether the watchdog holds or ramps because commands stopped."""
         return self._tripped
+
+    def _inside(self, y: float) -> bool:
+        return self.settings.low <= y <= self.settings.high
 
     def command_age(self, now: float) -> float | None:
         """Seconds since the last accepted command (or since remote mode began)."""
@@ -232,9 +241,14 @@ class CommandGuard:
         return CommandVerdict(True, clamped, reason)
 
     def step(self, now: float) -> float | None:
-        """Advance to time ``now``; return the value to write, or None (unsynced or local)."""
+        """Advance to time ``now``; return the value to write, or None (nothing to write:
+        unsynced, local mode, or the device outside the bounds)."""
         if self._y is None or not self._remote:
             self._t_step = now
+            return None
+        if not self._inside(self._y):
+            self._t_step = now
+            self.counters['out_of_bounds_steps'] += 1
             return None
         s = self.settings
         if (not self._tripped and self._t_cmd is not None

@@ -29,7 +29,7 @@ import numpy as np
 
 from tse_drivers.backoff import Backoff, BackoffSettings
 from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
-from tse_drivers.command_guard import CommandGuard, CommandVerdict
+from tse_drivers.command_guard import CommandGuard, CommandVerdict, GuardState
 from tse_drivers.interface import DeviceIOError, DriverConfigError
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.registers import RegisterMap
@@ -470,7 +470,7 @@ class FeederLink:
             g = self._guard
             if sp_ok:
                 self._readback = float(sp)
-                if self._needs_sync or not g.remote:
+                if self._needs_sync or not g.remote or g.state is GuardState.OUT_OF_BOUNDS:
                     g.sync(float(sp), now)
                     self._needs_sync = False
                     self._last_written = None

@@ -37,7 +37,7 @@ import numpy as np
 
 from tse_drivers.backoff import Backoff, BackoffSettings
 from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
-from tse_drivers.command_guard import CommandGuard, CommandVerdict
+from tse_drivers.command_guard import CommandGuard, CommandVerdict, GuardState
 from tse_drivers.interface import DriverConfigError
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.opcua_security import SecuritySettings
@@ -547,9 +547,11 @@ class PlcLink:
         from asyncua import ua
 
         with self._lock:
-            needs_sync = ch.needs_sync or not ch.guard.remote
+            needs_sync = (ch.needs_sync or not ch.guard.remote
+                          or ch.guard.state is GuardState.OUT_OF_BOUNDS)
         if needs_sync:
-            # Unsynced, or local mode: follow the device so that remote starts bumpless.
+            # Unsynced, local mode or outside the bounds: follow the device, so that remote
+            # control starts (or resumes) bumpless from the device's own value.
             await self._sync_channel(client, ch)
         now = time.monotonic()
         with self._lock:

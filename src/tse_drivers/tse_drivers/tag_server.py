@@ -136,6 +136,9 @@ class TagServer:
         users = _PasswordUsers(s.users) if s.users else None
         server = Server(user_manager=users)
         await server.init()
+        # The server's CurrentTime loop ticks once a second and makes stop() wait for it; no
+        # client of the bridge reads CurrentTime, so it stays off (stop is then immediate).
+        server.disable_clock()
         server.set_endpoint(s.url)
         server.set_server_name('TSE virtual ZSK-25 PLC')
         await server.set_application_uri(s.application_uri)
@@ -212,7 +215,7 @@ class TagServer:
         from asyncua import ua
         now = datetime.now(timezone.utc)
         ts = now if source_time is True else source_time
-        variant = ua.Variant(raw, self._vt[topic])
+        variant = ua.Variant(None) if raw is None else ua.Variant(raw, self._vt[topic])
         dv = ua.DataValue(variant, StatusCode=ua.StatusCode(status), SourceTimestamp=ts,
                           ServerTimestamp=now)
         await self._server.write_attribute_value(self._nodes[topic].nodeid, dv)

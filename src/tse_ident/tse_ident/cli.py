@@ -305,7 +305,10 @@ def _excite(args) -> int:
         from .excitation_node import main as node_main
     except ImportError as exc:
         raise IdentificationError(f'the excitation node needs ROS 2 (rclpy): {exc}') from None
-    ros_args = ['--ros-args', '-p', f'sequence_file:={Path(args.sequence).resolve()}']
+    files = ','.join(str(Path(f).resolve()) for f in args.sequence)
+    ros_args = ['--ros-args', '-p', f'sequence_files:=[{files}]']
+    if args.namespace:
+        ros_args += ['-r', f'__ns:={args.namespace}']
     for item in args.param or []:
         ros_args += ['-p', item]
     return int(node_main(ros_args) or 0)
@@ -370,7 +373,9 @@ def _fill(parser: argparse.ArgumentParser) -> None:
     p.set_defaults(func=_safe(_timing))
 
     e = sub.add_parser('excite', help='play a designed sequence into the plant (ROS node)')
-    e.add_argument('sequence', help='sequence JSON from `design`')
+    e.add_argument('sequence', nargs='+', help='sequence JSON file(s) from `design`, one per '
+                   'command topic')
+    e.add_argument('--namespace', default='/tse', help='node namespace (default /tse)')
     e.add_argument('-p', '--param', action='append', help='extra node parameter name:=value')
     e.set_defaults(func=_safe(_excite))
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import math
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,8 @@ __all__ = [
     'resolve_channel',
 ]
 
+F64 = 'std_msgs/msg/Float64'
+_CDR_HEADERS = {b'\x00\x01': '<d', b'\x00\x00': '>d'}
 _TIME_COLUMNS = ('t', 'time', 'time_s', 't_s', 'stamp', 'timestamp')
 
 
@@ -311,6 +314,12 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
         stamps: dict[str, list[int]] = {n: [] for n in wanted}
         vals: dict[str, list[float]] = {n: [] for n in wanted}
         for conn, stamp, raw in reader.messages(connections=conns):
+            if conn.msgtype == F64 and len(raw) == 12 and raw[:2] in _CDR_HEADERS:
+                # fast path: CDR header + one aligned float64 (12 bytes)
+                value = struct.unpack_from(_CDR_HEADERS[raw[:2]], raw, 4)[0]
+                stamps[conn.topic].append(stamp)
+                vals[conn.topic].append(value)
+                continue
             msg = store.deserialize_cdr(raw, conn.msgtype)
             value = getattr(msg, 'data', None)
             if not isinstance(value, (int, float, np.integer, np.floating)) or isinstance(

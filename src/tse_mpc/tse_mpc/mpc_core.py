@@ -357,8 +357,10 @@ class MpcController:
             p_full[M * nu + e, M * nu + e] = 2.0 * s.soft_weight * self._cost_scale
         rows = [np.hstack([np.eye(M * nu), np.zeros((M * nu, n_eps))])]
         if M > 1:
-            cum = np.kron(np.tril(np.ones((M - 1, M)), 1), np.eye(nu))  # rows i=1..M-1
-            rows.append(np.hstack([cum * self._scale, np.zeros(((M - 1) * nu, n_eps))]))
+            # cumulative moves i = 1..M-1 in scaled units (all rows of order one, so OSQP's
+            # relative tolerance stays meaningful): sum_{m<=i} z_m within the amplitude
+            cum = np.kron(np.tril(np.ones((M - 1, M)), 1), np.eye(nu))
+            rows.append(np.hstack([cum, np.zeros(((M - 1) * nu, n_eps))]))
         self._soft_rows = []
         for e, i in enumerate(soft):
             sel = theta_s[i::ny]                                          # (P, M*nu)
@@ -564,7 +566,9 @@ class MpcController:
                 dU = np.zeros_like(dU)
                 cmd = self._prev_cmd.copy()
             else:
-                raw = self.spec.inputs_from_model(u_prev + dU[:self.nu])
+                # inside the amplitude already (QP); the clip only guards the inverse
+                raw = self.spec.inputs_from_model(
+                    np.clip(u_prev + dU[:self.nu], self._u_lo, self._u_hi))
                 cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
                 clamped = bool(np.any(np.abs(cmd - raw) > 1e-9 * np.maximum(1, np.abs(raw))))
                 if solver_status != 'solved' and not solver_status.endswith('(polished)'):
@@ -605,8 +609,8 @@ class MpcController:
         u[:M * nu] /= self._scale
         row = M * nu
         if M > 1:
-            l[row:row + (M - 1) * nu] = np.tile(self._u_lo - u_prev, M - 1)
-            u[row:row + (M - 1) * nu] = np.tile(self._u_hi - u_prev, M - 1)
+            l[row:row + (M - 1) * nu] = np.tile((self._u_lo - u_prev) / self._scale[:nu], M - 1)
+            u[row:row + (M - 1) * nu] = np.tile((self._u_hi - u_prev) / self._scale[:nu], M - 1)
             row += (M - 1) * nu
         P = s.prediction_horizon
         for i, sign, bound in self._soft_rows:

@@ -24,13 +24,24 @@ command actually applied, whatever its weight, so a regime that takes over start
 current state (bumpless between regimes). Because each local move respects the same convex
 interval of admissible moves, their convex combination does too.
 
-Safety (as the 2x2 MPC): an invalid T_m (NaN, outside its plausibility band, stale - the
-node hands in NaN) or an invalid weight vector holds the command (WARN), for longer than
-``fault_timeout_s`` it is an ERROR; a failed QP holds too. The result is a
+Safety (as the 2x2 MPC of :mod:`tse_mpc.mpc_core`): a T_m that is NaN (stale: the node
+hands in NaN) or outside its plausibility band skips the measurement update and the move is
+computed on the prediction (WARN ``degraded``); invalid for longer than ``fault_timeout_s``
+holds the command (ERROR ``hold_measurement``). An invalid weight vector holds too (WARN), so
+does a failed QP (ERROR ``hold_solver``). The result is a
 :class:`tse_mpc.control_move.ControlMove`.
+
+Reused from the MPC core: the model file and its realisation
+(:func:`tse_mpc.lti_model.discretise`), the offset-free Kalman estimator, the prediction
+matrices (:func:`tse_mpc.mpc_core.prediction_matrices`), the measurement guard and
+``ControlMove``. The QP is this module's own (:class:`MovePlanner`, OSQP) because
+:class:`tse_mpc.mpc_core.MpcController` owns its last command (a fused move must be fed back
+to every local estimator), has no input weight w_u, and builds its Hessian once (the blended
+variant changes it every step).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -46,6 +57,7 @@ from tse_mpc.estimator import EstimatorSettings, OffsetFreeEstimator
 from tse_mpc.lti_model import DiscreteModel, discretise
 from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
 from tse_mpc.model_file import model_from_dict
+from tse_mpc.mpc_core import prediction_matrices
 from tse_mpc.multimodel import MultimodelSpec, Regime, local_tse_model
 from tse_mpc.npi_control import ControllerInputError, SpeedLimits, check_weights
 
@@ -145,19 +157,11 @@ class LocalPredictor:
         self.model: DiscreteModel = discretise(spec, settings.ts_s)
         self.estimator = OffsetFreeEstimator(self.model, EstimatorSettings(
             disturbance_noise_ratio=settings.disturbance_noise_ratio))
-        p = settings.horizon
-        A, B, C = self.model.A, self.model.B, self.model.C
-        phi = np.empty((p, A.shape[0]))
-        step = np.empty(p)
-        power = np.eye(A.shape[0])
-        acc = np.zeros((A.shape[0], 1))
-        for j in range(p):
-            acc = acc + power @ B      # sum_{l<=j} A^l B
-            power = power @ A          # A^(j+1)
-            phi[j] = (C @ power)[0]
-            step[j] = (C @ acc)[0, 0]
-        self.phi = phi                 # y(k+j+1) free part = phi[j] x
-        self.step_response = step      # S_{j+1}: response at k+j+1 to a unit step at k
+        pred = prediction_matrices(self.model, settings.horizon, settings.control_horizon)
+        n = self.model.n_states
+        self.phi = pred.Phi[:, :n]             # free response of the plant states
+        self.step_response = pred.Psi[:, 0]    # S_1..S_P (degC/rpm)
+        self.dynamic_matrix = pred.Theta       # (P, M): response to the moves
 
     def initialise(self, y: float, u: float) -> None:
         """Start at rest under ``u`` (rpm) with the disturbance explaining ``y`` (degC)."""
@@ -214,14 +218,7 @@ class MovePlanner:
         self.last_status = 'none'
         self.last_iterations = 0
 
-    def _dynamic_matrix(self, step: NDArray[np.float64]) -> NDArray[np.float64]:
-        p, m = self.s.horizon, self.m
-        dm = np.zeros((p, m))
-        for l in range(m):
-            dm[l:, l] = step[:p - l]
-        return dm
-
-    def solve(self, free: NDArray[np.float64], step: NDArray[np.float64], setpoint: float,
+    def solve(self, free: NDArray[np.float64], dynamic: NDArray[np.float64], setpoint: float,
               u_prev: float, u_target: float) -> NDArray[np.float64] | None:
         """Optimal moves (rpm), shape (M,), or None when the solver fails.
 
@@ -229,8 +226,9 @@ class MovePlanner:
         ----------
         free : ndarray, shape (P,)
             T_m predicted with the input held (degC).
-        step : ndarray, shape (P,)
-            Step-response coefficients S_1..S_P (degC/rpm).
+        dynamic : ndarray, shape (P, M)
+            Response of T_m to the moves (degC/rpm), ``Theta`` of
+            :func:`tse_mpc.mpc_core.prediction_matrices`.
         setpoint : float
             r over the horizon (degC).
         u_prev : float
@@ -241,7 +239,7 @@ class MovePlanner:
         s = self.s
         p, m = s.horizon, self.m
         wy, wdu, wu = s.output_weight ** 2, s.move_weight ** 2, s.input_weight ** 2
-        dm = self._dynamic_matrix(step)
+        dm = np.asarray(dynamic, dtype=float).reshape(p, m)
         # u(k+j) = u_prev + T du for j = 0..P-1 (held after M-1)
         t = np.vstack([self._cum, np.tile(self._cum[-1], (p - m, 1))])
         hess = wy * dm.T @ dm + wdu * np.eye(m) + wu * t.T @ t
@@ -330,6 +328,21 @@ class MultimodelMpc:
         self._d_global = 0.0
         self.guard.reset()
 
+    def set_limits(self, limits: SpeedLimits) -> None:
+        """Live change of the bounds and rate limit (used from the next step on)."""
+        self.settings = dataclasses.replace(self.settings, limits=limits)
+        for planner in self.planners:
+            planner.s = self.settings
+
+    def set_guard(self, plausible_range_c: tuple[float, float], fault_timeout_s: float
+                  ) -> None:
+        """Live change of the T_m plausibility band (degC) and fault timeout (s)."""
+        self.settings = dataclasses.replace(self.settings, plausible_range_c=plausible_range_c,
+                                            fault_timeout_s=fault_timeout_s)
+        lo, hi = self.settings.plausible_range_c
+        self.guard = MeasurementGuard(GuardSettings((lo,), (hi,), fault_timeout_s),
+                                      ('melt_temperature',))
+
     def set_mode(self, mode: Mode) -> None:
         """MANUAL or AUTO; moves continue from the tracked command (bumpless)."""
         self.mode = Mode(mode)
@@ -346,7 +359,7 @@ class MultimodelMpc:
         if not self.initialised:
             if not math.isfinite(float(measurement)):
                 return self._move(u, False, Mode.MANUAL, Level.WARN, 'waiting',
-                                  'no valid T_m yet', time_s)
+                                  'no valid T_m yet', time_s, valid=False)
             self.initialise(measurement, u)
         y = np.array([float(measurement)])
         ok = bool(self.guard.check(y, time_s).valid[0])
@@ -355,7 +368,7 @@ class MultimodelMpc:
             self._correct(y[0], h)
         self._u = u
         self._predict(u)
-        return self._move(u, False, Mode.MANUAL, Level.OK, 'manual', '', time_s)
+        return self._move(u, False, Mode.MANUAL, Level.OK, 'manual', '', time_s, valid=ok)
 
     def _weights_or_none(self, weights: ArrayLike) -> NDArray[np.float64] | None:
         try:
@@ -413,65 +426,87 @@ class MultimodelMpc:
         y = np.array([float(measurement)])
         g = self.guard.check(y, time_s)
         h = self._weights_or_none(weights)
-        if not g.valid[0] or h is None:
-            reason = '; '.join(g.reasons) if not g.valid[0] else \
-                f'invalid weights {np.asarray(weights).tolist()}'
-            level = Level.ERROR if g.fault else Level.WARN
+        if g.fault or h is None:
+            reason = ('holding the command: ' + '; '.join(g.reasons)) if g.fault else \
+                f'holding the command: invalid weights {np.asarray(weights).tolist()}'
             self._predict(u_prev)
-            return self._move(u_prev, True, Mode.AUTO, level, 'hold_measurement', reason,
-                              time_s, t0=t0)
-        self._correct(y[0], h)
+            return self._move(u_prev, True, Mode.AUTO, Level.ERROR if g.fault else Level.WARN,
+                              'hold_measurement', reason, time_s, t0, valid=bool(g.valid[0]))
+        if g.valid[0]:
+            self._correct(y[0], h)
+        t_solve = time.perf_counter()
         if self.settings.variant == 'fused':
-            moves = []
+            moves, frees = [], []
             for lp, planner in zip(self.locals, self.planners):
-                du = planner.solve(lp.free_response(u_prev), lp.step_response, r, u_prev,
-                                   lp.u0)
+                free = lp.free_response(u_prev)
+                du = planner.solve(free, lp.dynamic_matrix, r, u_prev, lp.u0)
                 if du is None:
                     self._predict(u_prev)
                     return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
-                                      f'QP of {lp.regime.name}: {planner.last_status}',
-                                      time_s, t0=t0)
-                moves.append(du[0])
-            du0 = float(h @ np.asarray(moves))
-            self.last_local_moves = tuple(float(v) for v in moves)
-            planner = self.planners[0]
+                                      f'QP of {lp.regime.name} failed '
+                                      f'({planner.last_status}): holding the command',
+                                      time_s, t0, solver=planner.last_status)
+                moves.append(du)
+                frees.append(free)
+            plan = np.tensordot(h, np.asarray(moves), axes=1)          # fused moves, (M,)
+            self.last_local_moves = tuple(float(m[0]) for m in moves)
+            pred = sum(hi * (f + lp.dynamic_matrix @ plan)
+                       for hi, f, lp in zip(h, frees, self.locals))
         else:
             free = sum(hi * lp.free_response(u_prev, with_disturbance=False)
                        for hi, lp in zip(h, self.locals)) + self._d_global
-            step = sum(hi * lp.step_response for hi, lp in zip(h, self.locals))
+            dynamic = sum(hi * lp.dynamic_matrix for hi, lp in zip(h, self.locals))
             u_target = float(h @ np.array([lp.u0 for lp in self.locals]))
-            planner = self.planners[0]
-            du = planner.solve(np.asarray(free), np.asarray(step), r, u_prev, u_target)
-            if du is None:
+            plan = self.planners[0].solve(free, dynamic, r, u_prev, u_target)
+            if plan is None:
                 self._predict(u_prev)
                 return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
-                                  f'QP: {planner.last_status}', time_s, t0=t0)
-            du0 = float(du[0])
-            self.last_local_moves = (du0,)
-        u, clamped = self.settings.limits.apply(u_prev, u_prev + du0, self.settings.ts_s)
+                                  f'QP failed ({self.planners[0].last_status}): holding the '
+                                  'command', time_s, t0, solver=self.planners[0].last_status)
+            self.last_local_moves = (float(plan[0]),)
+            pred = free + dynamic @ plan
+        solve_time = time.perf_counter() - t_solve
+        statuses = {p.last_status for p in self.planners}
+        solver = 'solved' if statuses == {'solved'} else ','.join(sorted(statuses))
+        du0 = float(plan[0])
+        u, limited = self.settings.limits.apply(u_prev, u_prev + du0, self.settings.ts_s)
         self.last_weights = tuple(float(v) for v in h)
         self._u = u
         self._predict(u)
-        inaccurate = planner.last_status != 'solved'
-        return self._move(u, True, Mode.AUTO, Level.WARN if inaccurate else Level.OK,
-                          'degraded' if inaccurate else 'ok',
-                          f'solver {planner.last_status}' if inaccurate else '', time_s,
-                          t0=t0, clamped=clamped and abs(u - u_prev - du0) > 1e-6,
-                          solver=planner.last_status, iterations=planner.last_iterations)
+        level, status, message = Level.OK, 'ok', ''
+        if solver != 'solved':
+            level, status, message = Level.WARN, 'degraded', f'solver: {solver}'
+        if not g.valid[0]:
+            level, status = Level.WARN, 'degraded'
+            message = 'predicting without: ' + '; '.join(g.reasons)
+        return self._move(u, True, Mode.AUTO, level, status, message, time_s, t0,
+                          solver=solver, solve_time=solve_time,
+                          iterations=sum(p.last_iterations for p in self.planners),
+                          clamped=limited and abs(u - u_prev - du0) > 1e-9,
+                          predicted=pred, plan=u_prev + np.cumsum(plan),
+                          valid=bool(g.valid[0]))
 
     def _move(self, u: float, send: bool, mode: Mode, level: Level, status: str, message: str,
-              time_s: float, *, t0: float | None = None, clamped: bool = False,
-              solver: str = 'none', iterations: int = 0) -> ControlMove:
-        d = self._d_global if self.settings.variant == 'blended' else (
-            float(np.dot(self.last_weights or np.ones(self.n_regimes) / self.n_regimes,
-                         [lp.disturbance for lp in self.locals])))
+              time_s: float, t0: float | None = None, *, solver: str = 'none',
+              solve_time: float = 0.0, iterations: int = 0, clamped: bool = False,
+              predicted: NDArray[np.float64] | None = None,
+              plan: NDArray[np.float64] | None = None, valid: bool = True) -> ControlMove:
+        if self.settings.variant == 'blended':
+            d = self._d_global
+        else:
+            w = np.asarray(self.last_weights) if self.last_weights else \
+                np.full(self.n_regimes, 1.0 / self.n_regimes)
+            d = float(w @ np.array([lp.disturbance for lp in self.locals]))
         return ControlMove(
             commands=np.array([u]), send=send, mode=mode, level=level, status=status,
             message=message, time_s=float(time_s), solver_status=solver,
-            solve_time_s=0.0 if t0 is None else time.perf_counter() - t0,
-            iterations=iterations, planned_inputs=np.array([[u]]),
-            valid_outputs=np.array([status not in ('hold_measurement', 'waiting')]),
-            clamped=clamped, disturbance=np.array([d]))
+            solve_time_s=solve_time, iterations=iterations,
+            predicted_outputs=(np.zeros((0, 1)) if predicted is None
+                               else np.asarray(predicted, float).reshape(-1, 1)),
+            planned_inputs=(np.array([[u]]) if plan is None
+                            else np.asarray(plan, float).reshape(-1, 1)),
+            valid_outputs=np.array([valid]), clamped=clamped, disturbance=np.array([d]),
+            step_time_s=0.0 if t0 is None else time.perf_counter() - t0)
 
 
 def linear_mpc(spec: MultimodelSpec, regime: str | int = 'regime2',

@@ -272,6 +272,7 @@ class PiController:
             return False, (f'measured inputs {self._last_measured.tolist()} outside the '
                            'bounds; bring them inside in manual first')
         self._prev_cmd = self._last_measured.copy()
+        self._e_prev = None        # first auto step: no proportional kick (bumpless)
         self.mode = Mode.AUTO
         return True, ''
 
@@ -316,7 +317,9 @@ class PiController:
             # a loop whose output is invalid (shorter than the timeout) holds its input
             du_loop = self._kc * (e - self._e_prev) + self._ki * e
             du[self._in_idx] = np.where(loop_ok, du_loop, 0.0)
-            raw = self.spec.inputs_from_model(u_prev + du)
+            lo, hi = s.limits.model_amplitude(self.spec)
+            raw = self.spec.inputs_from_model(np.clip(u_prev + du, lo, hi))
+            raw = np.where(du == 0.0, self._prev_cmd, raw)     # held exactly, no round-off
             cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
             if not np.all(guard.valid):
                 level, status = Level.WARN, 'degraded'

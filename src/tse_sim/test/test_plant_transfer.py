@@ -36,6 +36,20 @@ def test_channel_step_is_the_sampled_continuous_step_response(name):
     assert y[nd] != 0.0
 
 
+def test_higher_order_channel_uses_the_general_path():
+    # g22 in series with g11's denominator: 4 states.
+    num = [0.5]
+    den = list(np.polymul(THESIS_TF['g22'][1], THESIS_TF['g11'][1]))
+    ch = LtiChannel(num, den, 0.5, 1.0)
+    assert ch.A.shape == (4, 4)
+    ch.reset(0.0)
+    y = np.array([ch.step(2.0) for _ in range(600)])
+    t = np.arange(601) * 0.5
+    h = control.step_response(control.tf(num, den), t).outputs[1:]
+    np.testing.assert_allclose(y, 2.0 * np.concatenate([[0.0, 0.0], h[:-2]]), rtol=1e-9,
+                               atol=1e-12)
+
+
 @pytest.mark.parametrize('name, gain', [('g11', 1.328e-3), ('g', 896.0), ('g12', 0.377),
                                         ('g22', 44.6)])
 def test_channel_gain_is_the_thesis_gain(name, gain):

@@ -4,12 +4,14 @@ Each zone is a lumped first-order thermal model in "rise over ambient" units:
 
 .. math:: \\tau_i \\dot T_i = T_a + H_i u_i + Q_i (N / N_0)^{1.8} - C_i c_i - T_i
 
-with heater fraction :math:`u_i \\in [0, 1]` from a positional PI(D) with conditional-integration
-anti-windup, a cooling relay :math:`c_i \\in \\{0, 1\\}` with hysteresis (on above SP + on,
-off below SP + off; the heater is held at 0 while cooling, as a heat/cool controller does), and viscous heat :math:`Q_i` that scales like the dissipated power
-:math:`N^{n+1} = N^{1.8}` (eq. 4.1-4.7).  Zone 4 (kneading blocks) receives so much viscous
-heat that its heater output reaches zero at 200 rpm; above that the cooling relay cycles and
-the zone cycles between about SP + off and SP + on (a relay limit cycle), as the thesis reports (melt then runs more than 6 degC above zone 4).
+with heater fraction :math:`u_i \\in [0, 1]` from a positional PI(D) with
+conditional-integration anti-windup, a cooling relay :math:`c_i \\in \\{0, 1\\}` with
+hysteresis (on above SP + on, off below SP + off; the heater is held at 0 while cooling, as a
+heat/cool controller does), and viscous heat :math:`Q_i` that scales like the dissipated
+power :math:`N^{n+1} = N^{1.8}` (eq. 4.1-4.7).  Zone 4 (kneading blocks) receives so much
+viscous heat that its heater output reaches zero at 200 rpm; above that its cooling relay
+cycles and the zone swings between about SP + off and SP + on (a relay limit cycle), as the
+thesis reports (the melt then runs more than 6 degC above zone 4).
 Discretised exactly for a constant input over one step
 (:math:`T_{k+1} = a T_k + (1 - a) T_{\\infty}`); the relay and PI run once per step.
 """

@@ -40,8 +40,8 @@ from tse_sim.profile import TOPICS
 
 __all__ = [
     'BulkDensityChange', 'DieBlockage', 'DriveFault', 'EVENT_KINDS', 'EventRecord',
-    'EventSchedule', 'FeederFault', 'PlantEvent', 'PolypropyleneAddition', 'SensorFault',
-    'event_from_dict',
+    'EventSchedule', 'FeederFault', 'PlantEvent', 'PolypropyleneAddition',
+    'SENSOR_FAULT_MODES', 'SensorFault', 'event_detail', 'event_from_dict',
 ]
 
 

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -51,7 +51,7 @@ from tse_sim.disturbances import BandNoise, Ripple, SpeedSpikes, Wander, WhiteNo
 from tse_sim.events import (BulkDensityChange, DieBlockage, DriveFault, EventRecord,
                             EventSchedule, FeederFault, PlantEvent, PolypropyleneAddition,
                             SensorFault, event_detail)
-from tse_sim.profile import N_ZONES, TOPICS, PlantProfile
+from tse_sim.profile import N_ZONES, TOPICS, PlantProfile, TransformSpec
 from tse_sim.transfer import DeadTime, FirstOrderLag, LtiChannel, delay_samples
 
 __all__ = ['COUNTER_NAMES', 'Commands', 'ExtruderPlant', 'Measurements', 'memberships',
@@ -157,6 +157,20 @@ def memberships(speed_rpm: float, centres: tuple[float, ...]) -> list[float]:
     raise AssertionError('unreachable')  # pragma: no cover
 
 
+def _deviation(tr: TransformSpec, nominal: float) -> Callable[[float], float]:
+    """``x -> f(x) - f(nominal)`` for an input transform (eq. 4.1-4.7 deviations).
+
+    A power transform is evaluated at ``max(x, 1e-3 nominal)`` so that a stopped feeder or
+    screw never meets a negative exponent at 0 (speeds are clamped to the model range before).
+    """
+    if tr.kind == 'identity':
+        return lambda x: x - nominal
+    e = tr.exponent
+    base = nominal ** e
+    floor = 1e-3 * nominal
+    return lambda x: (x if x > floor else floor) ** e - base
+
+
 def _number_kind(v: Any) -> str:
     """'ok', 'nan', 'inf' or 'invalid' for a command value."""
     if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
@@ -232,14 +246,14 @@ class ExtruderPlant:
             sp = mt.speed
             assert sp is not None
             self._t_speed = LtiChannel(sp.num, sp.den, dt, sp.delay_s, name='g11')
-            self._t_speed_tr = sp.transform
+            self._u_t_speed = _deviation(sp.transform, self._n0)
         self._t_feed = LtiChannel(mt.feed.num, mt.feed.den, dt, mt.feed.delay_s, name='g12')
-        self._t_feed_tr = mt.feed.transform
+        self._u_t_feed = _deviation(mt.feed.transform, self._f0)
         mp = p.melt_pressure
         self._p_speed = LtiChannel(mp.speed.num, mp.speed.den, dt, mp.speed.delay_s, name='g')
-        self._p_speed_tr = mp.speed.transform
+        self._u_p_speed = _deviation(mp.speed.transform, self._n0)
         self._p_feed = LtiChannel(mp.feed.num, mp.feed.den, dt, mp.feed.delay_s, name='g22')
-        self._p_feed_tr = mp.feed.transform
+        self._u_p_feed = _deviation(mp.feed.transform, self._f0)
         self._nlo, self._nhi = p.model_speed_range_rpm
         # Actuators.
         d = p.drive
@@ -632,7 +646,7 @@ class ExtruderPlant:
         prof = self.profile
         ne = self._nlo if n < self._nlo else (self._nhi if n > self._nhi else n)
         n0 = self._n0
-        fdev = self._f_del - self._f0
+        f_del = self._f_del
         # ---- die melt temperature
         if first:
             t_speed = self._tm_ref
@@ -646,12 +660,10 @@ class ExtruderPlant:
                 for hi, ch, c, yi in zip(h, self._mm_local, self._mm_centres, self._mm_points):
                     t_speed += hi * (ch.step(ne - c) + yi)
             else:
-                tr = self._t_speed_tr
-                t_speed = self._tm_ref + self._t_speed.step(tr.apply(ne) - tr.apply(n0))
-            t_feed = self._t_feed.step(fdev)
-            trp = self._p_speed_tr
-            p_speed = self._p_speed.step(trp.apply(ne) - trp.apply(n0))
-            p_feed = self._p_feed.step(fdev)
+                t_speed = self._tm_ref + self._t_speed.step(self._u_t_speed(ne))
+            t_feed = self._t_feed.step(self._u_t_feed(f_del))
+            p_speed = self._p_speed.step(self._u_p_speed(ne))
+            p_feed = self._p_feed.step(self._u_p_feed(f_del))
         # ---- events
         if first:
             pp = self._pp_lag2.y

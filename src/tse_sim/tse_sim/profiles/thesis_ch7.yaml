@@ -4,6 +4,11 @@
 # models are converted to continuous time exactly (ZOH inverse of a first-order model:
 # pole -ln(-beta)/t_s, gain gamma/(1 + beta)) and then run at the plant step.  The g12 feed
 # path and all of P_m are those of thesis_ch6.
+# Note: the table's operating points and gains do not join up (209 + 0.135 x 20 != 209.5), so
+# the blended static map T_m(N) is piecewise and flatter than each local gain between the
+# centres, and a move away from the middle centre gives a small kick as the weights shift (as
+# the thesis's n-PI saw at regime changes).  At the reset point, 140 rpm (h2 = h3 = 0.5), the
+# blend gives T_m = 210.32 degC, not ch. 6's 211.
 extends: thesis_ch6
 name: thesis_ch7
 description: >

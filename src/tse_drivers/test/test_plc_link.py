@@ -1,0 +1,340 @@
+"""The PLC link against a real asyncua server on 127.0.0.1 (no ROS).
+
+Subscription and polling, value screening, staleness, guarded writes with read-back, the
+one-way (DAC-like) mode, fallback to polling, reconnect after the server went away, and
+Basic256Sha256 SignAndEncrypt with username/password login.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from cryptography import x509
+
+from tse_bringup.testing.ros_processes import wait_until
+from tse_drivers.backoff import BackoffSettings
+from tse_drivers.certs import generate_certificate
+from tse_drivers.interface import DriverConfigError
+from tse_drivers.opcua_security import SecuritySettings
+from tse_drivers.plc_link import PlcLink, PlcLinkSettings, Sample
+
+SPEED_CMD = 'drive/screw_speed/command'
+
+
+def wait_for(predicate, timeout_s: float, what: str = 'condition') -> float:
+    return wait_until(predicate, timeout_s, what=what)
+
+
+class Collector:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: list[Sample] = []
+        self.logs: list[tuple[str, str]] = []
+
+    def __call__(self, s: Sample) -> None:
+        with self.lock:
+            self.samples.append(s)
+
+    def log(self, level: str, msg: str) -> None:
+        self.logs.append((level, msg))
+
+    def of(self, topic: str) -> list[Sample]:
+        with self.lock:
+            return [s for s in self.samples if s.topic == topic]
+
+    def count(self, topic: str) -> int:
+        return len(self.of(topic))
+
+
+@pytest.fixture
+def links():
+    made: list[PlcLink] = []
+
+    def make(table, url, **kwargs) -> tuple[PlcLink, Collector]:
+        col = Collector()
+        link = PlcLink(table, PlcLinkSettings(url=url, **kwargs), on_sample=col,
+                       on_log=col.log, rng=np.random.default_rng(0))
+        link.start()
+        made.append(link)
+        return link, col
+
+    yield make
+    for link in made:
+        link.stop()
+
+
+def test_subscription_delivers_every_tag_scaled_at_10_hz(shared_plc, links, tag_table):
+    dev = shared_plc
+    dev.values['barrel/zone2/temperature'] = 211.04      # Int16 tenths -> 211.0
+    dev.values['drive/torque'] = 65.5                    # Int16 x 0.164 N*m -> 399 counts
+    link, col = links(tag_table, dev.url)
+    wait_for(lambda: all(col.count(t) >= 12 for t in tag_table.topics), 10, 'samples')
+    snap = link.snapshot()
+    assert snap['acquisition'] == 'subscription'
+    assert snap['connection']['state'] == 'connected'
+    assert col.of('barrel/zone2/temperature')[-1].value == pytest.approx(211.0)
+    assert col.of('drive/torque')[-1].value == pytest.approx(399 * 0.164)
+    assert col.of('die/melt_temperature')[-1].value == pytest.approx(225.0)
+    assert col.of('die/melt_pressure')[-1].value == pytest.approx(2500.0)   # Float tag
+    zone = col.of('barrel/zone2/temperature')
+    times = np.array([s.source_time for s in zone])
+    assert np.all(np.diff(times) > 0), 'every sample once, in source-time order'
+    # Repeated values are still reported (data-change trigger includes the timestamp).
+    np.testing.assert_allclose([s.value for s in zone[-10:]], 211.0, atol=1e-9)
+    rate = np.median(np.diff([s.received_mono for s in zone]))
+    assert rate == pytest.approx(0.1, abs=0.03)
+    assert all(not c['stale'] for c in snap['channels'].values())
+
+
+def test_polling_publishes_each_source_sample_once(shared_plc, links, tag_table):
+    dev = shared_plc
+    link, col = links(tag_table, dev.url, acquisition='poll', poll_period_s=0.05)
+    wait_for(lambda: col.count('die/melt_pressure') >= 10, 10, 'polled samples')
+    assert link.snapshot()['acquisition'] == 'poll'
+    src = [s.source_time for s in col.of('die/melt_pressure')]
+    assert len(src) == len(set(src))
+    assert link.counters.get('dropped_repeated_timestamp') > 0, 'polled twice per sample'
+
+
+def test_subscription_refused_falls_back_to_polling(plc_device, links, tag_table):
+    from asyncua import ua
+    from asyncua.common.utils import ServiceError
+
+    dev = plc_device()
+
+    async def refuse(*args, **kwargs):
+        raise ServiceError(ua.StatusCodes.BadTooManySubscriptions)
+
+    dev.server._server.iserver.subscription_service.create_subscription = refuse
+    link, col = links(tag_table, dev.url)
+    wait_for(lambda: col.count('die/melt_temperature') >= 5, 10, 'samples by polling')
+    assert link.snapshot()['acquisition'] == 'poll (fallback)'
+    assert link.counters.get('subscription_fallbacks') == 1
+    assert any('falling back to polling' in m for _, m in col.logs)
+
+
+#: One fault per topic, injected at once: topic -> (fault, counter of the drop).
+FAULTS = {
+    'die/melt_pressure': ('bad_status', 'dropped_bad_status'),
+    'zone_a/melt_pressure': ('nan', 'dropped_nan'),
+    'barrel/zone1/temperature': ('out_of_range', 'dropped_out_of_range'),
+    'zone_b/melt_pressure': ('no_timestamp', 'dropped_no_source_timestamp'),
+    'drive/torque': ('old_timestamp', 'dropped_old_timestamp'),
+}
+
+
+def test_bad_values_are_dropped_counted_and_the_topics_go_stale(shared_plc, links, tag_table):
+    from datetime import datetime, timedelta, timezone
+    dev = shared_plc
+    link, col = links(tag_table, dev.url)
+    wait_for(lambda: all(col.count(t) >= 3 for t in FAULTS), 10, 'first samples')
+    dev.frozen.update(FAULTS)
+    link.stale_transitions()
+
+    async def inject():
+        now = datetime.now(timezone.utc)
+        for k in range(15):
+            for topic, (fault, _) in FAULTS.items():
+                if fault == 'bad_status':
+                    await dev.server.write_raw(topic, None, 0x808C0000)
+                elif fault == 'nan':
+                    await dev.server.write_raw(topic, math.nan)
+                elif fault == 'out_of_range':
+                    await dev.server.write_value(topic, 3000.0)   # Int16 tenths: 30000
+                elif fault == 'no_timestamp':    # values change: each one is notified
+                    await dev.server.write_value(topic, 350.0 + k, source_time=None)
+                else:
+                    await dev.server.write_value(topic, 60.0 + k,
+                                                 source_time=now - timedelta(seconds=10))
+            await asyncio.sleep(0.1)
+
+    before = {t: col.count(t) for t in FAULTS}
+    try:
+        dev.call(inject())
+        wait_for(lambda: all(link.counters.get(r) >= 10 for _, r in FAULTS.values()), 5,
+                 'every drop counted')
+        assert {t: col.count(t) for t in FAULTS} == before, 'no bad value reaches a topic'
+        snap = link.snapshot()
+        for topic in FAULTS:
+            assert snap['channels'][topic]['stale'], f'{topic}: no valid value for 1.5 s'
+        assert not snap['channels']['die/melt_temperature']['stale']
+        went, _ = link.stale_transitions()
+        assert set(went) == set(FAULTS)
+    finally:
+        dev.frozen.difference_update(FAULTS)
+    wait_for(lambda: not any(link.snapshot()['channels'][t]['stale'] for t in FAULTS), 5,
+             'fresh again')
+    assert set(link.stale_transitions()[1]) == set(FAULTS)
+
+
+def test_command_is_ramped_bounded_and_read_back(shared_plc, links, tag_table):
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 139.0))
+    link, col = links(tag_table, dev.url)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] is not None, 10, 'sync')
+    assert link.snapshot()['commands'][SPEED_CMD]['output'] == 139.0
+    seen: list[tuple[float, float]] = []
+    stop = threading.Event()
+
+    def sample_device():
+        while not stop.is_set():
+            seen.append((time.monotonic(), dev.server.read_command(SPEED_CMD)))
+            time.sleep(0.01)
+
+    th = threading.Thread(target=sample_device)
+    th.start()
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            v = link.command(SPEED_CMD, 500.0)          # far above the 200 rpm bound
+            time.sleep(0.05)
+        assert v.accepted and v.target == 200.0 and 'clamped' in v.reason
+    finally:
+        stop.set()
+        th.join()
+    t = np.array([a for a, _ in seen])
+    y = np.array([b for _, b in seen])
+    assert y.max() <= 200.0
+    # 10 rpm/s: about 20 rpm in 2 s, never more than 10 rpm/s over any window.
+    assert y[-1] - 139.0 == pytest.approx(20.0, abs=3.0)
+    for i in range(0, len(t) - 10, 5):
+        j = np.searchsorted(t, t[i] + 0.5)
+        if j < len(t):
+            assert y[j] - y[i] <= 10.0 * (t[j] - t[i]) + 2.0 + 1e-6
+    c = link.snapshot()['commands'][SPEED_CMD]
+    assert c['readback'] == pytest.approx(c['last_written'])
+    assert not c['readback_mismatch'] and c['guard_clamped'] > 0
+
+
+def test_one_way_mode_starts_from_the_measured_tag_and_never_reads_back(plc_device, links,
+                                                                        tag_table):
+    # A DAC-like path: the set-point is write-only; measured = set-point + 1 rpm.
+    dev = plc_device(setpoint=139.0, write_only_commands=True,
+                     values={'drive/screw_speed': 140.0})
+    link, col = links(tag_table, dev.url, one_way=True)
+    two_way, col2 = links(tag_table, dev.url)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] is not None, 10,
+             'first write')
+    c = link.snapshot()['commands'][SPEED_CMD]
+    assert c['output'] == pytest.approx(140.0) and c['readback'] is None
+    link.command(SPEED_CMD, 142.0)
+    wait_for(lambda: abs(dev.server.read_command(SPEED_CMD) - 142.0) < 1e-9, 5, 'written')
+    assert link.counters.get('readback_errors') == 0
+    # A two-way link cannot read the write-only set-point: it never takes over.
+    assert col2.count('die/melt_temperature') > 0
+    c2 = two_way.snapshot()['commands'][SPEED_CMD]
+    assert c2['state'] == 'unsynced' and c2['last_written'] is None
+
+
+def test_reconnects_after_the_server_restarts_and_resyncs_without_a_step(
+        plc_device, links, tag_table):
+    dev = plc_device(setpoint=150.0)
+    link, col = links(tag_table, dev.url,
+                      backoff=BackoffSettings(initial_s=0.2, max_s=1.0))
+    wait_for(lambda: col.count('die/melt_temperature') >= 3, 10, 'samples')
+    link.command(SPEED_CMD, 150.0)
+    dev.stop()
+    t_down = time.monotonic()
+    wait_for(lambda: link.snapshot()['connection']['state'] != 'connected', 5, 'loss seen')
+    time.sleep(1.5)
+    assert link.snapshot()['connection']['outages'] == 1
+    n = col.count('die/melt_temperature')
+    dev.restart(setpoint=120.0)                          # the PLC came back at 120 rpm
+    t_up = time.monotonic()
+    wait_for(lambda: col.count('die/melt_temperature') > n + 3, 5, 'data after restart')
+    reconnect_s = time.monotonic() - t_up
+    assert reconnect_s < 5.0
+    snap = link.snapshot()
+    assert snap['connection']['state'] == 'connected' and snap['connection']['connects'] == 2
+    assert snap['connection']['last_outage_s'] == pytest.approx(time.monotonic() - t_down
+                                                                - reconnect_s, abs=1.5)
+    # The guard re-synced to the device's 120 rpm and ramps from there, never stepping to 150.
+    link.command(SPEED_CMD, 150.0)
+    time.sleep(0.3)
+    assert 120.0 <= dev.server.read_command(SPEED_CMD) <= 124.0
+    assert snap['commands'][SPEED_CMD]['guard_resyncs'] >= 1
+    assert any('connection lost' in m for _, m in col.logs)
+
+
+@pytest.fixture(scope='module')
+def pki(tmp_path_factory):
+    d = tmp_path_factory.mktemp('pki')
+    server = generate_certificate(d / 'server_cert.der', d / 'server_key.pem',
+                                  'urn:tse:zsk25:virtual_plc', 'virtual_plc')
+    client = generate_certificate(d / 'client_cert.der', d / 'client_key.pem',
+                                  'urn:tse:plc_bridge', 'plc_bridge', key_password='s3cret')
+    other = generate_certificate(d / 'other_cert.der', d / 'other_key.pem',
+                                 'urn:tse:plc_bridge', 'intruder')
+    return {'server': server, 'client': client, 'other': other}
+
+
+def test_generated_certificate_has_the_opc_ua_fields(pki):
+    cert = x509.load_der_x509_certificate(pki['client'][0].read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert 'urn:tse:plc_bridge' in san.get_values_for_type(x509.UniformResourceIdentifier)
+    assert 'localhost' in san.get_values_for_type(x509.DNSName)
+    ku = cert.extensions.get_extension_for_class(x509.KeyUsage).value
+    assert ku.digital_signature and ku.key_encipherment and ku.data_encipherment
+    assert cert.public_key().key_size == 2048
+    assert (pki['client'][1].stat().st_mode & 0o777) == 0o600
+    assert b'ENCRYPTED' in pki['client'][1].read_bytes()
+
+
+def test_sign_and_encrypt_with_username_password(plc_device, links, tag_table, pki):
+    s_cert, s_key = pki['server']
+    c_cert, c_key = pki['client']
+    dev = plc_device(security_modes=('SignAndEncrypt',), certificate=str(s_cert),
+                     private_key=str(s_key), users={'operator': 'extrude'},
+                     trusted_client_certificates=(str(c_cert),))
+    good = SecuritySettings(policy='Basic256Sha256', mode='SignAndEncrypt',
+                            certificate=str(c_cert), private_key=str(c_key),
+                            private_key_password='s3cret', server_certificate=str(s_cert),
+                            username='operator', password='extrude')
+    link, col = links(tag_table, dev.url, security=good)
+    wait_for(lambda: col.count('die/melt_temperature') >= 5, 15, 'secured samples')
+    assert link.snapshot()['connection']['state'] == 'connected'
+    assert any('Basic256Sha256/SignAndEncrypt' in m for _, m in col.logs)
+    bad_pw = SecuritySettings(**{**good.__dict__, 'password': 'wrong'})
+    none = SecuritySettings()
+    o_cert, o_key = pki['other']
+    untrusted = SecuritySettings(**{**good.__dict__, 'certificate': str(o_cert),
+                                    'private_key': str(o_key), 'private_key_password': ''})
+    probes = [links(tag_table, dev.url, security=sec)[0] for sec in (bad_pw, none, untrusted)]
+    wait_for(lambda: all(p.snapshot()['connection']['last_error'] for p in probes), 15,
+             'refusals')
+    time.sleep(0.5)
+    for p in probes:
+        snap = p.snapshot()
+        assert snap['connection']['connects'] == 0, snap['connection']
+        assert snap['counters']['samples'] == 0
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    (dict(policy='Basic256Sha256', mode='None'), "does not go with policy"),
+    (dict(policy='None', mode='Sign'), "does not go with policy"),
+    (dict(policy='Basic256Sha256', mode='Sign'), 'certificate is required'),
+    (dict(policy='Aes128', mode='Sign'), "policy 'Aes128' not one of"),
+    (dict(password='x'), 'password given without'),
+])
+def test_bad_security_settings(kwargs, match):
+    with pytest.raises(DriverConfigError, match=match):
+        SecuritySettings(**kwargs)
+
+
+def test_missing_certificate_file_is_reported(tmp_path):
+    s = SecuritySettings(policy='Basic256Sha256', mode='Sign',
+                         certificate=str(tmp_path / 'no.der'), private_key=str(tmp_path / 'k'))
+    with pytest.raises(DriverConfigError, match='security.certificate: file .* not found'):
+        s.check_files()
+    assert 'server_certificate not set' in s.warnings()[0]
+
+
+def test_link_settings_are_validated():
+    with pytest.raises(DriverConfigError, match='opc.tcp://'):
+        PlcLinkSettings(url='http://127.0.0.1:4840')
+    with pytest.raises(DriverConfigError, match="acquisition must be"):
+        PlcLinkSettings(url='opc.tcp://127.0.0.1:4840', acquisition='push')

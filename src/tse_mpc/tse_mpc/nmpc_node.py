@@ -1,0 +1,129 @@
+"""ROS 2 node ``nmpc_controller``: the fuzzy multimodel MPC of thesis section 7.5.3 (T_m by N).
+
+The plumbing (topics, ``~/enable``, stale-data hold, ramped command publication, bounds and
+rate limits, diagnostics) is :class:`tse_mpc.npi_node.MultimodelControllerNode`; the
+controller is :class:`tse_mpc.nmpc_control.MultimodelMpc`.
+
+Parameters (besides the common ones of :func:`tse_mpc.npi_node.common_specs`)
+    ``variant`` (read-only): ``fused`` (the thesis: local MPC moves fused with the weights;
+    default, see the README for the comparison) or ``blended`` (one MPC on the blended local
+    models); ``regimes`` (read-only, string array; empty = every regime of the model file, one
+    name = a single linear MPC on that local model, e.g. ``[regime2]`` = the 130 rpm design,
+    which then needs no scheduler); ``horizon``, ``control_horizon`` (read-only; thesis 10,
+    1); ``output_weight``, ``move_weight``, ``input_weight`` (read-only; MATLAB-style weights,
+    thesis 1, 1, 0.01); ``disturbance_noise_ratio`` (read-only, Kalman tuning, 1).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from tse_bringup.base_node import DiagLevel, ParamSpec
+from tse_bringup.node_main import run_node
+from tse_mpc.control_move import Level
+from tse_mpc.multimodel import MultimodelSpec
+from tse_mpc.nmpc_control import VARIANTS, MultimodelMpc, NmpcSettings
+from tse_mpc.npi_control import SpeedLimits
+from tse_mpc.npi_node import MultimodelControllerNode
+
+__all__ = ['NmpcNode', 'main']
+
+
+class NmpcNode(MultimodelControllerNode):
+    """The ``nmpc_controller`` node."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('nmpc_controller', [
+            ParamSpec('variant', 'fused', 'fused (local moves fused) or blended (one scheduled '
+                      'model)', choices=VARIANTS, read_only=True),
+            ParamSpec('regimes', [''], 'regimes to use (empty: all; one: a linear MPC)',
+                      read_only=True),
+            ParamSpec('horizon', 10, 'prediction horizon P', 'samples', 1, 1000,
+                      read_only=True),
+            ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 100,
+                      read_only=True),
+            ParamSpec('output_weight', 1.0, 'weight on T_m (MATLAB-style, squared in the cost)',
+                      '1/degC', 1e-6, 1e6, read_only=True),
+            ParamSpec('move_weight', 1.0, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
+            ParamSpec('input_weight', 0.01, 'weight on N - regime centre', '1/rpm', 0.0, 1e6,
+                      read_only=True),
+            ParamSpec('disturbance_noise_ratio', 1.0, 'output-disturbance / measurement noise '
+                      'std of the Kalman design', '', 1e-6, 1e6, read_only=True),
+        ], **kwargs)
+        p = self.params
+        chosen = [r for r in p['regimes'] if r]
+        if chosen:
+            unknown = [r for r in chosen if r not in self.spec.names]
+            if unknown:
+                raise ValueError(f'regimes: {unknown} not in the model file regimes '
+                                 f'{list(self.spec.names)}')
+            self.spec = MultimodelSpec(
+                name=self.spec.name, regimes=tuple(r for r in self.spec.regimes
+                                                   if r.name in chosen),
+                description=self.spec.description,
+                scheduling_variable=self.spec.scheduling_variable, ts_s=self.spec.ts_s)
+        if abs(p['ts_s'] - self.spec.ts_s) > 1e-9:
+            self.get_logger().warn(f'ts_s {p["ts_s"]} s differs from the models\' '
+                                   f'{self.spec.ts_s} s: the local models are re-sampled')
+        settings = NmpcSettings(
+            variant=p['variant'], ts_s=p['ts_s'], horizon=p['horizon'],
+            control_horizon=p['control_horizon'], output_weight=p['output_weight'],
+            move_weight=p['move_weight'], input_weight=p['input_weight'], limits=self.limits,
+            disturbance_noise_ratio=p['disturbance_noise_ratio'],
+            plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
+            fault_timeout_s=p['fault_timeout_s'])
+        self.mpc = MultimodelMpc(self.spec, settings)
+        self.get_logger().info(
+            f'n-MPC {p["variant"]} over {list(self.spec.names)}, P {p["horizon"]}, '
+            f'M {p["control_horizon"]}, t_s {p["ts_s"]} s')
+
+    def regime_names(self) -> tuple[str, ...]:
+        return self.spec.names
+
+    def apply_limits(self, limits: SpeedLimits) -> None:
+        self.mpc.set_limits(limits)
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        super().on_parameters_changed(changed)
+        p = self.params
+        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'} & set(changed):
+            self.mpc.set_guard((p['tm_plausible_min'], p['tm_plausible_max']),
+                               p['fault_timeout_s'])
+
+    def controller_initialise(self, y: float | None, u: float) -> None:
+        if y is not None:
+            self.mpc.initialise(y, u)
+
+    def controller_track(self, now: float, y: float, u: float, h: np.ndarray | None) -> None:
+        weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
+        self.mpc.track(y, u, weights, now)
+
+    def controller_step(self, now: float, y: float, r: float, h: np.ndarray | None
+                        ) -> tuple[float, int, str, str]:
+        if not self.mpc.initialised:
+            return (self.target if self.target is not None else math.nan, DiagLevel.WARN,
+                    'waiting', 'n-MPC not initialised: no valid T_m yet')
+        weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
+        move = self.mpc.step(y, r, weights, now)
+        message = move.message
+        if h is None and move.status == 'hold_measurement' and math.isfinite(y):
+            message = 'holding: ' + self.weights_reason()
+        self.details = {'solver': move.solver_status, 'solve_time_ms': 1e3 * move.solve_time_s,
+                        'disturbance_c': float(move.disturbance[0]),
+                        **{f'du.{n}': v for n, v in zip(self.spec.names,
+                                                        self.mpc.last_local_moves)}}
+        level = {Level.OK: DiagLevel.OK, Level.WARN: DiagLevel.WARN,
+                 Level.ERROR: DiagLevel.ERROR}[move.level]
+        return float(move.commands[0]), level, move.status, message
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``nmpc_node``."""
+    return run_node(NmpcNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,391 @@
+"""ROS 2 node ``extruder_sim``: the simulated ZSK-25 around :class:`tse_sim.plant.ExtruderPlant`.
+
+A thin adapter: the plant core (plain Python, :mod:`tse_sim.plant`) does all the physics.
+
+Time
+    The node paces itself on **wall time** (a steady-clock timer): every tick it advances the
+    plant by as many 0.1 s steps as ``real_time_factor`` x elapsed wall time asks for (at most
+    ``_MAX_BURST`` per tick; the rest is dropped and shows as ``late_steps`` in diagnostics),
+    and publishes the plant time on ``/clock`` (``rosgraph_msgs/Clock``) after every step.
+    Other nodes run with ``use_sim_time``.  Sim time starts at 0 and is 0.1 s at the first
+    sample.  ``start_paused: true`` holds the plant (it then republishes its last sample and
+    the clock twice a second of wall time, so a launcher sees the topics); setting it to
+    false, live, starts or resumes the run.
+
+Topics (relative, node run in namespace ``/tse``)
+    Published, ``std_msgs/Float64``, one message per plant step (10 Hz of sim time):
+    ``die/melt_temperature``, ``die/melt_pressure``, ``zone_a/melt_temperature``,
+    ``zone_a/melt_pressure``, ``zone_b/melt_pressure``, ``drive/screw_speed``,
+    ``drive/torque``, ``feeder/feed_rate``, ``barrel/zone1/temperature`` ..
+    ``barrel/zone5/temperature`` (a sensor ``dropout`` fault skips the sample, ``nan``
+    publishes NaN).  ``events`` (``std_msgs/String``): one JSON object
+    ``{"time_s", "kind", "detail"}`` per plant event as it happens (injected events, their
+    ends, drive trips, bad commands, resets), so a recorder keeps them in the bag.
+    Subscribed, ``std_msgs/Float64``: ``drive/screw_speed/command`` (rpm) and
+    ``feeder/feed_rate/command`` (kg/h).  A NaN/inf command is ignored (the previous one is
+    held), an out-of-range one is clamped (profile ranges); both are counted, logged once per
+    episode (until a good command arrives) and reported in the ``events`` topic.
+
+Services (``std_srvs/Trigger``)
+    ``~/event/<kind>`` injects the event ``<kind>`` built from the current values of the
+    parameters ``event.<kind>.<field>`` (table below); the response message is the event as
+    JSON, or the reason it was refused.  ``~/event/clear`` ends every active event and fault.
+    ``~/reset`` starts a new episode at the nominal point (time keeps running on ``/clock``:
+    the plant's own clock restarts, the published sim time continues).
+
+    ================  =====================================================================
+    kind              parameters (defaults)
+    ================  =====================================================================
+    polypropylene     ``magnitude`` 0.5 (PP mass fraction), ``duration_s`` 20.0
+    bulk_density      ``factor`` 1.2 (delivered / set mass rate; 1.0 restores)
+    die_blockage      ``pressure_jump_psi`` 100.0, ``duration_s`` 0.0 (0 = permanent)
+    sensor_fault      ``channel_topic`` die/melt_pressure, ``mode`` stuck|nan|dropout|clear,
+                      ``duration_s`` 0.0 (0 = until cleared)
+    feeder_fault      ``mode`` stall|clear
+    drive_fault       ``mode`` trip|clear
+    ================  =====================================================================
+
+Parameters
+    ``profile`` (read-only): packaged profile name (``thesis_ch6``, ``thesis_ch7``) or YAML
+    path; ``seed`` (read-only); ``noise`` (read-only): false switches every noise and
+    disturbance source off; ``publish_rate_hz`` (read-only, 10 Hz = the plant step);
+    ``real_time_factor`` (live, 1-200); ``start_paused`` (live); ``drive.speed_offset_rpm``
+    (live, default from the profile's +1 rpm: the thesis's uncorrected one-way DAC offset);
+    the ``event.*`` parameters above (live).
+
+Diagnostics (``/diagnostics``, 1 Hz wall): sim time, real-time factor set and achieved, late
+steps, drive trip state, active faults, and every plant counter.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.node_main import run_node
+from tse_sim.events import EVENT_KINDS, SENSOR_FAULT_MODES, event_detail, event_from_dict
+from tse_sim.plant import Commands, ExtruderPlant, Measurements, measurement_topics
+from tse_sim.profile import TOPICS, load_profile
+
+__all__ = ['EVENT_PARAMS', 'SimNode', 'main']
+
+NODE_NAME = 'extruder_sim'
+_MAX_BURST = 20          # plant steps per timer tick at most
+_MIN_TICK_S = 0.002      # shortest wall period of the pacing timer
+_PAUSED_REPUBLISH_S = 0.5
+
+#: ``event.<kind>.<field>`` parameters: (field, default, description, unit, min, max, choices).
+EVENT_PARAMS: dict[str, list[tuple[str, Any, str, str, float | None, float | None,
+                                   tuple | None]]] = {
+    'polypropylene': [
+        ('magnitude', 0.5, 'PP mass fraction of the feed while added', '', 0.001, 1.0, None),
+        ('duration_s', 20.0, 'how long PP is added', 's', 0.1, 3600.0, None)],
+    'bulk_density': [
+        ('factor', 1.2, 'delivered / set feed mass rate (1 restores)', '', 0.5, 1.5, None)],
+    'die_blockage': [
+        ('pressure_jump_psi', 100.0, 'die pressure jump (0 clears)', 'psi', 0.0, 5000.0, None),
+        ('duration_s', 0.0, 'seconds until it clears (0 = permanent)', 's', 0.0, 36000.0,
+         None)],
+    'sensor_fault': [
+        ('channel_topic', 'die/melt_pressure', 'measurement topic of the faulty sensor', '',
+         None, None, TOPICS + ('*',)),
+        ('mode', 'stuck', 'stuck, nan, dropout or clear', '', None, None, SENSOR_FAULT_MODES),
+        ('duration_s', 0.0, 'seconds until it clears (0 = until cleared)', 's', 0.0, 36000.0,
+         None)],
+    'feeder_fault': [('mode', 'stall', 'stall or clear', '', None, None, ('stall', 'clear'))],
+    'drive_fault': [('mode', 'trip', 'trip or clear', '', None, None, ('trip', 'clear'))],
+}
+assert set(EVENT_PARAMS) == set(EVENT_KINDS)
+
+
+def _profile_reason(value: str) -> str | None:
+    try:
+        load_profile(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _param_specs() -> list[ParamSpec]:
+    specs = [
+        ParamSpec('profile', 'thesis_ch6', 'plant profile: packaged name or YAML path',
+                  read_only=True, validator=_profile_reason),
+        ParamSpec('seed', 0, 'seed of every noise source', '', 0, 2**31 - 1, read_only=True),
+        ParamSpec('noise', True, 'noise and disturbances on (false: deterministic plant)',
+                  read_only=True),
+        ParamSpec('publish_rate_hz', 10.0, 'sample rate of the measurements = 1 / plant step '
+                  '(sim time)', 'Hz', read_only=True, choices=(5.0, 10.0, 20.0)),
+        ParamSpec('real_time_factor', 1.0, 'sim seconds per wall second', '', 1.0, 200.0),
+        ParamSpec('start_paused', False, 'hold the plant (true) or run it (false)'),
+        ParamSpec('drive.speed_offset_rpm', 1.0,
+                  'actual screw speed minus commanded (one-way DAC path; default: the '
+                  "profile's value)", 'rpm', -10.0, 10.0),
+    ]
+    for kind, fields in EVENT_PARAMS.items():
+        for name, default, text, unit, lo, hi, choices in fields:
+            specs.append(ParamSpec(f'event.{kind}.{name}', default, f'{kind} event: {text}',
+                                   unit, lo, hi, choices=choices))
+    return specs
+
+
+class SimNode(TseNode):
+    """The ``extruder_sim`` node (see the module docstring for its interface)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, param_specs=_param_specs(), **kwargs)
+        p = self.params
+        profile = load_profile(p['profile'])
+        self.plant = ExtruderPlant(profile, seed=p['seed'], dt_s=1.0 / p['publish_rate_hz'],
+                                   noise=p['noise'])
+        self._dt = self.plant.dt_s
+        self._paused = bool(p['start_paused'])
+        self._sim_offset = 0.0           # published sim time = plant time + offset (resets)
+        self._events_seen = 0
+        self._new_speed: float | None = None
+        self._new_feed: float | None = None
+        self._late_steps = 0
+        self._last: dict[str, float | None] = {}
+        qos = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE)
+        self._pubs = {t: self.create_publisher(Float64, t, qos) for t in TOPICS}
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
+        self._events_pub = self.create_publisher(String, 'events', QoSProfile(
+            depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
+            durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
+        self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed, qos)
+        self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed, qos)
+        for kind in EVENT_KINDS:
+            self.create_service(Trigger, f'~/event/{kind}',
+                                lambda req, res, kind=kind: self._on_event(kind, res))
+        self.create_service(Trigger, '~/event/clear', self._on_clear)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        self._spinning = False
+        self._anchor()
+        self._rtf_wall = time.monotonic()
+        self._rtf_sim = self.sim_time_s
+        self._rtf_achieved = 0.0
+        self._last_paused_pub = -math.inf
+        # The offset parameter defaults to the profile's value; an explicit one wins.  The
+        # plant is reset after, so that it starts at steady state with that offset.
+        offset = p['drive.speed_offset_rpm']
+        if 'drive.speed_offset_rpm' in (getattr(self, '_parameter_overrides', {}) or {}):
+            if offset != profile.drive.speed_offset_rpm:
+                self.plant.set_speed_offset(offset)
+        elif offset != profile.drive.speed_offset_rpm:
+            result = self.set_parameters([Parameter(
+                'drive.speed_offset_rpm', value=float(profile.drive.speed_offset_rpm))])[0]
+            if not result.successful:
+                raise ValueError(f'profile {profile.name}: drive.speed_offset_rpm: '
+                                 f'{result.reason}')
+        self._publish_sample(self.plant.reset())
+        self._make_timer()
+        self.get_logger().info(
+            f'profile {profile.name}, seed {p["seed"]}, noise {p["noise"]}, '
+            f'x{p["real_time_factor"]:g} real time{" (paused)" if self._paused else ""}')
+
+    # -- time -------------------------------------------------------------------------------
+    @property
+    def sim_time_s(self) -> float:
+        """The published sim time, s."""
+        return self._sim_offset + self.plant.time_s
+
+    def _anchor(self) -> None:
+        self._wall0 = time.monotonic()
+        self._sim0 = self.plant.time_s
+
+    def _make_timer(self) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        period = max(self._dt / self.params['real_time_factor'], _MIN_TICK_S)
+        self._timer = self.create_timer(period, self._tick, clock=self._wall)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if not self._spinning:     # first tick: start pacing now, not at construction
+            self._spinning = True
+            self._anchor()
+            return
+        if self._paused:
+            if now - self._last_paused_pub >= _PAUSED_REPUBLISH_S:
+                self._last_paused_pub = now
+                self._republish()
+            return
+        target = self._sim0 + self.params['real_time_factor'] * (now - self._wall0)
+        due = int((target - self.plant.time_s) / self._dt + 1e-6)
+        if due > _MAX_BURST:
+            self._late_steps += due - _MAX_BURST
+            due = _MAX_BURST
+            # Re-anchor: the dropped steps are not caught up later.
+            self._wall0 = now
+            self._sim0 = self.plant.time_s + due * self._dt
+        for _ in range(due):
+            self._step()
+
+    def _step(self) -> None:
+        cmd = None
+        if self._new_speed is not None or self._new_feed is not None:
+            held = self.plant.held_commands
+            cmd = Commands(held.screw_speed_rpm if self._new_speed is None else self._new_speed,
+                           held.feed_rate_kg_h if self._new_feed is None else self._new_feed)
+            self._new_speed = self._new_feed = None
+        self._publish_sample(self.plant.step(cmd))
+
+    # -- publishing -------------------------------------------------------------------------
+    def _publish_sample(self, m: Measurements) -> None:
+        self._publish_clock()
+        values = measurement_topics(m)
+        self._last = values
+        for topic, value in values.items():
+            if value is not None:
+                self._pubs[topic].publish(Float64(data=float(value)))
+        self._publish_events()
+
+    def _republish(self) -> None:
+        self._publish_clock()
+        for topic, value in self._last.items():
+            if value is not None:
+                self._pubs[topic].publish(Float64(data=float(value)))
+
+    def _publish_clock(self) -> None:
+        ns = int(round(self.sim_time_s * 1e9))
+        self._clock_pub.publish(ClockMsg(clock=Time(nanoseconds=ns).to_msg()))
+
+    def _publish_events(self) -> None:
+        plant = self.plant
+        if plant.events_count < self._events_seen:     # the plant was reset
+            self._events_seen = 0
+        if plant.events_count == self._events_seen:
+            return
+        for rec in plant.events_since(self._events_seen):
+            d = rec.to_dict()
+            d['time_s'] = round(rec.time_s + self._sim_offset, 9)
+            self._events_pub.publish(String(data=json.dumps(d, default=str)))
+            if rec.kind == 'drive_trip':
+                self.get_logger().error(f'drive tripped: {rec.detail}')
+        self._events_seen = plant.events_count
+
+    # -- inputs -----------------------------------------------------------------------------
+    def _on_speed(self, msg: Float64) -> None:
+        self._new_speed = msg.data
+        self._check_command('screw speed', msg.data, self.plant.profile.drive.speed_range_rpm,
+                            'rpm')
+
+    def _on_feed(self, msg: Float64) -> None:
+        self._new_feed = msg.data
+        self._check_command('feed rate', msg.data, self.plant.profile.feeder.feed_range_kg_h,
+                            'kg/h')
+
+    def _check_command(self, what: str, value: float, limits: tuple[float, ...],
+                       unit: str) -> None:
+        """Log a bad command once per episode (until a good one); the plant counts each."""
+        lo, hi = limits
+        key = f'bad_command:{what}'
+        if lo <= value <= hi:
+            self.end_episode(key, f'{what} commands valid again')
+        elif math.isfinite(value):
+            self.log_once(key, f'{what} command {value} {unit} outside [{lo}, {hi}]: clamped')
+        else:
+            self.log_once(key, f'{what} command {value}: ignored, previous command held')
+
+    def _event_params(self, kind: str) -> dict[str, Any]:
+        return {name: self.params[f'event.{kind}.{name}'] for name, *_ in EVENT_PARAMS[kind]}
+
+    def _on_event(self, kind: str, res: Trigger.Response) -> Trigger.Response:
+        try:
+            event = event_from_dict(kind, self._event_params(kind))
+        except ValueError as exc:
+            res.success = False
+            res.message = str(exc)
+            self.get_logger().warn(f'event {kind} refused: {exc}')
+            return res
+        self.plant.inject(event)
+        self._publish_events()
+        res.success = True
+        res.message = json.dumps({'kind': kind, 'detail': event_detail(event),
+                                  'time_s': self.sim_time_s})
+        self.get_logger().info(f'event {kind} injected at t = {self.sim_time_s:.1f} s: '
+                               f'{event_detail(event)}')
+        return res
+
+    def _on_clear(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.plant.clear_events()
+        self._publish_events()
+        res.success = True
+        res.message = 'all events and faults cleared'
+        return res
+
+    def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self._sim_offset += self.plant.time_s
+        self._events_seen = 0
+        self._publish_sample(self.plant.reset())
+        self._anchor()
+        res.success = True
+        res.message = f'new episode at sim time {self.sim_time_s:.1f} s'
+        return res
+
+    # -- parameters and diagnostics ---------------------------------------------------------
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if 'drive.speed_offset_rpm' in changed:
+            self.plant.set_speed_offset(changed['drive.speed_offset_rpm'])
+            self._publish_events()
+        if 'start_paused' in changed:
+            self._paused = bool(changed['start_paused'])
+            self._anchor()
+            self.get_logger().info('paused' if self._paused else
+                                   f'running at t = {self.sim_time_s:.1f} s')
+        if 'real_time_factor' in changed:
+            self._anchor()
+            self._make_timer()
+
+    def diagnostics(self) -> list:
+        now = time.monotonic()
+        sim = self.sim_time_s
+        if now - self._rtf_wall > 0.2:
+            self._rtf_achieved = (sim - self._rtf_sim) / (now - self._rtf_wall)
+            self._rtf_wall, self._rtf_sim = now, sim
+        rtf = self.params['real_time_factor']
+        plant = self.plant
+        level, message = DiagLevel.OK, f'running x{self._rtf_achieved:.1f}'
+        if self._paused:
+            message = 'paused'
+        elif plant.drive_tripped:
+            level, message = DiagLevel.WARN, 'drive tripped'
+        elif self._rtf_achieved < 0.8 * rtf:
+            level, message = DiagLevel.WARN, (f'behind: x{self._rtf_achieved:.1f} of '
+                                              f'x{rtf:g}')
+        values = {'profile': plant.profile.name, 'seed': plant.seed, 'sim_time_s': sim,
+                  'real_time_factor': rtf, 'real_time_factor_achieved': self._rtf_achieved,
+                  'late_steps': self._late_steps, 'paused': self._paused,
+                  'drive_tripped': plant.drive_tripped,
+                  'speed_command_rpm': plant.held_commands.screw_speed_rpm,
+                  'feed_command_kg_h': plant.held_commands.feed_rate_kg_h}
+        values.update(plant.counters)
+        return [self.make_status(level, message, values)]
+
+    def on_shutdown(self) -> None:
+        text = f'stopping at sim time {self.sim_time_s:.1f} s; counters {self.plant.counters}'
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:  # after SIGINT the context is gone and /rosout with it
+            print(f'[{NODE_NAME}] {text}', file=sys.stderr)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``sim_node``."""
+    return run_node(SimNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
