@@ -8,7 +8,8 @@ step, full noise and disturbances, F held at 6 kg/h) on the T_m staircase of
 :func:`tse_mpc.speed_range.speed_range_staircase`; the scheduler's weights come from the
 measured screw speed (triangular memberships unless ``--shape``). Prints the metrics table
 and writes ``metrics.json`` and one PNG per controller (T_m, set-point, noise band, N, h_i)
-plus ``overview.png`` to ``--out``.
+plus ``overview.png`` to ``--out``. As the controller nodes do, the command sent to the
+drive every 0.1 s moves towards the controller's latest command within the rate limit.
 
 Usage::
 
@@ -104,6 +105,7 @@ def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
     plant = ExtruderPlant(load_profile('thesis_ch7'), seed=args.seed, dt_s=DT)
     m = plant.reset()
     u = plant.held_commands.screw_speed_rpm
+    out = u          # sent to the drive: ramped towards u at the rate limit, as the nodes do
     step, init = make_controller(name, args, limits)
     init(m.die_melt_temperature_c, u)
     n_steps = int(round(stair.duration_s / DT))
@@ -118,10 +120,11 @@ def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
         h = mem.weights(m.screw_speed_rpm)
         if k % every == 0:
             u = step(t, m.die_melt_temperature_c, m.screw_speed_rpm, r, h)
+        out, _ = limits.apply(out, u, DT)
         rec['t'][k], rec['y'][k], rec['r'][k] = t, m.die_melt_temperature_c, r
-        rec['n'][k], rec['u'][k] = m.screw_speed_rpm, u
+        rec['n'][k], rec['u'][k] = m.screw_speed_rpm, out
         w[k] = h
-        m = plant.step(Commands(u, FEED))
+        m = plant.step(Commands(out, FEED))
     wall = time.perf_counter() - t0
     return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w), wall
 

@@ -16,6 +16,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- PyPI packages, pinned in requirements/constraints.txt -->
+  <exec_depend>python3-control</exec_depend>
+  <exec_depend>python3-asyncua</exec_depend>
+  <exec_depend>python3-pymodbus</exec_depend>
+  <exec_depend>python3-serial</exec_depend>
   <exec_depend>tse_bringup</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

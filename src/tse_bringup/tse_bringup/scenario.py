@@ -121,8 +121,8 @@ class Scenario:
         if duration <= 0:
             raise ScenarioError('duration_s must be > 0')
         rtf = float(data.get('real_time_factor', 1.0))
-        if not 0 < rtf <= 500:
-            raise ScenarioError('real_time_factor must be in (0, 500]')
+        if not 1.0 <= rtf <= 200.0:
+            raise ScenarioError('real_time_factor must be in [1, 200] (the simulator range)')
         actions = []
         for i, raw in enumerate(data.get('actions') or []):
             where = f'actions[{i}]'

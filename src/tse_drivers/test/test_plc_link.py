@@ -133,6 +133,7 @@ def test_bad_values_are_dropped_counted_and_the_topics_go_stale(shared_plc, link
     link, col = links(tag_table, dev.url)
     wait_for(lambda: all(col.count(t) >= 3 for t in FAULTS), 10, 'first samples')
     dev.frozen.update(FAULTS)
+    time.sleep(0.25)                  # let the samples already in flight arrive
     link.stale_transitions()
 
     async def inject():

@@ -113,6 +113,7 @@ class TagServer:
         self._server: Any = None
         self._nodes: dict[str, Any] = {}
         self._vt: dict[str, Any] = {}
+        self._write_only: dict[Any, Any] = {}
         self.running = False
 
     @property
@@ -179,13 +180,20 @@ class TagServer:
             node = await folder.add_variable(ua.NodeId.from_string(str(cmd.node_id)),
                                              f'{idx}:{cmd.topic}', cmd.raw_for(start), vt)
             await node.set_writable()
+            self._nodes[cmd.topic] = node
+            self._vt[cmd.topic] = vt
             if s.write_only_commands:
-                # CurrentWrite without CurrentRead: a write-only (DAC-like) set-point.
+                # CurrentWrite without CurrentRead: a write-only (DAC-like) set-point.  asyncua
+                # does not enforce CurrentRead, so the setter keeps the written value aside and
+                # leaves BadNotReadable in the node for clients to read.
                 await node.unset_attr_bit(ua.AttributeIds.AccessLevel, ua.AccessLevel.CurrentRead)
                 await node.unset_attr_bit(ua.AttributeIds.UserAccessLevel,
                                           ua.AccessLevel.CurrentRead)
-            self._nodes[cmd.topic] = node
-            self._vt[cmd.topic] = vt
+                self._write_only[node.nodeid] = server.read_attribute_value(node.nodeid)
+                server.set_attribute_value_setter(node.nodeid, self._write_only_setter)
+                await server.write_attribute_value(
+                    node.nodeid, ua.DataValue(StatusCode=ua.StatusCode(
+                        ua.StatusCodes.BadNotReadable)))
         await server.start()
         self._server = server
         self.running = True
@@ -242,10 +250,20 @@ class TagServer:
             else:
                 await self.write_value(topic, value, 0, now)
 
+    def _write_only_setter(self, node_data: Any, attr: Any, value: Any) -> None:
+        from asyncua import ua
+        if value.StatusCode is not None and value.StatusCode.value == ua.StatusCodes.BadNotReadable:
+            node_data.attributes[attr].value = value
+            return
+        self._write_only[node_data.nodeid] = value
+        node_data.attributes[attr].value = ua.DataValue(
+            StatusCode=ua.StatusCode(ua.StatusCodes.BadNotReadable))
+
     def read_command(self, topic: str) -> float | None:
         """Engineering value of a command variable as last written by a client."""
         cmd = self.table.command(topic)
-        dv = self._server.read_attribute_value(self._nodes[topic].nodeid)
+        nodeid = self._nodes[topic].nodeid
+        dv = self._write_only.get(nodeid) or self._server.read_attribute_value(nodeid)
         if dv.StatusCode is not None and not dv.StatusCode.is_good():
             return None
         raw = None if dv.Value is None else dv.Value.Value

@@ -134,7 +134,8 @@ class ClosedLoopRecord:
     Attributes
     ----------
     time_s, melt_temperature_c, setpoint_c, screw_speed_rpm, command_rpm : ndarray
-        Time (s), measured T_m (degC), set-point (degC), measured N (rpm), commanded N (rpm).
+        Time (s), measured T_m (degC), set-point (degC), measured N (rpm), commanded N as sent
+        to the drive (rpm).
     weights : ndarray, shape (n, M)
         Scheduler weights h_i.
     """
@@ -182,8 +183,8 @@ class ScenarioMetrics:
     worst_crossing_dip_c: float
     worst_crossing_overshoot_c: float
     total_variation_rpm: float
-    max_abs_dn_rpm: float            # largest command change between samples
-    max_rate_rpm_s: float            # largest |dN/dt| of the command
+    max_abs_dn_rpm: float            # largest command change over one controller sample
+    max_rate_rpm_s: float            # largest |dN/dt| of the command between two records
     bound_violations: int
     rate_violations: int
     noise_band_c: float
@@ -217,8 +218,8 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     noise_band : float
         Reported with the metrics (degC), see :func:`noise_band_c`.
     controller_ts_s : float
-        Controller sample time (s): the rate limit allows ``rate x ts`` per change, and
-        max |dN/dt| is the largest change over ``ts``.
+        Controller sample time (s): max |dN| is the largest change of the command over one
+        controller sample.
     smooth_s : float
         Dips and overshoots are measured on a causal moving average of T_m over this window
         (s), so white sensor noise does not count as a kick.
@@ -260,14 +261,15 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     du = np.diff(u)
     tol = 1e-6
     bound_v = int(np.sum((u < limits.u_min_rpm - tol) | (u > limits.u_max_rpm + tol)))
-    ts = max(float(controller_ts_s), dt)
-    rate_v = int(np.sum(np.abs(du) > limits.rate_rpm_s * ts + tol))
+    rate_v = int(np.sum(np.abs(du) > limits.rate_rpm_s * np.diff(t) + tol))
+    n_ts = max(1, int(round(controller_ts_s / dt)))
+    du_ts = u[n_ts:] - u[:-n_ts] if u.size > n_ts else du
     return ScenarioMetrics(
         iae_c_s=float(np.sum(err) * dt),
         worst_crossing_dip_c=max((s.inverse_dip_c for s in crossing), default=0.0),
         worst_crossing_overshoot_c=max((s.overshoot_c for s in crossing), default=0.0),
         total_variation_rpm=float(np.sum(np.abs(du))),
-        max_abs_dn_rpm=float(np.max(np.abs(du))) if du.size else 0.0,
-        max_rate_rpm_s=float(np.max(np.abs(du))) / ts if du.size else 0.0,
+        max_abs_dn_rpm=float(np.max(np.abs(du_ts))) if du_ts.size else 0.0,
+        max_rate_rpm_s=float(np.max(np.abs(du) / np.diff(t))) if du.size else 0.0,
         bound_violations=bound_v, rate_violations=rate_v, noise_band_c=float(noise_band),
         steps=tuple(steps))

@@ -1,0 +1,134 @@
+#!/usr/bin/env python3
+"""Monte Carlo accuracy of the PEM estimators on records simulated from the thesis models.
+
+For each thesis model (eq. 4.13, 4.14, 5.4, 5.7 and the three local models of Table 7.1)
+the record follows the thesis's experiment: an RBS (120 or 150 values, band [0, 0.08] or
+[0, 0.06] of Nyquist, 60 s per value, levels 120/160 rpm, 4/8 kg/h or the regime's range),
+the model's input transform and sample time, simulated from rest with the thesis's noise
+polynomials (C over A). The innovation variance is set so that the TRUE model's
+infinite-horizon fit on the record equals the fit the thesis reports (89, 59, 93, 71, 90, 88,
+86 %). The estimator gets the first half (estimation) and is scored on the whole record.
+An RBS draw whose estimation half holds only one level is redrawn (counted).
+
+Eq. 4.14's C has a root at 1.464 (outside the unit circle): no prediction-error method can
+estimate it; the truth used for the coverage is its minimum-phase spectral factor.
+
+Targets (issue): estimates within 3 standard errors for >= 95 % of seeds; the +-2 sigma
+interval covers the truth in 90-99 % of seeds; fit within 2 points of the true model's fit.
+
+Usage::
+
+    .venv/bin/python bench/bench_ident_accuracy.py [--seeds 200] [--cases eq4.13,eq5.4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+from scipy.signal import lfilter
+
+from tse_ident.errors import IdentificationError
+from tse_ident.pem import estimate, simulate
+from tse_ident.thesis_models import CASES
+from tse_ident.validation import fit_percent
+
+
+def noise_sigma(case, seed: int = 10_000) -> float:
+    """Innovation s.d. giving the thesis fit for the true model on a reference record."""
+    truth, _ = case.identifiable
+    rng = np.random.default_rng(seed)
+    u = case.model_input(case.physical_input(rng))
+    x = simulate(truth, u)
+    v = lfilter(truth.C, truth.A, rng.standard_normal(u.size))
+    f = 1.0 - case.fit_percent / 100.0
+    ratio = f / np.sqrt(1.0 - f * f)          # ||v|| / ||x - mean|| for that fit
+    return float(ratio * np.linalg.norm(x - x.mean()) / np.linalg.norm(v))
+
+
+def draw_input(case, rng):
+    """RBS record whose estimation half holds both levels; returns (u, redraws)."""
+    for redraws in range(100):
+        x = case.physical_input(rng)
+        half = x[:x.size // 2]
+        if np.ptp(half) > 0:
+            return case.model_input(x), redraws
+    raise RuntimeError(f'{case.name}: no usable RBS in 100 draws')
+
+
+def run_case(case, seeds: int, sigma: float):
+    truth, _ = case.identifiable
+    theta = truth.parameters
+    z, dfit, redraws, failures, t_fit = [], [], 0, 0, 0.0
+    for s in range(seeds):
+        rng = np.random.default_rng(s)
+        u, r = draw_input(case, rng)
+        redraws += r
+        y = simulate(truth, u, sigma * rng.standard_normal(u.size))
+        n = u.size // 2
+        t0 = time.perf_counter()
+        try:
+            m = estimate(y[:n], u[:n], case.orders, case.ts)
+        except IdentificationError:
+            failures += 1
+            continue
+        t_fit += time.perf_counter() - t0
+        z.append((m.parameters - theta) / np.sqrt(np.diag(m.covariance)))
+        dfit.append(fit_percent(y, simulate(m, u)) - fit_percent(y, simulate(truth, u)))
+    return np.array(z), np.array(dfit), redraws, failures, t_fit / max(len(z), 1), u.size
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--seeds', type=int, default=200)
+    ap.add_argument('--cases', default=','.join(CASES))
+    args = ap.parse_args(argv)
+    names = [c.strip() for c in args.cases.split(',') if c.strip()]
+    print(f'# tse_ident accuracy bench: {args.seeds} seeds per model, load avg '
+          f'{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n')
+    rows, detail = [], []
+    all_ok = True
+    for name in names:
+        case = CASES[name]
+        sigma = noise_sigma(case)
+        z, dfit, redraws, failures, t_fit, n = run_case(case, args.seeds, sigma)
+        within3 = np.mean(np.abs(z) <= 3.0, axis=0)
+        joint3 = np.mean(np.all(np.abs(z) <= 3.0, axis=1))
+        cover2 = np.mean(np.abs(z) <= 2.0, axis=0)
+        fit_ok = np.mean(np.abs(dfit) <= 2.0)
+        ok = within3.min() >= 0.95 and 0.90 <= cover2.min() and cover2.max() <= 0.99 \
+            and fit_ok >= 0.95
+        all_ok &= ok
+        rows.append((name, case.orders.label, n, case.ts, sigma, len(z), redraws, failures,
+                     within3.min(), joint3, cover2.min(), cover2.max(), np.mean(cover2),
+                     np.max(np.abs(dfit)), np.percentile(np.abs(dfit), 95), fit_ok, t_fit, ok))
+        detail.append((name, case, z, cover2, within3))
+    hdr = ('| model | structure | N | ts s | sigma_e | seeds | redraws | fail | within 3sd '
+           '(min par) | all within 3sd | 2sd cover min | max | mean | |dfit| max | 95th pct '
+           '| |dfit|<=2 | fit s | targets |')
+    print(hdr)
+    print('|' + '---|' * 18)
+    for r in rows:
+        print(f'| {r[0]} | {r[1]} | {r[2]} | {r[3]:g} | {r[4]:.3g} | {r[5]} | {r[6]} | {r[7]} '
+              f'| {r[8]:.3f} | {r[9]:.3f} | {r[10]:.3f} | {r[11]:.3f} | {r[12]:.3f} '
+              f'| {r[13]:.2f} | {r[14]:.2f} | {r[15]:.3f} | {r[16]:.3f} '
+              f'| {"PASS" if r[17] else "FAIL"} |')
+    print('\n## Per parameter: +-2sd coverage, within 3sd, mean z (bias in sd units)\n')
+    print('| model | parameter | truth | coverage 2sd | within 3sd | mean z | sd of z |')
+    print('|---|---|---|---|---|---|---|')
+    for name, case, z, cover2, within3 in detail:
+        truth, scale = case.identifiable
+        for i, pname in enumerate(truth.parameter_names):
+            print(f'| {name} | {pname} | {truth.parameters[i]:.5g} | {cover2[i]:.3f} | '
+                  f'{within3[i]:.3f} | {np.mean(z[:, i]):+.3f} | {np.std(z[:, i]):.3f} |')
+    print('\nNotes: sigma_e is the innovation s.d. of the simulation (units of the output);'
+          ' eq4.14 is scored against its minimum-phase C (root 1.464 mirrored to 0.683).')
+    print(f'\nALL TARGETS {"MET" if all_ok else "NOT MET"}')
+    return 0 if all_ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

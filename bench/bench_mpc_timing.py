@@ -1,0 +1,89 @@
+"""Per-step cost of the thesis MPC (estimator + QP + clamp) in a closed loop.
+
+Runs ``MpcController.step`` against the discretised thesis model (the controller's own
+model, so the loop is deterministic) through set-point steps, output-disturbance steps and
+measurement noise, for control horizons M = 1, 5, 10 at P = 70 (and M = 1 with soft output
+bounds). Prints p50 / p99 / max of the wall time (``time.perf_counter``) and of the thread
+CPU time (``time.thread_time``, which excludes time the process waited for a core: the
+machine is shared), plus the solver iterations.
+
+Usage::
+
+    .venv/bin/python bench/bench_mpc_timing.py [--steps 3000] [--seed 1]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')   # small matrices: no BLAS threads
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from tse_mpc.lti_model import discretise  # noqa: E402
+from tse_mpc.model_file import load_model_file  # noqa: E402
+from tse_mpc.mpc_core import MpcController, MpcSettings  # noqa: E402
+
+
+def run_case(label: str, settings: MpcSettings, steps: int, rng: np.random.Generator) -> None:
+    spec = load_model_file('thesis_ch6')
+    model = discretise(spec)
+    t0 = time.perf_counter()
+    ctrl = MpcController(model, settings)
+    build_ms = (time.perf_counter() - t0) * 1e3
+    y_nom, u = spec.output_nominal(), spec.input_nominal()
+    x = model.steady_state(spec.inputs_to_model(u))
+    d = np.zeros(2)
+    wall, cpu, iters = [], [], []
+    statuses: dict[str, int] = {}
+    for k in range(steps):
+        if k == 3:
+            ctrl.set_auto(True, u)
+        if k % 600 == 100:
+            ctrl.set_setpoint(y_nom + [rng.uniform(-1.5, 1.5), rng.uniform(-25, 25)])
+        if k % 600 == 400:
+            d = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-10, 10)])
+        y = model.C @ x + y_nom + d + rng.normal(0.0, [0.02, 1.0])
+        w0, c0 = time.perf_counter(), time.thread_time()
+        mv = ctrl.step(y, float(k), u)
+        c1, w1 = time.thread_time(), time.perf_counter()
+        if k >= 3:
+            wall.append(w1 - w0)
+            cpu.append(c1 - c0)
+            iters.append(mv.iterations)
+            statuses[mv.solver_status] = statuses.get(mv.solver_status, 0) + 1
+        u = mv.commands
+        x = model.A @ x + model.B @ spec.inputs_to_model(u)
+    wall_ms, cpu_ms = np.array(wall) * 1e3, np.array(cpu) * 1e3
+
+    def pct(a):
+        return f'p50 {np.percentile(a, 50):6.3f}  p99 {np.percentile(a, 99):6.3f}  ' \
+               f'max {a.max():7.3f}'
+
+    print(f'{label:<28} build {build_ms:6.1f} ms | wall ms {pct(wall_ms)} | '
+          f'cpu ms {pct(cpu_ms)} | iter p50 {int(np.median(iters))} max {max(iters)}')
+    print(f'{"":<28} solver statuses {statuses}')
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--steps', type=int, default=3000)
+    parser.add_argument('--seed', type=int, default=1)
+    args = parser.parse_args()
+    print(f'load average before: {os.getloadavg()}, cores: {os.cpu_count()}')
+    base = MpcSettings()
+    cases = [('P=70 M=1 (thesis)', base),
+             ('P=70 M=5', MpcSettings(control_horizon=5)),
+             ('P=70 M=10', MpcSettings(control_horizon=10)),
+             ('P=70 M=1 soft P_m bounds', MpcSettings(output_min=(-np.inf, 320.0),
+                                                      output_max=(np.inf, 380.0)))]
+    for label, settings in cases:
+        run_case(label, settings, args.steps, np.random.default_rng(args.seed))
+    print(f'load average after: {os.getloadavg()}')
+
+
+if __name__ == '__main__':
+    main()

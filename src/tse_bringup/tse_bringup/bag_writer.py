@@ -1,0 +1,512 @@
+"""rosbag2 bag writing that survives ``kill -9``: periodic flush, time stamping, statistics.
+
+No ROS import: the recorder node (:mod:`tse_bringup.recorder_node`) is a thin adapter that
+hands received CDR bytes to a :class:`BagRecorder`.
+
+Crash safety
+------------
+``rosbags`` writes ``metadata.yaml`` on close only, and an MCAP file is complete only with its
+summary and footer. :class:`BagWriter` therefore
+
+* writes a marker file :data:`RECORDING_MARKER` into the bag directory on open (removed once
+  ``metadata.yaml`` is written), so an interrupted bag is recognisable;
+* on :meth:`BagWriter.flush` closes the pending MCAP chunk (MCAP: every message of a chunk is
+  on disk once the chunk record is) or commits the sqlite3 transaction, flushes the file to the
+  kernel and optionally ``fsync``\\ s it (then even a power cut keeps the flushed data).
+
+:class:`BagRecorder` flushes every ``flush_period_s`` (<= 1 s), so after ``kill -9`` at most
+the messages of the last flush period are missing, and
+:func:`tse_bringup.bag_recover.recover_bag` rebuilds a complete bag from what is on disk.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Connection, Qos
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = [
+    'STORAGES', 'STORAGE_SUFFIX', 'RECORDING_MARKER', 'BAG_VERSION', 'BagWriteError',
+    'UnknownMessageType', 'default_bag_name', 'validate_bag_name', 'BagWriter', 'BagSummary',
+    'TopicCounters', 'BagRecorder', 'RecorderStats', 'default_typestore',
+]
+
+STORAGES = ('mcap', 'sqlite3')
+STORAGE_SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
+RECORDING_MARKER = '.tse_recording.json'
+BAG_VERSION = 9  # rosbag2 metadata version written by ROS 2 Jazzy
+
+_PLUGIN = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+_BAG_NAME_RE = re.compile(r'^[A-Za-z0-9_][A-Za-z0-9_.\-]*$')
+
+
+class BagWriteError(RuntimeError):
+    """The bag cannot be created or written (exists already, disk full, closed)."""
+
+
+class UnknownMessageType(ValueError):
+    """A message type is neither in the typestore nor given with its definition."""
+
+
+_TYPESTORE: Typestore | None = None
+
+
+def default_typestore() -> Typestore:
+    """The ROS 2 Jazzy typestore of ``rosbags`` (built once per process)."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+def default_bag_name(now: datetime | None = None) -> str:
+    """Timestamped bag directory name ``tse_YYYYmmdd_HHMMSS`` (local time)."""
+    return (now or datetime.now()).strftime('tse_%Y%m%d_%H%M%S')
+
+
+def validate_bag_name(name: str) -> str | None:
+    """Reason why ``name`` is not a plain directory name, or None ('' = timestamped)."""
+    if name == '':
+        return None
+    if not _BAG_NAME_RE.match(name) or name in ('.', '..'):
+        return (f'bag_name={name!r} must be a plain directory name (letters, digits, '
+                "'_', '-', '.'; no '/')")
+    return None
+
+
+# -- storage plugins that can flush -------------------------------------------------------
+# rosbags 0.11.9 keeps the pending MCAP chunk in ``self.chunk`` and writes it with
+# ``close_chunk()``; the sqlite3 plugin keeps one transaction open until close. These two
+# subclasses add the flush the library lacks (pinned version, checked by the unit tests).
+
+class _FlushingMcapWriter(McapWriter):
+    def flush(self, fsync: bool) -> None:
+        if self.chunk.msgs:           # only a chunk with messages (schemas ride along)
+            self.close_chunk()
+        self.bio.flush()
+        if fsync:
+            os.fsync(self.bio.fileno())
+
+
+class _FlushingSqlite3Writer(Sqlite3Writer):
+    def flush(self, fsync: bool) -> None:
+        self.conn.commit()            # sqlite syncs the journal itself on commit
+
+
+class _FlushingWriter(Writer):
+    STORAGE_PLUGINS = {StoragePlugin.MCAP: _FlushingMcapWriter,
+                       StoragePlugin.SQLITE3: _FlushingSqlite3Writer}
+
+
+@dataclass(frozen=True)
+class BagSummary:
+    """What a closed bag holds.
+
+    Attributes
+    ----------
+    path : Path
+        Bag directory.
+    storage : str
+        ``'mcap'`` or ``'sqlite3'``.
+    counts : dict[str, int]
+        Messages per topic.
+    start_ns, end_ns : int
+        First and last message time stamp (ns; 0 when empty).
+    """
+
+    path: Path
+    storage: str
+    counts: dict[str, int]
+    start_ns: int
+    end_ns: int
+
+    @property
+    def message_count(self) -> int:
+        """Total number of messages."""
+        return sum(self.counts.values())
+
+    def describe(self) -> str:
+        """Multi-line human summary (one line per topic)."""
+        dur = (self.end_ns - self.start_ns) * 1e-9 if self.message_count else 0.0
+        lines = [f'bag {self.path} ({self.storage}): {self.message_count} messages, '
+                 f'{len(self.counts)} topics, {dur:.1f} s']
+        lines += [f'  {topic}: {n}' for topic, n in sorted(self.counts.items())]
+        return '\n'.join(lines)
+
+
+class BagWriter:
+    """A rosbag2 bag (metadata v9) whose data on disk is complete up to the last flush.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory to create (must not exist).
+    storage : {'mcap', 'sqlite3'}
+        Storage plugin.
+    fsync : bool
+        ``fsync`` the file on every flush (survives power loss, not only ``kill -9``).
+    typestore : rosbags Typestore, optional
+        Source of message definitions and type hashes (default: ROS 2 Jazzy).
+    custom_data : dict[str, str], optional
+        Written to ``metadata.yaml`` ``custom_data`` (and the recording marker).
+    """
+
+    def __init__(self, path: str | Path, *, storage: str = 'mcap', fsync: bool = True,
+                 typestore: Typestore | None = None,
+                 custom_data: dict[str, str] | None = None) -> None:
+        if storage not in STORAGES:
+            raise ValueError(f'storage={storage!r} is not one of {list(STORAGES)}')
+        self.path = Path(path)
+        self.storage = storage
+        self.fsync = bool(fsync)
+        self.typestore = typestore or default_typestore()
+        self.custom_data = dict(custom_data or {})
+        for key, value in self.custom_data.items():
+            if not isinstance(value, str):
+                raise ValueError(f'custom_data[{key!r}] must be a string, got {value!r}')
+        self._writer: _FlushingWriter | None = None
+        self._connections: list[Connection] = []
+        self._topics: list[str] = []
+        self.counts: list[int] = []
+        self.start_ns = 2**63 - 1
+        self.end_ns = 0
+        self.closed = False
+
+    @property
+    def storage_file(self) -> Path:
+        """The storage file inside the bag directory."""
+        return self.path / f'{self.path.name}{STORAGE_SUFFIX[self.storage]}'
+
+    @property
+    def marker_file(self) -> Path:
+        """The recording marker (present while the bag is open or after a crash)."""
+        return self.path / RECORDING_MARKER
+
+    @property
+    def is_open(self) -> bool:
+        """True between :meth:`open` and :meth:`close`/:meth:`abort`."""
+        return self._writer is not None
+
+    def open(self) -> BagWriter:
+        """Create the bag directory, the storage file and the recording marker."""
+        if self._writer is not None or self.closed:
+            raise BagWriteError(f'bag {self.path} was opened already')
+        if self.path.exists():
+            raise BagWriteError(f'bag {self.path} exists already; choose another bag_name')
+        writer = _FlushingWriter(self.path, version=BAG_VERSION,
+                                 storage_plugin=_PLUGIN[self.storage])
+        for key, value in self.custom_data.items():
+            writer.set_custom_data(key, value)
+        try:
+            writer.open()
+        except (WriterError, OSError) as exc:
+            raise BagWriteError(f'cannot create bag {self.path}: {exc}') from exc
+        self._writer = writer
+        marker = {'pid': os.getpid(), 'storage': self.storage,
+                  'file': self.storage_file.name, 'opened': datetime.now().isoformat(),
+                  'custom_data': self.custom_data}
+        self.marker_file.write_text(json.dumps(marker, indent=1), encoding='utf-8')
+        return self
+
+    def add_topic(self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = (),
+                  msgdef: str | None = None, rihs01: str | None = None) -> int:
+        """Register a topic; return its handle for :meth:`write`.
+
+        Parameters
+        ----------
+        topic : str
+            Absolute topic name.
+        msgtype : str
+            ``pkg/msg/Name``.
+        offered_qos : sequence of rosbags ``Qos``
+            QoS profiles of the publishers (``ros2 bag play`` offers them again).
+        msgdef, rihs01 : str, optional
+            Message definition (ros2msg) and type hash for a type the typestore lacks.
+
+        Raises
+        ------
+        UnknownMessageType
+            ``msgtype`` is not in the typestore and no ``msgdef`` was given.
+        BagWriteError
+            The bag is not open or the topic was added already.
+        """
+        writer = self._require_open()
+        if topic in self._topics:
+            raise BagWriteError(f'topic {topic} was added to {self.path} already')
+        if msgdef is None:
+            if msgtype not in self.typestore.fielddefs:
+                raise UnknownMessageType(
+                    f'message type {msgtype} of topic {topic} is not in the typestore')
+            conn = writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                         offered_qos_profiles=list(offered_qos))
+        else:
+            if rihs01 is None:
+                raise UnknownMessageType(f'topic {topic}: a msgdef needs its rihs01 hash')
+            conn = writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01,
+                                         offered_qos_profiles=list(offered_qos))
+        self._connections.append(conn)
+        self._topics.append(topic)
+        self.counts.append(0)
+        return len(self._connections) - 1
+
+    def write(self, handle: int, stamp_ns: int, data: bytes | memoryview) -> None:
+        """Append one serialized (CDR) message with time stamp ``stamp_ns`` (ns)."""
+        writer = self._writer
+        if writer is None:
+            raise BagWriteError(f'bag {self.path} is not open')
+        try:
+            writer.write(self._connections[handle], stamp_ns, data)
+        except OSError as exc:
+            raise BagWriteError(f'writing {self.path} failed: {exc}') from exc
+        self.counts[handle] += 1
+        if stamp_ns < self.start_ns:
+            self.start_ns = stamp_ns
+        if stamp_ns > self.end_ns:
+            self.end_ns = stamp_ns
+
+    def flush(self) -> None:
+        """Put every message written so far on disk (see module docstring)."""
+        writer = self._require_open()
+        try:
+            writer.storage.flush(self.fsync)
+        except (OSError, Exception) as exc:  # sqlite3.Error is not an OSError
+            raise BagWriteError(f'flushing {self.path} failed: {exc}') from exc
+
+    def topics(self) -> list[str]:
+        """Registered topics in handle order."""
+        return list(self._topics)
+
+    def topic_counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return dict(zip(self._topics, self.counts))
+
+    def close(self) -> BagSummary:
+        """Write index, summary and ``metadata.yaml``; remove the marker."""
+        writer = self._require_open()
+        self._writer = None
+        try:
+            writer.close()
+        except (OSError, WriterError) as exc:
+            raise BagWriteError(f'closing {self.path} failed: {exc}') from exc
+        self.closed = True
+        self.marker_file.unlink(missing_ok=True)
+        return self.summary()
+
+    def abort(self) -> None:
+        """Close the file without summary (what a crash leaves; for tests and errors)."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.abort()
+        self.closed = True
+
+    def summary(self) -> BagSummary:
+        """Counts and time span of what was written."""
+        empty = not any(self.counts)
+        return BagSummary(self.path, self.storage, self.topic_counts(),
+                          0 if empty else self.start_ns, 0 if empty else self.end_ns)
+
+    def _require_open(self) -> _FlushingWriter:
+        if self._writer is None:
+            raise BagWriteError(f'bag {self.path} is not open')
+        return self._writer
+
+    def __enter__(self) -> BagWriter:
+        if not self.is_open:
+            self.open()
+        return self
+
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if self.is_open:
+            if exc_type is None:
+                self.close()
+            else:
+                self.abort()
+
+
+# -- recording: stamping policy, gap detection, periodic flush ------------------------------
+
+@dataclass
+class TopicCounters:
+    """Live counters of one recorded topic.
+
+    Attributes
+    ----------
+    messages, bytes : int
+        Written so far (bytes of CDR payload).
+    lost : int
+        Messages missing between consecutive publication sequence numbers (single publisher
+        only; a DDS-level loss before the recorder saw them).
+    superseded : int
+        Messages received before the clock started that a later one replaced.
+    """
+
+    topic: str
+    msgtype: str
+    messages: int = 0
+    bytes: int = 0
+    lost: int = 0
+    superseded: int = 0
+    last_seq: int | None = None
+    check_gaps: bool = True
+
+
+@dataclass(frozen=True)
+class RecorderStats:
+    """Snapshot of a :class:`BagRecorder` for diagnostics."""
+
+    messages: int
+    bytes: int
+    lost: int
+    held: int
+    superseded: int
+    flushes: int
+    seconds_since_flush: float
+    per_topic: dict[str, TopicCounters] = field(default_factory=dict)
+
+
+class BagRecorder:
+    """Time-stamped recording into a :class:`BagWriter` with a periodic flush.
+
+    Parameters
+    ----------
+    writer : BagWriter
+        An open writer.
+    flush_period_s : float
+        Seconds between flushes, the bound on what ``kill -9`` loses (0 < value <= 1).
+    monotonic : callable, optional
+        Clock for the flush schedule (default ``time.monotonic``; tests inject their own).
+
+    Notes
+    -----
+    Time stamps are the receive times in ROS time (sim time under ``use_sim_time``). A stamp
+    <= 0 means the simulated clock has not started: such a message is held (only the latest
+    per topic, the state at sim start) and written with the first positive stamp seen, so the
+    bag has no duplicate stamps at its start and no stamp 0 before a clock that starts high.
+    """
+
+    def __init__(self, writer: BagWriter, *, flush_period_s: float = 0.5,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        if not writer.is_open:
+            raise BagWriteError('BagRecorder needs an open BagWriter')
+        self.writer = writer
+        self._monotonic = monotonic
+        self.flush_period_s = flush_period_s
+        self.counters: list[TopicCounters] = []
+        self._held: dict[int, bytes | memoryview] = {}
+        self.flushes = 0
+        self._last_flush = monotonic()
+
+    @property
+    def flush_period_s(self) -> float:
+        """Seconds between flushes."""
+        return self._flush_period_s
+
+    @flush_period_s.setter
+    def flush_period_s(self, value: float) -> None:
+        if not (0.0 < value <= 1.0):
+            raise ValueError(f'flush_period_s={value} must be in (0, 1] s')
+        self._flush_period_s = float(value)
+
+    def add_topic(self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = (),
+                  msgdef: str | None = None, rihs01: str | None = None,
+                  publishers: int = 1) -> int:
+        """Register a topic (see :meth:`BagWriter.add_topic`); return its handle."""
+        handle = self.writer.add_topic(topic, msgtype, offered_qos=offered_qos, msgdef=msgdef,
+                                       rihs01=rihs01)
+        self.counters.append(TopicCounters(topic, msgtype, check_gaps=publishers == 1))
+        return handle
+
+    def set_publisher_count(self, handle: int, publishers: int) -> None:
+        """Sequence gaps are meaningful only with exactly one publisher on the topic."""
+        c = self.counters[handle]
+        check = publishers == 1
+        if check != c.check_gaps:
+            c.check_gaps = check
+            c.last_seq = None
+
+    def record(self, handle: int, data: bytes | memoryview, stamp_ns: int,
+               seq: int | None = None) -> None:
+        """Record one message received at ``stamp_ns`` (ns, ROS time).
+
+        ``seq`` is the publisher's sequence number, when the middleware provides it: a jump
+        counts the skipped messages as lost.
+        """
+        c = self.counters[handle]
+        if seq is not None and c.check_gaps:
+            last = c.last_seq
+            if last is not None and seq > last + 1:
+                c.lost += seq - last - 1
+            c.last_seq = seq
+        if stamp_ns <= 0:
+            if handle in self._held:
+                c.superseded += 1
+            self._held[handle] = data
+            return
+        if self._held:
+            self._release(stamp_ns)
+        self.writer.write(handle, stamp_ns, data)
+        c.messages += 1
+        c.bytes += len(data)
+
+    def _release(self, stamp_ns: int) -> None:
+        held, self._held = self._held, {}
+        for handle, data in sorted(held.items()):
+            self.writer.write(handle, stamp_ns, data)
+            c = self.counters[handle]
+            c.messages += 1
+            c.bytes += len(data)
+
+    @property
+    def held(self) -> int:
+        """Messages waiting for the clock to start."""
+        return len(self._held)
+
+    def flush_due(self, now: float | None = None) -> float:
+        """Seconds until the next flush is due (<= 0: due now)."""
+        now = self._monotonic() if now is None else now
+        return self._last_flush + self._flush_period_s - now
+
+    def maybe_flush(self, now: float | None = None) -> bool:
+        """Flush when the period has elapsed; True when it flushed."""
+        now = self._monotonic() if now is None else now
+        if self.flush_due(now) > 0.0:
+            return False
+        self.flush(now)
+        return True
+
+    def flush(self, now: float | None = None) -> None:
+        """Flush the writer now."""
+        self.writer.flush()
+        self.flushes += 1
+        self._last_flush = self._monotonic() if now is None else now
+
+    def stats(self) -> RecorderStats:
+        """Totals and per-topic counters (copies)."""
+        per = {c.topic: TopicCounters(**vars(c)) for c in list(self.counters)}
+        return RecorderStats(
+            messages=sum(c.messages for c in per.values()),
+            bytes=sum(c.bytes for c in per.values()),
+            lost=sum(c.lost for c in per.values()),
+            held=self.held,
+            superseded=sum(c.superseded for c in per.values()),
+            flushes=self.flushes,
+            seconds_since_flush=self._monotonic() - self._last_flush,
+            per_topic=per)
+
+    def close(self) -> BagSummary:
+        """Write held messages (stamp 0: the clock never started) and close the bag."""
+        if self._held:
+            self._release(0)
+        return self.writer.close()
