@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import sqlite3
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -281,7 +282,7 @@ class BagWriter:
         writer = self._require_open()
         try:
             writer.storage.flush(self.fsync)
-        except (OSError, Exception) as exc:  # sqlite3.Error is not an OSError
+        except (OSError, sqlite3.Error) as exc:
             raise BagWriteError(f'flushing {self.path} failed: {exc}') from exc
 
     def topics(self) -> list[str]:

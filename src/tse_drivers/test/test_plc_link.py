@@ -231,33 +231,39 @@ def test_one_way_mode_starts_from_the_measured_tag_and_never_reads_back(plc_devi
     assert c2['state'] == 'unsynced' and c2['last_written'] is None
 
 
-def test_reconnects_after_the_server_restarts_and_resyncs_without_a_step(
-        plc_device, links, tag_table):
-    dev = plc_device(setpoint=150.0)
-    link, col = links(tag_table, dev.url,
-                      backoff=BackoffSettings(initial_s=0.2, max_s=1.0))
+def test_reconnects_after_the_server_went_away_and_resyncs_without_a_step(
+        shared_plc, links, tag_table):
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 150.0))
+    link, col = links(tag_table, dev.url, backoff=BackoffSettings(initial_s=0.2, max_s=1.0))
     wait_for(lambda: col.count('die/melt_temperature') >= 3, 10, 'samples')
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 150.0, 5, 'synced')
     link.command(SPEED_CMD, 150.0)
-    dev.stop()
+    dev.call(dev.server.pause_network())              # listener and connections closed
     t_down = time.monotonic()
-    wait_for(lambda: link.snapshot()['connection']['state'] != 'connected', 5, 'loss seen')
-    time.sleep(1.5)
-    assert link.snapshot()['connection']['outages'] == 1
-    n = col.count('die/melt_temperature')
-    dev.restart(setpoint=120.0)                          # the PLC came back at 120 rpm
+    try:
+        wait_for(lambda: link.snapshot()['connection']['state'] != 'connected', 5,
+                 'loss seen')
+        detect_s = time.monotonic() - t_down
+        time.sleep(1.0)
+        assert link.snapshot()['connection']['outages'] == 1
+        # Meanwhile the operator moved the set-point to 120 rpm at the PLC.
+        dev.call(dev.server.set_command(SPEED_CMD, 120.0))
+    finally:
+        n = col.count('die/melt_temperature')
+        dev.call(dev.server.resume_network())
     t_up = time.monotonic()
-    wait_for(lambda: col.count('die/melt_temperature') > n + 3, 5, 'data after restart')
+    wait_for(lambda: col.count('die/melt_temperature') > n + 3, 5, 'data after the return')
     reconnect_s = time.monotonic() - t_up
-    assert reconnect_s < 5.0
+    assert detect_s < 1.5 and reconnect_s < 5.0
     snap = link.snapshot()
     assert snap['connection']['state'] == 'connected' and snap['connection']['connects'] == 2
-    assert snap['connection']['last_outage_s'] == pytest.approx(time.monotonic() - t_down
-                                                                - reconnect_s, abs=1.5)
+    assert snap['connection']['last_outage_s'] == pytest.approx(t_up - t_down, abs=1.2)
     # The guard re-synced to the device's 120 rpm and ramps from there, never stepping to 150.
     link.command(SPEED_CMD, 150.0)
     time.sleep(0.3)
     assert 120.0 <= dev.server.read_command(SPEED_CMD) <= 124.0
-    assert snap['commands'][SPEED_CMD]['guard_resyncs'] >= 1
+    assert link.snapshot()['commands'][SPEED_CMD]['guard_resyncs'] >= 1
     assert any('connection lost' in m for _, m in col.logs)
 
 

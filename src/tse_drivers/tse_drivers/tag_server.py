@@ -205,6 +205,19 @@ class TagServer:
             self.running = False
             await server.stop()
 
+    async def pause_network(self) -> None:
+        """Close the listening socket and every client connection (the server 'goes away'
+        from the network while its address space and values stay)."""
+        if self._server is not None and self._server.bserver is not None:
+            await self._server.bserver.stop()
+            self.running = False
+
+    async def resume_network(self) -> None:
+        """Listen again on the same port after :meth:`pause_network`."""
+        if self._server is not None and self._server.bserver is not None and not self.running:
+            await self._server.bserver.start()
+            self.running = True
+
     async def write_raw(self, topic: str, raw: Any, status: int = 0,
                         source_time: datetime | None | bool = True) -> None:
         """Write a raw value with a status code and a source timestamp.

@@ -40,6 +40,7 @@ Stable API (imported by ``tse_ident`` to write identified models): :class:`Trans
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 import math
 from pathlib import Path
 from typing import Any, Mapping
@@ -375,15 +376,37 @@ class ModelSpec:
         """Nominal outputs, engineering units, shape (n_outputs,)."""
         return np.array([o.nominal for o in self.outputs])
 
+    @cached_property
+    def _input_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(exponent, is_power, f(nominal)) per input; identity has exponent 1 (x**1 == x)."""
+        exps = np.array([i.transform.exponent for i in self.inputs])
+        power = np.array([i.transform.kind == 'power' for i in self.inputs])
+        f_nom = np.power(self.input_nominal(), exps)
+        return exps, power, f_nom
+
     def inputs_to_model(self, phys: np.ndarray) -> np.ndarray:
-        """Model input deviations ``u`` from engineering inputs, shape (n_inputs,)."""
-        phys = np.asarray(phys, dtype=float).reshape(self.n_inputs)
-        return np.array([s.to_model(p) for s, p in zip(self.inputs, phys)])
+        """Model input deviations ``u = f(phys) - f(nominal)``; shape (..., n_inputs).
+
+        Vectorised form of :meth:`InputSpec.to_model` (the controllers call it every step).
+        """
+        exps, power, f_nom = self._input_arrays
+        x = np.asarray(phys, dtype=float)
+        if x.shape[-1:] != (self.n_inputs,):
+            raise ValueError(f'phys: expected shape (..., {self.n_inputs}), got {x.shape}')
+        if np.any(power & (x <= 0.0)):
+            raise ValueError(f'phys: power transform needs values > 0, got {x!r}')
+        return np.power(x, exps) - f_nom
 
     def inputs_from_model(self, u: np.ndarray) -> np.ndarray:
-        """Engineering inputs from model input deviations ``u``, shape (n_inputs,)."""
-        u = np.asarray(u, dtype=float).reshape(self.n_inputs)
-        return np.array([s.from_model(v) for s, v in zip(self.inputs, u)])
+        """Engineering inputs from model input deviations ``u``; shape (..., n_inputs)."""
+        exps, power, f_nom = self._input_arrays
+        v = np.asarray(u, dtype=float)
+        if v.shape[-1:] != (self.n_inputs,):
+            raise ValueError(f'u: expected shape (..., {self.n_inputs}), got {v.shape}')
+        v = v + f_nom
+        if np.any(power & (v <= 0.0)):
+            raise ValueError(f'u: outside the power transform range, got {u!r}')
+        return np.power(v, 1.0 / exps)
 
 
 _TOP_KEYS = ('schema', 'name', 'description', 'ts', 'inputs', 'outputs', 'channels',

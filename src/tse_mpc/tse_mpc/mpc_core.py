@@ -583,8 +583,8 @@ class MpcController:
             dU[:self.nu] = u_applied - u_prev
         pred = (yfree + self.pred.Theta @ dU).reshape(s.prediction_horizon, self.ny) \
             + self._y_nom
-        planned = np.array([self.spec.inputs_from_model(v) for v in
-                            u_prev + np.cumsum(dU.reshape(s.control_horizon, self.nu), axis=0)])
+        planned = self.spec.inputs_from_model(
+            u_prev + np.cumsum(dU.reshape(s.control_horizon, self.nu), axis=0))
         disturbance = est.disturbance.copy()
         est.predict(u_applied)
         return ControlMove(cmd, auto, self.mode, level, status, message, float(time_s),

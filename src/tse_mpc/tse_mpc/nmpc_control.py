@@ -296,6 +296,7 @@ class MultimodelMpc:
             GuardSettings((lo,), (hi,), self.settings.fault_timeout_s), ('melt_temperature',))
         self._l_d = _scalar_disturbance_gain(self.settings.disturbance_noise_ratio)
         self._d_global = 0.0
+        self._d_pending: tuple[float, NDArray[np.float64]] | None = None
         self._u: float | None = None
         self.mode = Mode.AUTO
         self.last_local_moves: tuple[float, ...] = ()
@@ -325,7 +326,10 @@ class MultimodelMpc:
         for lp in self.locals:
             lp.initialise(y, u)
         self._u = u
+        # the blended disturbance starts where it explains y (like the local estimators); the
+        # weights are known at the first correction only
         self._d_global = 0.0
+        self._d_pending = (y, np.array([lp.model_output() for lp in self.locals]))
         self.guard.reset()
 
     def set_limits(self, limits: SpeedLimits) -> None:
@@ -380,6 +384,10 @@ class MultimodelMpc:
         for lp in self.locals:
             lp.correct(y)
         if h is not None:
+            if self._d_pending is not None:
+                y0, outputs0 = self._d_pending
+                self._d_global = y0 - float(h @ outputs0)
+                self._d_pending = None
             resid = y - self._global_output(h) - self._d_global
             self._d_global += self._l_d * resid
 

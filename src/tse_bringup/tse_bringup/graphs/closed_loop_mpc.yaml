@@ -4,6 +4,7 @@ namespace: tse
 nodes:
   - name: extruder_sim
     module: tse_sim.sim_node
+    params_files: ['tse_sim:config/sim_node.params.yaml']
     wait_for_topics: [die/melt_temperature, die/melt_pressure]
   - name: ewma_filter
     module: tse_mpc.ewma_filter_node

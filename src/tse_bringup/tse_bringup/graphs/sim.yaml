@@ -4,4 +4,5 @@ namespace: tse
 nodes:
   - name: extruder_sim
     module: tse_sim.sim_node
+    params_files: ['tse_sim:config/sim_node.params.yaml']
     wait_for_topics: [die/melt_temperature, die/melt_pressure]
