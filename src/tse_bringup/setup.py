@@ -1,4 +1,6 @@
 """ament_python package tse_bringup: pip-installable and colcon-buildable."""
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'tse_bringup'
@@ -11,6 +13,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/start', glob('start/*.py')),
     ],
     install_requires=['setuptools'],
     zip_safe=False,

@@ -15,7 +15,7 @@ from tse_bringup.graph_description import GraphDescription, GraphError, shipped_
 from tse_bringup.launcher import GraphLauncher, GraphNotReady, NodeDied
 from tse_bringup.middleware import MiddlewareConfigError
 
-__all__ = ['register_up', 'register_graphs', 'parse_overrides']
+__all__ = ['register_up', 'register_graphs', 'parse_overrides', 'start_graph']
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
@@ -120,3 +120,13 @@ def _run_graphs(args: argparse.Namespace) -> int:
             for n in g.nodes:
                 print(f'    {n.name} ({n.module})')
     return 0
+
+
+def start_graph(graph: str, argv: list[str] | None = None) -> int:
+    """Start script body: ``tse up GRAPH`` with the script's own command-line options."""
+    parser = argparse.ArgumentParser(prog=f'start_{graph}', description=f'Start the {graph} '
+                                     'graph (same options as `tse up`).')
+    sub = parser.add_subparsers(dest='command')
+    register_up(sub)
+    args = parser.parse_args(['up', graph, *(sys.argv[1:] if argv is None else argv)])
+    return args.func(args)

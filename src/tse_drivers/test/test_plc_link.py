@@ -253,16 +253,24 @@ def test_reconnects_after_the_server_went_away_and_resyncs_without_a_step(
         n = col.count('die/melt_temperature')
         dev.call(dev.server.resume_network())
     t_up = time.monotonic()
-    wait_for(lambda: col.count('die/melt_temperature') > n + 3, 5, 'data after the return')
+    seen = []
+    while col.count('die/melt_temperature') <= n + 3 and time.monotonic() - t_up < 5.0:
+        link.command(SPEED_CMD, 150.0)
+        seen.append(dev.server.read_command(SPEED_CMD))
+        time.sleep(0.01)
     reconnect_s = time.monotonic() - t_up
+    for _ in range(30):
+        link.command(SPEED_CMD, 150.0)
+        seen.append(dev.server.read_command(SPEED_CMD))
+        time.sleep(0.01)
     assert detect_s < 1.5 and reconnect_s < 5.0
     snap = link.snapshot()
     assert snap['connection']['state'] == 'connected' and snap['connection']['connects'] == 2
     assert snap['connection']['last_outage_s'] == pytest.approx(t_up - t_down, abs=1.2)
-    # The guard re-synced to the device's 120 rpm and ramps from there, never stepping to 150.
-    link.command(SPEED_CMD, 150.0)
-    time.sleep(0.3)
-    assert 120.0 <= dev.server.read_command(SPEED_CMD) <= 124.0
+    # The guard re-synced to the device's 120 rpm and ramps from there (1 rpm per 0.1 s
+    # write at 10 rpm/s), never stepping back to the 150 rpm it held before the outage.
+    assert min(seen) == pytest.approx(120.0) and max(seen) < 130.0
+    assert np.abs(np.diff(seen)).max() <= 2.0 + 1e-9
     assert link.snapshot()['commands'][SPEED_CMD]['guard_resyncs'] >= 1
     assert any('connection lost' in m for _, m in col.logs)
 
