@@ -16,9 +16,13 @@ estimate it; the truth used for the coverage is its minimum-phase spectral facto
 Targets (issue): estimates within 3 standard errors for >= 95 % of seeds; the +-2 sigma
 interval covers the truth in 90-99 % of seeds; fit within 2 points of the true model's fit.
 
+With ``--detrend linear`` both signals of the whole record are detrended first, as the
+thesis did; the truth is then scored on the same detrended record.
+
 Usage::
 
-    .venv/bin/python bench/bench_ident_accuracy.py [--seeds 200] [--cases eq4.13,eq5.4]
+    .venv/bin/python bench/bench_ident_accuracy.py [--seeds 400] [--cases eq4.13,eq5.4]
+        [--detrend linear]
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from scipy.signal import lfilter
 
 from tse_ident.errors import IdentificationError
 from tse_ident.pem import estimate, simulate
+from tse_ident.preprocess import detrend
 from tse_ident.thesis_models import CASES
 from tse_ident.validation import fit_percent
 
@@ -59,7 +64,7 @@ def draw_input(case, rng):
     raise RuntimeError(f'{case.name}: no usable RBS in 100 draws')
 
 
-def run_case(case, seeds: int, sigma: float):
+def run_case(case, seeds: int, sigma: float, detrend_kind: str = 'none'):
     truth, _ = case.identifiable
     theta = truth.parameters
     z, dfit, redraws, failures, t_fit = [], [], 0, 0, 0.0
@@ -68,6 +73,9 @@ def run_case(case, seeds: int, sigma: float):
         u, r = draw_input(case, rng)
         redraws += r
         y = simulate(truth, u, sigma * rng.standard_normal(u.size))
+        if detrend_kind != 'none':          # the thesis's preprocessing (whole record)
+            y, _ = detrend(y, detrend_kind)
+            u, _ = detrend(u, detrend_kind)
         n = u.size // 2
         t0 = time.perf_counter()
         try:
@@ -85,16 +93,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--seeds', type=int, default=200)
     ap.add_argument('--cases', default=','.join(CASES))
+    ap.add_argument('--detrend', choices=('none', 'constant', 'linear'), default='none',
+                    help='detrend u and y of the whole record first (thesis: linear)')
     args = ap.parse_args(argv)
     names = [c.strip() for c in args.cases.split(',') if c.strip()]
-    print(f'# tse_ident accuracy bench: {args.seeds} seeds per model, load avg '
-          f'{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n')
+    print(f'# tse_ident accuracy bench: {args.seeds} seeds per model, detrend {args.detrend}, '
+          f'load avg {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n')
     rows, detail = [], []
     all_ok = True
     for name in names:
         case = CASES[name]
         sigma = noise_sigma(case)
-        z, dfit, redraws, failures, t_fit, n = run_case(case, args.seeds, sigma)
+        z, dfit, redraws, failures, t_fit, n = run_case(case, args.seeds, sigma, args.detrend)
         within3 = np.mean(np.abs(z) <= 3.0, axis=0)
         joint3 = np.mean(np.all(np.abs(z) <= 3.0, axis=1))
         cover2 = np.mean(np.abs(z) <= 2.0, axis=0)

@@ -104,8 +104,6 @@ def sippy_python() -> Path | None:
 
 
 def install_sippy() -> str:
-    subprocess.run([sys.executable.replace('.venv/bin/python', '') or 'python3', '--version'],
-                   capture_output=True)
     r = subprocess.run(['python3', '-m', 'venv', str(SIPPY_VENV)], capture_output=True,
                        text=True)
     if r.returncode:
@@ -136,7 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument('--repeats', type=int, default=5)
     ap.add_argument('--install-sippy', action='store_true')
     ap.add_argument('--sippy-opt-72k', action='store_true',
-                   help='also run SIPPY OPT on 72,000 samples (minutes)')
+                    help='also run SIPPY OPT on 72,000 samples (minutes)')
     ap.add_argument('--sippy-timeout', type=float, default=900.0)
     args = ap.parse_args(argv)
     print(f'# tse_ident speed bench, load avg {os.getloadavg()[0]:.1f} on {os.cpu_count()} '

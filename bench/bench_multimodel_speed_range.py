@@ -38,7 +38,8 @@ from tse_mpc.multimodel import local_tse_model, thesis_ch7_spec
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
-    ClosedLoopRecord, noise_band_c, speed_range_metrics, speed_range_staircase)
+    ClosedLoopRecord, noise_band_c, plot_speed_range, speed_range_metrics,
+    speed_range_staircase)
 from tse_sim.plant import Commands, ExtruderPlant
 from tse_sim.profile import load_profile
 
@@ -129,37 +130,6 @@ def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
     return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w), wall
 
 
-def plot(name: str, rec: ClosedLoopRecord, band: float, path: Path, names) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(3, 1, figsize=(11, 8), sharex=True,
-                           gridspec_kw={'height_ratios': [3, 2, 1.3]})
-    tm = rec.time_s / 60.0
-    ax[0].plot(tm, rec.melt_temperature_c, lw=0.5, color='tab:blue', label='T_m measured')
-    ax[0].step(tm, rec.setpoint_c, where='post', color='k', lw=1.0, label='set-point')
-    ax[0].fill_between(tm, rec.setpoint_c - band, rec.setpoint_c + band, step='post',
-                       color='k', alpha=0.12, label=f'noise band +-{band:.2f} degC')
-    ax[0].set_ylabel('T_m [degC]')
-    ax[0].legend(loc='upper right', fontsize=8)
-    ax[0].set_title(f'speed_range: {name}')
-    ax[1].plot(tm, rec.screw_speed_rpm, lw=0.5, color='tab:gray', label='N measured')
-    ax[1].step(tm, rec.command_rpm, where='post', lw=1.0, color='tab:red', label='N command')
-    for c in (110.0, 130.0, 150.0):
-        ax[1].axhline(c, color='k', lw=0.4, ls=':')
-    ax[1].set_ylabel('N [rpm]')
-    ax[1].legend(loc='upper right', fontsize=8)
-    for i, n in enumerate(names):
-        ax[2].plot(tm, rec.weights[:, i], lw=0.8, label=f'h {n}')
-    ax[2].set_ylabel('h_i')
-    ax[2].set_ylim(-0.05, 1.05)
-    ax[2].legend(loc='upper right', fontsize=8, ncol=3)
-    ax[2].set_xlabel('time [min]')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def overview(recs: dict[str, ClosedLoopRecord], band: float, path: Path) -> None:
     import matplotlib
     matplotlib.use('Agg')
@@ -220,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                          'steps': [asdict(s) for s in met.steps]}
         recs[name] = rec
         if not args.no_plots:
-            plot(name, rec, band, out / f'{name}.png', spec.names)
+            plot_speed_range(rec, band, out / f'{name}.png', spec.names,
+                             f'speed_range: {name} (seed {args.seed})')
     if not args.no_plots:
         overview(recs, band, out / 'overview.png')
     cols = list(next(iter(results.values()))['metrics'])

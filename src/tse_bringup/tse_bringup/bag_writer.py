@@ -20,6 +20,7 @@ the messages of the last flush period are missing, and
 """
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import re
@@ -31,7 +32,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from rosbags.interfaces import Connection, Qos
+from rosbags.interfaces import Connection, Qos, QosDurability, QosReliability
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
@@ -41,13 +42,17 @@ from rosbags.typesys.store import Typestore
 __all__ = [
     'STORAGES', 'STORAGE_SUFFIX', 'RECORDING_MARKER', 'BAG_VERSION', 'BagWriteError',
     'UnknownMessageType', 'default_bag_name', 'validate_bag_name', 'BagWriter', 'BagSummary',
-    'TopicCounters', 'BagRecorder', 'RecorderStats', 'default_typestore',
+    'TopicCounters', 'BagRecorder', 'RecorderStats', 'default_typestore', 'TopicSelection',
+    'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS',
 ]
 
 STORAGES = ('mcap', 'sqlite3')
 STORAGE_SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
 RECORDING_MARKER = '.tse_recording.json'
 BAG_VERSION = 9  # rosbag2 metadata version written by ROS 2 Jazzy
+
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+DEFAULT_TOPICS = ('*', '/diagnostics', '/parameter_events', '/rosout')
 
 _PLUGIN = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 _BAG_NAME_RE = re.compile(r'^[A-Za-z0-9_][A-Za-z0-9_.\-]*$')
@@ -511,3 +516,94 @@ class BagRecorder:
         if self._held:
             self._release(0)
         return self.writer.close()
+
+
+# -- what to record and how to subscribe -------------------------------------------------------
+
+def _is_hidden(name: str) -> bool:
+    return any(part.startswith('_') for part in name.split('/') if part)
+
+
+@dataclass(frozen=True)
+class TopicSelection:
+    """Which graph topics a recorder records.
+
+    Parameters
+    ----------
+    patterns : tuple of str
+        Glob patterns (``fnmatch``; ``*`` also crosses ``/``), evaluated in order, the last
+        matching one deciding; a leading ``!`` excludes. A relative pattern is taken inside
+        ``namespace``. Default :data:`DEFAULT_TOPICS`: everything in the namespace (measurements,
+        commands, filtered channels, ``events``) plus diagnostics, parameter changes and logs.
+    namespace : str
+        The recorder's namespace (e.g. ``/tse``).
+    record_clock : bool
+        Record clock topics (type ``rosgraph_msgs/msg/Clock``, e.g. ``/clock``); they are left
+        out otherwise whatever the patterns say (the stamps already are sim time).
+
+    Notes
+    -----
+    Hidden topics (a name part starting with ``_``) are recorded only when a pattern names
+    them exactly.
+    """
+
+    patterns: tuple[str, ...] = DEFAULT_TOPICS
+    namespace: str = '/'
+    record_clock: bool = False
+
+    def __post_init__(self) -> None:
+        reason = self.check_patterns(self.patterns)
+        if reason:
+            raise ValueError(reason)
+        if not self.namespace.startswith('/'):
+            raise ValueError(f'namespace={self.namespace!r} must be absolute')
+
+    @staticmethod
+    def check_patterns(patterns: Sequence[str]) -> str | None:
+        """Reason why ``patterns`` cannot select topics, or None."""
+        if not patterns:
+            return 'topics must hold at least one pattern'
+        for p in patterns:
+            if not isinstance(p, str) or p.lstrip('!') == '' or any(c.isspace() for c in p):
+                return f'topics pattern {p!r} must be a non-empty name or glob without spaces'
+        if all(p.startswith('!') for p in patterns):
+            return 'topics holds only exclusions (!...): nothing would be recorded'
+        return None
+
+    def absolute(self, pattern: str) -> str:
+        """``pattern`` (without ``!``) resolved in the namespace."""
+        if pattern.startswith('/'):
+            return pattern
+        return self.namespace.rstrip('/') + '/' + pattern
+
+    def selects(self, topic: str, msgtype: str = '') -> bool:
+        """Whether ``topic`` (absolute) of type ``msgtype`` is recorded."""
+        if msgtype == CLOCK_TYPE or topic == '/clock':
+            return self.record_clock
+        chosen = False
+        hidden = _is_hidden(topic)
+        for raw in self.patterns:
+            include = not raw.startswith('!')
+            pattern = self.absolute(raw.lstrip('!'))
+            if hidden and include and pattern != topic:
+                continue
+            if fnmatch.fnmatchcase(topic, pattern):
+                chosen = include
+        return chosen
+
+
+def subscription_qos(offered: Sequence[Qos]) -> tuple[QosReliability, QosDurability]:
+    """Reliability and durability that match every publisher (what ``ros2 bag`` does).
+
+    Reliable only when all publishers are reliable (a reliable reader does not match a
+    best-effort writer); transient-local only when all are (latched data is then received).
+    """
+    if offered and all(q.reliability == QosReliability.RELIABLE for q in offered):
+        rel = QosReliability.RELIABLE
+    else:
+        rel = QosReliability.BEST_EFFORT
+    if offered and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered):
+        dur = QosDurability.TRANSIENT_LOCAL
+    else:
+        dur = QosDurability.VOLATILE
+    return rel, dur

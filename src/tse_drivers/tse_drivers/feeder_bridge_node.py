@@ -30,7 +30,10 @@ from tse_drivers.registers import load_register_map
 from tse_drivers.rtu_timing import SerialLine
 from tse_drivers.scaling import Reject
 
-__all__ = ['FeederBridgeNode', 'main']
+__all__ = ['FeederBridgeNode', 'main', 'PARITY']
+
+#: Parity parameter words -> pyserial letters.
+PARITY = {'none': 'N', 'even': 'E', 'odd': 'O'}
 
 _SPECS = (
     ParamSpec('register_map', 'feeder_registers', 'register map: packaged name or YAML path',
@@ -41,7 +44,8 @@ _SPECS = (
     ParamSpec('port', 502, 'Modbus TCP port', '', 1, 65535, read_only=True),
     ParamSpec('serial_port', '', 'serial device of the RTU line', read_only=True),
     ParamSpec('baudrate', 19200, 'RTU baud rate', 'bit/s', 300, 4_000_000, read_only=True),
-    ParamSpec('parity', 'E', 'RTU parity', choices=('N', 'E', 'O'), read_only=True),
+    ParamSpec('parity', 'even', "RTU parity (words: a bare N would read as YAML false)",
+              choices=('none', 'even', 'odd'), read_only=True),
     ParamSpec('stopbits', 1, 'RTU stop bits', '', 1, 2, read_only=True),
     ParamSpec('poll_period_s', 0.1, 'period of the read cycle', 's', 0.01, 10.0,
               read_only=True),
@@ -69,12 +73,20 @@ class FeederBridgeNode(TseNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('feeder_bridge', param_specs=_SPECS, **kwargs)
+        try:
+            self._setup()
+        except Exception:
+            super().destroy_node()
+            raise
+
+    def _setup(self) -> None:
         p = self.params
         self.rmap = load_register_map(p['register_map'])
         settings = FeederLinkSettings(
             transport=p['transport'], host=p['host'], port=p['port'],
             serial_port=p['serial_port'],
-            line=SerialLine(baudrate=p['baudrate'], parity=p['parity'], stopbits=p['stopbits']),
+            line=SerialLine(baudrate=p['baudrate'], parity=PARITY[p['parity']],
+                            stopbits=p['stopbits']),
             poll_period_s=p['poll_period_s'], timeout_s=p['timeout_s'], retries=p['retries'],
             request_spacing_s=p['request_spacing_s'], turnaround_s=p['turnaround_s'],
             reconnect_after_failures=p['reconnect_after_failures'],
@@ -110,11 +122,12 @@ class FeederBridgeNode(TseNode):
 
     def _check_stale(self) -> None:
         went, back = self.link.stale_transitions()
-        for topic in went:
-            self.log_once(f'stale:{topic}', f'{topic}: no valid value within '
-                          f'{self.rmap.stale_timeout_s:g} s: not published', level='error')
-        for topic in back:
-            self.end_episode(f'stale:{topic}', f'{topic}: fresh again')
+        if went:
+            self.get_logger().error(f'stale (no valid value within '
+                                    f'{self.rmap.stale_timeout_s:g} s, not published): '
+                                    f'{", ".join(went)}')
+        if back:
+            self.get_logger().info(f'fresh again: {", ".join(back)}')
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         if 'command_mode' in changed:
@@ -156,8 +169,9 @@ class FeederBridgeNode(TseNode):
 
     def on_shutdown(self) -> None:
         """Stop the link (closes the port); idempotent."""
-        self._handoff.closed = True
-        self.link.stop()
+        if hasattr(self, 'link'):
+            self._handoff.closed = True
+            self.link.stop()
 
     def destroy_node(self) -> None:
         self.on_shutdown()

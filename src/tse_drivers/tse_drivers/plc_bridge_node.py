@@ -94,6 +94,13 @@ class PlcBridgeNode(TseNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('plc_bridge', param_specs=_SPECS, **kwargs)
+        try:
+            self._setup()
+        except Exception:
+            super().destroy_node()
+            raise
+
+    def _setup(self) -> None:
         p = self.params
         self.table = load_tag_table(p['tag_table'])
         security = SecuritySettings(
@@ -146,12 +153,11 @@ class PlcBridgeNode(TseNode):
 
     def _check_stale(self) -> None:
         went, back = self.link.stale_transitions()
-        for topic in went:
-            self.log_once(f'stale:{topic}', f'{topic}: no valid value within '
-                          f'{self.table.tag(topic).stale_timeout_s:g} s: not published',
-                          level='error')
-        for topic in back:
-            self.end_episode(f'stale:{topic}', f'{topic}: fresh again')
+        if went:
+            self.get_logger().error(f'stale (no valid value within the tag timeout, not '
+                                    f'published): {", ".join(went)}')
+        if back:
+            self.get_logger().info(f'fresh again: {", ".join(back)}')
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         if 'command_mode' in changed:
@@ -175,8 +181,9 @@ class PlcBridgeNode(TseNode):
 
     def on_shutdown(self) -> None:
         """Stop the link (closes the OPC UA session); idempotent."""
-        self._handoff.closed = True
-        self.link.stop()
+        if hasattr(self, 'link'):
+            self._handoff.closed = True
+            self.link.stop()
 
     def destroy_node(self) -> None:
         self.on_shutdown()

@@ -219,7 +219,7 @@ class PlcLink:
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> None:
         """Start the I/O thread and the connection loop."""
-        logging.getLogger('asyncua').setLevel(logging.ERROR)
+        logging.getLogger('asyncua').setLevel(logging.CRITICAL)
         for w in self.settings.security.warnings():
             self._on_log('warn', w)
         self._thread.start()

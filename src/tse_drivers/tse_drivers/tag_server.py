@@ -132,7 +132,7 @@ class TagServer:
         from asyncua import Server, ua
         from asyncua.crypto.permission_rules import SimpleRoleRuleset
 
-        logging.getLogger('asyncua').setLevel(logging.ERROR)
+        logging.getLogger('asyncua').setLevel(logging.CRITICAL)
         s = self.settings
         users = _PasswordUsers(s.users) if s.users else None
         server = Server(user_manager=users)

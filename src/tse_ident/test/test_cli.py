@@ -183,3 +183,26 @@ def test_console_script():
                        capture_output=True, text=True, timeout=60, env=dict(os.environ))
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)['ts_ok'] is True
+
+
+def test_validate_on_rest_scores_the_second_part(capsys, csv_record):
+    path, *_ = csv_record
+    rc, out, _ = run(capsys, 'fit', path, *FIT, '--validate-on', 'rest', '--json')
+    rest = json.loads(out)
+    rc2, out2, _ = run(capsys, 'fit', path, *FIT, '--json')
+    whole = json.loads(out2)
+    assert rc == rc2 == 0
+    np.testing.assert_array_equal(rest['A'], whole['A'])          # same estimate
+    assert rest['fit_percent'] != whole['fit_percent']
+    assert rest['metadata']['validate_on'] == 'rest'
+
+
+def test_excite_starts_the_node_with_the_sequences(capsys, monkeypatch, tmp_path):
+    from tse_ident import excitation_node
+    seen = {}
+    monkeypatch.setattr(excitation_node, 'main', lambda a: seen.setdefault('args', a) and 0)
+    a, b = tmp_path / 'a.json', tmp_path / 'b.json'
+    rc, _, _ = run(capsys, 'excite', a, b, '-p', 'period_s:=0.5')
+    assert rc == 0
+    assert seen['args'] == ['--ros-args', '-p', f'sequence_files:=[{a},{b}]', '-r',
+                            '__ns:=/tse', '-p', 'period_s:=0.5']

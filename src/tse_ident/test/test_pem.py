@@ -104,10 +104,10 @@ def test_jacobian_matches_finite_differences():
     n0 = o.max_lag
 
     def err(th):
-        return pem._errors(y, u, *pem._unpack(th, o))[0][n0:]
+        return pem._errors(y, u, *pem._unpack(th, o), n0)[0][n0:]
 
     polys = pem._unpack(theta, o)
-    e, v, w = pem._errors(y, u, *polys)
+    e, v, w = pem._errors(y, u, *polys, n0)
     psi = pem._jacobian(y, u, e, v, w, *polys, o, n0)
     h = 1e-6
     num = np.column_stack([-(err(theta + h * ei) - err(theta - h * ei)) / (2 * h)
@@ -117,11 +117,11 @@ def test_jacobian_matches_finite_differences():
     oa = ModelOrders('armax', na=2, nb=1, nc=2, nk=2)
     th = np.array([-1.2, 0.5, 0.8, 0.3, 0.1])
     pa = pem._unpack(th, oa)
-    ea, va, wa = pem._errors(y, u, *pa)
+    ea, va, wa = pem._errors(y, u, *pa, oa.max_lag)
     psia = pem._jacobian(y, u, ea, va, wa, *pa, oa, oa.max_lag)
 
     def erra(t):
-        return pem._errors(y, u, *pem._unpack(t, oa))[0][oa.max_lag:]
+        return pem._errors(y, u, *pem._unpack(t, oa), oa.max_lag)[0][oa.max_lag:]
 
     numa = np.column_stack([-(erra(th + h * ei) - erra(th - h * ei)) / (2 * h)
                             for ei in np.eye(th.size)])
@@ -218,6 +218,16 @@ def test_bad_data():
         estimate(u, u, o, ts=0.0)
     with pytest.raises(ValueError, match='tolerance'):
         PemSettings(tolerance=0.0)
+
+
+def test_thesis_eq_4_14_noise_model_is_replaced_by_its_spectral_factor():
+    from tse_ident.thesis_models import CASES
+    m, scale = CASES['eq4.14'].identifiable
+    assert is_stable(m.C) and not is_stable(CASES['eq4.14'].model.C)
+    root = (1.265 + np.sqrt(1.265 ** 2 + 4 * 0.2911)) / 2
+    assert scale == pytest.approx(root ** 2)
+    np.testing.assert_array_equal(m.A, CASES['eq4.14'].model.A)
+    assert CASES['eq4.13'].identifiable[1] == 1.0
 
 
 def test_polymodel_validation():

@@ -72,6 +72,13 @@ def test_parse_transform(text, exp):
     assert t.kind == 'power' and t.exponent == pytest.approx(exp)
 
 
+def test_power_law_transform_text_takes_n():
+    assert parse_transform('N**(n+1)', 0.8) == Transform('power', 1.8)
+    assert parse_transform('N^(n - 1)', 0.6).exponent == pytest.approx(-0.4)
+    with pytest.raises(ValueError, match='power-law index'):
+        parse_transform('N**(n+1)')
+
+
 def test_transform_identity_errors_and_power_law():
     assert parse_transform('identity') == Transform()
     with pytest.raises(ValueError, match='cannot parse'):

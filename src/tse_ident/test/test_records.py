@@ -57,6 +57,19 @@ def test_bag_round_trip_and_alignment(tmp_path, storage):
     assert json.loads(read_bag_strings(path, 'excitation/metadata')[0][1]) == json.loads(meta)
 
 
+def test_big_endian_float64_messages_are_read(tmp_path):
+    path = tmp_path / 'be'
+    cls = STORE.types[F64]
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection('/tse/x', F64, typestore=STORE)
+        for i, v in enumerate([1.5, -2.25, 1e300]):
+            w.write(c, 10 ** 9 * (i + 1),
+                    STORE.serialize_cdr(cls(data=v), F64, little_endian=False))
+    s = read_bag(path)['/tse/x']
+    np.testing.assert_array_equal(s.values, [1.5, -2.25, 1e300])
+    np.testing.assert_array_equal(s.t, [1.0, 2.0, 3.0])
+
+
 def test_bag_missing_topic_is_named(tmp_path):
     path = tmp_path / 'b'
     write_bag(path, {'/tse/die/melt_pressure': ([1.0, 2.0], [1.0, 2.0])}, StoragePlugin.MCAP)

@@ -35,8 +35,11 @@ def test_compare_infinite_horizon_and_one_step_are_distinct():
     c = compare(truth, y, u)
     noise = lfilter(truth.C, truth.A, e)
     assert c.fit_percent == pytest.approx(fit_percent(y, y - noise))
-    # one-step predictor of the true model leaves exactly the innovations
-    np.testing.assert_allclose(c.y - c.y_one_step, e, atol=1e-9)
+    # one-step predictor of the true model leaves the innovations (once the predictor,
+    # started clean at the longest lag, has forgotten its start: C's root is 0.5)
+    err = c.y - c.y_one_step
+    assert err[0] == 0.0
+    np.testing.assert_allclose(err[40:], e[40:], atol=1e-9)
     assert c.fit_one_step_percent > c.fit_percent
 
 

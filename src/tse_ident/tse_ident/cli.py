@@ -101,7 +101,10 @@ def _add_data_args(p: argparse.ArgumentParser, with_names: bool = True) -> None:
         p.add_argument('--output', required=True, help='output column or topic (e.g. '
                        'die/melt_temperature)')
         p.add_argument('--transform', default='identity',
-                       help="input transform, e.g. 'N**1.8' (eq. 4.5) or 'N**-0.2' (eq. 4.7)")
+                       help="input transform, e.g. 'N**1.8' (eq. 4.5), 'N**-0.2' (eq. 4.7) "
+                       "or 'N**(n+1)' / 'N**(n-1)' with --power-law-n")
+        p.add_argument('--power-law-n', type=float, default=None,
+                       help='power-law index n for N**(n+1) / N**(n-1) (HDPE1: 0.8)')
         p.add_argument('--ewma-alpha', type=float, default=None,
                        help='EWMA weight on the output at the raw rate (eq. 4.11)')
         p.add_argument('--ts', type=float, default=None,
@@ -130,7 +133,8 @@ def _load(args, pipe: Pipeline) -> Prepared:
 
 def _pipeline(args) -> Pipeline:
     return Pipeline(input=args.input, output=args.output,
-                    transform=parse_transform(args.transform), ewma_alpha_output=args.ewma_alpha,
+                    transform=parse_transform(args.transform, args.power_law_n),
+                    ewma_alpha_output=args.ewma_alpha,
                     ts=args.ts, anti_alias=not args.no_anti_alias, detrend=args.detrend)
 
 

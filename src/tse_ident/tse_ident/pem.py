@@ -451,23 +451,38 @@ def _filt(b, a, x):
     return lfilter(b, a, x)
 
 
-def _errors(y, u, A, B, C, D, F):
-    """Prediction errors e, the equation error v = A y - w and the plant output w = B/F u."""
+def _errors(y, u, A, B, C, D, F, n0: int):
+    """Prediction errors, the masked equation error and the plant output.
+
+    ``w = B/F u`` (from rest), ``v = A y - w`` set to zero before ``n0`` (where its
+    regressors would reach before the record), ``e = D/C v``: the predictor starts clean at
+    ``n0`` instead of carrying a start-up transient through ``1/C``.
+    """
     w = _filt(B, F, u)
     v = (_filt(A, [1.0], y) if A.size > 1 else y) - w
+    v[:n0] = 0.0
     e = _filt(D, C, v)
     return e, v, w
 
 
+def _filt_cols(b, a, x: np.ndarray) -> np.ndarray:
+    if len(b) == 1 and len(a) == 1:
+        return x * (b[0] / a[0])
+    return lfilter(b, a, x, axis=0)
+
+
 def _jacobian(y, u, e, v, w, A, B, C, D, F, o: ModelOrders, n0: int) -> np.ndarray:
-    """Psi = d yhat / d theta (= -d e / d theta) by filtering, rows t >= n0."""
+    """Psi = d yhat / d theta (= -d e / d theta) by filtering, rows t >= n0.
+
+    The a, b and f columns are the lagged regressors from ``n0`` on, filtered by ``D/C``
+    from rest (one ``lfilter`` call on the whole block); the c and d columns are lagged
+    ``e/C`` and ``v/C``. This is the exact derivative of :func:`_errors`.
+    """
     blocks = []
     if o.na:
-        yf = _filt(D, C, y)
-        blocks.append(-_lagged(yf, range(1, o.na + 1), n0))
-    cf = np.convolve(C, F)
-    uf = _filt(D, cf, u)
-    blocks.append(_lagged(uf, range(o.nk, o.nk + o.nb), n0))
+        blocks.append(-_filt_cols(D, C, _lagged(y, range(1, o.na + 1), n0)))
+    uf = _filt([1.0], F, u)
+    blocks.append(_filt_cols(D, C, _lagged(uf, range(o.nk, o.nk + o.nb), n0)))
     if o.nc:
         ef = _filt([1.0], C, e)
         blocks.append(_lagged(ef, range(1, o.nc + 1), n0))
@@ -475,8 +490,8 @@ def _jacobian(y, u, e, v, w, A, B, C, D, F, o: ModelOrders, n0: int) -> np.ndarr
         vf = _filt([1.0], C, v)
         blocks.append(-_lagged(vf, range(1, o.nd + 1), n0))
     if o.nf:
-        wf = _filt(D, cf, w)
-        blocks.append(-_lagged(wf, range(1, o.nf + 1), n0))
+        wf = _filt([1.0], F, w)
+        blocks.append(-_filt_cols(D, C, _lagged(wf, range(1, o.nf + 1), n0)))
     return np.hstack(blocks)
 
 
@@ -575,7 +590,7 @@ def _init_oe(y, u, o, n0, s: PemSettings):
     return np.concatenate([B[o.nk:], F[1:]])
 
 
-def _init_arma(v, nc, nd, s: PemSettings, n_params):
+def _init_arma(v, nc, nd, s: PemSettings):
     order = int(max(1, min(s.init_arx_order,
                            max(nc + nd, v.size // (4 * s.min_samples_per_parameter)))))
     ehat = _ar_innovations(v, order)
@@ -619,7 +634,7 @@ def _check_data(y, u, o: ModelOrders, ts: float, s: PemSettings):
     return y, u
 
 
-def _finish(o, ts, theta, psi, e_cost, iterations, converged, names, meta, cov_ok=True):
+def _finish(o, ts, theta, psi, e_cost, iterations, converged, names, meta):
     A, B, C, D, F = _unpack(theta, o)
     n = e_cost.size
     p = o.n_params
@@ -652,7 +667,7 @@ def _lm(y, u, o: ModelOrders, theta, n0, s: PemSettings):
     """Levenberg-Marquardt on the one-step prediction errors; returns theta, iters, converged."""
     theta = _project(theta, o, s.stability_radius)
     polys = _unpack(theta, o)
-    e, v, w = _errors(y, u, *polys)
+    e, v, w = _errors(y, u, *polys, n0)
     cost = float(e[n0:] @ e[n0:])
     lam = 1e-3
     converged = False
@@ -670,7 +685,7 @@ def _lm(y, u, o: ModelOrders, theta, n0, s: PemSettings):
                 continue
             cand = _project(theta + step, o, s.stability_radius)
             cpolys = _unpack(cand, o)
-            ce, cv, cw = _errors(y, u, *cpolys)
+            ce, cv, cw = _errors(y, u, *cpolys, n0)
             ccost = float(ce[n0:] @ ce[n0:])
             if math.isfinite(ccost) and ccost <= cost:
                 accepted = True
@@ -741,11 +756,11 @@ def estimate(y, u, orders: ModelOrders, ts: float = 1.0, *,
         th_oe, _, _ = _lm(y, u, oe_orders, th_oe, n0, settings)
         _, B, _, _, F = _unpack(th_oe, oe_orders)
         vres = y - lfilter(B, F, u)
-        C, D = _init_arma(vres[n0:], o.nc, o.nd, settings, o.n_params)
+        C, D = _init_arma(vres[n0:], o.nc, o.nd, settings)
         theta0 = np.concatenate([B[o.nk:], C[1:], D[1:], F[1:]])
     theta, iters, conv = _lm(y, u, o, theta0, n0, settings)
     polys = _unpack(theta, o)
-    e, v, w = _errors(y, u, *polys)
+    e, v, w = _errors(y, u, *polys, n0)
     psi = _jacobian(y, u, e, v, w, *polys, o, n0)
     return _finish(o, ts, theta, psi, e[n0:], iters, conv, names, meta)
 
@@ -791,9 +806,13 @@ def simulate(model: PolyModel, u, e=None) -> np.ndarray:
 
 
 def prediction_errors(model: PolyModel, y, u) -> np.ndarray:
-    """One-step prediction errors ``e = D/C (A y - B/F u)`` (filters from rest)."""
+    """One-step prediction errors ``e = D/C (A y - B/F u)``.
+
+    As in the estimation, ``A y - B/F u`` is set to zero before the model's longest lag, so
+    ``e`` is 0 there and carries no start-up transient.
+    """
     e, _, _ = _errors(np.asarray(y, float), np.asarray(u, float), model.A, model.B, model.C,
-                      model.D, model.F)
+                      model.D, model.F, model.orders.max_lag)
     return e
 
 

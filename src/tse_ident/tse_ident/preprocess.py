@@ -99,11 +99,24 @@ _POWER_RE = re.compile(
     r'\s*\)?\s*$')
 
 
-def parse_transform(text: str | None) -> Transform:
-    """Parse ``'N**1.8'``, ``'x^-0.2'``, ``'**1.8'``, ``'power:1.8'`` or ``'identity'``."""
+_POWER_LAW_RE = re.compile(
+    r'^\s*(?:[A-Za-z_][\w/]*)?\s*(?:\*\*|\^)\s*\(\s*n\s*([+-])\s*1\s*\)\s*$')
+
+
+def parse_transform(text: str | None, n: float | None = None) -> Transform:
+    """Parse ``'N**1.8'``, ``'x^-0.2'``, ``'**1.8'``, ``'power:1.8'`` or ``'identity'``.
+
+    ``'N**(n+1)'`` and ``'N**(n-1)'`` (eq. 4.5, 4.7) take the power-law index ``n``.
+    """
     if text is None or text.strip().lower() in ('', 'identity', 'none', 'id'):
         return Transform()
     t = text.strip()
+    m = _POWER_LAW_RE.match(t)
+    if m:
+        if n is None:
+            raise ValueError(f'transform {text!r} needs the power-law index n')
+        tr = power_law_transforms(n)
+        return tr['melt_temperature'] if m.group(1) == '+' else tr['melt_pressure']
     if t.lower().startswith('power:'):
         try:
             return Transform('power', float(t.split(':', 1)[1]))

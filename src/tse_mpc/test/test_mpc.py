@@ -11,7 +11,7 @@ from tse_mpc.limits import InputLimits
 from tse_mpc.lti_model import discretise
 from tse_mpc.measurement_guard import GuardSettings
 from tse_mpc.model_file import ChannelSpec, load_model_file
-from tse_mpc.mpc_core import MpcController, MpcSettings, polish_qp
+from tse_mpc.mpc_core import active_set_qp, MpcController, MpcSettings, polish_qp
 
 SPEC = load_model_file('thesis_ch6')
 Y_NOM = SPEC.output_nominal()
@@ -439,6 +439,47 @@ def test_polish_qp_matches_enumeration_on_random_box_qps(seed):
     # a wrong active-set guess is not certified
     _, ok_wrong = polish_qp(2 * H, f, np.eye(n), lo, hi, x_rough, -y + 1.0)
     assert not ok_wrong or np.allclose(_, exact)
+
+
+def _qp_by_enumeration(P, q, A, l, u):
+    """Exact minimiser of 1/2 x'Px + q'x on l <= Ax <= u by trying every active set."""
+    n, m = P.shape[0], A.shape[0]
+    best, best_val = None, np.inf
+    for k in range(n + 1):
+        for rows in itertools.combinations(range(m), k):
+            for sides in itertools.product((l, u), repeat=k):
+                b = np.array([side[r] for side, r in zip(sides, rows)])
+                aa = A[list(rows)]
+                kkt = np.block([[P, aa.T], [aa, np.zeros((k, k))]])
+                try:
+                    x = np.linalg.solve(kkt, np.r_[-q, b])[:n]
+                except np.linalg.LinAlgError:
+                    continue
+                ax = A @ x
+                if np.all(ax >= l - 1e-9) and np.all(ax <= u + 1e-9):
+                    val = 0.5 * x @ P @ x + q @ x
+                    if val < best_val:
+                        best, best_val = x, val
+    return best
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_active_set_qp_matches_enumeration_on_random_qps(seed):
+    rng = np.random.default_rng(100 + seed)
+    n, m = 3, 7
+    L = rng.normal(size=(n, n))
+    P = L @ L.T + 0.05 * np.eye(n)
+    q = rng.normal(size=n) * 4
+    A = rng.normal(size=(m, n))
+    l, u = -rng.uniform(0.2, 1.0, m), rng.uniform(0.2, 1.0, m)
+    l[rng.random(m) < 0.3] = -np.inf                                  # one-sided rows
+    x, ok = active_set_qp(P, q, A, l, u, np.zeros(n))                 # 0 is feasible
+    assert ok
+    np.testing.assert_allclose(x, _qp_by_enumeration(P, q, A, l, u), atol=1e-9)
+    # polish_qp with a useless guess falls back to it
+    x2, ok2 = polish_qp(P, q, A, l, u, np.ones(n) * 5, np.zeros(m), x_feasible=np.zeros(n))
+    assert ok2
+    np.testing.assert_allclose(x2, x, atol=1e-12)
 
 
 def test_polish_qp_handles_a_degenerate_active_set():

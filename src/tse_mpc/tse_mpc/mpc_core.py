@@ -17,8 +17,8 @@ clamped in engineering units, applied, and fed to the estimator's time update.
 
 The prediction matrices and the QP (OSQP, upper-triangular CSC Hessian) are built once;
 each step only updates ``q``, ``l`` and ``u`` and warm-starts. Decision variables are
-scaled by each input's model-unit range and the cost by the Hessian's largest entry, so the
-solver sees numbers of order one although ``u1 = N^1.8`` spans thousands.
+scaled by each input's largest move per sample and the cost by the Hessian's largest entry,
+so the solver sees numbers of order one although ``u1 = N^1.8`` spans thousands.
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ from .measurement_guard import GuardResult, GuardSettings, MeasurementGuard
 from .model_file import ModelSpec, load_model_file
 
 __all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices',
-           'polish_qp']
+           'polish_qp', 'active_set_qp']
 
 _OK_STATUS = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # statuses whose iterate is worth polishing: a polished point that passes the KKT check is the
@@ -96,7 +96,8 @@ class MpcSettings:
         OSQP ``eps_abs`` and ``eps_rel`` (1e-6; the active-set polish then makes the move
         exact, see :func:`polish_qp`).
     solver_max_iter : int
-        OSQP iteration limit.
+        OSQP iteration limit (1000; an iterate stopped there is still used when the polish
+        certifies it optimal).
     solver_time_limit_s : float
         OSQP time limit (0 = none).
     """
@@ -115,7 +116,7 @@ class MpcSettings:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
     solver_eps: float = 1.0e-6
-    solver_max_iter: int = 4000
+    solver_max_iter: int = 1000
     solver_time_limit_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -213,16 +214,92 @@ def prediction_matrices(model: DiscreteModel, P: int, M: int) -> PredictionMatri
     return PredictionMatrices(phi, psi, theta)
 
 
-def polish_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray,
-              x: np.ndarray, y: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, bool]:
-    """Exact solution of ``min 1/2 x'Px + q'x, l <= Ax <= u`` on the active set of an
-    approximate primal-dual point ``(x, y)`` (OSQP sign convention: ``y < 0`` lower active).
+def _equality_qp(P: np.ndarray, q: np.ndarray, Aa: np.ndarray, b: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``min 1/2 x'Px + q'x`` s.t. ``Aa x = b`` on a linearly independent subset of the rows
+    (QR with column pivoting of ``Aa'``); returns ``(x, multipliers, subset)`` or None."""
+    nz = P.shape[0]
+    if Aa.shape[0]:
+        _, r, piv = sla.qr(Aa.T, mode='economic', pivoting=True)
+        diag = np.abs(np.diag(r))
+        rank = int(np.sum(diag > 1e-10 * max(diag[0], 1e-300))) if diag.size else 0
+        rows = piv[:rank]
+    else:
+        rows = np.zeros(0, dtype=int)
+    k = rows.size
+    kkt = np.block([[P, Aa[rows].T], [Aa[rows], np.zeros((k, k))]])
+    try:
+        sol = np.linalg.solve(kkt, np.concatenate([-q, b[rows]]))
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(sol)):
+        return None
+    return sol[:nz], sol[nz:], rows
 
-    This is what OSQP's own ``polishing`` does (same active-set rule ``Ax - l < -y``), written
-    here because OSQP 1.1 prints a line to stdout on every polished solve; unlike OSQP's it
-    copes with degenerate active sets (a soft output bound tight over many horizon steps):
-    the equality-constrained QP is solved on a linearly independent subset of the active rows
-    and the multipliers of *all* active rows are then found by non-negative least squares.
+
+def active_set_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray,
+                  x0: np.ndarray, max_iter: int = 200, tol: float = 1e-10
+                  ) -> tuple[np.ndarray, bool]:
+    """Primal active-set method (Nocedal & Wright, Algorithm 16.3) from a feasible ``x0``.
+
+    The fallback of :func:`polish_qp` for the few steps where ADMM's active set is wrong:
+    the MPC's QPs have at most ~20 variables and a known feasible point (no move, slack at
+    the current violation), where this textbook method is exact and short. Each blocking
+    row enters the working set only when it is not in the span of the others, so the
+    equality-constrained subproblems stay regular.
+
+    Returns ``(x, certified)``: certified when the KKT conditions hold (``x`` optimal).
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    nz = len(x)
+    ax = A @ x
+    work: list[int] = []
+    side: dict[int, int] = {}
+    for _ in range(max_iter):
+        g = P @ x + q
+        aw = A[work]
+        k = len(work)
+        kkt = np.block([[P, aw.T], [aw, np.zeros((k, k))]])
+        try:
+            sol = np.linalg.solve(kkt, np.concatenate([-g, np.zeros(k)]))
+        except np.linalg.LinAlgError:
+            return x, False
+        p, lam = sol[:nz], sol[nz:]
+        if np.linalg.norm(p) <= tol * (1.0 + np.linalg.norm(x)):
+            signed = lam * np.array([side[i] for i in work]) if k else lam
+            if not k or np.all(signed >= -tol * max(1.0, np.linalg.norm(g))):
+                return x, True
+            work.pop(int(np.argmin(signed)))
+            continue
+        ap = A @ p
+        with np.errstate(divide='ignore', invalid='ignore'):
+            t_up = np.where(ap > 1e-14, (u - ax) / ap, np.inf)
+            t_lo = np.where(ap < -1e-14, (l - ax) / ap, np.inf)
+        t_up[work], t_lo[work] = np.inf, np.inf
+        t = np.maximum(np.minimum(t_up, t_lo), 0.0)
+        j = int(np.argmin(t))
+        alpha = min(1.0, float(t[j]))
+        x = x + alpha * p
+        ax = A @ x
+        if alpha < 1.0:
+            work.append(j)
+            side[j] = 1 if t_up[j] <= t_lo[j] else -1
+    return x, False
+
+
+def polish_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray,
+              x: np.ndarray, y: np.ndarray, x_feasible: np.ndarray | None = None,
+              tol: float = 1e-9) -> tuple[np.ndarray, bool]:
+    """Exact solution of ``min 1/2 x'Px + q'x, l <= Ax <= u`` from an approximate
+    primal-dual point ``(x, y)`` (OSQP sign convention: ``y < 0`` lower bound active).
+
+    OSQP's own ``polishing`` guesses the active set (rule ``Ax - l < -y``) and solves the
+    equality-constrained QP on it; that is done here because OSQP 1.1 prints a line to stdout
+    on every polished solve. Degenerate active sets (a soft output bound tight over many
+    horizon steps) are handled by solving on an independent subset of the rows and checking
+    the multiplier signs of *all* active rows by non-negative least squares. When the guess
+    is wrong (ADMM stops at ~1e-6, where weakly active rows are ambiguous) and a feasible
+    point is given, :func:`active_set_qp` finishes the job exactly.
 
     Returns
     -------
@@ -238,39 +315,26 @@ def polish_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.
     lower = (ax0 - l < -y) & (y < -tol_y)
     upper = (u - ax0 < y) & (y > tol_y)
     act = np.flatnonzero(lower | upper)
-    nz = len(x)
-    if act.size:
-        Aa = A[act]
-        b = np.where(lower[act], l[act], u[act])
-        # independent rows by QR with column pivoting of Aa^T
-        _, r, piv = sla.qr(Aa.T, mode='economic', pivoting=True)
-        diag = np.abs(np.diag(r))
-        rank = int(np.sum(diag > 1e-10 * max(diag[0], 1e-300))) if diag.size else 0
-        rows = piv[:rank]
-        kkt = np.block([[P, Aa[rows].T], [Aa[rows], np.zeros((rank, rank))]])
-        try:
-            xp = np.linalg.solve(kkt, np.concatenate([-q, b[rows]]))[:nz]
-        except np.linalg.LinAlgError:
-            return x, False
-    else:
-        try:
-            xp = np.linalg.solve(P, -q)
-        except np.linalg.LinAlgError:
-            return x, False
-    if not np.all(np.isfinite(xp)):
-        return x, False
-    ax = A @ xp
-    span = np.maximum(1.0, np.abs(ax))
-    if np.any(ax < l - tol * span) or np.any(ax > u + tol * span):
-        return x, False
-    if act.size:
-        # multipliers: Aa' lam = -(P xp + q), lam <= 0 on lower rows, >= 0 on upper rows
-        g = -(P @ xp + q)
-        sign = np.where(lower[act], -1.0, 1.0)
-        mu, resid = nnls(Aa.T * sign, g)
-        if resid > 1e-7 * max(1.0, float(np.linalg.norm(q)), float(np.linalg.norm(P @ xp))):
-            return x, False
-    return xp, True
+    b = np.where(lower[act], l[act], u[act])
+    eqp = _equality_qp(P, q, A[act], b)
+    if eqp is not None:
+        xp = eqp[0]
+        ax = A @ xp
+        span = np.maximum(1.0, np.abs(ax))
+        if np.all(ax >= l - tol * span) and np.all(ax <= u + tol * span):
+            if not act.size:
+                return xp, True
+            # multipliers: A_act' lam = -(P xp + q), lam <= 0 (lower rows), >= 0 (upper rows)
+            sgn = np.where(lower[act], -1.0, 1.0)
+            _, resid = nnls(A[act].T * sgn, -(P @ xp + q))
+            if resid <= 1e-7 * max(1.0, float(np.linalg.norm(q)),
+                                   float(np.linalg.norm(P @ xp))):
+                return xp, True
+    if x_feasible is not None:
+        xa, ok = active_set_qp(P, q, A, l, u, x_feasible)
+        if ok:
+            return xa, True
+    return x, False
 
 
 class MpcController:
@@ -334,7 +398,10 @@ class MpcController:
         self._guard = MeasurementGuard(s.guard, self.spec.output_names)
         self.pred = prediction_matrices(self.model, P, M)
         self._u_lo, self._u_hi = s.limits.model_amplitude(self.spec)
-        self._scale = np.tile(self._u_hi - self._u_lo, M)       # z = dU / scale
+        # z = dU / scale with scale = the largest move per sample near the nominal point, so
+        # every decision variable (and, with the cost scaling below, the duals) is O(1)
+        slope = np.array([abs(float(i.transform.derivative(i.nominal))) for i in self.spec.inputs])
+        self._scale = np.tile(slope * s.limits.step_limit(s.ts), M)
         qbar = np.tile(np.asarray(s.output_weights), P)
         rbar = np.tile(np.asarray(s.move_weights), M)
         theta_s = self.pred.Theta * self._scale
@@ -362,6 +429,7 @@ class MpcController:
             cum = np.kron(np.tril(np.ones((M - 1, M)), 1), np.eye(nu))
             rows.append(np.hstack([cum, np.zeros(((M - 1) * nu, n_eps))]))
         self._soft_rows = []
+        self._soft_row0 = (2 * M - 1) * nu        # box rows + cumulative rows come first
         for e, i in enumerate(soft):
             sel = theta_s[i::ny]                                          # (P, M*nu)
             for sign, bound in ((1.0, self._soft_lo[i]), (-1.0, self._soft_hi[i])):
@@ -583,8 +651,11 @@ class MpcController:
             dU[:self.nu] = u_applied - u_prev
         pred = (yfree + self.pred.Theta @ dU).reshape(s.prediction_horizon, self.ny) \
             + self._y_nom
-        planned = self.spec.inputs_from_model(
-            u_prev + np.cumsum(dU.reshape(s.control_horizon, self.nu), axis=0))
+        if auto:
+            planned = self.spec.inputs_from_model(
+                u_prev + np.cumsum(dU.reshape(s.control_horizon, self.nu), axis=0))
+        else:
+            planned = np.tile(cmd, (s.control_horizon, 1))
         disturbance = est.disturbance.copy()
         est.predict(u_applied)
         return ControlMove(cmd, auto, self.mode, level, status, message, float(time_s),
@@ -638,4 +709,15 @@ class MpcController:
         return ok, dU, status, int(res.info.iter), solve_time
 
     def _polish(self, x, y, q, l, u) -> tuple[np.ndarray, bool]:
-        return polish_qp(self._P_dense, q, self._A_dense, l, u, x, y)
+        # a feasible point: no move (the previous command is inside bounds and rates), each
+        # slack at its output's current worst violation
+        feasible = np.zeros(self._nz)
+        row = self._soft_row0
+        P = self.settings.prediction_horizon
+        for i, sign, _ in self._soft_rows:
+            e = self._soft.index(i)
+            need = l[row:row + P] if sign > 0 else -u[row:row + P]
+            feasible[self._nz - self._n_eps + e] = max(feasible[self._nz - self._n_eps + e],
+                                                       float(np.max(need)), 0.0)
+            row += P
+        return polish_qp(self._P_dense, q, self._A_dense, l, u, x, y, x_feasible=feasible)

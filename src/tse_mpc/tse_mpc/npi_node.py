@@ -232,6 +232,9 @@ class MultimodelControllerNode(TseNode):
             if u is None:
                 res.success, res.message = False, 'no valid screw speed yet: staying in MANUAL'
                 return res
+            if self._valid_y() is None:
+                res.success, res.message = False, 'no valid T_m yet: staying in MANUAL'
+                return res
             self._go_auto(u)
             res.success, res.message = True, f'AUTO from {u:.2f} rpm'
         elif not req.data and self.auto:
@@ -332,7 +335,8 @@ class MultimodelControllerNode(TseNode):
             return
         y = self._valid_y_or_nan()
         u, level, status, message = self.controller_step(now, y, r, h)
-        self.target = u
+        if math.isfinite(u):
+            self.target = u
         self.level, self.status, self.message = level, status, message
         self.steps += 1
         if level >= DiagLevel.WARN and message:
@@ -342,7 +346,8 @@ class MultimodelControllerNode(TseNode):
                 self.end_episode(f'status:{key}', f'{key} cleared')
 
     def _on_publish(self) -> None:
-        if not self.auto or self.target is None or self.output is None:
+        if not self.auto or self.target is None or self.output is None \
+                or not math.isfinite(self.target):
             return
         out, _ = self.limits.apply(self.output, self.target, self.params['publish_period_s'])
         self.output = out

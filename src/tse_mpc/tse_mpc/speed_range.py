@@ -23,9 +23,10 @@ from numpy.typing import ArrayLike, NDArray
 from tse_mpc.memberships import RegimeMemberships
 from tse_mpc.npi_control import SpeedLimits
 
-__all__ = ['SetpointStep', 'Staircase', 'speed_range_staircase', 'ClosedLoopRecord',
+__all__ = ['SetpointStep', 'Staircase', 'speed_range_staircase', 'scenario_actions',
+           'ClosedLoopRecord',
            'StepMetrics', 'ScenarioMetrics', 'speed_range_metrics', 'moving_average',
-           'noise_band_c']
+           'noise_band_c', 'plot_speed_range', 'speed_range_report']
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,27 @@ def speed_range_staircase(hold_s: float = 900.0, settle_s: float = 600.0) -> Sta
         steps.append(SetpointStep(t, v, label))
         t += hold_s
     return Staircase(tuple(steps), duration_s=t)
+
+
+def scenario_actions(staircase: Staircase | None = None, node: str = '{controller}',
+                     enable_at_s: float = 5.0) -> list[dict]:
+    """The staircase as scenario-runner actions (``tse_bringup.scenario`` YAML format).
+
+    Enables the controller node at ``enable_at_s`` (``~/enable``, SetBool), sets its first
+    set-point at the same time and every later one at its start time (parameter
+    ``setpoint.melt_temperature``).
+    """
+    st = staircase or speed_range_staircase()
+    acts: list[dict] = [
+        {'t': float(enable_at_s), 'set': {'node': node, 'param': 'setpoint.melt_temperature',
+                                          'value': float(st.steps[0].setpoint_c)}},
+        {'t': float(enable_at_s), 'call': {'service': f'{node}/enable', 'type': 'SetBool',
+                                           'data': True}}]
+    for step in st.steps[1:]:
+        acts.append({'t': float(step.start_s), 'set': {
+            'node': node, 'param': 'setpoint.melt_temperature',
+            'value': float(step.setpoint_c)}})
+    return acts
 
 
 def moving_average(x: ArrayLike, n: int) -> NDArray[np.float64]:
@@ -273,3 +295,114 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
         max_rate_rpm_s=float(np.max(np.abs(du) / np.diff(t))) if du.size else 0.0,
         bound_violations=bound_v, rate_violations=rate_v, noise_band_c=float(noise_band),
         steps=tuple(steps))
+
+
+def plot_speed_range(rec: ClosedLoopRecord, band: float, path, names: tuple[str, ...],
+                     title: str, centres: tuple[float, ...] = (110.0, 130.0, 150.0)):
+    """Figure of one run: T_m with set-point and noise band, N (measured, command), h_i.
+
+    Returns the path written (PNG).
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(3, 1, figsize=(11, 8), sharex=True,
+                           gridspec_kw={'height_ratios': [3, 2, 1.3]})
+    tm = rec.time_s / 60.0
+    ax[0].plot(tm, rec.melt_temperature_c, lw=0.5, color='tab:blue', label='T_m measured')
+    ax[0].step(tm, rec.setpoint_c, where='post', color='k', lw=1.0, label='set-point')
+    ax[0].fill_between(tm, rec.setpoint_c - band, rec.setpoint_c + band, step='post',
+                       color='k', alpha=0.12, label=f'noise band +-{band:.2f} degC')
+    ax[0].set_ylabel('T_m [degC]')
+    ax[0].legend(loc='upper right', fontsize=8)
+    ax[0].set_title(title)
+    ax[1].plot(tm, rec.screw_speed_rpm, lw=0.5, color='tab:gray', label='N measured')
+    ax[1].step(tm, rec.command_rpm, where='post', lw=1.0, color='tab:red', label='N command')
+    for c in centres:
+        ax[1].axhline(c, color='k', lw=0.4, ls=':')
+    ax[1].set_ylabel('N [rpm]')
+    ax[1].legend(loc='upper right', fontsize=8)
+    for i, n in enumerate(names):
+        ax[2].plot(tm, rec.weights[:, i], lw=0.8, label=f'h {n}')
+    ax[2].set_ylabel('h_i')
+    ax[2].set_ylim(-0.05, 1.05)
+    ax[2].legend(loc='upper right', fontsize=8, ncol=max(1, len(names)))
+    ax[2].set_xlabel('time [min]')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _zoh(t: NDArray[np.float64], y: NDArray[np.float64], grid: NDArray[np.float64]
+         ) -> NDArray[np.float64]:
+    """Last sample at or before each grid time (NaN before the first)."""
+    idx = np.searchsorted(t, grid, side='right') - 1
+    out = np.where(idx >= 0, y[np.clip(idx, 0, None)], np.nan)
+    return out
+
+
+def speed_range_report(run) -> dict:
+    """Scenario-runner report of ``speed_range`` from the run's bag (full node graph).
+
+    Needs ``die/melt_temperature``, ``drive/screw_speed``, ``drive/screw_speed/command`` and
+    ``scheduler/weight/<regime>`` (regime1..3) in the bag; the set-point staircase is read
+    from the actions done. The noise band is 2 sigma of T_m around its 10 s moving average
+    before the first set-point change. Writes ``speed_range_<controller>.png``.
+    """
+    import re
+
+    from tse_bringup.scenario_report import load_run_series
+    from tse_mpc.memberships import thesis_ch7_memberships
+
+    names = ('regime1', 'regime2', 'regime3')
+    topics = ('die/melt_temperature', 'drive/screw_speed', 'drive/screw_speed/command',
+              *(f'scheduler/weight/{n}' for n in names))
+    s = load_run_series(run, topics)
+    need = topics[:3]
+    missing = [t for t in need if t not in s]
+    if missing:
+        raise RuntimeError(f'bag {run.bag_path} lacks {missing}')
+    t_enable, changes = None, []
+    for a in run.actions_done:
+        if '/enable' in a['action'] and t_enable is None:
+            t_enable = float(a['t_s'])
+        m = re.match(r'set \S+\.setpoint\.melt_temperature=(\S+)', a['action'])
+        if m:
+            changes.append((float(a['t_s']), float(m.group(1))))
+    if t_enable is None or not changes:
+        raise RuntimeError('speed_range: no enable action or no set-point in the actions')
+    t_end = min(s[t][0][-1] for t in need)
+    grid = np.arange(t_enable, t_end, 0.1)
+    y = _zoh(*s['die/melt_temperature'], grid)
+    n = _zoh(*s['drive/screw_speed'], grid)
+    u = _zoh(*s['drive/screw_speed/command'], grid)
+    u = np.where(np.isfinite(u), u, n)
+    mem = thesis_ch7_memberships()
+    if all(f'scheduler/weight/{k}' in s for k in names):
+        w = np.column_stack([_zoh(*s[f'scheduler/weight/{k}'], grid) for k in names])
+        bad = ~np.all(np.isfinite(w), axis=1)
+        w[bad] = mem.weights(np.nan_to_num(n[bad], nan=130.0))
+    else:
+        w = mem.weights(np.nan_to_num(n, nan=130.0))
+    starts = sorted({max(t - t_enable, 0.0): v for t, v in changes}.items())
+    stair = Staircase(tuple(SetpointStep(t, v) for t, v in starts),
+                      duration_s=float(grid[-1] - t_enable) + 0.1)
+    rec = ClosedLoopRecord(grid - t_enable, y, stair.setpoint_at(grid - t_enable), n, u, w)
+    first_change = starts[1][0] if len(starts) > 1 else stair.duration_s
+    pre = rec.time_s < first_change
+    resid = y[pre] - moving_average(y[pre], 100)
+    band = float(2.0 * np.nanstd(resid[100:])) if pre.sum() > 200 else float('nan')
+    limits = SpeedLimits()
+    met = speed_range_metrics(rec, stair, mem, limits, band)
+    ctrl = run.scenario.controller
+    fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
+                           f'speed_range with {ctrl} (seed {run.seed})')
+    run.figures.append(fig)
+    return {'controller': ctrl, 'noise_band_c': band, **met.row(),
+            'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
+                       'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed)}
+                      for st in met.steps],
+            'targets_met': {'zero_violations': met.bound_violations + met.rate_violations == 0,
+                            'no_kick_beyond_noise_band':
+                                bool(met.worst_crossing_overshoot_c <= band)}}

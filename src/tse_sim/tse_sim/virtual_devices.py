@@ -142,7 +142,11 @@ class VirtualDevices:
     def start(self, timeout_s: float = 10.0) -> None:
         """Start the servers (raises when one cannot listen) and the plant loop."""
         self._thread.start()
-        self._thread.submit(self._start_servers()).result(timeout=timeout_s)
+        try:
+            self._thread.submit(self._start_servers()).result(timeout=timeout_s)
+        except Exception:
+            self.stop()
+            raise
         self._run_task = self._thread.submit(self._run())
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -187,6 +191,12 @@ class VirtualDevices:
                                            values)).result(timeout=timeout_s)
 
     # -- faults (any thread) -----------------------------------------------------------------
+    def inject(self, event: Any, timeout_s: float = 5.0) -> None:
+        """Apply a plant event (:mod:`tse_sim.events`) on the plant's own thread."""
+        async def _apply() -> None:
+            self.plant.inject(event)
+        self._thread.submit(_apply()).result(timeout=timeout_s)
+
     def set_opcua_fault(self, mode: str, topics: Iterable[str] = (), count: int = 0) -> None:
         if self.plc is None:
             raise ValueError('no virtual PLC is served')

@@ -57,7 +57,8 @@ def _check_modes(text: str) -> str | None:
 _SPECS = (
     ParamSpec('profile', 'thesis_ch6', 'plant profile (name or YAML path)', read_only=True),
     ParamSpec('seed', 0, 'seed of the plant noise', '', 0, 2 ** 31 - 1, read_only=True),
-    ParamSpec('dt_s', 0.1, 'plant step = sensor sample time', 's', 0.01, 1.0, read_only=True),
+    ParamSpec('publish_rate_hz', 10.0, 'device update rate = 1 / plant step (as the direct '
+              'simulator)', 'Hz', 1.0, 100.0, read_only=True),
     ParamSpec('real_time_factor', 1.0, 'simulated seconds per wall second', '', 0.01, 100.0,
               read_only=True),
     ParamSpec('noise', True, 'plant noise and disturbances', read_only=True),
@@ -86,8 +87,8 @@ _SPECS = (
               read_only=True),
     ParamSpec('modbus.baudrate', 19200, 'RTU baud rate', 'bit/s', 300, 4_000_000,
               read_only=True),
-    ParamSpec('modbus.parity', 'N', 'RTU parity (ptys support N only)', choices=('N', 'E', 'O'),
-              read_only=True),
+    ParamSpec('modbus.parity', 'none', 'RTU parity (ptys support none only)',
+              choices=('none', 'even', 'odd'), read_only=True),
     ParamSpec('modbus.stopbits', 2, 'RTU stop bits', '', 1, 2, read_only=True),
     ParamSpec('fault.opcua.mode', 'none', 'OPC UA fault injected into the PLC tags',
               choices=OPCUA_FAULTS),
@@ -110,6 +111,13 @@ class VirtualDevicesNode(TseNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('virtual_devices', param_specs=_SPECS, **kwargs)
+        try:
+            self._setup()
+        except Exception:
+            super().destroy_node()
+            raise
+
+    def _setup(self) -> None:
         p = self.params
         opcua = None
         if p['opcua.enabled']:
@@ -128,9 +136,10 @@ class VirtualDevicesNode(TseNode):
         if p['modbus.rtu_port']:
             modbus.append(RegisterServerSettings(
                 transport='rtu', serial_port=p['modbus.rtu_port'], baudrate=p['modbus.baudrate'],
-                parity=p['modbus.parity'], stopbits=p['modbus.stopbits']))
+                parity={'none': 'N', 'even': 'E', 'odd': 'O'}[p['modbus.parity']],
+                stopbits=p['modbus.stopbits']))
         settings = VirtualDevicesSettings(
-            profile=p['profile'], seed=p['seed'], dt_s=p['dt_s'],
+            profile=p['profile'], seed=p['seed'], dt_s=1.0 / p['publish_rate_hz'],
             real_time_factor=p['real_time_factor'], noise=p['noise'], opcua=opcua,
             modbus=tuple(modbus), tag_table=p['tag_table'], register_map=p['register_map'])
         self._q: queue.SimpleQueue = queue.SimpleQueue()
@@ -270,7 +279,8 @@ class VirtualDevicesNode(TseNode):
     def on_shutdown(self) -> None:
         """Stop the plant loop and the servers; idempotent."""
         self._closed = True
-        self.devices.stop()
+        if hasattr(self, 'devices'):
+            self.devices.stop()
 
     def destroy_node(self) -> None:
         self.on_shutdown()

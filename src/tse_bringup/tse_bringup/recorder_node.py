@@ -1,0 +1,413 @@
+"""Node ``recorder``: records the graph's topics into a rosbag2 bag (MCAP or sqlite3).
+
+Thin ROS adapter around :class:`tse_bringup.bag_writer.BagRecorder`. It discovers topics every
+``discovery_period_s`` (new ones are subscribed while running), picks them with
+:class:`~tse_bringup.bag_writer.TopicSelection`, subscribes with ``raw=True`` (the CDR bytes go
+to the bag as they came: no deserialise/serialise), matches the publishers' QoS, stamps each
+message with its receive time in ROS time (sim time under ``use_sim_time``) and flushes every
+``flush_period_s`` so that ``kill -9`` loses at most that much (``tse recover`` rebuilds the
+bag). SIGINT/SIGTERM close the bag properly and log messages per topic.
+
+Throughput: the recording subscriptions are not served by the executor (about 50 us per
+message in rclpy's Python executors) but by a recording thread that waits on them with its own
+wait set and drains each ready subscription with ``take_message`` (about 15 us per message).
+The executor thread keeps timers, parameters, diagnostics and ``/clock``. rclpy's
+``EventsExecutor`` was measured as unusable here: on rclpy 7.1.6 it holds the GIL while
+spinning and fired no timer.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from tse_bringup.bag_writer import (DEFAULT_TOPICS, STORAGES, BagRecorder, BagWriteError,
+                                    BagWriter, TopicSelection, default_bag_name,
+                                    subscription_qos, validate_bag_name)
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.node_main import run_node
+
+__all__ = ['RecorderNode', 'main', 'PARAM_SPECS']
+
+_SEQ_UNSUPPORTED = 2**64 - 1
+_MAX_BATCH = 2000           # messages taken from one subscription before looking at others
+_MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
+
+
+def _check_output_dir(value: str) -> str | None:
+    return None if value.strip() else 'output_dir must not be empty'
+
+
+PARAM_SPECS = (
+    ParamSpec('output_dir', '.', 'directory in which the bag directory is created',
+              read_only=True, validator=_check_output_dir),
+    ParamSpec('bag_name', '', "bag directory name ('' = tse_YYYYmmdd_HHMMSS)",
+              read_only=True, validator=validate_bag_name),
+    ParamSpec('storage', 'mcap', 'rosbag2 storage plugin', read_only=True, choices=STORAGES),
+    ParamSpec('topics', list(DEFAULT_TOPICS),
+              "topic globs to record, relative ones inside the node's namespace, '!' "
+              "excludes, the last match decides ('*' = every topic of the namespace)",
+              validator=TopicSelection.check_patterns),
+    ParamSpec('record_clock', False, 'also record clock topics (/clock)'),
+    ParamSpec('discovery_period_s', 1.0, 'period of the search for new topics', 's', 0.1,
+              60.0),
+    ParamSpec('flush_period_s', 0.5, 'period of the flush to disk: the most a kill -9 loses',
+              's', 0.05, 1.0),
+    ParamSpec('fsync', True, 'fsync the bag on every flush (survives a power cut)',
+              read_only=True),
+    ParamSpec('qos_depth', 1000, 'subscription queue depth (bursts at 50-100x real time)',
+              '', 10, 100_000, read_only=True),
+)
+
+
+class _Dormant(CallbackGroup):
+    """A callback group the executor never runs: the recording thread serves these."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+@dataclass
+class _Entry:
+    topic: str
+    msgtype: str
+    subscription: Any
+    msg_class: Any
+    handle: int            # BagRecorder handle
+
+
+def _import_msg_class(msgtype: str) -> Any:
+    pkg, kind, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+def _to_bag_qos(p: Any) -> Qos:
+    def t(d: Any) -> QosTime:
+        ns = int(d.nanoseconds)
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    def enum(cls: Any, value: Any, unknown: Any) -> Any:
+        try:
+            return cls(int(value))
+        except ValueError:
+            return unknown
+
+    return Qos(enum(QosHistory, p.history, QosHistory.UNKNOWN), int(p.depth),
+               enum(QosReliability, p.reliability, QosReliability.UNKNOWN),
+               enum(QosDurability, p.durability, QosDurability.UNKNOWN),
+               t(p.deadline), t(p.lifespan),
+               enum(QosLiveliness, p.liveliness, QosLiveliness.UNKNOWN),
+               t(p.liveliness_lease_duration), bool(p.avoid_ros_namespace_conventions))
+
+
+def _msg_file(msgtype: str) -> Path | None:
+    pkg, kind, name = msgtype.split('/')
+    prefixes = [sys.prefix] + [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(':')
+                               if p]
+    for prefix in prefixes:
+        path = Path(prefix) / 'share' / pkg / kind / f'{name}.msg'
+        if path.is_file():
+            return path
+    return None
+
+
+class RecorderNode(TseNode):
+    """Records topics into a rosbag2 bag; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', param_specs=PARAM_SPECS, **kwargs)
+        p = self.params
+        self._selection = self._make_selection(p)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._dormant = _Dormant()
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._entries: dict[str, _Entry] = {}
+        self._entry_list: list[_Entry] = []
+        self._wait_set: Any = None
+        self._bag_handles: dict[str, int] = {}
+        self._skipped: dict[str, str] = {}
+        self._error: str | None = None
+        self._summary_text = ''
+        self._stop = threading.Event()
+        self._rate_ref = (time.monotonic(), 0, 0)
+        self._rates = (0.0, 0.0)
+        bag_dir = Path(p['output_dir']).expanduser() / (p['bag_name'] or default_bag_name())
+        writer = BagWriter(bag_dir, storage=p['storage'], fsync=p['fsync'],
+                           typestore=self._typestore, custom_data={
+            'tse.recorder': self.get_fully_qualified_name(),
+            'tse.stamps': 'receive time, ' + ('sim time' if self._sim_time else
+                                              'system time')})
+        self.bag_path = bag_dir
+        # the writer lives in the recording thread (sqlite3 objects are bound to their thread)
+        self._opened = threading.Event()
+        self._open_error: str | None = None
+        self._thread = threading.Thread(target=self._run, args=(writer,), name='recorder',
+                                        daemon=True)
+        self._thread.start()
+        self._opened.wait()
+        if self._open_error is not None:
+            self._thread.join()
+            raise ValueError(self._open_error)    # a configuration error: exit code 2
+        self.get_logger().info(
+            f'recording to {bag_dir} ({p["storage"]}), topics {list(p["topics"])}, '
+            f'flush every {p["flush_period_s"]} s, '
+            f'{"sim" if self._sim_time else "system"} time stamps')
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _make_selection(self, p: dict[str, Any]) -> TopicSelection:
+        return TopicSelection(tuple(p['topics']), self.get_namespace(), p['record_clock'])
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if 'flush_period_s' in changed:
+            self.recorder.flush_period_s = changed['flush_period_s']
+        if 'topics' in changed or 'record_clock' in changed:
+            self._selection = self._make_selection(self.params)
+
+    # -- recording thread ---------------------------------------------------------------------
+    def _run(self, writer: BagWriter) -> None:
+        try:
+            writer.open()
+            self.recorder = BagRecorder(writer, flush_period_s=self.params['flush_period_s'])
+        except BagWriteError as exc:
+            self._open_error = str(exc)
+            return
+        finally:
+            self._opened.set()
+        next_discovery = 0.0
+        try:
+            while not self._stop.is_set() and self.context.ok():
+                now = time.monotonic()
+                if now >= next_discovery:
+                    self._discover()
+                    next_discovery = now + self.params['discovery_period_s']
+                timeout = min(_MAX_WAIT_S, next_discovery - now, self.recorder.flush_due(now))
+                self._wait_and_take(max(0.0, timeout))
+                self.recorder.maybe_flush()
+        except Exception as exc:  # a broken recording must be visible, not silent
+            if self.context.ok() and not self._stop.is_set():
+                self._error = f'{type(exc).__name__}: {exc}'
+                self.get_logger().error(f'recording stopped: {self._error}')
+        finally:
+            self._finish()
+
+    def _wait_and_take(self, timeout_s: float) -> None:
+        entries = self._entry_list
+        if not entries:
+            self._stop.wait(timeout_s)
+            return
+        ws = self._wait_set
+        if ws is None:
+            ctx = self.context
+            with ctx.handle:
+                ws = self._wait_set = _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle)
+        ws.clear_entities()
+        for e in entries:
+            ws.add_subscription(e.subscription.handle)
+        ws.wait(int(timeout_s * 1e9))
+        ready = ws.get_ready_entities('subscription')
+        if ready:
+            ready = set(ready)
+            for e in entries:
+                if e.subscription.handle.pointer in ready:
+                    self._drain(e)
+
+    def _entries_changed(self) -> None:
+        self._entry_list = list(self._entries.values())
+        self._wait_set = None
+
+    def _drain(self, e: _Entry) -> int:
+        take = e.subscription.handle.take_message
+        record = self.recorder.record
+        cls, handle = e.msg_class, e.handle
+        clock = self.get_clock().handle
+        n = 0
+        while n < _MAX_BATCH:
+            got = take(cls, True)
+            if got is None:
+                break
+            data, info = got
+            with clock:
+                stamp = clock.get_now().nanoseconds
+            seq = info.get('publication_sequence_number')
+            record(handle, data, stamp, None if seq in (None, 0, _SEQ_UNSUPPORTED) else seq)
+            n += 1
+        return n
+
+    def _finish(self) -> None:
+        try:
+            for e in self._entry_list:              # what DDS delivered before the stop
+                self._drain(e)
+        except Exception:  # the context may be shut down already: keep what we have
+            pass
+        try:
+            summary = self.recorder.close()
+            self._summary_text = summary.describe()
+            self.get_logger().info('closed ' + self._summary_text)
+        except Exception as exc:
+            self._error = f'closing the bag failed: {exc}'
+            self.get_logger().error(f'{self._error}; run `tse recover {self.bag_path}`')
+
+    # -- discovery ----------------------------------------------------------------------------
+    def _discover(self) -> None:
+        selection = self._selection
+        for topic in [t for t, e in self._entries.items()
+                      if not selection.selects(t, e.msgtype)]:
+            entry = self._entries.pop(topic)
+            self._entries_changed()
+            self.destroy_subscription(entry.subscription)
+            self.get_logger().info(f'stopped recording {topic} (no longer selected)')
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._entries:
+                self.recorder.set_publisher_count(self._entries[topic].handle,
+                                                  self.count_publishers(topic))
+                continue
+            if topic in self._skipped or not types or not selection.selects(topic, types[0]):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue                     # QoS unknown until somebody publishes
+            if len(types) > 1:
+                self.log_once(f'types {topic}', f'{topic} has several types {types}; '
+                              f'recording {types[0]}')
+            self._subscribe(topic, types[0], infos)
+
+    def _subscribe(self, topic: str, msgtype: str, infos: list[Any]) -> None:
+        try:
+            cls = _import_msg_class(msgtype)
+        except (ImportError, AttributeError, ValueError) as exc:
+            self._skip(topic, f'cannot import {msgtype}: {exc}')
+            return
+        offered = [_to_bag_qos(i.qos_profile) for i in infos]
+        handle = self._bag_handles.get(topic)
+        if handle is None:
+            reason = self._ensure_type(msgtype)
+            if reason:
+                self._skip(topic, reason)
+                return
+            handle = self.recorder.add_topic(topic, msgtype, offered_qos=offered,
+                                             publishers=len(infos))
+            self._bag_handles[topic] = handle
+        rel, dur = subscription_qos(offered)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self.params['qos_depth'],
+            reliability=(ReliabilityPolicy.RELIABLE if rel == QosReliability.RELIABLE
+                         else ReliabilityPolicy.BEST_EFFORT),
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if dur == QosDurability.TRANSIENT_LOCAL
+                        else DurabilityPolicy.VOLATILE))
+        sub = self.create_subscription(cls, topic, _never_called, qos, raw=True,
+                                       callback_group=self._dormant)
+        self._entries[topic] = _Entry(topic, msgtype, sub, cls, handle)
+        self._entries_changed()
+        self.get_logger().info(f'recording {topic} [{msgtype}] ({rel.name.lower()}, '
+                               f'{dur.name.lower()})')
+
+    def _ensure_type(self, msgtype: str) -> str | None:
+        if msgtype in self._typestore.fielddefs:
+            return None
+        path = _msg_file(msgtype)
+        if path is None:
+            return f'{msgtype} is not in the rosbags typestore and no .msg file was found'
+        try:
+            self._typestore.register(get_types_from_msg(path.read_text(), msgtype))
+            self._typestore.generate_msgdef(msgtype, ros_version=2)
+        except Exception as exc:  # rosbags raises several types for unusable definitions
+            return f'{msgtype}: definition {path} not usable: {exc}'
+        return None
+
+    def _skip(self, topic: str, reason: str) -> None:
+        self._skipped[topic] = reason
+        self.get_logger().warn(f'not recording {topic}: {reason}')
+
+    # -- diagnostics and shutdown -------------------------------------------------------------
+    def diagnostics(self) -> list:
+        st = self.recorder.stats()
+        now = time.monotonic()
+        t_ref, n_ref, b_ref = self._rate_ref
+        if now - t_ref >= 0.5:
+            self._rates = ((st.messages - n_ref) / (now - t_ref), (st.bytes - b_ref) /
+                           (now - t_ref))
+            self._rate_ref = (now, st.messages, st.bytes)
+        msg_rate, byte_rate = self._rates
+        level, problems = DiagLevel.OK, []
+        if st.lost:
+            level = DiagLevel.WARN
+            problems.append(f'{st.lost} messages lost before reception (sequence gaps)')
+        if self._skipped:
+            level = DiagLevel.WARN
+            problems.append(f'{len(self._skipped)} topics not recordable')
+        if self._sim_time and st.held and self.get_clock().now().nanoseconds == 0:
+            level = DiagLevel.WARN
+            problems.append('use_sim_time is set but the clock has not started')
+        if self._error:
+            level = DiagLevel.ERROR
+            problems.insert(0, self._error)
+        message = (f'recording {len(self._entries)} topics to {self.bag_path}, '
+                   f'{msg_rate:.0f} msg/s')
+        if problems:
+            message += ': ' + '; '.join(problems)
+        values = {
+            'bag': self.bag_path, 'storage': self.params['storage'],
+            'topics': len(self._entries), 'messages': st.messages, 'bytes': st.bytes,
+            'write_rate_msg_per_s': msg_rate, 'write_rate_bytes_per_s': byte_rate,
+            'lost': st.lost, 'held_before_clock': st.held,
+            'superseded_before_clock': st.superseded, 'flushes': st.flushes,
+            'seconds_since_flush': st.seconds_since_flush,
+            'flush_period_s': self.recorder.flush_period_s,
+        }
+        values.update({f'skipped {t}': r for t, r in sorted(self._skipped.items())})
+        per_topic = {t: c.messages for t, c in sorted(st.per_topic.items())}
+        per_topic.update({f'lost {t}': c.lost for t, c in sorted(st.per_topic.items())
+                          if c.lost})
+        per_topic.update({f'superseded {t}': c.superseded
+                          for t, c in sorted(st.per_topic.items()) if c.superseded})
+        return [self.make_status(level, message, values),
+                self.make_status(DiagLevel.OK, f'{st.messages} messages on '
+                                 f'{len(per_topic)} topics', per_topic, component='topics')]
+
+    def stop_recording(self, timeout_s: float = 30.0) -> str:
+        """Stop the recording thread and close the bag; return the summary text."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        return self._summary_text
+
+    def on_shutdown(self) -> None:
+        """Called by :func:`run_node` on SIGINT/SIGTERM: close the bag, print the summary."""
+        text = self.stop_recording()
+        if text:
+            print(f'[recorder] {text}', file=sys.stderr, flush=True)
+
+    def destroy_node(self) -> None:
+        self.stop_recording()
+        super().destroy_node()
+
+
+def _never_called(_msg: Any) -> None:
+    raise AssertionError('recording subscriptions are served by the recording thread')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``recorder_node``."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""The feeder link against a real pymodbus server: Modbus TCP and RTU over a socat pty pair.
+
+Read cycle, guarded set-point writes with read-back, exception responses, CRC errors,
+missing responses and NaN values (injected in the server), reconnect after repeated
+failures, local mode, and the RTU timeout check against the baud rate.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tse_bringup.testing.ros_processes import wait_until
+from tse_drivers.backoff import BackoffSettings
+from tse_drivers.feeder_link import FeederLink, FeederLinkSettings
+from tse_drivers.interface import DriverConfigError
+from tse_drivers.register_server import RegisterServerSettings
+from tse_drivers.rtu_timing import SerialLine
+from tse_drivers.tag_server import free_tcp_port
+
+FEED_CMD = 'feeder/feed_rate/command'
+FEED = 'feeder/feed_rate'
+
+
+def wait_for(predicate, timeout_s: float, what: str = 'condition') -> float:
+    return wait_until(predicate, timeout_s, what=what)
+
+
+class Collector:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples = []
+        self.logs = []
+
+    def __call__(self, s) -> None:
+        with self.lock:
+            self.samples.append(s)
+
+    def log(self, level: str, msg: str) -> None:
+        self.logs.append((level, msg))
+
+    def values(self) -> list[float]:
+        with self.lock:
+            return [s.value for s in self.samples]
+
+
+@pytest.fixture
+def links():
+    made = []
+
+    def make(rmap, **kwargs):
+        col = Collector()
+        kwargs.setdefault('timeout_s', 0.1)
+        kwargs.setdefault('backoff', BackoffSettings(initial_s=0.1, max_s=0.5))
+        link = FeederLink(rmap, FeederLinkSettings(**kwargs), on_sample=col, on_log=col.log,
+                          rng=np.random.default_rng(0))
+        link.start()
+        made.append(link)
+        return link, col
+
+    yield make
+    for link in made:
+        link.stop()
+
+
+@pytest.fixture
+def pty_pair():
+    """Two linked ptys made by socat (the virtual RS-232 cable), killed afterwards."""
+    exe = shutil.which('socat')
+    if exe is None:
+        pytest.fail('socat is required (apt-get install socat)')
+    d = Path(tempfile.mkdtemp(prefix='tse_pty_test_'))
+    a, b = str(d / 'device'), str(d / 'bridge')
+    proc = subprocess.Popen([exe, f'pty,raw,echo=0,link={a}', f'pty,raw,echo=0,link={b}'],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(lambda: os.path.exists(a) and os.path.exists(b), 5, 'socat ptys')
+        yield a, b
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=5)
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device, links,
+                                                                  register_map):
+    srv = feeder_device(setpoint=6.0, actual=5.95)
+    link, col = links(register_map, port=srv.settings.port)
+    wait_for(lambda: len(col.values()) >= 10, 10, 'samples')
+    assert col.values()[-1] == pytest.approx(5.95, rel=1e-6)      # float32 in CDAB order
+    snap = link.snapshot()
+    assert snap['connection']['state'] == 'connected'
+    assert snap['bits']['status']['running'] and snap['bits']['status']['remote']
+    assert snap['command']['output'] == pytest.approx(6.0) and snap['command']['state'] in (
+        'remote_waiting', 'remote_active')
+    trace = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.6:
+        v = link.command(FEED_CMD, 50.0)                   # above the 12 kg/h bound
+        trace.append(srv.get_field('setpoint'))
+        time.sleep(0.02)
+    assert v.target == 12.0 and 'clamped' in v.reason
+    rise = trace[-1] - 6.0
+    assert rise == pytest.approx(0.5 * 1.6, abs=0.15), 'ramped at 0.5 kg/h per s'
+    assert np.diff(trace).max() <= 0.5 * 0.2 + 1e-6
+    snap = link.snapshot()
+    assert not snap['command']['readback_mismatch']
+    assert snap['counters']['writes'] >= 10
+    rate = np.median(np.diff([s.received_mono for s in col.samples]))
+    assert rate == pytest.approx(0.1, abs=0.03)
+
+
+def test_tcp_faults_are_retried_counted_and_never_published(feeder_device, links, register_map):
+    srv = feeder_device()
+    link, col = links(register_map, port=srv.settings.port, retries=2)
+    wait_for(lambda: len(col.values()) >= 3, 10, 'samples')
+    srv.set_fault('exception', count=2, exception_code=6)      # device busy, twice
+    wait_for(lambda: link.counters.get('exception_6') == 2, 3, 'busy responses')
+    srv.set_fault('no_response', count=2)
+    wait_for(lambda: link.counters.get('timeouts') == 2, 3, 'timeouts')
+    assert link.counters.get('failed_transactions') == 0, 'each cured by a retry'
+    assert link.counters.get('retries') >= 4
+    srv.set_fault('exception', count=1, exception_code=2)      # illegal address: permanent
+    wait_for(lambda: link.counters.get('exception_2') == 1, 3, 'illegal address')
+    n = len(col.values())
+    srv.set_fault('nan', count=3)
+    wait_for(lambda: link.counters.get('dropped_nan') >= 3, 3, 'NaN dropped')
+    wait_for(lambda: len(col.values()) > n + 3, 3, 'values again')
+    assert all(np.isfinite(col.values()))
+    assert link.snapshot()['connection']['connects'] == 1
+
+
+def test_no_response_for_long_reconnects_and_recovers(feeder_device, links, register_map):
+    srv = feeder_device()
+    link, col = links(register_map, port=srv.settings.port, retries=0,
+                      reconnect_after_failures=3)
+    wait_for(lambda: len(col.values()) >= 3, 10, 'samples')
+    srv.set_fault('no_response')                               # until cleared
+    wait_for(lambda: link.snapshot()['connection']['outages'] == 1, 5, 'outage')
+    assert link.snapshot()['connection']['state'] != 'connected'
+    n = len(col.values())
+    time.sleep(0.5)
+    assert len(col.values()) == n
+    srv.set_fault('none')
+    wait_for(lambda: link.snapshot()['connection']['connects'] == 2, 5, 'reconnected')
+    wait_for(lambda: len(col.values()) > n, 3, 'data again')
+    assert any('connection lost' in m for _, m in col.logs)
+    went, back = link.stale_transitions()
+    assert FEED in back or not link.snapshot()['channels'][FEED]['stale']
+
+
+def test_operator_change_at_the_feeder_is_followed_and_local_mode_writes_nothing(
+        feeder_device, links, register_map):
+    srv = feeder_device(setpoint=6.0)
+    link, col = links(register_map, port=srv.settings.port)
+    wait_for(lambda: link.snapshot()['command']['output'] is not None, 10, 'sync')
+    link.command(FEED_CMD, 6.0)
+    wait_for(lambda: link.snapshot()['command']['last_written'] is not None, 3, 'write')
+    srv.set_field('setpoint', 8.0)                             # changed at the feeder's panel
+    wait_for(lambda: link.counters.get('readback_mismatches') >= 1, 3, 'mismatch seen')
+    for _ in range(5):
+        link.command(FEED_CMD, 6.0)
+        time.sleep(0.1)
+    # The guard followed 8.0 and ramps back down at 0.5 kg/h/s instead of jumping to 6.
+    assert 7.4 <= srv.get_field('setpoint') <= 8.0
+    link.set_remote(False)
+    writes = link.counters.get('writes')
+    srv.set_field('setpoint', 7.0)
+    time.sleep(0.4)
+    assert link.counters.get('writes') == writes
+    assert link.snapshot()['command']['state'] == 'local'
+    assert link.snapshot()['command']['output'] == pytest.approx(7.0)
+    link.set_remote(True)
+    link.command(FEED_CMD, 7.5)
+    time.sleep(0.35)
+    assert 7.0 < srv.get_field('setpoint') <= 7.2
+
+
+def test_rtu_over_a_pty_pair_with_crc_errors(feeder_device, links, register_map, pty_pair):
+    dev_end, bridge_end = pty_pair
+    line = SerialLine(baudrate=115200, parity='N', stopbits=2)
+    srv = feeder_device(RegisterServerSettings(transport='rtu', serial_port=dev_end,
+                                               baudrate=115200, parity='N', stopbits=2),
+                        actual=6.2)
+    link, col = links(register_map, transport='rtu', serial_port=bridge_end, line=line,
+                      timeout_s=0.05)
+    wait_for(lambda: len(col.values()) >= 5, 10, 'RTU samples')
+    assert col.values()[-1] == pytest.approx(6.2, rel=1e-6)
+    assert link.settings.spacing_s == pytest.approx(1.75e-3)
+    srv.set_fault('crc', count=2)
+    wait_for(lambda: link.counters.get('crc_errors') == 2, 3, 'CRC errors')
+    assert link.counters.get('timeouts') == 0, 'a bad CRC is counted as such'
+    assert link.counters.get('failed_transactions') == 0
+    link.command(FEED_CMD, 6.3)
+    wait_for(lambda: srv.get_field('setpoint') == pytest.approx(6.3, abs=1e-6), 3, 'RTU write')
+
+
+def test_rtu_timeout_must_cover_the_frames_at_the_baud_rate(register_map):
+    slow = SerialLine(baudrate=1200, parity='E')
+    with pytest.raises(DriverConfigError, match='shorter than the .* ms the frames need at 1200'):
+        FeederLink(register_map, FeederLinkSettings(transport='rtu', serial_port='/dev/null',
+                                                    line=slow, timeout_s=0.1),
+                   on_sample=lambda s: None)
+    FeederLink(register_map, FeederLinkSettings(transport='rtu', serial_port='/dev/null',
+                                                line=slow, timeout_s=0.4),
+               on_sample=lambda s: None)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    (dict(transport='udp'), 'transport must be'), (dict(transport='rtu'), 'needs serial_port'),
+    (dict(retries=-1), 'retries'), (dict(timeout_s=0.0), 'timeout_s must be > 0'),
+    (dict(port=0), 'port must be in'), (dict(reconnect_after_failures=0), 'reconnect_after'),
+])
+def test_bad_link_settings(kwargs, match):
+    with pytest.raises(DriverConfigError, match=match):
+        FeederLinkSettings(**kwargs)
+
+
+def test_nothing_listening_is_retried_with_backoff(links, register_map):
+    link, col = links(register_map, port=free_tcp_port())
+    wait_for(lambda: link.counters.get('reconnect_attempts') >= 3, 5, 'retries')
+    snap = link.snapshot()
+    assert snap['connection']['connects'] == 0 and snap['connection']['state'] != 'connected'
+    assert sum(1 for lvl, m in col.logs if 'cannot connect' in m) == 1, 'logged once'

@@ -1,0 +1,125 @@
+"""Node tests of ``npi_controller`` and ``nmpc_controller`` over loopback DDS.
+
+The test side plays plant and scheduler (T_m, N and labelled weights at 10 Hz), so every
+situation is under control: enable, set-point changes (accepted, rejected with a reason),
+ramped commands within bounds and rate, stale T_m hold, wrongly labelled weights, disable.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
+
+NS = '/tse'
+NODES = {'npi': ('tse_mpc.npi_node', 'npi_controller'),
+         'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller')}
+
+
+@pytest.fixture(scope='module')
+def domain():
+    lease = claim_domain_id(90, 99)
+    yield lease.domain_id
+    lease.release()
+
+
+class FakePlant:
+    """Publishes T_m, N and scheduler weights from the test node."""
+
+    def __init__(self, client: TestNode) -> None:
+        from std_msgs.msg import Float64, Float64MultiArray
+        node = client.node
+        self.client = client
+        self.tm = node.create_publisher(Float64, f'{NS}/die/melt_temperature', 10)
+        self.n = node.create_publisher(Float64, f'{NS}/drive/screw_speed', 10)
+        self.w = node.create_publisher(Float64MultiArray, f'{NS}/scheduler/weights', 10)
+        self.values = {'tm': 209.5, 'n': 130.0}
+        self.labels = 'regime1,regime2,regime3'
+        self.send_tm = True
+        node.create_timer(0.1, self._tick)
+
+    def _tick(self) -> None:
+        from std_msgs.msg import Float64
+        from tse_mpc.memberships import thesis_ch7_memberships
+        from tse_mpc.scheduler_node import weights_message
+        if self.send_tm:
+            self.tm.publish(Float64(data=self.values['tm']))
+        self.n.publish(Float64(data=self.values['n']))
+        h = thesis_ch7_memberships().weights(self.values['n'])
+        msg = weights_message(tuple(self.labels.split(',')), h)
+        self.w.publish(msg)
+
+
+def _status(diags: list, name: str):
+    for arr in reversed(diags):
+        for st in arr.status:
+            if st.name.startswith(f'{NS}/{name}'):
+                return st
+    return None
+
+
+@pytest.mark.parametrize('kind', ['npi', 'nmpc'])
+def test_controller_node_end_to_end(domain, kind: str) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+    from std_srvs.srv import SetBool
+    module, name = NODES[kind]
+    params = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
+              'weights_timeout_s': 0.5}
+    if kind == 'nmpc':
+        params['move_weight'] = 0.05           # fast enough to see moves in a few samples
+    proc = NodeSubprocess(module, domain, namespace=NS, params=params)
+    client = TestNode(domain)
+    plant = FakePlant(client)
+    cmds = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
+    diags = client.subscribe(DiagnosticArray, '/diagnostics')
+    fqn = f'{NS}/{name}'
+    try:
+        client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
+        res = None
+
+        def enabled() -> bool:
+            nonlocal res
+            res = client.call(SetBool, f'{fqn}/enable', SetBool.Request(data=True))
+            return res.success
+        client.wait_until(enabled, 20.0, what='AUTO accepted')
+        assert 'AUTO from 130' in res.message
+        # set-points: accepted, and rejected with a reason
+        assert client.set_parameters(fqn, {'setpoint.melt_temperature': 210.5})[0].successful
+        bad = client.set_parameters(fqn, {'setpoint.melt_temperature': 360.0})[0]
+        assert not bad.successful and 'out of range' in bad.reason
+        bad = client.set_parameters(fqn, {'screw_speed.min_rpm': 170.0})[0]
+        assert not bad.successful and 'u_min_rpm' in bad.reason
+        bad = client.set_parameters(fqn, {'ts_s': 1.0})[0]
+        assert not bad.successful and 'read-only' in bad.reason
+        client.wait_until(lambda: len(cmds) > 15 and cmds[-1].data > 130.5, 15.0,
+                          what='commands moving N up')
+        u = np.array([m.data for m in cmds])
+        assert np.all((u >= 95.0) & (u <= 165.0))
+        assert np.max(np.abs(np.diff(u))) <= 5.0 * 0.1 + 1e-9      # ramped at <= 5 rpm/s
+        # stale T_m: the command is held, the diagnostics say why
+        plant.send_tm = False
+        client.spin(2.0)       # stale 0.5 s (+ n-MPC: 0.6 s on the prediction), ramp settles
+        n0 = len(cmds)
+        client.spin(1.0)
+        held = np.array([m.data for m in cmds[n0:]])
+        assert held.size > 5 and np.ptp(held) < 1e-9
+        st = _status(diags, name)
+        assert st is not None and st.level[0] >= 1 and 'hold' in st.message.lower()
+        # wrongly labelled weights: held with the reason
+        plant.send_tm = True
+        plant.labels = 'a,b,c'
+        client.wait_until(lambda: (s := _status(diags, name)) is not None
+                          and 'do not match' in s.message, 10.0, what='label mismatch')
+        # manual: no more commands
+        plant.labels = 'regime1,regime2,regime3'
+        res = client.call(SetBool, f'{fqn}/enable', SetBool.Request(data=False))
+        assert res.success
+        client.spin(0.3)
+        n1 = len(cmds)
+        client.spin(0.7)
+        assert len(cmds) == n1
+    finally:
+        client.close()
+        proc.stop()
+    assert 'Traceback' not in proc.output(), proc.output()
