@@ -15,7 +15,7 @@ Usage::
 
     .venv/bin/python bench/bench_multimodel_speed_range.py [--out runs/speed_range/]
         [--seed 3] [--controllers npi,nmpc_fused,nmpc_blended,mpc_130] [--shape triangular]
-        [--move-weight 1.0] [--hold 900]
+        [--move-weight 1.0] [--horizon 10] [--hold 900] [--no-drift] [--no-plots]
 """
 from __future__ import annotations
 
@@ -97,13 +97,20 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
     return step, (lambda y, u: c.initialise(y, u))
 
 
+def _overrides(args: argparse.Namespace) -> dict:
+    """``--no-drift``: switch off the hour-scale wander and the heat-loss drift only."""
+    return {'noise.wander.enabled': False, 'noise.drift.enabled': False} if args.no_drift \
+        else {}
+
+
 def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
     """One closed loop; returns the record and the wall time (s)."""
     limits = SpeedLimits(args.n_min, args.n_max, args.rate)
     spec = thesis_ch7_spec()
     mem = RegimeMemberships(spec.membership_settings(args.shape))
     stair = speed_range_staircase(hold_s=args.hold, settle_s=args.settle)
-    plant = ExtruderPlant(load_profile('thesis_ch7'), seed=args.seed, dt_s=DT)
+    plant = ExtruderPlant(load_profile('thesis_ch7', overrides=_overrides(args)), seed=args.seed,
+                          dt_s=DT)
     m = plant.reset()
     u = plant.held_commands.screw_speed_rpm
     out = u          # sent to the drive: ramped towards u at the rate limit, as the nodes do
@@ -172,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--n-max', type=float, default=165.0)
     ap.add_argument('--rate', type=float, default=5.0)
     ap.add_argument('--no-plots', action='store_true')
+    ap.add_argument('--no-drift', action='store_true',
+                    help='switch off the slow wander and drift (white noise and surging stay) '
+                         'to tell kicks from slow disturbances')
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -197,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     cols = list(next(iter(results.values()))['metrics'])
     print(f'speed_range on thesis_ch7, seed {args.seed}, shape {args.shape}, '
           f'move weight {args.move_weight}, noise band +-{band:.3f} degC, '
-          f'{stair.duration_s:.0f} s')
+          f'{stair.duration_s:.0f} s{", no wander/drift" if args.no_drift else ""}')
     print(f'{"controller":<14}' + ''.join(f'{c:>18}' for c in cols) + f'{"wall s":>9}')
     for name, res in results.items():
         print(f'{name:<14}' + ''.join(f'{res["metrics"][c]:>18.3f}' for c in cols)

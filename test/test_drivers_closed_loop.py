@@ -34,8 +34,9 @@ class Graph:
         self.port = port = free_tcp_port()
         try:
             self.start_devices()
-            self.procs['plc'] = NodeSubprocess('tse_drivers.plc_bridge_node', d, namespace='/tse',
-                                               params={'url': f'opc.tcp://127.0.0.1:{port}/tse/plc/'})
+            self.procs['plc'] = NodeSubprocess(
+                'tse_drivers.plc_bridge_node', d, namespace='/tse',
+                params={'url': f'opc.tcp://127.0.0.1:{port}/tse/plc/'})
             self.procs['feeder'] = NodeSubprocess(
                 'tse_drivers.feeder_bridge_node', d, namespace='/tse',
                 params={'transport': 'rtu', 'serial_port': self.pty.bridge_end,

@@ -13,12 +13,13 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tse_bringup.bag_recover import count_mcap_messages
 from tse_bringup.bag_writer import (CLOCK_TYPE, RECORDING_MARKER, BagRecorder, BagWriteError,
-                                    BagWriter, TopicSelection, UnknownMessageType,
-                                    default_bag_name, default_typestore, subscription_qos,
-                                    validate_bag_name)
+                                    BagWriter, PublishTimeStamper, SimClockMap, TopicSelection,
+                                    UnknownMessageType, decode_clock, default_bag_name,
+                                    default_typestore, subscription_qos, validate_bag_name)
 
 TS = default_typestore()
 F64 = 'std_msgs/msg/Float64'
+S_NS = 1_000_000_000
 
 
 def f64(x: float) -> bytes:
@@ -246,3 +247,59 @@ def test_subscription_qos_matches_every_publisher():
     assert subscription_qos([qos(rel, tl), qos(be, vol)]) == (be, vol)
     assert subscription_qos([qos(rel, vol)]) == (rel, vol)
     assert subscription_qos([]) == (be, vol)
+
+
+def clock_cdr(sim_ns: int, little_endian: bool = True) -> bytes:
+    from rosbags.typesys.stores.ros2_jazzy import builtin_interfaces__msg__Time as Time
+    msg = TS.types[CLOCK_TYPE](clock=Time(sec=sim_ns // 10**9, nanosec=sim_ns % 10**9))
+    return bytes(TS.serialize_cdr(msg, CLOCK_TYPE, little_endian=little_endian))
+
+
+@pytest.mark.parametrize('little_endian', [True, False])
+def test_decode_clock(little_endian):
+    assert decode_clock(clock_cdr(123_456_789_012, little_endian)) == 123_456_789_012
+    with pytest.raises(ValueError, match='need 12'):
+        decode_clock(b'\x00\x01\x00\x00')
+
+
+def test_clock_map_gives_the_latest_clock_published_before():
+    cmap = SimClockMap(history=3)
+    assert (cmap.sim_at(5), cmap.last_source_ns) == (0, -1)
+    for src, sim in [(10, 100), (20, 200), (30, 300)]:
+        cmap.add(src, sim)
+    cmap.add(25, 250)                      # out of order: inserted in place
+    assert [cmap.sim_at(w) for w in (9, 10, 19, 24, 25, 29, 31)] == [0, 100, 100, 200, 250,
+                                                                     250, 300]
+    for k in range(4, 9):                  # the history keeps between 3 and 6 samples
+        cmap.add(k * 10, k * 100)
+    assert cmap.sim_at(85) == 800 and cmap.last_source_ns == 80
+    assert cmap.sim_at(15) == 0            # forgotten
+    with pytest.raises(ValueError, match='history'):
+        SimClockMap(0)
+
+
+def test_stamper_waits_for_the_clock_keeps_order_and_times_out(tmp_path):
+    w = BagWriter(tmp_path / 'b', fsync=False).open()
+    rec = BagRecorder(w, monotonic=FakeClock())
+    a, b = rec.add_topic('/a', F64), rec.add_topic('/b', F64)
+    st = PublishTimeStamper(rec, max_wait_s=0.1)
+    st.submit(a, f64(0.0), 1_000, None, now=0.0)      # before any clock: held at sim 0
+    st.clock(2_000, 5 * S_NS, now=0.0)                  # clock 5 s published at w=2000
+    assert st.pending == 0 and rec.held == 1
+    st.submit(a, f64(1.0), 2_500, None, now=0.0)      # covered? no: clock seen up to 2000
+    st.submit(b, f64(2.0), 2_200, None, now=0.0)      # covered, but waits behind /a
+    assert st.pending == 2 and st.next_deadline() == pytest.approx(0.1)
+    st.clock(3_000, 6 * S_NS, now=0.01)                 # covers 2500: both released
+    assert st.pending == 0
+    st.submit(a, f64(3.0), 9_000, None, now=0.02)     # the simulator paused
+    assert st.release(now=0.05) == 0 and st.release(now=0.13) == 1
+    st.submit(b, f64(4.0), 9_500, None, now=0.2)
+    assert st.release(now=0.2, everything=True) == 1
+    rec.close()
+    with AnyReader([tmp_path / 'b']) as r:
+        rows = [(c.topic, t, r.deserialize(d, c.msgtype).data) for c, t, d in r.messages()]
+    assert sorted(rows) == sorted([('/a', 5 * S_NS, 0.0), ('/a', 5 * S_NS, 1.0),
+                                   ('/b', 5 * S_NS, 2.0), ('/a', 6 * S_NS, 3.0),
+                                   ('/b', 6 * S_NS, 4.0)])
+    with pytest.raises(ValueError, match='max_wait_s'):
+        PublishTimeStamper(rec, max_wait_s=2.0)

@@ -96,7 +96,7 @@ def test_records_every_message_and_closes_on_sigterm(domain, tmp_path):
 
         # live parameter changes: rejected with a reason, or applied
         res = test.set_parameters(RECORDER, {'flush_period_s': 2.0})[0]
-        assert not res.successful and 'out of range' in res.reason and 'Max: 1.0' in res.reason
+        assert not res.successful and 'out of range' in res.reason and 'Max: 0.9' in res.reason
         res = test.set_parameters(RECORDER, {'storage': 'sqlite3'})[0]
         assert not res.successful and 'read-only' in res.reason
         res = test.set_parameters(RECORDER, {'topics': ['!die/*']})[0]
@@ -105,7 +105,7 @@ def test_records_every_message_and_closes_on_sigterm(domain, tmp_path):
         assert test.get_parameters(RECORDER, ['flush_period_s']) == [0.3]
         d_flush, d_dir = test.describe_parameters(RECORDER, ['flush_period_s', 'output_dir'])
         assert d_flush.floating_point_range[0].from_value == 0.05
-        assert d_flush.floating_point_range[0].to_value == 1.0
+        assert d_flush.floating_point_range[0].to_value == 0.9
         assert d_dir.read_only and 'bag directory' in d_dir.description
         graph_hash = str(test.node.get_publishers_info_by_topic(topics[0])[0].topic_type_hash)
 
@@ -185,11 +185,7 @@ def test_sim_time_stamps_held_start_and_sqlite(domain, tmp_path):
             return Clock(clock=Time(sec=int(s), nanosec=round((s % 1) * 1e9)))
 
         clock.publish(sim_now(100.0))
-        test.wait_until(lambda: any(st.name == RECORDER and st.level[0] == 0
-                                    for a in diags[-3:] for st in a.status
-                                    if a.header.stamp.sec >= 100), 10.0,
-                        what='recorder clock at 100 s')
-        for k in range(50):
+        for k in range(50):                  # a burst: 50 sim steps within a few milliseconds
             clock.publish(sim_now(100.0 + 0.1 * (k + 1)))
             pub.publish(Float64(data=float(k)))
         test.wait_until(lambda: (recorder_status(diags, 'topics') or {}).get('/tse/x') == '51',
@@ -201,10 +197,10 @@ def test_sim_time_stamps_held_start_and_sqlite(domain, tmp_path):
     assert {t.name: t.count for t in info.topics}['/clock'] == 51
     t, v = read_bag_series(tmp_path / 'bag', ['/tse/x'])['/tse/x']
     np.testing.assert_array_equal(v, [-3.0, *range(50)])
-    assert np.all(np.diff(t) >= 0)
-    assert t[0] >= 100 * S                             # held: stamped when the clock started
-    bound = (100 + 0.1 * np.arange(1, 51)) * S + 1e6   # x_k is received after clock k+1
-    assert np.all(t[1:] >= 100 * S) and np.all(t[1:] <= bound)
+    assert 100 * S <= t[0] <= t[1]              # held: stamped when the clock started
+    # each x_k was published after clock 100 + 0.1 (k + 1) s and before the next clock: its
+    # publication time in sim time is exactly that, however late the recorder took it
+    np.testing.assert_array_equal(t[1:], 100 * S + (np.arange(1, 51) * S) // 10)
 
 
 def test_bad_configuration_fails_fast_naming_the_key(domain, tmp_path):
@@ -215,7 +211,7 @@ def test_bad_configuration_fails_fast_naming_the_key(domain, tmp_path):
     broken.write_text('/tse/recorder: {ros__parameters: [unclosed\n')
     (tmp_path / 'taken').mkdir()
     cases = [
-        (dict(params={'flush_period_s': 5.0}), 'flush_period_s=5.0 is above its maximum'),
+        (dict(params={'flush_period_s': 5.0}), 'parameter flush_period_s: Invalid parameter'),
         (dict(params_file=params_file), "unknown parameter(s) ['flush_period']"),
         (dict(params={'storage': 'zip'}), "storage='zip' is not one of"),
         (dict(params={'output_dir': str(tmp_path), 'bag_name': 'taken'}), 'exists already'),

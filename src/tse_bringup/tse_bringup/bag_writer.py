@@ -20,12 +20,15 @@ the messages of the last flush period are missing, and
 """
 from __future__ import annotations
 
+import bisect
 import fnmatch
 import json
 import os
 import re
 import sqlite3
+import struct
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -43,7 +46,8 @@ __all__ = [
     'STORAGES', 'STORAGE_SUFFIX', 'RECORDING_MARKER', 'BAG_VERSION', 'BagWriteError',
     'UnknownMessageType', 'default_bag_name', 'validate_bag_name', 'BagWriter', 'BagSummary',
     'TopicCounters', 'BagRecorder', 'RecorderStats', 'default_typestore', 'TopicSelection',
-    'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS',
+    'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS', 'decode_clock', 'SimClockMap',
+    'PublishTimeStamper',
 ]
 
 STORAGES = ('mcap', 'sqlite3')
@@ -607,3 +611,124 @@ def subscription_qos(offered: Sequence[Qos]) -> tuple[QosReliability, QosDurabil
     else:
         dur = QosDurability.VOLATILE
     return rel, dur
+
+
+# -- publication-time stamping under sim time ---------------------------------------------------
+
+_CLOCK_LE = struct.Struct('<iI')
+_CLOCK_BE = struct.Struct('>iI')
+
+
+def decode_clock(data: bytes | memoryview) -> int:
+    """Sim time (ns) of a CDR-serialized ``rosgraph_msgs/msg/Clock`` (int32 sec, uint32 ns)."""
+    if len(data) < 12:
+        raise ValueError(f'Clock message of {len(data)} bytes (need 12)')
+    sec, nsec = (_CLOCK_LE if data[1] & 1 else _CLOCK_BE).unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class SimClockMap:
+    """Publisher wall time -> sim time, from the ``/clock`` messages seen so far.
+
+    Each clock message contributes (its DDS source time stamp, its sim time). The sim time of
+    another message is that of the latest clock published at or before it: a simulator that
+    publishes ``/clock`` and then the step's measurements gives them exactly the step's time,
+    even when a burst of steps is published within microseconds at 50x real time.
+
+    Parameters
+    ----------
+    history : int
+        Clock samples kept (the oldest half is dropped beyond twice this).
+    """
+
+    def __init__(self, history: int = 20_000) -> None:
+        if history < 1:
+            raise ValueError(f'history={history} must be >= 1')
+        self._history = history
+        self._src: list[int] = []
+        self._sim: list[int] = []
+
+    def add(self, source_ns: int, sim_ns: int) -> None:
+        """Record that the clock read ``sim_ns`` when published at wall time ``source_ns``."""
+        if self._src and source_ns < self._src[-1]:
+            i = bisect.bisect_right(self._src, source_ns)
+            self._src.insert(i, source_ns)
+            self._sim.insert(i, sim_ns)
+        else:
+            self._src.append(source_ns)
+            self._sim.append(sim_ns)
+        if len(self._src) > 2 * self._history:
+            del self._src[:self._history]
+            del self._sim[:self._history]
+
+    @property
+    def last_source_ns(self) -> int:
+        """Source time of the latest clock message (-1 before the first)."""
+        return self._src[-1] if self._src else -1
+
+    def sim_at(self, source_ns: int) -> int:
+        """Sim time (ns) at wall time ``source_ns``; 0 before the first clock message."""
+        i = bisect.bisect_right(self._src, source_ns)
+        return self._sim[i - 1] if i else 0
+
+
+class PublishTimeStamper:
+    """Stamps messages with their publication time in sim time, then hands them on.
+
+    A message published at wall time ``w`` can arrive before the clock message published just
+    before it (different DDS readers). It waits until the clock history covers ``w`` (a clock
+    published at or after ``w`` was seen) or ``max_wait_s`` has passed (simulator paused or
+    stopped), then goes to the :class:`BagRecorder` with ``clock_map.sim_at(w)``; arrival
+    order is kept.
+
+    Parameters
+    ----------
+    recorder : BagRecorder
+    max_wait_s : float
+        Longest wait for the clock (s of wall time), part of what ``kill -9`` can lose.
+    """
+
+    def __init__(self, recorder: BagRecorder, *, max_wait_s: float = 0.1,
+                 clock_map: SimClockMap | None = None) -> None:
+        if not (0.0 <= max_wait_s <= 1.0):
+            raise ValueError(f'max_wait_s={max_wait_s} must be in [0, 1] s')
+        self.recorder = recorder
+        self.clock_map = clock_map or SimClockMap()
+        self.max_wait_s = max_wait_s
+        self._pending: deque[tuple[float, int, bytes | memoryview, int, int | None]] = deque()
+
+    @property
+    def pending(self) -> int:
+        """Messages waiting for the clock."""
+        return len(self._pending)
+
+    def next_deadline(self) -> float | None:
+        """Monotonic time at which the oldest waiting message is released anyway."""
+        return self._pending[0][0] if self._pending else None
+
+    def submit(self, handle: int, data: bytes | memoryview, source_ns: int,
+               seq: int | None, now: float) -> None:
+        """A message published at wall time ``source_ns`` (ns) arrived at monotonic ``now``."""
+        cmap = self.clock_map
+        if not self._pending and source_ns <= cmap.last_source_ns:
+            self.recorder.record(handle, data, cmap.sim_at(source_ns), seq)
+        else:
+            self._pending.append((now + self.max_wait_s, handle, data, source_ns, seq))
+
+    def clock(self, source_ns: int, sim_ns: int, now: float) -> None:
+        """A clock message: extend the map and release what it covers."""
+        self.clock_map.add(source_ns, sim_ns)
+        self.release(now)
+
+    def release(self, now: float, everything: bool = False) -> int:
+        """Hand on, in order, every covered or overdue message; return how many."""
+        pending, cmap, record = self._pending, self.clock_map, self.recorder.record
+        n = 0
+        while pending:
+            deadline, handle, data, source_ns, seq = pending[0]
+            if not (everything or source_ns <= cmap.last_source_ns or deadline <= now):
+                break
+            pending.popleft()
+            record(handle, data, cmap.sim_at(source_ns), seq)
+            n += 1
+        return n

@@ -64,6 +64,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--out', type=Path, help='run directory root (default ./runs)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one)')
     p.add_argument('--namespace', help='graph namespace (default from the graph)')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='parameter override for a node of the graph, repeatable '
+                   '(e.g. mpc.model_file=identified.yaml)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=_run)
 
@@ -88,7 +91,15 @@ def _run(args: argparse.Namespace) -> int:
         scenario = replace(scenario, real_time_factor=args.rtf)
     if args.duration:
         scenario = replace(scenario, duration_s=args.duration)
+    from tse_bringup.cli_graph import parse_overrides
+    from tse_bringup.graph_description import GraphError
     from tse_bringup.scenario_runner import run_scenario
+
+    try:
+        overrides = parse_overrides(args.set)
+    except GraphError as exc:
+        print(f'tse scenario: {exc}', file=sys.stderr)
+        return 2
     from tse_bringup.testing.ros_processes import claim_domain_id
 
     root = (args.out or default_run_root()) / scenario.name / (
@@ -106,7 +117,8 @@ def _run(args: argparse.Namespace) -> int:
                   f'x{scenario.real_time_factor:g}, {scenario.duration_s:.0f} s sim',
                   file=sys.stderr)
             run = run_scenario(scenario, root / f'seed{seed}', domain_id=domain, seed=seed,
-                               namespace=args.namespace, progress=not args.quiet)
+                               namespace=args.namespace, progress=not args.quiet,
+                               extra_overrides=overrides)
             per_seed.append(run.metrics)
             results.append({'seed': seed, 'run_dir': str(run.run_dir), 'bag': str(run.bag_path),
                             'figures': [str(f) for f in run.figures],

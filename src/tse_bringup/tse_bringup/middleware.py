@@ -76,6 +76,8 @@ def middleware_env(base: MutableMapping[str, str] | None = None,
     """A copy of ``base`` (default ``os.environ``) configured for child processes."""
     env = dict(os.environ if base is None else base)
     configure_middleware(env)
+    # Our matrices are small: a BLAS thread pool only spins against the other nodes on 2 cores.
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')
     if domain_id is not None:
         if not 0 <= domain_id <= 232:
             raise ValueError(f'domain_id must be in 0..232, got {domain_id}')

@@ -33,17 +33,22 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from tse_bringup.bag_writer import (DEFAULT_TOPICS, STORAGES, BagRecorder, BagWriteError,
-                                    BagWriter, TopicSelection, default_bag_name,
+from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagRecorder,
+                                    BagWriteError, BagWriter, PublishTimeStamper,
+                                    TopicSelection, decode_clock, default_bag_name,
                                     subscription_qos, validate_bag_name)
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
 
-__all__ = ['RecorderNode', 'main', 'PARAM_SPECS']
+__all__ = ['RecorderNode', 'main', 'PARAM_SPECS', 'CLOCK_WAIT_S']
 
 _SEQ_UNSUPPORTED = 2**64 - 1
 _MAX_BATCH = 2000           # messages taken from one subscription before looking at others
 _MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
+CLOCK_WAIT_S = 0.1          # longest wait of a message for the clock to cover it (sim time)
+_STAMP_TEXT = {'sim_publish': 'publication time in sim time (mapped onto /clock)',
+               'publish': 'publication time in system time',
+               'receive': 'reception time in ROS time'}
 
 
 def _check_output_dir(value: str) -> str | None:
@@ -63,8 +68,11 @@ PARAM_SPECS = (
     ParamSpec('record_clock', False, 'also record clock topics (/clock)'),
     ParamSpec('discovery_period_s', 1.0, 'period of the search for new topics', 's', 0.1,
               60.0),
-    ParamSpec('flush_period_s', 0.5, 'period of the flush to disk: the most a kill -9 loses',
-              's', 0.05, 1.0),
+    ParamSpec('flush_period_s', 0.5, 'period of the flush to disk; a kill -9 loses at most '
+              'this plus 0.1 s', 's', 0.05, 0.9),
+    ParamSpec('stamp', 'publish', 'message time stamp: publication time (DDS source time, '
+              'mapped onto /clock under use_sim_time) or reception time, in ROS time',
+              read_only=True, choices=('publish', 'receive')),
     ParamSpec('fsync', True, 'fsync the bag on every flush (survives a power cut)',
               read_only=True),
     ParamSpec('qos_depth', 1000, 'subscription queue depth (bursts at 50-100x real time)',
@@ -91,7 +99,8 @@ class _Entry:
     msgtype: str
     subscription: Any
     msg_class: Any
-    handle: int            # BagRecorder handle
+    handle: int | None     # BagRecorder handle; None: followed for time stamps only
+    is_clock: bool = False
 
 
 def _import_msg_class(msgtype: str) -> Any:
@@ -137,6 +146,9 @@ class RecorderNode(TseNode):
         p = self.params
         self._selection = self._make_selection(p)
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._clock_topic = self.resolve_topic_name('/clock')
+        self._mode = ('receive' if p['stamp'] == 'receive' else
+                      'sim_publish' if self._sim_time else 'publish')
         self._dormant = _Dormant()
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self._entries: dict[str, _Entry] = {}
@@ -149,12 +161,12 @@ class RecorderNode(TseNode):
         self._stop = threading.Event()
         self._rate_ref = (time.monotonic(), 0, 0)
         self._rates = (0.0, 0.0)
+        self.stamper: PublishTimeStamper | None = None
         bag_dir = Path(p['output_dir']).expanduser() / (p['bag_name'] or default_bag_name())
         writer = BagWriter(bag_dir, storage=p['storage'], fsync=p['fsync'],
                            typestore=self._typestore, custom_data={
-            'tse.recorder': self.get_fully_qualified_name(),
-            'tse.stamps': 'receive time, ' + ('sim time' if self._sim_time else
-                                              'system time')})
+                               'tse.recorder': self.get_fully_qualified_name(),
+                               'tse.stamps': _STAMP_TEXT[self._mode]})
         self.bag_path = bag_dir
         # the writer lives in the recording thread (sqlite3 objects are bound to their thread)
         self._opened = threading.Event()
@@ -168,8 +180,7 @@ class RecorderNode(TseNode):
             raise ValueError(self._open_error)    # a configuration error: exit code 2
         self.get_logger().info(
             f'recording to {bag_dir} ({p["storage"]}), topics {list(p["topics"])}, '
-            f'flush every {p["flush_period_s"]} s, '
-            f'{"sim" if self._sim_time else "system"} time stamps')
+            f'flush every {p["flush_period_s"]} s, stamps: {_STAMP_TEXT[self._mode]}')
 
     # -- parameters ---------------------------------------------------------------------------
     def _make_selection(self, p: dict[str, Any]) -> TopicSelection:
@@ -186,6 +197,8 @@ class RecorderNode(TseNode):
         try:
             writer.open()
             self.recorder = BagRecorder(writer, flush_period_s=self.params['flush_period_s'])
+            if self._mode == 'sim_publish':
+                self.stamper = PublishTimeStamper(self.recorder, max_wait_s=CLOCK_WAIT_S)
         except BagWriteError as exc:
             self._open_error = str(exc)
             return
@@ -199,7 +212,11 @@ class RecorderNode(TseNode):
                     self._discover()
                     next_discovery = now + self.params['discovery_period_s']
                 timeout = min(_MAX_WAIT_S, next_discovery - now, self.recorder.flush_due(now))
+                if self.stamper is not None and self.stamper.pending:
+                    timeout = min(timeout, self.stamper.next_deadline() - now)
                 self._wait_and_take(max(0.0, timeout))
+                if self.stamper is not None and self.stamper.pending:
+                    self.stamper.release(time.monotonic())
                 self.recorder.maybe_flush()
         except Exception as exc:  # a broken recording must be visible, not silent
             if self.context.ok() and not self._stop.is_set():
@@ -225,30 +242,47 @@ class RecorderNode(TseNode):
         ready = ws.get_ready_entities('subscription')
         if ready:
             ready = set(ready)
-            for e in entries:
+            for e in entries:                     # the clock entry comes first
                 if e.subscription.handle.pointer in ready:
                     self._drain(e)
 
     def _entries_changed(self) -> None:
-        self._entry_list = list(self._entries.values())
+        self._entry_list = sorted(self._entries.values(), key=lambda e: not e.is_clock)
         self._wait_set = None
 
     def _drain(self, e: _Entry) -> int:
+        """Take every message waiting on ``e`` (at most a batch) and record it."""
         take = e.subscription.handle.take_message
         record = self.recorder.record
         cls, handle = e.msg_class, e.handle
+        stamper, mode = self.stamper, self._mode
         clock = self.get_clock().handle
+        now = time.monotonic()
         n = 0
         while n < _MAX_BATCH:
             got = take(cls, True)
             if got is None:
                 break
             data, info = got
-            with clock:
-                stamp = clock.get_now().nanoseconds
-            seq = info.get('publication_sequence_number')
-            record(handle, data, stamp, None if seq in (None, 0, _SEQ_UNSUPPORTED) else seq)
             n += 1
+            seq = info.get('publication_sequence_number')
+            if seq in (0, _SEQ_UNSUPPORTED):
+                seq = None
+            if e.is_clock:
+                sim_ns = decode_clock(data)
+                if stamper is not None:
+                    stamper.clock(info.get('source_timestamp') or time.time_ns(), sim_ns, now)
+                if handle is not None:
+                    record(handle, data, sim_ns, seq)
+            elif mode == 'sim_publish':
+                stamper.submit(handle, data, info.get('source_timestamp') or time.time_ns(),
+                               seq, now)
+            elif mode == 'publish' and info.get('source_timestamp'):
+                record(handle, data, info['source_timestamp'], seq)
+            else:
+                with clock:
+                    stamp = clock.get_now().nanoseconds
+                record(handle, data, stamp, seq)
         return n
 
     def _finish(self) -> None:
@@ -258,6 +292,8 @@ class RecorderNode(TseNode):
         except Exception:  # the context may be shut down already: keep what we have
             pass
         try:
+            if self.stamper is not None:
+                self.stamper.release(time.monotonic(), everything=True)
             summary = self.recorder.close()
             self._summary_text = summary.describe()
             self.get_logger().info('closed ' + self._summary_text)
@@ -268,18 +304,29 @@ class RecorderNode(TseNode):
     # -- discovery ----------------------------------------------------------------------------
     def _discover(self) -> None:
         selection = self._selection
-        for topic in [t for t, e in self._entries.items()
-                      if not selection.selects(t, e.msgtype)]:
-            entry = self._entries.pop(topic)
+        for topic, e in list(self._entries.items()):
+            if selection.selects(topic, e.msgtype):
+                continue
+            if e.is_clock and self.stamper is not None:
+                e.handle = None                  # still needed for the time stamps
+                continue
+            del self._entries[topic]
             self._entries_changed()
-            self.destroy_subscription(entry.subscription)
+            self.destroy_subscription(e.subscription)
             self.get_logger().info(f'stopped recording {topic} (no longer selected)')
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._entries:
-                self.recorder.set_publisher_count(self._entries[topic].handle,
-                                                  self.count_publishers(topic))
+            entry = self._entries.get(topic)
+            if entry is not None:
+                if entry.handle is not None:
+                    self.recorder.set_publisher_count(entry.handle, self.count_publishers(topic))
+                elif selection.selects(topic, entry.msgtype):
+                    entry.handle = self._bag_handle(topic, entry.msgtype, [])
                 continue
-            if topic in self._skipped or not types or not selection.selects(topic, types[0]):
+            if topic in self._skipped or not types:
+                continue
+            record = selection.selects(topic, types[0])
+            is_clock = topic == self._clock_topic and types[0] == CLOCK_TYPE
+            if not record and not (is_clock and self.stamper is not None):
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
@@ -287,24 +334,34 @@ class RecorderNode(TseNode):
             if len(types) > 1:
                 self.log_once(f'types {topic}', f'{topic} has several types {types}; '
                               f'recording {types[0]}')
-            self._subscribe(topic, types[0], infos)
+            self._subscribe(topic, types[0], infos, record, is_clock)
 
-    def _subscribe(self, topic: str, msgtype: str, infos: list[Any]) -> None:
+    def _bag_handle(self, topic: str, msgtype: str, offered: list[Qos],
+                    publishers: int = 1) -> int | None:
+        handle = self._bag_handles.get(topic)
+        if handle is None:
+            reason = self._ensure_type(msgtype)
+            if reason:
+                self._skip(topic, reason)
+                return None
+            handle = self.recorder.add_topic(topic, msgtype, offered_qos=offered,
+                                             publishers=publishers)
+            self._bag_handles[topic] = handle
+        return handle
+
+    def _subscribe(self, topic: str, msgtype: str, infos: list[Any], record: bool,
+                   is_clock: bool) -> None:
         try:
             cls = _import_msg_class(msgtype)
         except (ImportError, AttributeError, ValueError) as exc:
             self._skip(topic, f'cannot import {msgtype}: {exc}')
             return
         offered = [_to_bag_qos(i.qos_profile) for i in infos]
-        handle = self._bag_handles.get(topic)
-        if handle is None:
-            reason = self._ensure_type(msgtype)
-            if reason:
-                self._skip(topic, reason)
+        handle = None
+        if record:
+            handle = self._bag_handle(topic, msgtype, offered, len(infos))
+            if handle is None and not is_clock:
                 return
-            handle = self.recorder.add_topic(topic, msgtype, offered_qos=offered,
-                                             publishers=len(infos))
-            self._bag_handles[topic] = handle
         rel, dur = subscription_qos(offered)
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=self.params['qos_depth'],
@@ -314,9 +371,10 @@ class RecorderNode(TseNode):
                         else DurabilityPolicy.VOLATILE))
         sub = self.create_subscription(cls, topic, _never_called, qos, raw=True,
                                        callback_group=self._dormant)
-        self._entries[topic] = _Entry(topic, msgtype, sub, cls, handle)
+        self._entries[topic] = _Entry(topic, msgtype, sub, cls, handle, is_clock)
         self._entries_changed()
-        self.get_logger().info(f'recording {topic} [{msgtype}] ({rel.name.lower()}, '
+        what = 'recording' if handle is not None else 'following (time stamps)'
+        self.get_logger().info(f'{what} {topic} [{msgtype}] ({rel.name.lower()}, '
                                f'{dur.name.lower()})')
 
     def _ensure_type(self, msgtype: str) -> str | None:
@@ -353,34 +411,36 @@ class RecorderNode(TseNode):
         if self._skipped:
             level = DiagLevel.WARN
             problems.append(f'{len(self._skipped)} topics not recordable')
-        if self._sim_time and st.held and self.get_clock().now().nanoseconds == 0:
+        if self._sim_time and st.held:
             level = DiagLevel.WARN
             problems.append('use_sim_time is set but the clock has not started')
         if self._error:
             level = DiagLevel.ERROR
             problems.insert(0, self._error)
-        message = (f'recording {len(self._entries)} topics to {self.bag_path}, '
-                   f'{msg_rate:.0f} msg/s')
+        recorded = sum(1 for e in self._entry_list if e.handle is not None)
+        message = f'recording {recorded} topics to {self.bag_path}, {msg_rate:.0f} msg/s'
         if problems:
             message += ': ' + '; '.join(problems)
         values = {
             'bag': self.bag_path, 'storage': self.params['storage'],
-            'topics': len(self._entries), 'messages': st.messages, 'bytes': st.bytes,
+            'stamps': _STAMP_TEXT[self._mode],
+            'topics': recorded, 'messages': st.messages, 'bytes': st.bytes,
             'write_rate_msg_per_s': msg_rate, 'write_rate_bytes_per_s': byte_rate,
             'lost': st.lost, 'held_before_clock': st.held,
-            'superseded_before_clock': st.superseded, 'flushes': st.flushes,
-            'seconds_since_flush': st.seconds_since_flush,
+            'superseded_before_clock': st.superseded,
+            'waiting_for_clock': self.stamper.pending if self.stamper is not None else 0,
+            'flushes': st.flushes, 'seconds_since_flush': st.seconds_since_flush,
             'flush_period_s': self.recorder.flush_period_s,
         }
         values.update({f'skipped {t}': r for t, r in sorted(self._skipped.items())})
-        per_topic = {t: c.messages for t, c in sorted(st.per_topic.items())}
+        per_topic: dict[str, Any] = {t: c.messages for t, c in sorted(st.per_topic.items())}
         per_topic.update({f'lost {t}': c.lost for t, c in sorted(st.per_topic.items())
                           if c.lost})
         per_topic.update({f'superseded {t}': c.superseded
                           for t, c in sorted(st.per_topic.items()) if c.superseded})
         return [self.make_status(level, message, values),
                 self.make_status(DiagLevel.OK, f'{st.messages} messages on '
-                                 f'{len(per_topic)} topics', per_topic, component='topics')]
+                                 f'{len(st.per_topic)} topics', per_topic, component='topics')]
 
     def stop_recording(self, timeout_s: float = 30.0) -> str:
         """Stop the recording thread and close the bag; return the summary text."""

@@ -73,16 +73,29 @@ class _Operator:
         res = self.client.set_parameters(self.abs(node), {param: value})[0]
         return bool(res.successful), res.reason
 
+    def prepare(self, actions: tuple[Action, ...], timeout_s: float) -> None:
+        """Create the publishers of every publish action and wait until each is matched.
+
+        A message published before discovery has matched the subscriber is lost, so this runs
+        before the simulator is un-paused.
+        """
+        from std_msgs.msg import Float64
+        for action in actions:
+            if action.kind == 'publish':
+                topic = self.abs(action.spec['topic'])
+                if topic not in self._pubs:
+                    self._pubs[topic] = self.client.node.create_publisher(Float64, topic, 10)
+        for topic, pub in self._pubs.items():
+            self.client.wait_until(lambda p=pub: p.get_subscription_count() > 0, timeout_s,
+                                   what=f'a subscriber of {topic}')
+
     def do(self, action: Action) -> tuple[bool, str]:
         s = action.spec
         if action.kind == 'set':
             return self.set_param(s['node'], s['param'], s['value'])
         if action.kind == 'publish':
             from std_msgs.msg import Float64
-            topic = self.abs(s['topic'])
-            if topic not in self._pubs:
-                self._pubs[topic] = self.client.node.create_publisher(Float64, topic, 10)
-            self._pubs[topic].publish(Float64(data=float(s['value'])))
+            self._pubs[self.abs(s['topic'])].publish(Float64(data=float(s['value'])))
             return True, ''
         from std_srvs.srv import SetBool, Trigger
         if s['type'] == 'SetBool':
@@ -143,6 +156,7 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
         if RECORDER_NODE in names:
             client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS),
                               scenario.ready_timeout_s, what='recorder subscribed')
+        operator.prepare(scenario.actions, scenario.ready_timeout_s)
         if SIM_NODE in names:
             ok, reason = operator.set_param(SIM_NODE, 'start_paused', False)
             if not ok:

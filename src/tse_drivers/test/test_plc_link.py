@@ -100,18 +100,21 @@ def test_polling_publishes_each_source_sample_once(shared_plc, links, tag_table)
     assert link.counters.get('dropped_repeated_timestamp') > 0, 'polled twice per sample'
 
 
-def test_subscription_refused_falls_back_to_polling(plc_device, links, tag_table):
+def test_subscription_refused_falls_back_to_polling(shared_plc, links, tag_table):
     from asyncua import ua
     from asyncua.common.utils import ServiceError
 
-    dev = plc_device()
+    service = shared_plc.server._server.iserver.subscription_service
 
     async def refuse(*args, **kwargs):
         raise ServiceError(ua.StatusCodes.BadTooManySubscriptions)
 
-    dev.server._server.iserver.subscription_service.create_subscription = refuse
-    link, col = links(tag_table, dev.url)
-    wait_for(lambda: col.count('die/melt_temperature') >= 5, 10, 'samples by polling')
+    service.create_subscription = refuse               # this server refuses subscriptions
+    try:
+        link, col = links(tag_table, shared_plc.url)
+        wait_for(lambda: col.count('die/melt_temperature') >= 5, 10, 'samples by polling')
+    finally:
+        del service.create_subscription                 # back to the class's method
     assert link.snapshot()['acquisition'] == 'poll (fallback)'
     assert link.counters.get('subscription_fallbacks') == 1
     assert any('falling back to polling' in m for _, m in col.logs)

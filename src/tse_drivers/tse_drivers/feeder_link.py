@@ -246,7 +246,8 @@ class FeederLink:
     def snapshot(self) -> dict[str, Any]:
         now = time.monotonic()
         with self._lock:
-            channels = {t: {'age_s': self._stale.age(t, now), 'stale': self._stale.is_stale(t, now),
+            channels = {t: {'age_s': self._stale.age(t, now),
+                            'stale': self._stale.is_stale(t, now),
                             'rate_hz': self._rates[t].rate_hz(now),
                             'value': self._last_value.get(t)} for t in self._rates}
             g = self._guard

@@ -41,7 +41,8 @@ from typing import Any
 
 from tse_drivers.command_guard import GuardSettings
 from tse_drivers.config_io import check_keys, get_float, get_int, get_str, read_yaml
-from tse_drivers.interface import COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError
+from tse_drivers.interface import (
+    COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError)
 from tse_drivers.scaling import LinearScale, ValidRange
 from tse_drivers.tag_table import parse_guard
 

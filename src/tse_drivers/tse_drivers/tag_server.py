@@ -120,6 +120,11 @@ class TagServer:
     def url(self) -> str:
         return self.settings.url
 
+    @property
+    def started(self) -> bool:
+        """The address space exists (values can be written), on the network or paused."""
+        return self._server is not None
+
     async def start(self, initial: Mapping[str, float] | None = None) -> None:
         """Build the address space and listen.
 
@@ -265,7 +270,8 @@ class TagServer:
 
     def _write_only_setter(self, node_data: Any, attr: Any, value: Any) -> None:
         from asyncua import ua
-        if value.StatusCode is not None and value.StatusCode.value == ua.StatusCodes.BadNotReadable:
+        code = None if value.StatusCode is None else value.StatusCode.value
+        if code == ua.StatusCodes.BadNotReadable:
             node_data.attributes[attr].value = value
             return
         self._write_only[node_data.nodeid] = value

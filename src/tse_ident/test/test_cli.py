@@ -9,19 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.rosbag2 import StoragePlugin
 from tse_mpc import model_file as mf
 
 from tse_ident import cli
 from tse_ident import excitation_design as xd
 from tse_ident.pem import simulate
 from tse_ident.preprocess import detrend
-from tse_ident.records import IdData
+from tse_ident.records import IdData, write_bag
 from tse_ident.thesis_models import CASES
 from tse_ident.validation import fit_percent
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_records import write_bag  # noqa: E402
 
 TRUTH = CASES['eq4.13'].model
 
@@ -99,7 +96,7 @@ def test_fit_on_a_10hz_bag_with_downsampling(capsys, tmp_path):
     tm10 = np.repeat(tm, 10) + 0.002 * np.random.default_rng(2).standard_normal(t.size)
     bag = tmp_path / 'bag'
     write_bag(bag, {'/tse/drive/screw_speed': (t, s10), '/tse/die/melt_temperature': (t, tm10)},
-              StoragePlugin.SQLITE3)
+              storage='sqlite3')
     rc, out, err = run(capsys, 'fit', bag, *FIT, '--ts', 1.0, '--ewma-alpha', 0.5,
                        '--structure', 'oe', '--nb', 2, '--nf', 2, '--json')
     assert rc == 0, err

@@ -10,29 +10,13 @@ from rosbags.typesys import Stores, get_typestore
 from tse_ident.errors import (GapError, MissingChannelError, NaNRunError,
                               NonMonotonicTimeError, RecordTooShortError)
 from tse_ident.records import (IdData, Series, align, bag_topics, load_series, read_bag,
-                               read_bag_strings, read_csv, resolve_channel)
+                               read_bag_strings, read_csv, resolve_channel, write_bag)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 F64 = 'std_msgs/msg/Float64'
 
 
-def write_bag(path, channels, storage, strings=None):
-    """A rosbag2 bag as the recorder writes it: one Float64 topic per channel, ns stamps."""
-    cls = STORE.types[F64]
-    with Writer(path, version=9, storage_plugin=storage) as w:
-        for topic, (t, v) in channels.items():
-            c = w.add_connection(topic, F64, typestore=STORE)
-            for ti, vi in zip(t, v):
-                w.write(c, int(round(ti * 1e9)), STORE.serialize_cdr(cls(data=float(vi)), F64))
-        for topic, items in (strings or {}).items():
-            scls = STORE.types['std_msgs/msg/String']
-            c = w.add_connection(topic, 'std_msgs/msg/String', typestore=STORE)
-            for ti, text in items:
-                w.write(c, int(ti * 1e9),
-                        STORE.serialize_cdr(scls(data=text), 'std_msgs/msg/String'))
-
-
-@pytest.mark.parametrize('storage', [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_bag_round_trip_and_alignment(tmp_path, storage):
     t = 100.0 + np.arange(200) * 0.1
     jitter = np.random.default_rng(0).uniform(0, 0.02, t.size)
@@ -41,7 +25,7 @@ def test_bag_round_trip_and_alignment(tmp_path, storage):
     path = tmp_path / 'run'
     meta = json.dumps({'kind': 'rbs', 'n_values': 3})
     write_bag(path, {'/tse/drive/screw_speed': (t + jitter, speed),
-                     '/tse/die/melt_temperature': (t + 0.05, temp)}, storage,
+                     '/tse/die/melt_temperature': (t + 0.05, temp)}, storage=storage,
               strings={'/tse/excitation/metadata': [(100.0, meta)]})
     assert bag_topics(path)['/tse/drive/screw_speed'] == F64
     raw = read_bag(path, ['drive/screw_speed', 'die/melt_temperature'])
@@ -58,21 +42,31 @@ def test_bag_round_trip_and_alignment(tmp_path, storage):
 
 
 def test_big_endian_float64_messages_are_read(tmp_path):
-    path = tmp_path / 'be'
-    cls = STORE.types[F64]
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        c = w.add_connection('/tse/x', F64, typestore=STORE)
-        for i, v in enumerate([1.5, -2.25, 1e300]):
-            w.write(c, 10 ** 9 * (i + 1),
-                    STORE.serialize_cdr(cls(data=v), F64, little_endian=False))
+    path = write_bag(tmp_path / 'be', {'/tse/x': ([1.0, 2.0, 3.0], [1.5, -2.25, 1e300])},
+                     little_endian=False)
     s = read_bag(path)['/tse/x']
     np.testing.assert_array_equal(s.values, [1.5, -2.25, 1e300])
     np.testing.assert_array_equal(s.t, [1.0, 2.0, 3.0])
 
 
+def test_bags_written_by_rosbags_writer_directly_are_read(tmp_path):
+    """The recorder's own layout: Writer + typestore serialisation (not our helper)."""
+    cls = STORE.types[F64]
+    path = tmp_path / 'direct'
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        c = w.add_connection('/tse/feeder/feed_rate', F64, typestore=STORE)
+        for i in range(20):
+            w.write(c, 5 * 10 ** 8 * i, STORE.serialize_cdr(cls(data=6.0 + i), F64))
+    s = read_bag(path, ['feeder/feed_rate'])['feeder/feed_rate']
+    np.testing.assert_allclose(s.t, 0.5 * np.arange(20))
+    np.testing.assert_array_equal(s.values, 6.0 + np.arange(20))
+    with pytest.raises(ValueError, match='storage'):
+        write_bag(tmp_path / 'x', {}, storage='rosbag1')
+
+
 def test_bag_missing_topic_is_named(tmp_path):
     path = tmp_path / 'b'
-    write_bag(path, {'/tse/die/melt_pressure': ([1.0, 2.0], [1.0, 2.0])}, StoragePlugin.MCAP)
+    write_bag(path, {'/tse/die/melt_pressure': ([1.0, 2.0], [1.0, 2.0])})
     with pytest.raises(MissingChannelError, match="feeder/feed_rate.*available.*melt_pressure"):
         read_bag(path, ['feeder/feed_rate'])
 

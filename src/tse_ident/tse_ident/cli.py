@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from . import excitation_design as xd
-from .errors import DataError, IdentificationError
+from .errors import ConversionError, DataError, IdentificationError
 from .order_search import order_grid, order_search
 from .pem import STRUCTURES, ModelOrders, PolyModel, estimate
 from .preprocess import Pipeline, Prepared, parse_transform
@@ -230,9 +230,12 @@ def _export(args, model: PolyModel, pipe: Pipeline, prep: Prepared) -> None:
     entry = ExportEntry(model=model, input_name=in_name, output_name=out_name,
                         input_nominal=nominal_in, output_nominal=nominal_out,
                         transform=pipe.transform, form=args.form)
-    write_model_file(args.model_file, [entry], name=args.name or f'{out_name}_{in_name}',
-                     description=f'{model.label} identified by tse-ident from {args.data}',
-                     provenance={'source': str(args.data), 'pipeline': pipe.to_dict()})
+    try:
+        write_model_file(args.model_file, [entry], name=args.name or f'{out_name}_{in_name}',
+                         description=f'{model.label} identified by tse-ident from {args.data}',
+                         provenance={'source': str(args.data), 'pipeline': pipe.to_dict()})
+    except ConversionError as exc:
+        raise ConversionError(f'{exc}; write the model with --form discrete') from None
     print(f'model file written: {args.model_file}', file=sys.stderr)
 
 

@@ -30,6 +30,7 @@ __all__ = [
     'read_bag_strings',
     'read_csv',
     'resolve_channel',
+    'write_bag',
 ]
 
 F64 = 'std_msgs/msg/Float64'
@@ -351,6 +352,47 @@ def read_bag_strings(path: str | Path, topic: str) -> list[tuple[float, str]]:
         conns = [c for c in reader.connections if c.topic == name]
         return [(stamp * 1e-9, store.deserialize_cdr(raw, c.msgtype).data)
                 for c, stamp, raw in reader.messages(connections=conns)]
+
+
+def write_bag(path: str | Path, channels: Mapping[str, tuple], *, storage: str = 'mcap',
+              strings: Mapping[str, Sequence[tuple[float, str]]] | None = None,
+              little_endian: bool = True) -> Path:
+    """Write a rosbag2 bag in the recorder's layout (tests, CSV conversion).
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory to create (must not exist).
+    channels : mapping of topic to (t, values)
+        Time stamps in seconds and values, one std_msgs/msg/Float64 topic each.
+    storage : {'mcap', 'sqlite3'}
+    strings : mapping of topic to [(t, text)], optional
+        std_msgs/msg/String topics (e.g. ``excitation/metadata``).
+    little_endian : bool
+        CDR byte order of the Float64 messages.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+    if storage not in plugins:
+        raise ValueError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+    store = get_typestore(Stores.ROS2_JAZZY)
+    f64 = store.types[F64]
+    string = store.types['std_msgs/msg/String']
+    with Writer(path, version=9, storage_plugin=plugins[storage]) as w:
+        for topic, (t, v) in channels.items():
+            c = w.add_connection(topic, F64, typestore=store)
+            for ti, vi in zip(np.asarray(t, float), np.asarray(v, float)):
+                w.write(c, int(round(ti * 1e9)),
+                        store.serialize_cdr(f64(data=float(vi)), F64,
+                                            little_endian=little_endian))
+        for topic, items in (strings or {}).items():
+            c = w.add_connection(topic, 'std_msgs/msg/String', typestore=store)
+            for ti, text in items:
+                w.write(c, int(round(ti * 1e9)),
+                        store.serialize_cdr(string(data=text), 'std_msgs/msg/String'))
+    return Path(path)
 
 
 def load_series(path: str | Path, channels: Sequence[str] | None = None, *,

@@ -9,8 +9,12 @@ than the local gains predict).
 
 :func:`speed_range_metrics` computes, from a closed-loop record (pure Python or a bag):
 IAE, the worst inverse-response dip and overshoot at set-point steps whose screw-speed
-trajectory crosses a regime, total variation of N, the largest |dN|, and constraint
-violations. No ROS and no plant import here: the runner hands in arrays.
+trajectory crosses a regime (the dominant regime of the measured N changes), total variation
+of N, the largest |dN| over one controller sample, and constraint violations. No ROS and no
+plant import here: the runner hands in arrays.
+
+For the full node graph, :func:`scenario_actions` turns the staircase into scenario-runner
+actions and :func:`speed_range_report` is the runner's report function (reads the bag).
 """
 from __future__ import annotations
 

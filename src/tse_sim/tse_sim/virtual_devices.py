@@ -15,7 +15,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from tse_drivers.loop_thread import LoopThread
@@ -176,19 +176,15 @@ class VirtualDevices:
             await self.feeder.stop()
 
     def stop_opcua(self, timeout_s: float = 5.0) -> None:
-        """Take the PLC's server down (clients lose their sessions); the plant keeps going."""
+        """Take the PLC off the network: the listening socket and every client connection
+        close (clients lose their sessions); the plant and the PLC's values keep going."""
         if self.plc is not None:
-            self._thread.submit(self.plc.stop()).result(timeout=timeout_s)
+            self._thread.submit(self.plc.server.pause_network()).result(timeout=timeout_s)
 
     def start_opcua(self, timeout_s: float = 10.0) -> None:
-        """Bring the PLC's server back (same port), set-point and tags at their last values."""
-        if self.plc is None or self.plc.running:
-            return
-        with self._lock:
-            last = self._last
-        values = last.topics if last is not None else self._initial
-        self._thread.submit(self.plc.start({self.speed_topic: self._speed_sp},
-                                           values)).result(timeout=timeout_s)
+        """Put the PLC back on the network (same port) after :meth:`stop_opcua`."""
+        if self.plc is not None:
+            self._thread.submit(self.plc.server.resume_network()).result(timeout=timeout_s)
 
     # -- faults (any thread) -----------------------------------------------------------------
     def inject(self, event: Any, timeout_s: float = 5.0) -> None:

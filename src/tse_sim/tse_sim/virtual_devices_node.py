@@ -13,7 +13,8 @@ Modbus TCP server and/or Modbus RTU on a serial pty) and publishes:
 The measurement topics themselves come from the bridges (``plc_bridge``, ``feeder_bridge``).
 Faults for tests are parameters (``fault.opcua.*``, ``fault.modbus.*``, applied when set) and
 ``std_srvs/Trigger`` services: ``~/clear_faults``, ``~/opcua/stop`` and ``~/opcua/start``
-(take the PLC's server down and bring it back while the plant keeps running).
+(take the PLC off the network, sockets and sessions closed, and put it back, while the plant
+and the PLC's values keep going).
 """
 from __future__ import annotations
 

@@ -108,7 +108,7 @@ class VirtualPlc:
 
     async def publish(self, values: Mapping[str, float | None]) -> None:
         """Write one plant sample (topics of the table; others are ignored)."""
-        if not self.server.running:
+        if not self.server.started:
             return
         mode, faulted = self._take_fault()
         now = datetime.now(timezone.utc)
@@ -143,7 +143,7 @@ class VirtualPlc:
 
     def setpoint(self, topic: str) -> float:
         """The command tag's value as last written by a client (previous one if unreadable)."""
-        if self.server.running:
+        if self.server.started:
             v = self.server.read_command(topic)
             if v is not None:
                 self._last_setpoints[topic] = v
