@@ -87,16 +87,12 @@ class Devices:
                             devices.plc_sent.setdefault(k, t)
 
         UaProcessor.forward_publish_response = timed
-        action = self.feeder._action
-
-        async def timed_action(fc, start, address, count, regs, values):
-            res = await action(fc, start, address, count, regs, values)
-            if values is None:
+        def served(fc: int, address: int, count: int, is_write: bool) -> None:
+            if not is_write:
                 with self.lock:
                     self.feed_served.setdefault(self._k_feed, []).append(time.time())
-            return res
 
-        self.feeder._action = timed_action
+        self.feeder.on_request = served
         self.loop.start()
         self.loop.submit(self.plc.start({'drive/screw_speed/command': 140.0})).result(20)
         self.feeder.set_field('setpoint', 6.0)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+import warnings
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
@@ -98,7 +99,7 @@ def dense_scipy(model, pb) -> tuple[np.ndarray, float]:
     return res.x[:nu] * scale[:nu], time.perf_counter() - t0
 
 
-def python_control(model, pb) -> tuple[np.ndarray, float]:
+def python_control(model, pb) -> tuple[np.ndarray, float, str]:
     """control.optimal.solve_ocp on [x; d; u] with moves only at t < M (move blocking)."""
     t0 = time.perf_counter()
     n, nu, ny, P, M = model.n_states, model.n_inputs, model.n_outputs, pb['P'], pb['M']
@@ -139,8 +140,9 @@ def python_control(model, pb) -> tuple[np.ndarray, float]:
     x0 = np.concatenate([pb['x'], pb['u_prev']])
     res = ct.optimal.solve_ocp(sys, np.arange(P + 1.0), x0, stage, constraints,
                                terminal_cost=terminal, print_summary=False,
-                               minimize_options={'ftol': 1e-12, 'maxiter': 300})
-    return scale * np.asarray(res.inputs)[:, 0], time.perf_counter() - t0
+                               minimize_options={'ftol': 1e-10, 'maxiter': 300})
+    status = 'success' if res.success else f'not converged: {res.message}'
+    return scale * np.asarray(res.inputs)[:, 0], time.perf_counter() - t0, status
 
 
 def main() -> None:
@@ -150,6 +152,7 @@ def main() -> None:
     parser.add_argument('--ocp-points', type=int, default=3, help='of those, also solve_ocp')
     parser.add_argument('--seed', type=int, default=2)
     args = parser.parse_args()
+    warnings.filterwarnings('ignore', message='unable to solve optimal control problem')
     rng = np.random.default_rng(args.seed)
     model = discretise(SPEC)
     ctrl = MpcController(model, MpcSettings(control_horizon=args.horizon))
@@ -176,7 +179,7 @@ def main() -> None:
             entry = dict(k=k, ours=ours, t_ours=mv.solve_time_s, t_step=mv.step_time_s,
                          dense=dense, t_dense=t_dense, prev=pb['prev'])
             if len([r for r in rows if 'ocp' in r]) < args.ocp_points:
-                entry['ocp'], entry['t_ocp'] = python_control(model, pb)
+                entry['ocp'], entry['t_ocp'], entry['ocp_status'] = python_control(model, pb)
             rows.append(entry)
         else:
             y = model.C @ x + Y_NOM + d
@@ -216,6 +219,9 @@ def main() -> None:
     t_d = np.median([r['t_dense'] for r in rows])
     print(f'median times: our QP {t_q * 1e3:.3f} ms, our whole step {t_s * 1e3:.3f} ms, dense '
           f'scipy {t_d * 1e3:.2f} ms (ratio dense/our step {t_d / t_s:.0f}x)')
+    for r in rows:
+        if 'ocp_status' in r:
+            print(f'solve_ocp at k={r["k"]}: {r["ocp_status"]}')
     ocp = [r['t_ocp'] for r in rows if 't_ocp' in r]
     if ocp:
         print(f'python-control solve_ocp median {np.median(ocp) * 1e3:.0f} ms (ratio to our '

@@ -212,10 +212,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, res in results.items():
         print(f'{name:<14}' + ''.join(f'{res["metrics"][c]:>18.3f}' for c in cols)
               + f'{res["wall_s"]:>9.1f}')
-    print('per step (dip / overshoot degC, regimes visited):')
+    print('per tread: set-point degC: dip/overshoot degC [dominant regimes visited, '
+          '* = crossing]')
     for name, res in results.items():
-        cells = [f'{s["setpoint_c"]:.2f}:{s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
-                 f'{"".join(str(v + 1) for v in s["regimes_crossed"])}'
+        cells = [f'{s["setpoint_c"]:.2f}: {s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
+                 f'[{"".join(str(v + 1) for v in s["regimes_crossed"])}'
+                 f'{"*" if s["weight_change"] > 0.25 else ""}]'
                  for s in res['steps'][1:]]
         print(f'  {name:<12} ' + ' '.join(cells))
     (out / 'metrics.json').write_text(json.dumps(

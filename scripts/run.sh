@@ -6,7 +6,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup_env.sh"
 cd "$ROOT"
-if [[ $# -eq 0 ]]; then
-  set -- "${TSE_MAIN_SCENARIO:-open_loop_steps}"
+if [[ $# -eq 0 || "$1" == -* && "$1" != --list ]]; then
+  set -- "${TSE_MAIN_SCENARIO:-open_loop_steps}" "$@"
 fi
 exec "${TSE_VENV:-$ROOT/.venv}/bin/tse" scenario "$@"

@@ -6,7 +6,10 @@ subscription has matched (polled, never a fixed sleep), so every published messa
 """
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -17,6 +20,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from tse_bringup.bag_reader import BagIncompleteError, bag_info, read_bag_series
 from tse_bringup.bag_recover import count_mcap_messages, recover_bag
 from tse_bringup.bag_writer import RECORDING_MARKER
+from tse_bringup.middleware import middleware_env
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id, \
     wait_until
 
@@ -222,3 +226,32 @@ def test_bad_configuration_fails_fast_naming_the_key(domain, tmp_path):
     for proc, why in procs:
         assert proc.wait(30.0) == 2, proc.output()
         assert why in proc.output()
+
+
+def test_tse_record_runs_the_recorder_until_ctrl_c(domain, tmp_path):
+    from std_msgs.msg import Float64
+    env = middleware_env(domain_id=domain)
+    cmd = [sys.executable, '-m', 'tse_bringup.cli', 'record', 'die/*', '-o', str(tmp_path),
+           '-n', 'cli_bag', '--flush-period', '0.2']
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    try:
+        with TestNode(domain) as test:
+            pub = test.node.create_publisher(Float64, '/tse/die/melt_pressure', reliable())
+            skipped = test.node.create_publisher(Float64, '/tse/drive/torque', reliable())
+            test.wait_until(lambda: pub.get_subscription_count() == 1, 20.0,
+                            what='tse record subscribed')
+            publish_paced([pub, skipped], 20, 100.0)
+            mcap = tmp_path / 'cli_bag' / 'cli_bag.mcap'
+            wait_until(lambda: count_mcap_messages(mcap).get('/tse/die/melt_pressure') == 20,
+                       10.0, what='flushed')
+            assert skipped.get_subscription_count() == 0
+        os.killpg(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=15.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, out
+    assert {t.name: t.count for t in bag_info(tmp_path / 'cli_bag').topics} == {
+        '/tse/die/melt_pressure': 20}

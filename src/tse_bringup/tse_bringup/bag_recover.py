@@ -386,7 +386,6 @@ class _TopicDef:
     encoding: str        # 'ros2msg' | 'ros2idl' | ''
     msgdef: str
     qos: str
-    rihs01: str | None
 
 
 def _type_hash(msgtype: str, encoding: str, msgdef: str) -> tuple[str, str]:
@@ -421,7 +420,7 @@ def _iter_mcap(path: Path, report: RecoveryReport) -> Iterator[tuple[str, Any]]:
                 continue
             yield 'topic', (item.id, _TopicDef(
                 item.topic, schema.name, schema.encoding, schema.data,
-                item.metadata.get('offered_qos_profiles', ''), None))
+                item.metadata.get('offered_qos_profiles', '')))
         else:
             yield kind, item
     report.discarded_bytes += reader.size - reader.valid_end
@@ -445,13 +444,11 @@ def _iter_sqlite(path: Path, report: RecoveryReport) -> Iterator[tuple[str, Any]
                         'FROM message_definitions'):
                     defs[typ] = (enc, text)
             cols = {r[1] for r in conn.execute('PRAGMA table_info(topics)')}
-            hash_col = ('type_description_hash' if 'type_description_hash' in cols
-                        else "''")
             qos_col = 'offered_qos_profiles' if 'offered_qos_profiles' in cols else "''"
-            for tid, name, typ, qos, digest in conn.execute(
-                    f'SELECT id, name, type, {qos_col}, {hash_col} FROM topics'):
+            for tid, name, typ, qos in conn.execute(
+                    f'SELECT id, name, type, {qos_col} FROM topics'):
                 enc, text = defs.get(typ, ('', ''))
-                yield 'topic', (tid, _TopicDef(name, typ, enc, text, qos, digest or None))
+                yield 'topic', (tid, _TopicDef(name, typ, enc, text, qos))
             for tid, stamp, data in conn.execute(
                     'SELECT topic_id, timestamp, data FROM messages ORDER BY id'):
                 yield 'message', (tid, stamp, data)

@@ -2,16 +2,27 @@
 
 Thin ROS adapter around :class:`tse_bringup.bag_writer.BagRecorder`. It discovers topics every
 ``discovery_period_s`` (new ones are subscribed while running), picks them with
-:class:`~tse_bringup.bag_writer.TopicSelection`, subscribes with ``raw=True`` (the CDR bytes go
-to the bag as they came: no deserialise/serialise), matches the publishers' QoS, stamps each
-message with its receive time in ROS time (sim time under ``use_sim_time``) and flushes every
-``flush_period_s`` so that ``kill -9`` loses at most that much (``tse recover`` rebuilds the
-bag). SIGINT/SIGTERM close the bag properly and log messages per topic.
+:class:`~tse_bringup.bag_writer.TopicSelection` (default: every topic of the namespace, i.e.
+measurements, commands, filtered channels and ``events``, plus ``/diagnostics``,
+``/parameter_events`` and ``/rosout``; ``/clock`` only with ``record_clock``), subscribes with
+``raw=True`` (the CDR bytes go to the bag as they came: no deserialise/serialise) with a QoS
+that matches every publisher, and flushes every ``flush_period_s`` so that ``kill -9`` loses
+at most that much (``tse recover`` rebuilds the bag). SIGINT/SIGTERM close the bag properly
+and log messages per topic.
+
+Time stamps (parameter ``stamp``) are in ROS time. ``publish`` (default): the message's DDS
+source time stamp, i.e. when it was published; under ``use_sim_time`` mapped onto sim time
+through the ``/clock`` messages (:class:`~tse_bringup.bag_writer.PublishTimeStamper`), so every
+sample of a simulator step carries exactly that step's time even when the recorder takes it
+late or a burst of steps arrives at once (at 50x real time 2 ms of recorder lag would be a
+whole 0.1 s sample). ``receive``: the node clock when the recorder took the message (what
+``ros2 bag record`` does). Before the sim clock starts (stamp 0), the latest message per topic
+is held and written with the first positive stamp.
 
 Throughput: the recording subscriptions are not served by the executor (about 50 us per
 message in rclpy's Python executors) but by a recording thread that waits on them with its own
 wait set and drains each ready subscription with ``take_message`` (about 15 us per message).
-The executor thread keeps timers, parameters, diagnostics and ``/clock``. rclpy's
+The executor thread keeps timers, parameters, diagnostics and the node clock. rclpy's
 ``EventsExecutor`` was measured as unusable here: on rclpy 7.1.6 it holds the GIL while
 spinning and fired no timer.
 """

@@ -134,12 +134,27 @@ def test_tcp_faults_are_retried_counted_and_never_published(feeder_device, links
     assert link.counters.get('retries') >= 4
     srv.set_fault('exception', count=1, exception_code=2)      # illegal address: permanent
     wait_for(lambda: link.counters.get('exception_2') == 1, 3, 'illegal address')
+    srv.set_field('actual_feed_rate', 30.0)                   # beyond the 25 kg/h range
+    wait_for(lambda: link.counters.get('dropped_out_of_range') >= 3, 3, 'out of range dropped')
+    srv.set_field('actual_feed_rate', 6.0)
     n = len(col.values())
     srv.set_fault('nan', count=3)
     wait_for(lambda: link.counters.get('dropped_nan') >= 3, 3, 'NaN dropped')
     wait_for(lambda: len(col.values()) > n + 3, 3, 'values again')
-    assert all(np.isfinite(col.values()))
+    assert all(np.isfinite(col.values())) and max(col.values()) <= 25.0
     assert link.snapshot()['connection']['connects'] == 1
+
+
+def test_requests_are_spaced_by_the_configured_idle_time(feeder_device, links, register_map):
+    srv = feeder_device()
+    arrivals = []
+    srv.on_request = lambda fc, address, count, is_write: arrivals.append(time.monotonic())
+    link, col = links(register_map, port=srv.settings.port, request_spacing_s=0.04)
+    link.command(FEED_CMD, 7.0)    # a write per cycle besides the read: two transactions
+    wait_for(lambda: len(arrivals) >= 20, 10, 'requests')
+    gaps = np.diff(arrivals[2:])
+    assert gaps.min() >= 0.04 - 0.005
+    assert link.counters.get('writes') >= 3
 
 
 def test_no_response_for_long_reconnects_and_recovers(feeder_device, links, register_map):

@@ -302,10 +302,10 @@ def test_generated_certificate_has_the_opc_ua_fields(pki):
     assert b'ENCRYPTED' in pki['client'][1].read_bytes()
 
 
-def test_sign_and_encrypt_with_username_password(plc_device, links, tag_table, pki):
+def test_basic256sha256_sign_and_encrypt_with_username_password(plc_device, links, tag_table, pki):
     s_cert, s_key = pki['server']
     c_cert, c_key = pki['client']
-    dev = plc_device(security_modes=('SignAndEncrypt',), certificate=str(s_cert),
+    dev = plc_device(security_modes=('Sign', 'SignAndEncrypt'), certificate=str(s_cert),
                      private_key=str(s_key), users={'operator': 'extrude'},
                      trusted_client_certificates=(str(c_cert),))
     good = SecuritySettings(policy='Basic256Sha256', mode='SignAndEncrypt',
@@ -316,6 +316,8 @@ def test_sign_and_encrypt_with_username_password(plc_device, links, tag_table, p
     wait_for(lambda: col.count('die/melt_temperature') >= 5, 15, 'secured samples')
     assert link.snapshot()['connection']['state'] == 'connected'
     assert any('Basic256Sha256/SignAndEncrypt' in m for _, m in col.logs)
+    col_sign = links(tag_table, dev.url,
+                     security=SecuritySettings(**{**good.__dict__, 'mode': 'Sign'}))[1]
     bad_pw = SecuritySettings(**{**good.__dict__, 'password': 'wrong'})
     none = SecuritySettings()
     o_cert, o_key = pki['other']
@@ -324,7 +326,8 @@ def test_sign_and_encrypt_with_username_password(plc_device, links, tag_table, p
     probes = [links(tag_table, dev.url, security=sec)[0] for sec in (bad_pw, none, untrusted)]
     wait_for(lambda: all(p.snapshot()['connection']['last_error'] for p in probes), 15,
              'refusals')
-    time.sleep(0.5)
+    wait_for(lambda: col_sign.count('die/melt_temperature') >= 3, 10, 'Sign mode samples')
+    time.sleep(0.3)
     for p in probes:
         snap = p.snapshot()
         assert snap['connection']['connects'] == 0, snap['connection']

@@ -306,7 +306,8 @@ class PlcLink:
                 raise
             except DriverConfigError as exc:
                 error = f'configuration mismatch: {exc}'
-                self._log('error', f'PLC {self.settings.url}: {error}')
+                if error != self.history.last_error:
+                    self._log('error', f'PLC {self.settings.url}: {error}')
                 reported = True
             except Exception as exc:  # every transport / protocol error ends the session
                 error = f'{type(exc).__name__}: {exc}'.strip(': ')

@@ -95,6 +95,9 @@ class RegisterServer:
         self.requests = 0
         self._server: Any = None
         self._task: Any = None
+        #: Optional observer ``on_request(function_code, address, count, is_write)``, called
+        #: as each request is served (event-loop thread), e.g. to time-stamp reads.
+        self.on_request: Callable[[int, int, int, bool], None] | None = None
 
     # -- register image (any thread) ---------------------------------------------------------
     def set_field(self, name: str, value: float | Mapping[str, bool]) -> None:
@@ -146,6 +149,8 @@ class RegisterServer:
                       current_registers: list[int], set_values: list[int] | None) -> Any:
         from pymodbus.constants import ExcCodes
         self.requests += 1
+        if self.on_request is not None:
+            self.on_request(function_code, address, count, set_values is not None)
         if self._take_fault(('exception',)):
             return ExcCodes(self._exception_code)
         off = address - start_address

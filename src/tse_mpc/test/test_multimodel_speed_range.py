@@ -70,6 +70,12 @@ def test_metrics_on_known_signals() -> None:
     assert m.max_rate_rpm_s == pytest.approx(100.0)
     assert m.bound_violations == 0 and m.rate_violations == 1   # a 10 rpm jump in 0.1 s
     assert m.steps[0].regimes_crossed == (0,) and m.steps[1].regimes_crossed == (0, 1)
+    assert m.steps[0].weight_change == 0.0 and m.steps[1].weight_change == pytest.approx(0.5)
+    # the same dip on a tread that stays inside one regime is no crossing
+    m2 = speed_range_metrics(_record(t, y, r, np.full_like(t, 150.0), np.full_like(t, 150.0)),
+                             st, MEM, LIM, 0.1, smooth_s=0.1)
+    assert m2.steps[1].inverse_dip_c == pytest.approx(0.3)
+    assert m2.worst_crossing_dip_c == 0.0 and m2.worst_crossing_overshoot_c == 0.0
 
 
 def test_violations_are_counted() -> None:

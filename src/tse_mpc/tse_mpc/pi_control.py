@@ -231,6 +231,30 @@ class PiController:
         self._e_prev: np.ndarray | None = None
         self._fault = False
 
+    def update_settings(self, settings: PiSettings) -> None:
+        """Apply new settings (re-tuning from the model) keeping mode, command and errors.
+
+        Raises
+        ------
+        ValueError
+            Invalid settings, or the current AUTO command lies outside the new bounds (the
+            change is then not applied).
+        """
+        if self.mode is Mode.AUTO and self._prev_cmd is not None and \
+                not np.all(settings.limits.contains(self._prev_cmd)):
+            raise ValueError(f'limits: current command {self._prev_cmd.tolist()} lies outside '
+                             'the new bounds; switch to manual first')
+        fresh = PiController(self.spec, settings)
+        fresh.setpoint = self.setpoint
+        fresh.mode, fresh._prev_cmd = self.mode, self._prev_cmd
+        fresh._last_measured, fresh._e_prev = self._last_measured, self._e_prev
+        self.__dict__.update(fresh.__dict__)
+
+    @property
+    def last_command(self) -> np.ndarray | None:
+        """Last command sent in AUTO (engineering units) or None."""
+        return None if self._prev_cmd is None else self._prev_cmd.copy()
+
     def set_setpoint(self, setpoint: np.ndarray) -> None:
         """Set-points in engineering units (finite, inside the plausibility band)."""
         sp = np.asarray(setpoint, dtype=float).reshape(-1)

@@ -8,8 +8,9 @@ degC/rpm between 110 and 130 rpm, because the centre temperatures of Table 7.2 r
 than the local gains predict).
 
 :func:`speed_range_metrics` computes, from a closed-loop record (pure Python or a bag):
-IAE, the worst inverse-response dip and overshoot at set-point steps whose screw-speed
-trajectory crosses a regime (the dominant regime of the measured N changes), total variation
+IAE, the worst inverse-response dip and overshoot at set-point steps that cross regimes (some
+weight h_i changes by more than ``crossing_threshold``, default 0.25, during the tread: N
+passes a regime centre or boundary), total variation
 of N, the largest |dN| over one controller sample, and constraint violations. No ROS and no
 plant import here: the runner hands in arrays.
 
@@ -196,6 +197,7 @@ class StepMetrics:
     setpoint_c: float
     direction: int              # +1 up, -1 down, 0 first tread
     regimes_crossed: tuple[int, ...]   # dominant regimes visited during the tread
+    weight_change: float        # largest |h_i(t) - h_i(start)| during the tread
     inverse_dip_c: float        # largest move against the set-point direction (degC)
     overshoot_c: float          # largest excursion beyond the new set-point (degC)
     iae_c_s: float
@@ -228,7 +230,8 @@ class ScenarioMetrics:
 def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
                         memberships: RegimeMemberships, limits: SpeedLimits,
                         noise_band: float, controller_ts_s: float = 4.0,
-                        smooth_s: float = 10.0) -> ScenarioMetrics:
+                        smooth_s: float = 10.0, crossing_threshold: float = 0.25
+                        ) -> ScenarioMetrics:
     """Metrics of one run (see module docstring).
 
     Parameters
@@ -238,7 +241,7 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     staircase : Staircase
         The set-point schedule the run followed.
     memberships : RegimeMemberships
-        To find the regimes each tread visits (dominant regime of the measured N).
+        To name the dominant regimes each tread visits (from the measured N).
     limits : SpeedLimits
         Bounds and rate limit to count violations (tolerance 1e-6 rpm).
     noise_band : float
@@ -249,6 +252,8 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     smooth_s : float
         Dips and overshoots are measured on a causal moving average of T_m over this window
         (s), so white sensor noise does not count as a kick.
+    crossing_threshold : float
+        A tread crosses regimes when a weight of ``rec.weights`` changes by more than this.
 
     Returns
     -------
@@ -277,12 +282,14 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
             dip = max(0.0, float(np.max(-direction * (ys - y0))))
             over = max(0.0, float(np.max(direction * (ys - st.setpoint_c))))
         visited = tuple(int(v) for v in np.unique(dom[sel]))
+        w = rec.weights[sel]
+        dw = float(np.max(np.abs(w - w[0]))) if w.size else 0.0
         steps.append(StepMetrics(label=st.label, start_s=start, setpoint_c=st.setpoint_c,
                                  direction=direction, regimes_crossed=visited,
-                                 inverse_dip_c=dip, overshoot_c=over,
+                                 weight_change=dw, inverse_dip_c=dip, overshoot_c=over,
                                  iae_c_s=float(np.sum(err[sel]) * dt)))
         prev_sp = st.setpoint_c
-    crossing = [s for s in steps if s.direction != 0 and len(s.regimes_crossed) > 1]
+    crossing = [s for s in steps if s.direction != 0 and s.weight_change > crossing_threshold]
     u = rec.command_rpm
     du = np.diff(u)
     tol = 1e-6
@@ -405,7 +412,8 @@ def speed_range_report(run) -> dict:
     run.figures.append(fig)
     return {'controller': ctrl, 'noise_band_c': band, **met.row(),
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
-                       'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed)}
+                       'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
+                       'weight_change': st.weight_change}
                       for st in met.steps],
             'targets_met': {'zero_violations': met.bound_violations + met.rate_violations == 0,
                             'no_kick_beyond_noise_band':

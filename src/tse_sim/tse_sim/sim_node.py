@@ -155,8 +155,9 @@ class SimNode(TseNode):
         self._new_speed: float | None = None
         self._new_feed: float | None = None
         self._late_steps = 0
+        self._published = 0  # measurement samples (not paused repeats): zero-loss checks
         self._last: dict[str, float | None] = {}
-        qos = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
         self._pubs = {t: self.create_publisher(Float64, t, qos) for t in TOPICS}
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
         self._events_pub = self.create_publisher(String, 'events', QoSProfile(
@@ -250,6 +251,7 @@ class SimNode(TseNode):
         for topic, value in values.items():
             if value is not None:
                 self._pubs[topic].publish(Float64(data=float(value)))
+                self._published += 1
         self._publish_events()
 
     def _republish(self) -> None:
@@ -368,6 +370,7 @@ class SimNode(TseNode):
         values = {'profile': plant.profile.name, 'seed': plant.seed, 'sim_time_s': sim,
                   'real_time_factor': rtf, 'real_time_factor_achieved': self._rtf_achieved,
                   'late_steps': self._late_steps, 'paused': self._paused,
+                  'published_measurements': self._published,
                   'drive_tripped': plant.drive_tripped,
                   'speed_command_rpm': plant.held_commands.screw_speed_rpm,
                   'feed_command_kg_h': plant.held_commands.feed_rate_kg_h}
@@ -375,7 +378,8 @@ class SimNode(TseNode):
         return [self.make_status(level, message, values)]
 
     def on_shutdown(self) -> None:
-        text = f'stopping at sim time {self.sim_time_s:.1f} s; counters {self.plant.counters}'
+        text = (f'stopping at sim time {self.sim_time_s:.1f} s; published measurements '
+                f'{self._published}; counters {self.plant.counters}')
         if self.context.ok():
             self.get_logger().info(text)
         else:  # after SIGINT the context is gone and /rosout with it
