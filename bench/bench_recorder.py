@@ -44,6 +44,14 @@ def topic_names(n: int) -> list[str]:
     return names
 
 
+def rss_mib(pid: int) -> float:
+    """Resident memory of a process (MiB), from /proc/<pid>/status."""
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    return float('nan')
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process (s), from /proc/<pid>/stat."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
@@ -64,7 +72,7 @@ def run_publisher(args: argparse.Namespace) -> int:
 
     rclpy.init()
     node = rclpy.create_node('bench_publisher')
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    qos = QoSProfile(depth=args.pub_depth, reliability=ReliabilityPolicy.RELIABLE)
     pubs = [node.create_publisher(Float64, t, qos) for t in topic_names(args.topics)]
     clock = node.create_publisher(Clock, '/clock', qos)
     deadline = time.monotonic() + 60.0
@@ -122,7 +130,7 @@ def run_one(rtf: float, args: argparse.Namespace, out_dir: Path) -> dict:
     threading.Thread(target=lambda: rec_log.extend(rec.stdout), daemon=True).start()
     pub = subprocess.Popen(
         [sys.executable, __file__, '--publisher', '--rtf', str(rtf), '--topics',
-         str(args.topics), '--duration', str(args.duration)],
+         str(args.topics), '--duration', str(args.duration), '--pub-depth', str(args.pub_depth)],
         env=env, stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
         first = json.loads(pub.stdout.readline() or '{}')
@@ -148,6 +156,7 @@ def run_one(rtf: float, args: argparse.Namespace, out_dir: Path) -> dict:
                 break                        # nothing new for 3 s: that is all
             time.sleep(0.5)
         drain_s = time.monotonic() - drain_t0
+        rec_rss = rss_mib(rec.pid)
         os.killpg(rec.pid, signal.SIGINT)
         rec.wait(60)
     finally:
@@ -170,7 +179,8 @@ def run_one(rtf: float, args: argparse.Namespace, out_dir: Path) -> dict:
             'publisher_max_behind_ms': 1e3 * done['max_behind_s'],
             'cpu_publisher_pct': 100 * (pub_cpu1 - pub_cpu0) / window,
             'cpu_recorder_pct': 100 * (rec_cpu1 - rec_cpu0) / window,
-            'drain_after_publisher_s': drain_s, 'recorder_exit': rec.returncode}
+            'drain_after_publisher_s': drain_s, 'recorder_rss_mib': rec_rss,
+            'recorder_exit': rec.returncode}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -179,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--topics', type=int, default=16, help='Float64 topics (default 16)')
     p.add_argument('--duration', type=float, default=10.0, help='wall s per run (default 10)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    p.add_argument('--pub-depth', type=int, default=100,
+                   help='publisher history depth (default 100, as the simulator)')
     p.add_argument('--domain-id', type=int, default=79)
     p.add_argument('--keep', type=Path, help='keep the bags in this directory')
     p.add_argument('--json', action='store_true', help='print one JSON line per run')
@@ -187,9 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.publisher:
         return run_publisher(args)
     print(f'# {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; {args.topics} topics, '
-          f'{args.duration:g} s per run, storage {args.storage}', flush=True)
+          f'{args.duration:g} s per run, storage {args.storage}, publisher depth '
+          f'{args.pub_depth}', flush=True)
     print('#   RTF  offered/s  published  recorded  lost  bad_stamps  achieved_RTF  '
-          'pub_CPU%  rec_CPU%  drain_s', flush=True)
+          'pub_CPU%  rec_CPU%  drain_s  rec_RSS_MiB', flush=True)
     with tempfile.TemporaryDirectory(prefix='bench_recorder_') as tmp:
         out_dir = args.keep or Path(tmp)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -200,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {r['rtf']:5g}  {r['msg_per_s_offered']:9.0f}  {r['published']:9d}  "
                   f"{r['recorded']:8d}  {r['lost']:4d}  {r['bad_stamps']:10d}  "
                   f"{r['achieved_rtf']:12.1f}  {r['cpu_publisher_pct']:8.1f}  "
-                  f"{r['cpu_recorder_pct']:8.1f}  {r['drain_after_publisher_s']:7.1f}",
+                  f"{r['cpu_recorder_pct']:8.1f}  {r['drain_after_publisher_s']:7.1f}  "
+                  f"{r['recorder_rss_mib']:11.0f}",
                   flush=True)
     return 0
 

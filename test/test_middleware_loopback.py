@@ -20,7 +20,21 @@ def _allowed(addr: str) -> bool:
     return ip.is_loopback or ip.is_multicast
 
 
+def _igmp_users() -> dict[tuple[str, str], int]:
+    """(device, group) -> users, from /proc/net/igmp (machine-wide, hence the baseline)."""
+    out: dict[tuple[str, str], int] = {}
+    device = None
+    for line in open('/proc/net/igmp').read().splitlines()[1:]:
+        if line and not line[0].isspace():
+            device = line.split()[1]
+        elif line.strip() and device is not None:
+            cols = line.split()
+            out[(device, cols[0])] = int(cols[1])
+    return out
+
+
 def test_two_nodes_in_two_processes_bind_loopback_only(domain_id, test_node):
+    baseline = _igmp_users()
     procs = [NodeSubprocess('tse_bringup.testing.publisher_node', domain_id, name=f'pub{i}',
                             params={'topics': [f'x{i}'], 'rate_hz': 20.0}) for i in (1, 2)]
     try:
@@ -32,19 +46,10 @@ def test_two_nodes_in_two_processes_bind_loopback_only(domain_id, test_node):
             assert addrs, 'a DDS participant holds sockets'
             bad = [a for a in addrs if not _allowed(a[1])]
             assert not bad, f'non-loopback sockets of pid {proc.pid}: {bad}'
-        igmp = open('/proc/net/igmp').read().split('\n')
-        # Devices with group memberships: group lines follow their device line.
-        joined_on = set()
-        device = None
-        for line in igmp[1:]:
-            if line and not line.startswith('\t'):
-                device = line.split()[1]
-            elif line.strip() and device is not None:
-                group = line.split()[0]
-                if group.upper() == '010000E0':  # all-hosts group, joined by the kernel
-                    continue
-                joined_on.add(device)
-        assert joined_on <= {'lo'}, f'multicast groups joined on {joined_on}'
+        during = _igmp_users()
+        grown = {k: (baseline.get(k, 0), v) for k, v in during.items()
+                 if k[0] != 'lo' and v > baseline.get(k, 0)}
+        assert not grown, f'multicast groups joined off loopback by our nodes: {grown}'
     finally:
         for proc in procs:
             proc.stop()

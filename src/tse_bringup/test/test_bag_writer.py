@@ -283,23 +283,35 @@ def test_stamper_waits_for_the_clock_keeps_order_and_times_out(tmp_path):
     rec = BagRecorder(w, monotonic=FakeClock())
     a, b = rec.add_topic('/a', F64), rec.add_topic('/b', F64)
     st = PublishTimeStamper(rec, max_wait_s=0.1)
-    st.submit(a, f64(0.0), 1_000, None, now=0.0)      # before any clock: held at sim 0
-    st.clock(2_000, 5 * S_NS, now=0.0)                  # clock 5 s published at w=2000
-    assert st.pending == 0 and rec.held == 1
-    st.submit(a, f64(1.0), 2_500, None, now=0.0)      # covered? no: clock seen up to 2000
+    st.submit(a, f64(0.0), 1_000, None, now=0.0)      # before any clock: waits
+    st.clock(2_000, 5 * S_NS)                           # clock 5 s published at w=2000
+    assert st.pending == 0 and rec.held == 1            # sim time 0 at w=1000: held
+    st.submit(a, f64(1.0), 2_500, None, now=0.0)      # not covered: clock seen up to 2000
     st.submit(b, f64(2.0), 2_200, None, now=0.0)      # covered, but waits behind /a
     assert st.pending == 2 and st.next_deadline() == pytest.approx(0.1)
-    st.clock(3_000, 6 * S_NS, now=0.01)                 # covers 2500: both released
+    st.clock_idle(0.05)                                 # not overdue yet
+    assert st.pending == 2
+    st.clock(3_000, 6 * S_NS)                           # covers 2500: both released
     assert st.pending == 0
-    st.submit(a, f64(3.0), 9_000, None, now=0.02)     # the simulator paused
-    assert st.release(now=0.05) == 0 and st.release(now=0.13) == 1
-    st.submit(b, f64(4.0), 9_500, None, now=0.2)
-    assert st.release(now=0.2, everything=True) == 1
+    st.submit(a, f64(3.0), 9_000, None, now=0.2)      # the simulator paused
+    assert st.release() == 0
+    st.clock_idle(0.25)
+    assert st.pending == 1                              # 0.1 s not over
+    assert st.release() == 0                            # a late recorder: not released
+    st.clock_idle(0.31)                                 # overdue and no clock waiting
+    assert (st.pending, st.uncovered) == (0, 1)
+    st.submit(b, f64(4.0), 9_500, None, now=0.4)
+    assert st.release(everything=True) == 1
+    st.clock(10_000, 7 * S_NS)
+    st.clock(10_500, 7 * S_NS)                          # paused at 7 s: no waiting
+    assert st.clock_map.paused
+    st.submit(a, f64(5.0), 10_600, None, now=0.5)
+    assert st.pending == 0 and st.uncovered == 2
     rec.close()
     with AnyReader([tmp_path / 'b']) as r:
         rows = [(c.topic, t, r.deserialize(d, c.msgtype).data) for c, t, d in r.messages()]
     assert sorted(rows) == sorted([('/a', 5 * S_NS, 0.0), ('/a', 5 * S_NS, 1.0),
                                    ('/b', 5 * S_NS, 2.0), ('/a', 6 * S_NS, 3.0),
-                                   ('/b', 6 * S_NS, 4.0)])
+                                   ('/b', 6 * S_NS, 4.0), ('/a', 7 * S_NS, 5.0)])
     with pytest.raises(ValueError, match='max_wait_s'):
         PublishTimeStamper(rec, max_wait_s=2.0)

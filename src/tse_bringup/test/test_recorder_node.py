@@ -100,7 +100,7 @@ def test_records_every_message_and_closes_on_sigterm(domain, tmp_path):
 
         # live parameter changes: rejected with a reason, or applied
         res = test.set_parameters(RECORDER, {'flush_period_s': 2.0})[0]
-        assert not res.successful and 'out of range' in res.reason and 'Max: 0.9' in res.reason
+        assert not res.successful and 'out of range' in res.reason and 'Max: 0.5' in res.reason
         res = test.set_parameters(RECORDER, {'storage': 'sqlite3'})[0]
         assert not res.successful and 'read-only' in res.reason
         res = test.set_parameters(RECORDER, {'topics': ['!die/*']})[0]
@@ -109,7 +109,7 @@ def test_records_every_message_and_closes_on_sigterm(domain, tmp_path):
         assert test.get_parameters(RECORDER, ['flush_period_s']) == [0.3]
         d_flush, d_dir = test.describe_parameters(RECORDER, ['flush_period_s', 'output_dir'])
         assert d_flush.floating_point_range[0].from_value == 0.05
-        assert d_flush.floating_point_range[0].to_value == 0.9
+        assert d_flush.floating_point_range[0].to_value == 0.5
         assert d_dir.read_only and 'bag directory' in d_dir.description
         graph_hash = str(test.node.get_publishers_info_by_topic(topics[0])[0].topic_type_hash)
 

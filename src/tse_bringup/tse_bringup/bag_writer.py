@@ -1,7 +1,8 @@
 """rosbag2 bag writing that survives ``kill -9``: periodic flush, time stamping, statistics.
 
 No ROS import: the recorder node (:mod:`tse_bringup.recorder_node`) is a thin adapter that
-hands received CDR bytes to a :class:`BagRecorder`.
+hands received CDR bytes to a :class:`BagRecorder`; this module also holds its policies
+(:class:`TopicSelection`, :func:`subscription_qos`, :class:`PublishTimeStamper`).
 
 Crash safety
 ------------
@@ -12,11 +13,11 @@ summary and footer. :class:`BagWriter` therefore
   ``metadata.yaml`` is written), so an interrupted bag is recognisable;
 * on :meth:`BagWriter.flush` closes the pending MCAP chunk (MCAP: every message of a chunk is
   on disk once the chunk record is) or commits the sqlite3 transaction, flushes the file to the
-  kernel and optionally ``fsync``\\ s it (then even a power cut keeps the flushed data).
+  kernel and optionally calls ``fsync`` (then even a power cut keeps the flushed data).
 
-:class:`BagRecorder` flushes every ``flush_period_s`` (<= 1 s), so after ``kill -9`` at most
-the messages of the last flush period are missing, and
-:func:`tse_bringup.bag_recover.recover_bag` rebuilds a complete bag from what is on disk.
+:class:`BagRecorder` flushes every ``flush_period_s``, so after ``kill -9`` only the messages
+of the last flush period are missing, and :func:`tse_bringup.bag_recover.recover_bag` rebuilds
+a complete bag from what is on disk.
 """
 from __future__ import annotations
 
@@ -227,7 +228,10 @@ class BagWriter:
         marker = {'pid': os.getpid(), 'storage': self.storage,
                   'file': self.storage_file.name, 'opened': datetime.now().isoformat(),
                   'custom_data': self.custom_data}
-        self.marker_file.write_text(json.dumps(marker, indent=1), encoding='utf-8')
+        try:
+            self.marker_file.write_text(json.dumps(marker, indent=1), encoding='utf-8')
+        except OSError as exc:
+            raise BagWriteError(f'cannot write {self.marker_file}: {exc}') from exc
         return self
 
     def add_topic(self, topic: str, msgtype: str, *, offered_qos: Sequence[Qos] = (),
@@ -662,6 +666,11 @@ class SimClockMap:
             del self._sim[:self._history]
 
     @property
+    def paused(self) -> bool:
+        """True when the last two clock messages carry the same sim time (sim paused)."""
+        return len(self._sim) >= 2 and self._sim[-1] == self._sim[-2]
+
+    @property
     def last_source_ns(self) -> int:
         """Source time of the latest clock message (-1 before the first)."""
         return self._src[-1] if self._src else -1
@@ -676,25 +685,30 @@ class PublishTimeStamper:
     """Stamps messages with their publication time in sim time, then hands them on.
 
     A message published at wall time ``w`` can arrive before the clock message published just
-    before it (different DDS readers). It waits until the clock history covers ``w`` (a clock
-    published at or after ``w`` was seen) or ``max_wait_s`` has passed (simulator paused or
-    stopped), then goes to the :class:`BagRecorder` with ``clock_map.sim_at(w)``; arrival
-    order is kept.
+    before it (different DDS readers; a clock sample being repaired by reliable DDS). It waits
+    until the clock history covers ``w`` (a clock published at or after ``w`` was seen), then
+    goes to the :class:`BagRecorder` with ``clock_map.sim_at(w)``; arrival order is kept.
+    While the simulator is paused (its last two clocks equal) nothing waits: the sim time is
+    the paused one. A message still uncovered after ``max_wait_s`` is released when the clock
+    queue was found empty after that (:meth:`clock_idle`) with the latest sim time known,
+    and counted in :attr:`uncovered`.
 
     Parameters
     ----------
     recorder : BagRecorder
     max_wait_s : float
-        Longest wait for the clock (s of wall time), part of what ``kill -9`` can lose.
+        Longest wait for the clock (s of wall time); adds to what ``kill -9`` can lose.
     """
 
-    def __init__(self, recorder: BagRecorder, *, max_wait_s: float = 0.1,
+    def __init__(self, recorder: BagRecorder, *, max_wait_s: float = 0.5,
                  clock_map: SimClockMap | None = None) -> None:
         if not (0.0 <= max_wait_s <= 1.0):
             raise ValueError(f'max_wait_s={max_wait_s} must be in [0, 1] s')
         self.recorder = recorder
         self.clock_map = clock_map or SimClockMap()
         self.max_wait_s = max_wait_s
+        self.uncovered = 0
+        self._idle_at = float('-inf')
         self._pending: deque[tuple[float, int, bytes | memoryview, int, int | None]] = deque()
 
     @property
@@ -703,31 +717,41 @@ class PublishTimeStamper:
         return len(self._pending)
 
     def next_deadline(self) -> float | None:
-        """Monotonic time at which the oldest waiting message is released anyway."""
+        """Monotonic time after which the oldest waiting message may be released uncovered."""
         return self._pending[0][0] if self._pending else None
 
     def submit(self, handle: int, data: bytes | memoryview, source_ns: int,
                seq: int | None, now: float) -> None:
         """A message published at wall time ``source_ns`` (ns) arrived at monotonic ``now``."""
         cmap = self.clock_map
-        if not self._pending and source_ns <= cmap.last_source_ns:
+        if not self._pending and (source_ns <= cmap.last_source_ns or cmap.paused):
             self.recorder.record(handle, data, cmap.sim_at(source_ns), seq)
         else:
             self._pending.append((now + self.max_wait_s, handle, data, source_ns, seq))
 
-    def clock(self, source_ns: int, sim_ns: int, now: float) -> None:
+    def clock(self, source_ns: int, sim_ns: int) -> None:
         """A clock message: extend the map and release what it covers."""
         self.clock_map.add(source_ns, sim_ns)
-        self.release(now)
+        if self._pending:
+            self.release()
 
-    def release(self, now: float, everything: bool = False) -> int:
+    def clock_idle(self, now: float) -> None:
+        """The clock queue was found empty at monotonic ``now``: release overdue messages."""
+        self._idle_at = now
+        if self._pending:
+            self.release()
+
+    def release(self, everything: bool = False) -> int:
         """Hand on, in order, every covered or overdue message; return how many."""
         pending, cmap, record = self._pending, self.clock_map, self.recorder.record
+        last, paused, idle_at = cmap.last_source_ns, cmap.paused, self._idle_at
         n = 0
         while pending:
             deadline, handle, data, source_ns, seq = pending[0]
-            if not (everything or source_ns <= cmap.last_source_ns or deadline <= now):
-                break
+            if not (source_ns <= last or paused):
+                if not (everything or deadline <= idle_at):
+                    break
+                self.uncovered += 1
             pending.popleft()
             record(handle, data, cmap.sim_at(source_ns), seq)
             n += 1

@@ -34,8 +34,8 @@ def register_record(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     p.add_argument('--sim-time', action='store_true', help='stamp with sim time (/clock)')
     p.add_argument('--record-clock', action='store_true', help='also record /clock')
-    p.add_argument('--flush-period', type=float, default=0.5, metavar='S',
-                   help='seconds between flushes to disk, <= 1 (default 0.5)')
+    p.add_argument('--flush-period', type=float, default=0.25, metavar='S',
+                   help='seconds between flushes to disk, <= 0.5 (default 0.25)')
     p.add_argument('--params-file', type=Path, help='ROS params file for the recorder')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: environment)')
     p.set_defaults(func=_run_record)

@@ -45,7 +45,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagRecorder,
-                                    BagWriteError, BagWriter, PublishTimeStamper,
+                                    BagWriter, PublishTimeStamper,
                                     TopicSelection, decode_clock, default_bag_name,
                                     subscription_qos, validate_bag_name)
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
@@ -54,9 +54,10 @@ from tse_bringup.node_main import run_node
 __all__ = ['RecorderNode', 'main', 'PARAM_SPECS', 'CLOCK_WAIT_S']
 
 _SEQ_UNSUPPORTED = 2**64 - 1
-_MAX_BATCH = 2000           # messages taken from one subscription before looking at others
+_MAX_BATCH = 500            # messages taken from one subscription before looking at others
 _MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
-CLOCK_WAIT_S = 0.1          # longest wait of a message for the clock to cover it (sim time)
+_COALESCE_S = 0.01          # shortest time between two rounds of takes (CPU per message)
+CLOCK_WAIT_S = 0.5          # longest wait of a message for the clock to cover it (sim time)
 _STAMP_TEXT = {'sim_publish': 'publication time in sim time (mapped onto /clock)',
                'publish': 'publication time in system time',
                'receive': 'reception time in ROS time'}
@@ -79,14 +80,15 @@ PARAM_SPECS = (
     ParamSpec('record_clock', False, 'also record clock topics (/clock)'),
     ParamSpec('discovery_period_s', 1.0, 'period of the search for new topics', 's', 0.1,
               60.0),
-    ParamSpec('flush_period_s', 0.5, 'period of the flush to disk; a kill -9 loses at most '
-              'this plus 0.1 s', 's', 0.05, 0.9),
+    ParamSpec('flush_period_s', 0.25, 'period of the flush to disk: what a kill -9 loses '
+              '(plus, under sim time, messages still waiting for their clock: <= 0.5 s)', 's',
+              0.05, 0.5),
     ParamSpec('stamp', 'publish', 'message time stamp: publication time (DDS source time, '
               'mapped onto /clock under use_sim_time) or reception time, in ROS time',
               read_only=True, choices=('publish', 'receive')),
     ParamSpec('fsync', True, 'fsync the bag on every flush (survives a power cut)',
               read_only=True),
-    ParamSpec('qos_depth', 1000, 'subscription queue depth (bursts at 50-100x real time)',
+    ParamSpec('qos_depth', 5000, 'subscription queue depth (bursts at 50-100x real time)',
               '', 10, 100_000, read_only=True),
 )
 
@@ -210,15 +212,20 @@ class RecorderNode(TseNode):
             self.recorder = BagRecorder(writer, flush_period_s=self.params['flush_period_s'])
             if self._mode == 'sim_publish':
                 self.stamper = PublishTimeStamper(self.recorder, max_wait_s=CLOCK_WAIT_S)
-        except BagWriteError as exc:
+        except Exception as exc:  # whatever keeps the bag from being created: config error
             self._open_error = str(exc)
             return
         finally:
             self._opened.set()
         next_discovery = 0.0
+        last_take = 0.0
         try:
             while not self._stop.is_set() and self.context.ok():
                 now = time.monotonic()
+                if now - last_take < _COALESCE_S:     # let messages gather: fewer, bigger
+                    self._stop.wait(_COALESCE_S - (now - last_take))     # takes per topic
+                    now = time.monotonic()
+                last_take = now
                 if now >= next_discovery:
                     self._discover()
                     next_discovery = now + self.params['discovery_period_s']
@@ -226,8 +233,6 @@ class RecorderNode(TseNode):
                 if self.stamper is not None and self.stamper.pending:
                     timeout = min(timeout, self.stamper.next_deadline() - now)
                 self._wait_and_take(max(0.0, timeout))
-                if self.stamper is not None and self.stamper.pending:
-                    self.stamper.release(time.monotonic())
                 self.recorder.maybe_flush()
         except Exception as exc:  # a broken recording must be visible, not silent
             if self.context.ok() and not self._stop.is_set():
@@ -238,8 +243,11 @@ class RecorderNode(TseNode):
 
     def _wait_and_take(self, timeout_s: float) -> None:
         entries = self._entry_list
+        stamper = self.stamper
         if not entries:
             self._stop.wait(timeout_s)
+            if stamper is not None:
+                stamper.clock_idle(time.monotonic())
             return
         ws = self._wait_set
         if ws is None:
@@ -250,19 +258,21 @@ class RecorderNode(TseNode):
         for e in entries:
             ws.add_subscription(e.subscription.handle)
         ws.wait(int(timeout_s * 1e9))
-        ready = ws.get_ready_entities('subscription')
-        if ready:
-            ready = set(ready)
-            for e in entries:                     # the clock entry comes first
-                if e.subscription.handle.pointer in ready:
-                    self._drain(e)
+        ready = set(ws.get_ready_entities('subscription'))
+        if entries[0].is_clock:                 # the clock first, to its last message
+            self._drain_clock(entries[0])
+        if stamper is not None:
+            stamper.clock_idle(time.monotonic())
+        for e in entries:
+            if not e.is_clock and e.subscription.handle.pointer in ready:
+                self._drain(e)
 
     def _entries_changed(self) -> None:
         self._entry_list = sorted(self._entries.values(), key=lambda e: not e.is_clock)
         self._wait_set = None
 
     def _drain(self, e: _Entry) -> int:
-        """Take every message waiting on ``e`` (at most a batch) and record it."""
+        """Take the messages waiting on ``e`` (at most a batch) and record them."""
         take = e.subscription.handle.take_message
         record = self.recorder.record
         cls, handle = e.msg_class, e.handle
@@ -279,13 +289,7 @@ class RecorderNode(TseNode):
             seq = info.get('publication_sequence_number')
             if seq in (0, _SEQ_UNSUPPORTED):
                 seq = None
-            if e.is_clock:
-                sim_ns = decode_clock(data)
-                if stamper is not None:
-                    stamper.clock(info.get('source_timestamp') or time.time_ns(), sim_ns, now)
-                if handle is not None:
-                    record(handle, data, sim_ns, seq)
-            elif mode == 'sim_publish':
+            if stamper is not None:
                 stamper.submit(handle, data, info.get('source_timestamp') or time.time_ns(),
                                seq, now)
             elif mode == 'publish' and info.get('source_timestamp'):
@@ -296,15 +300,38 @@ class RecorderNode(TseNode):
                 record(handle, data, stamp, seq)
         return n
 
+    def _drain_clock(self, e: _Entry) -> int:
+        """Take every waiting clock message: feed the stamper, record it if selected."""
+        take = e.subscription.handle.take_message
+        stamper, handle = self.stamper, e.handle
+        n = 0
+        while True:
+            got = take(e.msg_class, True)
+            if got is None:
+                return n
+            data, info = got
+            n += 1
+            sim_ns = decode_clock(data)
+            if stamper is not None:
+                stamper.clock(info.get('source_timestamp') or time.time_ns(), sim_ns)
+            if handle is not None:
+                seq = info.get('publication_sequence_number')
+                self.recorder.record(handle, data, sim_ns,
+                                     None if seq in (0, _SEQ_UNSUPPORTED) else seq)
+
     def _finish(self) -> None:
         try:
             for e in self._entry_list:              # what DDS delivered before the stop
-                self._drain(e)
+                if e.is_clock:
+                    self._drain_clock(e)
+                else:
+                    while self._drain(e) == _MAX_BATCH:
+                        pass
         except Exception:  # the context may be shut down already: keep what we have
             pass
         try:
             if self.stamper is not None:
-                self.stamper.release(time.monotonic(), everything=True)
+                self.stamper.release(everything=True)
             summary = self.recorder.close()
             self._summary_text = summary.describe()
             self.get_logger().info('closed ' + self._summary_text)
@@ -422,6 +449,10 @@ class RecorderNode(TseNode):
         if self._skipped:
             level = DiagLevel.WARN
             problems.append(f'{len(self._skipped)} topics not recordable')
+        if self.stamper is not None and self.stamper.uncovered:
+            level = DiagLevel.WARN
+            problems.append(f'{self.stamper.uncovered} messages stamped without their clock '
+                            '(recorder or clock late)')
         if self._sim_time and st.held:
             level = DiagLevel.WARN
             problems.append('use_sim_time is set but the clock has not started')
@@ -440,6 +471,7 @@ class RecorderNode(TseNode):
             'lost': st.lost, 'held_before_clock': st.held,
             'superseded_before_clock': st.superseded,
             'waiting_for_clock': self.stamper.pending if self.stamper is not None else 0,
+            'stamped_without_clock': self.stamper.uncovered if self.stamper is not None else 0,
             'flushes': st.flushes, 'seconds_since_flush': st.seconds_since_flush,
             'flush_period_s': self.recorder.flush_period_s,
         }

@@ -63,15 +63,17 @@ def test_plc_bridge_publishes_takes_commands_and_reports(ros, shared_plc):
             ros.spin(0.1)
         ros.wait_until(lambda: dev.server.read_command('drive/screw_speed/command') == 145.0,
                        3, 'command applied')
-        ros.wait_until(lambda: 'command drive/screw_speed/command' in _statuses(
-            diags[-3:], '/tse/plc_bridge'), 3, 'diagnostics')
+        def reported() -> bool:
+            c = _statuses(diags[-3:], '/tse/plc_bridge').get('command drive/screw_speed/command')
+            return c is not None and _values(c)['readback'] == '145'
+
+        ros.wait_until(reported, 4, 'read-back in the diagnostics')
         st = _statuses(diags[-3:], '/tse/plc_bridge')
         assert st['connection'].level == b'\x00' and st['connection'].message == 'connected'
         assert _values(st['connection'])['acquisition'] == 'subscription'
         assert st['channels'].level == b'\x00'
         assert float(_values(st['channels'])['die/melt_temperature.rate_hz']) > 5.0
-        c = st['command drive/screw_speed/command']
-        assert c.message == 'remote_active' and _values(c)['readback'] == '145'
+        assert st['command drive/screw_speed/command'].message == 'remote_active'
         assert 'bridge_latency_p99_ms' in _values(st['errors'])
         # Local mode: nothing more is written.
         res = ros.set_parameters('/tse/plc_bridge', {'command_mode': 'local'})
@@ -108,7 +110,9 @@ def test_feeder_bridge_publishes_takes_commands_and_reports(ros, feeder_device):
             cmd.publish(Float64(data=6.2))
             ros.spin(0.1)
         ros.wait_until(lambda: abs(srv.get_field('setpoint') - 6.2) < 1e-6, 3, 'set-point')
-        ros.wait_until(lambda: 'device' in _statuses(diags[-3:], '/tse/feeder_bridge'), 3,
+        ros.wait_until(lambda: 'device' in _statuses(diags[-2:], '/tse/feeder_bridge')
+                       and _values(_statuses(diags[-2:], '/tse/feeder_bridge')[
+                           'command feeder/feed_rate/command'])['guard_rejected'] == '8', 4,
                        'diagnostics')
         st = _statuses(diags[-3:], '/tse/feeder_bridge')
         assert st['connection'].message == 'connected'

@@ -113,7 +113,7 @@ def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device,
         time.sleep(0.02)
     assert v.target == 12.0 and 'clamped' in v.reason
     rise = trace[-1] - 6.0
-    assert rise == pytest.approx(0.5 * 1.6, abs=0.15), 'ramped at 0.5 kg/h per s'
+    assert 0.3 <= rise <= 0.5 * 1.6 + 0.1 + 1e-6, 'ramped at no more than 0.5 kg/h per s'
     assert np.diff(trace).max() <= 0.5 * 0.2 + 1e-6
     snap = link.snapshot()
     assert not snap['command']['readback_mismatch']

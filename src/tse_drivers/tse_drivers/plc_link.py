@@ -169,6 +169,7 @@ class _CommandChannel:
         self.t_written: float | None = None
         self.readback: float | None = None
         self.mismatch = False
+        self.out_reported = False
 
 
 class PlcLink:
@@ -539,10 +540,19 @@ class PlcLink:
         if value is None:
             return
         with self._lock:
+            first = ch.needs_sync
             if ch.guard.sync(value, time.monotonic()):
                 ch.needs_sync = False
                 ch.last_written = None
-        self._log('info', f'{tag.topic}: synchronised to {value:g} {tag.unit} from {source}')
+            out = ch.guard.state is GuardState.OUT_OF_BOUNDS
+            report_out = out and not ch.out_reported
+            ch.out_reported = out
+        if first:
+            self._log('info', f'{tag.topic}: synchronised to {value:g} {tag.unit} from {source}')
+        if report_out:
+            g = tag.guard
+            self._log('error', f'{tag.topic}: device at {value:g} {tag.unit} is outside the '
+                               f'bounds [{g.low:g}, {g.high:g}]: not taken over')
 
     async def _service_command(self, client: Any, ch: _CommandChannel) -> None:
         from asyncua import ua

@@ -19,11 +19,15 @@ commands). Exit code: 0 after a complete sequence, 3 after an abort, 2 on a conf
 error.
 
 Run it through ``tse-ident excite seq.json`` or ``python -m tse_ident.excitation_node
---ros-args -p sequence_files:=[seq.json]``.
+--ros-args -p sequence_files:=[seq.json]``. Without files, ``design.kind: rbs`` designs the
+sequence from parameters (:func:`tse_ident.excitation_design.rbs`: ``design.channel``,
+``design.n_values``, ``design.band`` as fractions of Nyquist (eq. 4.9), ``design.levels``,
+``design.hold_s``, ``design.seed``), so a scenario file can hold the whole experiment.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -32,13 +36,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 from tse_bringup.base_node import DiagLevel, ParamFileError, ParamSpec, TseNode
 
-from .excitation_design import ExcitationSequence
+from .excitation_design import ExcitationSequence, rbs
 from .excitation_player import ChannelPlan, ExcitationPlayer, SafeBand
 
 __all__ = ['ExcitationNode', 'main']
@@ -78,6 +83,19 @@ def _specs() -> list[ParamSpec]:
         ParamSpec('controller_mode_topic', '', "std_msgs/String topic with the controller "
                   "mode; play only while it reads 'manual' ('' = not checked)", read_only=True),
         ParamSpec('safe_band.enabled', True, 'abort when a controlled variable leaves its band'),
+        ParamSpec('design.kind', '', "'rbs': design the sequence from the design.* parameters "
+                  "when sequence_files is empty ('' = files only)", read_only=True,
+                  choices=('', 'rbs')),
+        ParamSpec('design.channel', 'drive/screw_speed/command', 'command topic of the design',
+                  read_only=True, choices=tuple(_CHANNELS)),
+        ParamSpec('design.n_values', 120, 'number of values', '', 2, 100_000, read_only=True),
+        ParamSpec('design.band', [0.0, 0.08], '[omega_L, omega_U], fractions of Nyquist '
+                  '(eq. 4.9)', read_only=True, validator=_band_ok),
+        ParamSpec('design.levels', [120.0, 160.0], '[low, high] value', '', read_only=True,
+                  validator=_band_ok),
+        ParamSpec('design.hold_s', 60.0, 'hold time of each value', 's', 1e-3, 1e6,
+                  read_only=True),
+        ParamSpec('design.seed', 0, 'seed of the design', '', 0, 2**31 - 1, read_only=True),
     ]
     for group, _topic, unit, nominal, rate, lo, hi in _CHANNELS.values():
         specs += [
@@ -138,12 +156,14 @@ class ExcitationNode(TseNode):
     # -- set-up -----------------------------------------------------------------------------
     def _plans(self) -> list[ChannelPlan]:
         files = [f for f in self.params['sequence_files'] if f]
-        if not files:
-            raise ParamFileError('sequence_files: give at least one sequence JSON file')
+        if not files and not self.params['design.kind']:
+            raise ParamFileError('sequence_files: give at least one sequence JSON file '
+                                 '(or design.kind: rbs)')
         plans = []
-        for f in files:
+        for f in files or [None]:
             try:
-                seq = ExcitationSequence.from_json(Path(f).read_text(encoding='utf-8'))
+                seq = (self._designed() if f is None else
+                       ExcitationSequence.from_json(Path(f).read_text(encoding='utf-8')))
             except (OSError, ValueError) as exc:
                 raise ParamFileError(f'sequence_files: {f}: {exc}') from None
             topic = seq.channel.strip('/')
@@ -159,6 +179,15 @@ class ExcitationNode(TseNode):
             except ValueError as exc:
                 raise ParamFileError(f'sequence_files: {f}: {exc}') from None
         return plans
+
+    def _designed(self) -> ExcitationSequence:
+        """The RBS of the ``design.*`` parameters (thesis sec. 4.5.3, 5.3)."""
+        p = self.params
+        topic = p['design.channel']
+        seq = rbs(p['design.n_values'], p['design.band'], p['design.levels'],
+                  p['design.hold_s'], rng=np.random.default_rng(p['design.seed']),
+                  unit=_CHANNELS[topic][2], channel=topic)
+        return dataclasses.replace(seq, design={**seq.design, 'seed': p['design.seed']})
 
     # -- callbacks --------------------------------------------------------------------------
     def _on_mode(self, msg: String) -> None:

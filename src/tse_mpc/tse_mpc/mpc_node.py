@@ -132,7 +132,10 @@ class ControllerNodeBase(TseNode):
         reason = self.validate_parameters(p)
         if reason:
             raise ValueError(reason)
-        self.spec: ModelSpec = load_model_file(p['model_file'])
+        try:
+            self.spec: ModelSpec = load_model_file(p['model_file'])
+        except FileNotFoundError as exc:
+            raise ValueError(f'model_file: {exc}') from None
         if self.spec.output_names != OUTPUTS or self.spec.input_names != INPUTS:
             raise ValueError(f'model_file {p["model_file"]!r}: outputs {self.spec.output_names}'
                              f' and inputs {self.spec.input_names}; this node needs '

@@ -128,7 +128,7 @@ def test_bridged_commands_reach_the_plant_within_the_rate_limits(rig):
              and feeder.snapshot()['command']['output'] is not None, 10, 'synced')
     n0 = len(steps.snapshot())
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 1.5:
+    while time.monotonic() - t0 < 2.2:
         plc.command(SPEED_CMD, 145.0)
         feeder.command(FEED_CMD, 6.5)
         time.sleep(0.05)
