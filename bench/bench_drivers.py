@@ -94,7 +94,7 @@ class Devices:
 
         self.feeder.on_request = served
         self.loop.start()
-        self.loop.submit(self.plc.start({'drive/screw_speed/command': 140.0})).result(20)
+        self.loop.submit(self.plc.start({'drive/screw_speed/command': 140.0})).result(60)
         self.feeder.set_field('setpoint', 6.0)
         self.loop.submit(self.feeder.start()).result(10)
         self._task = self.loop.submit(self._run())

@@ -153,6 +153,7 @@ def main() -> None:
     parser.add_argument('--seed', type=int, default=2)
     args = parser.parse_args()
     warnings.filterwarnings('ignore', message='unable to solve optimal control problem')
+    warnings.filterwarnings('ignore', message='At least one constraint is unbounded')
     rng = np.random.default_rng(args.seed)
     model = discretise(SPEC)
     ctrl = MpcController(model, MpcSettings(control_horizon=args.horizon))

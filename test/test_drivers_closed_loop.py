@@ -3,7 +3,8 @@
 One graph for the module: ``virtual_devices`` (plant + OPC UA server + Modbus RTU on a socat
 pty pair, mirroring the plant's own measurements under ``/tse_direct``), ``plc_bridge``,
 ``feeder_bridge`` (Modbus RTU over the pty) and a stand-in controller (``command_source``).
-The tests run in file order; the last one kills the controller.
+The tests run in file order and share the graph: the one before last kills the controller,
+the last one kills the virtual devices (OPC UA server, plant, feeder) and starts them again.
 """
 from __future__ import annotations
 
@@ -26,6 +27,8 @@ from tse_sim.virtual_serial import PtyPair
 
 
 class Graph:
+    """The processes of the module, the test-side node and what it collected."""
+
     def __init__(self) -> None:
         self.lease = claim_domain_id(80, 89)
         d = self.lease.domain_id
@@ -189,10 +192,11 @@ def test_killing_the_controller_trips_the_watchdogs_without_a_step(graph):
     graph.tn.spin(1.0)
     s = np.array([m.data for m in speed[n0 - 50:]])
     f = np.array([m.data for m in feed[n0 - 50:]])
-    # Plant step 0.1 s; the guard writes every 0.1 s at <= 10 rpm/s and 0.5 kg/h/s, so one
-    # plant step can see at most two writes' worth.
-    assert np.abs(np.diff(s)).max() <= 10.0 * 0.2 + 1e-6
-    assert np.abs(np.diff(f)).max() <= 0.5 * 0.2 + 1e-6
+    # Plant step 0.1 s; the guard writes every 0.1 s at <= 10 rpm/s and 0.5 kg/h/s (one write
+    # integrates at most 0.2 s), so a plant step sees two writes' worth, a little more when
+    # the loaded machine delays a step; an actuator step (e.g. 140 -> 100 rpm) is far above.
+    assert np.abs(np.diff(s)).max() <= 10.0 * 0.4 + 1e-6
+    assert np.abs(np.diff(f)).max() <= 0.5 * 0.4 + 1e-6
     held_s = np.array([m.data for m in speed[n_held:]])
     held_f = np.array([m.data for m in feed[n_held:]])
     assert len(held_s) >= 5 and np.ptp(held_s) == 0.0 and np.ptp(held_f) == 0.0

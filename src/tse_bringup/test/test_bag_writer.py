@@ -283,9 +283,13 @@ def test_stamper_waits_for_the_clock_keeps_order_and_times_out(tmp_path):
     rec = BagRecorder(w, monotonic=FakeClock())
     a, b = rec.add_topic('/a', F64), rec.add_topic('/b', F64)
     st = PublishTimeStamper(rec, max_wait_s=0.1)
+    st.submit(a, f64(-1.0), 500, None, now=0.0)       # no clock publisher yet: waits,
+    st.clock_idle(0.2)                                  # then goes as sim time 0 (held),
+    assert (st.pending, st.uncovered, rec.held) == (0, 0, 1)   # not counted as uncovered
     st.submit(a, f64(0.0), 1_000, None, now=0.0)      # before any clock: waits
     st.clock(2_000, 5 * S_NS)                           # clock 5 s published at w=2000
     assert st.pending == 0 and rec.held == 1            # sim time 0 at w=1000: held
+    assert rec.stats().superseded == 1                  # -1.0 replaced by 0.0
     st.submit(a, f64(1.0), 2_500, None, now=0.0)      # not covered: clock seen up to 2000
     st.submit(b, f64(2.0), 2_200, None, now=0.0)      # covered, but waits behind /a
     assert st.pending == 2 and st.next_deadline() == pytest.approx(0.1)
@@ -314,4 +318,4 @@ def test_stamper_waits_for_the_clock_keeps_order_and_times_out(tmp_path):
                                    ('/b', 5 * S_NS, 2.0), ('/a', 6 * S_NS, 3.0),
                                    ('/b', 6 * S_NS, 4.0), ('/a', 7 * S_NS, 5.0)])
     with pytest.raises(ValueError, match='max_wait_s'):
-        PublishTimeStamper(rec, max_wait_s=2.0)
+        PublishTimeStamper(rec, max_wait_s=6.0)

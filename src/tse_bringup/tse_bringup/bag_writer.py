@@ -691,19 +691,21 @@ class PublishTimeStamper:
     While the simulator is paused (its last two clocks equal) nothing waits: the sim time is
     the paused one. A message still uncovered after ``max_wait_s`` is released when the clock
     queue was found empty after that (:meth:`clock_idle`) with the latest sim time known,
-    and counted in :attr:`uncovered`.
+    and counted in :attr:`uncovered`. Normally a message waits a few ms; a clock sample lost
+    on the wire under load and repaired by reliable DDS stalled the clock for 0.6 s in a
+    measured run, hence the default of 2 s.
 
     Parameters
     ----------
     recorder : BagRecorder
     max_wait_s : float
-        Longest wait for the clock (s of wall time); adds to what ``kill -9`` can lose.
+        Longest wait for the clock (s of wall time); what waits is lost by a ``kill -9``.
     """
 
-    def __init__(self, recorder: BagRecorder, *, max_wait_s: float = 0.5,
+    def __init__(self, recorder: BagRecorder, *, max_wait_s: float = 2.0,
                  clock_map: SimClockMap | None = None) -> None:
-        if not (0.0 <= max_wait_s <= 1.0):
-            raise ValueError(f'max_wait_s={max_wait_s} must be in [0, 1] s')
+        if not (0.0 <= max_wait_s <= 5.0):
+            raise ValueError(f'max_wait_s={max_wait_s} must be in [0, 5] s')
         self.recorder = recorder
         self.clock_map = clock_map or SimClockMap()
         self.max_wait_s = max_wait_s
@@ -751,7 +753,8 @@ class PublishTimeStamper:
             if not (source_ns <= last or paused):
                 if not (everything or deadline <= idle_at):
                     break
-                self.uncovered += 1
+                if last >= 0:              # before the first clock it is sim time 0 anyway
+                    self.uncovered += 1
             pending.popleft()
             record(handle, data, cmap.sim_at(source_ns), seq)
             n += 1

@@ -57,7 +57,7 @@ _SEQ_UNSUPPORTED = 2**64 - 1
 _MAX_BATCH = 500            # messages taken from one subscription before looking at others
 _MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
 _COALESCE_S = 0.01          # shortest time between two rounds of takes (CPU per message)
-CLOCK_WAIT_S = 0.5          # longest wait of a message for the clock to cover it (sim time)
+CLOCK_WAIT_S = 2.0          # longest wait of a message for the clock to cover it (sim time)
 _STAMP_TEXT = {'sim_publish': 'publication time in sim time (mapped onto /clock)',
                'publish': 'publication time in system time',
                'receive': 'reception time in ROS time'}
@@ -81,8 +81,8 @@ PARAM_SPECS = (
     ParamSpec('discovery_period_s', 1.0, 'period of the search for new topics', 's', 0.1,
               60.0),
     ParamSpec('flush_period_s', 0.25, 'period of the flush to disk: what a kill -9 loses '
-              '(plus, under sim time, messages still waiting for their clock: <= 0.5 s)', 's',
-              0.05, 0.5),
+              '(plus, under sim time, messages still waiting for their clock: normally a few '
+              'ms)', 's', 0.05, 0.5),
     ParamSpec('stamp', 'publish', 'message time stamp: publication time (DDS source time, '
               'mapped onto /clock under use_sim_time) or reception time, in ROS time',
               read_only=True, choices=('publish', 'receive')),
@@ -171,6 +171,7 @@ class RecorderNode(TseNode):
         self._skipped: dict[str, str] = {}
         self._error: str | None = None
         self._summary_text = ''
+        self._summary_logged = False
         self._stop = threading.Event()
         self._rate_ref = (time.monotonic(), 0, 0)
         self._rates = (0.0, 0.0)
@@ -333,8 +334,10 @@ class RecorderNode(TseNode):
             if self.stamper is not None:
                 self.stamper.release(everything=True)
             summary = self.recorder.close()
-            self._summary_text = summary.describe()
-            self.get_logger().info('closed ' + self._summary_text)
+            self._summary_text = 'closed ' + summary.describe()
+            if self.context.ok():       # else rosout is gone: on_shutdown prints it
+                self.get_logger().info(self._summary_text)
+                self._summary_logged = True
         except Exception as exc:
             self._error = f'closing the bag failed: {exc}'
             self.get_logger().error(f'{self._error}; run `tse recover {self.bag_path}`')
@@ -352,7 +355,9 @@ class RecorderNode(TseNode):
             self._entries_changed()
             self.destroy_subscription(e.subscription)
             self.get_logger().info(f'stopped recording {topic} (no longer selected)')
-        for topic, types in self.get_topic_names_and_types():
+        graph = sorted(self.get_topic_names_and_types(),      # the clock first
+                       key=lambda tt: tt[0] != self._clock_topic)
+        for topic, types in graph:
             entry = self._entries.get(topic)
             if entry is not None:
                 if entry.handle is not None:
@@ -495,7 +500,7 @@ class RecorderNode(TseNode):
     def on_shutdown(self) -> None:
         """Called by :func:`run_node` on SIGINT/SIGTERM: close the bag, print the summary."""
         text = self.stop_recording()
-        if text:
+        if text and not self._summary_logged:
             print(f'[recorder] {text}', file=sys.stderr, flush=True)
 
     def destroy_node(self) -> None:

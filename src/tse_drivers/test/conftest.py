@@ -56,7 +56,7 @@ class PlcDevice:
 
     def start(self) -> None:
         cmd = self.table.commands[0].topic
-        self.loop.submit(self.server.start({**self.values, cmd: self.setpoint})).result(10)
+        self.loop.submit(self.server.start({**self.values, cmd: self.setpoint})).result(30)
         self._feed = self.loop.submit(self._run())
 
     async def _run(self) -> None:
@@ -134,7 +134,7 @@ def feeder_device(io_loop, register_map) -> Iterator[Callable[..., RegisterServe
         srv.set_field('setpoint', setpoint)
         srv.set_field('actual_feed_rate', actual)
         srv.set_field('status', {'running': True, 'remote': True})
-        io_loop.submit(srv.start()).result(10)
+        io_loop.submit(srv.start()).result(30)
         made.append(srv)
         return srv
 

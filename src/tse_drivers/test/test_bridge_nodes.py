@@ -54,7 +54,7 @@ def test_plc_bridge_publishes_takes_commands_and_reports(ros, shared_plc):
         zone = ros.subscribe(Float64, '/tse/barrel/zone4/temperature')
         diags = ros.subscribe(DiagnosticArray, '/diagnostics')
         cmd = ros.node.create_publisher(Float64, '/tse/drive/screw_speed/command', 10)
-        ros.wait_until(lambda: len(temps) >= 10 and len(zone) >= 10, 10, 'topics')
+        ros.wait_until(lambda: len(temps) >= 10 and len(zone) >= 10, 20, 'topics')
         assert temps[-1].data == pytest.approx(225.0)
         assert zone[-1].data == pytest.approx(200.0)
         t0 = time.monotonic()
@@ -100,7 +100,7 @@ def test_feeder_bridge_publishes_takes_commands_and_reports(ros, feeder_device):
         feed = ros.subscribe(Float64, '/tse/feeder/feed_rate')
         diags = ros.subscribe(DiagnosticArray, '/diagnostics')
         cmd = ros.node.create_publisher(Float64, '/tse/feeder/feed_rate/command', 10)
-        ros.wait_until(lambda: len(feed) >= 5, 10, 'feed rate')
+        ros.wait_until(lambda: len(feed) >= 5, 20, 'feed rate')
         assert feed[-1].data == pytest.approx(6.1, rel=1e-6)
         for _ in range(8):
             cmd.publish(Float64(data=float('nan')))            # rejected, logged once

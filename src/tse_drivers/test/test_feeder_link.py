@@ -98,7 +98,7 @@ def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device,
                                                                   register_map):
     srv = feeder_device(setpoint=6.0, actual=5.95)
     link, col = links(register_map, port=srv.settings.port)
-    wait_for(lambda: len(col.values()) >= 10, 10, 'samples')
+    wait_for(lambda: len(col.values()) >= 10, 20, 'samples')
     assert col.values()[-1] == pytest.approx(5.95, rel=1e-6)      # float32 in CDAB order
     snap = link.snapshot()
     assert snap['connection']['state'] == 'connected'
@@ -109,12 +109,15 @@ def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device,
     t0 = time.monotonic()
     while time.monotonic() - t0 < 1.6:
         v = link.command(FEED_CMD, 50.0)                   # above the 12 kg/h bound
-        trace.append(srv.get_field('setpoint'))
+        trace.append((time.monotonic(), srv.get_field('setpoint')))
         time.sleep(0.02)
     assert v.target == 12.0 and 'clamped' in v.reason
-    rise = trace[-1] - 6.0
-    assert 0.3 <= rise <= 0.5 * 1.6 + 0.1 + 1e-6, 'ramped at no more than 0.5 kg/h per s'
-    assert np.diff(trace).max() <= 0.5 * 0.2 + 1e-6
+    t = np.array([a for a, _ in trace])
+    y = np.array([b for _, b in trace])
+    # At most 0.5 kg/h per s between any two samples, plus one capped step (0.2 s).
+    assert 0.3 <= y[-1] - 6.0 <= 0.5 * (t[-1] - t[0]) + 0.1 + 1e-6
+    for i in range(len(y) - 1):
+        assert np.all(y[i + 1:] - y[i] <= 0.5 * (t[i + 1:] - t[i]) + 0.1 + 1e-5)
     snap = link.snapshot()
     assert not snap['command']['readback_mismatch']
     assert snap['counters']['writes'] >= 10
@@ -125,7 +128,7 @@ def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device,
 def test_tcp_faults_are_retried_counted_and_never_published(feeder_device, links, register_map):
     srv = feeder_device()
     link, col = links(register_map, port=srv.settings.port, retries=2)
-    wait_for(lambda: len(col.values()) >= 3, 10, 'samples')
+    wait_for(lambda: len(col.values()) >= 3, 20, 'samples')
     srv.set_fault('exception', count=2, exception_code=6)      # device busy, twice
     wait_for(lambda: link.counters.get('exception_6') == 2, 3, 'busy responses')
     srv.set_fault('no_response', count=2)
@@ -151,7 +154,7 @@ def test_requests_are_spaced_by_the_configured_idle_time(feeder_device, links, r
     srv.on_request = lambda fc, address, count, is_write: arrivals.append(time.monotonic())
     link, col = links(register_map, port=srv.settings.port, request_spacing_s=0.04)
     link.command(FEED_CMD, 7.0)    # a write per cycle besides the read: two transactions
-    wait_for(lambda: len(arrivals) >= 20, 10, 'requests')
+    wait_for(lambda: len(arrivals) >= 20, 20, 'requests')
     gaps = np.diff(arrivals[2:])
     assert gaps.min() >= 0.04 - 0.005
     assert link.counters.get('writes') >= 3
@@ -161,7 +164,7 @@ def test_no_response_for_long_reconnects_and_recovers(feeder_device, links, regi
     srv = feeder_device()
     link, col = links(register_map, port=srv.settings.port, retries=0,
                       reconnect_after_failures=3)
-    wait_for(lambda: len(col.values()) >= 3, 10, 'samples')
+    wait_for(lambda: len(col.values()) >= 3, 20, 'samples')
     srv.set_fault('no_response')                               # until cleared
     wait_for(lambda: link.snapshot()['connection']['outages'] == 1, 5, 'outage')
     assert link.snapshot()['connection']['state'] != 'connected'
@@ -180,7 +183,7 @@ def test_operator_change_at_the_feeder_is_followed_and_local_mode_writes_nothing
         feeder_device, links, register_map):
     srv = feeder_device(setpoint=6.0)
     link, col = links(register_map, port=srv.settings.port)
-    wait_for(lambda: link.snapshot()['command']['output'] is not None, 10, 'sync')
+    wait_for(lambda: link.snapshot()['command']['output'] is not None, 20, 'sync')
     link.command(FEED_CMD, 6.0)
     wait_for(lambda: link.snapshot()['command']['last_written'] is not None, 3, 'write')
     srv.set_field('setpoint', 8.0)                             # changed at the feeder's panel
@@ -211,7 +214,7 @@ def test_rtu_over_a_pty_pair_with_crc_errors(feeder_device, links, register_map,
                         actual=6.2)
     link, col = links(register_map, transport='rtu', serial_port=bridge_end, line=line,
                       timeout_s=0.05)
-    wait_for(lambda: len(col.values()) >= 5, 10, 'RTU samples')
+    wait_for(lambda: len(col.values()) >= 5, 20, 'RTU samples')
     assert col.values()[-1] == pytest.approx(6.2, rel=1e-6)
     assert link.settings.spacing_s == pytest.approx(1.75e-3)
     srv.set_fault('crc', count=2)

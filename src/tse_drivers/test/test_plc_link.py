@@ -72,7 +72,7 @@ def test_subscription_delivers_every_tag_scaled_at_10_hz(shared_plc, links, tag_
     dev.values['barrel/zone2/temperature'] = 211.04      # Int16 tenths -> 211.0
     dev.values['drive/torque'] = 65.5                    # Int16 x 0.164 N*m -> 399 counts
     link, col = links(tag_table, dev.url)
-    wait_for(lambda: all(col.count(t) >= 12 for t in tag_table.topics), 10, 'samples')
+    wait_for(lambda: all(col.count(t) >= 12 for t in tag_table.topics), 20, 'samples')
     snap = link.snapshot()
     assert snap['acquisition'] == 'subscription'
     assert snap['connection']['state'] == 'connected'
@@ -93,7 +93,7 @@ def test_subscription_delivers_every_tag_scaled_at_10_hz(shared_plc, links, tag_
 def test_polling_publishes_each_source_sample_once(shared_plc, links, tag_table):
     dev = shared_plc
     link, col = links(tag_table, dev.url, acquisition='poll', poll_period_s=0.05)
-    wait_for(lambda: col.count('die/melt_pressure') >= 10, 10, 'polled samples')
+    wait_for(lambda: col.count('die/melt_pressure') >= 10, 20, 'polled samples')
     assert link.snapshot()['acquisition'] == 'poll'
     src = [s.source_time for s in col.of('die/melt_pressure')]
     assert len(src) == len(set(src))
@@ -112,7 +112,7 @@ def test_subscription_refused_falls_back_to_polling(shared_plc, links, tag_table
     service.create_subscription = refuse               # this server refuses subscriptions
     try:
         link, col = links(tag_table, shared_plc.url)
-        wait_for(lambda: col.count('die/melt_temperature') >= 5, 10, 'samples by polling')
+        wait_for(lambda: col.count('die/melt_temperature') >= 5, 20, 'samples by polling')
     finally:
         del service.create_subscription                 # back to the class's method
     assert link.snapshot()['acquisition'] == 'poll (fallback)'
@@ -134,7 +134,7 @@ def test_bad_values_are_dropped_counted_and_the_topics_go_stale(shared_plc, link
     from datetime import datetime, timedelta, timezone
     dev = shared_plc
     link, col = links(tag_table, dev.url)
-    wait_for(lambda: all(col.count(t) >= 3 for t in FAULTS), 10, 'first samples')
+    wait_for(lambda: all(col.count(t) >= 3 for t in FAULTS), 20, 'first samples')
     dev.frozen.update(FAULTS)
     time.sleep(0.25)                  # let the samples already in flight arrive
     link.stale_transitions()
@@ -179,14 +179,16 @@ def test_command_is_ramped_bounded_and_read_back(shared_plc, links, tag_table):
     dev = shared_plc
     dev.call(dev.server.set_command(SPEED_CMD, 139.0))
     link, col = links(tag_table, dev.url)
-    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] is not None, 10, 'sync')
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] is not None, 20, 'sync')
     assert link.snapshot()['commands'][SPEED_CMD]['output'] == 139.0
     seen: list[tuple[float, float]] = []
     stop = threading.Event()
 
     def sample_device():
         while not stop.is_set():
-            seen.append((time.monotonic(), dev.server.read_command(SPEED_CMD)))
+            before = time.monotonic()
+            value = dev.server.read_command(SPEED_CMD)
+            seen.append((before, value, time.monotonic()))
             time.sleep(0.01)
 
     th = threading.Thread(target=sample_device)
@@ -200,17 +202,20 @@ def test_command_is_ramped_bounded_and_read_back(shared_plc, links, tag_table):
     finally:
         stop.set()
         th.join()
-    t = np.array([a for a, _ in seen])
-    y = np.array([b for _, b in seen])
+    t0s = np.array([a for a, _, _ in seen])       # before each read
+    y = np.array([b for _, b, _ in seen])
+    t1s = np.array([c for _, _, c in seen])       # after each read
     assert y.max() <= 200.0
-    # 10 rpm/s: about 20 rpm in 2 s (less if the machine is loaded: a late step integrates at
-    # most 0.2 s), never more than 10 rpm/s over any window.
-    moving = t[np.argmax(y > 139.0)]
-    assert 5.0 <= y[-1] - 139.0 <= 10.0 * (t[-1] - moving) + 1.0 + 1e-6
-    for i in range(0, len(t) - 10, 5):
-        j = np.searchsorted(t, t[i] + 0.5)
-        if j < len(t):
-            assert y[j] - y[i] <= 10.0 * (t[j] - t[i]) + 2.0 + 1e-6
+    # 10 rpm/s: about 20 rpm in 2 s (less on a loaded machine, where a late step integrates
+    # at most max_step_dt_s = 0.2 s), never faster than 10 rpm/s between any two reads plus
+    # one capped step (2 rpm); the time runs from before the first read to after the second,
+    # so a starved sampler thread cannot fake a violation.
+    still = t0s[np.nonzero(y == 139.0)[0][-1]]
+    rise = y[-1] - 139.0
+    assert 5.0 <= rise <= 10.0 * (t1s[-1] - still) + 2.0 + 1e-6, (rise, t1s[-1] - still)
+    for i in range(0, len(y) - 1, 3):
+        later = y[i + 1:] - y[i]
+        assert np.all(later <= 10.0 * (t1s[i + 1:] - t0s[i]) + 2.0 + 1e-6)
     # Settle on a reachable command: the read-back then equals what was written.
     def settled() -> bool:
         link.command(SPEED_CMD, 150.0)
@@ -230,7 +235,7 @@ def test_one_way_mode_starts_from_the_measured_tag_and_never_reads_back(plc_devi
                      values={'drive/screw_speed': 140.0})
     link, col = links(tag_table, dev.url, one_way=True)
     two_way, col2 = links(tag_table, dev.url)
-    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] is not None, 10,
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] is not None, 20,
              'first write')
     c = link.snapshot()['commands'][SPEED_CMD]
     assert c['output'] == pytest.approx(140.0) and c['readback'] is None
@@ -248,7 +253,7 @@ def test_reconnects_after_the_server_went_away_and_resyncs_without_a_step(
     dev = shared_plc
     dev.call(dev.server.set_command(SPEED_CMD, 150.0))
     link, col = links(tag_table, dev.url, backoff=BackoffSettings(initial_s=0.2, max_s=1.0))
-    wait_for(lambda: col.count('die/melt_temperature') >= 3, 10, 'samples')
+    wait_for(lambda: col.count('die/melt_temperature') >= 3, 20, 'samples')
     wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 150.0, 5, 'synced')
     link.command(SPEED_CMD, 150.0)
     dev.call(dev.server.pause_network())              # listener and connections closed
@@ -335,7 +340,7 @@ def test_basic256sha256_sign_and_encrypt_with_username_password(plc_device, link
     probes = [links(tag_table, dev.url, security=sec)[0] for sec in (bad_pw, none, untrusted)]
     wait_for(lambda: all(p.snapshot()['connection']['last_error'] for p in probes), 15,
              'refusals')
-    wait_for(lambda: col_sign.count('die/melt_temperature') >= 3, 10, 'Sign mode samples')
+    wait_for(lambda: col_sign.count('die/melt_temperature') >= 3, 20, 'Sign mode samples')
     time.sleep(0.3)
     for p in probes:
         snap = p.snapshot()

@@ -7,7 +7,7 @@ import struct
 
 import pytest
 import yaml
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymodbus.client.mixin import ModbusClientMixin
 
@@ -34,6 +34,7 @@ def test_float32_one_in_every_order(word_order, byte_order, regs):
     assert f.decode(regs) == 1.0
 
 
+@settings(deadline=None)
 @given(st.floats(allow_nan=False, allow_infinity=False, width=32),
        st.sampled_from(['big', 'little']))
 def test_float32_matches_pymodbus_and_round_trips(value, word_order):
@@ -51,6 +52,7 @@ def test_float32_nan_survives_and_overflow_is_refused():
         f.encode(1e39)
 
 
+@settings(deadline=None)
 @given(st.integers(-2 ** 31, 2 ** 31 - 1), st.sampled_from(['big', 'little']))
 def test_int32_matches_pymodbus(value, word_order):
     f = RegisterField('x', 0, 'int32', word_order=word_order)

@@ -188,6 +188,7 @@ class FeederLink:
         self._t_last_end = 0.0
         self._expect_len = 0
         self._crc_seen = False
+        self._last_error = ''
         self._thread = LoopThread('feeder_link')
         self._task: Any = None
         self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
@@ -428,8 +429,6 @@ class FeederLink:
         wall, mono = time.time(), time.monotonic()
         self._ingest(values, wall, mono)
         await self._service_command(client, values)
-
-    _last_error = ''
 
     def _log_once_error(self, msg: str) -> None:
         if msg != self._last_error:

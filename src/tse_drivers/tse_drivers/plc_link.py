@@ -212,6 +212,7 @@ class PlcLink:
         self._last_value: dict[str, float] = {}
         self._commands = {c.topic: _CommandChannel(c, settings.remote) for c in table.commands}
         self._mode = 'none'
+        self._handles: dict[int, str] = {}
         self._thread = LoopThread('plc_link')
         self._task: asyncio.Future | None = None
         self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
@@ -348,9 +349,9 @@ class PlcLink:
 
         client.connection_lost_callback = _on_lost
         await s.security.apply(client)
-        await asyncio.wait_for(client.connect(), timeout=s.connect_timeout_s)
         tasks: list[asyncio.Task] = []
         try:
+            await asyncio.wait_for(client.connect(), timeout=s.connect_timeout_s)
             await self._check_namespace(client)
             nodes = {t.topic: client.get_node(str(t.node_id)) for t in self.table.tags}
             now = time.monotonic()
@@ -428,7 +429,7 @@ class PlcLink:
                                                queue_maxsize=10_000)
         flt = ua.DataChangeFilter(Trigger=ua.DataChangeTrigger.StatusValueTimestamp)
         mirs = []
-        self._handles: dict[int, str] = {}
+        self._handles = {}
         for i, (topic, node) in enumerate(nodes.items()):
             handle = 1000 + i
             self._handles[handle] = topic

@@ -1,4 +1,4 @@
-"""``tse-ident`` (and ``tse ident``): design, excite, fit, validate, report.
+"""``tse-ident`` (and ``tse ident``): design, excite, fit, validate, report, e2e.
 
 Examples::
 
@@ -424,6 +424,9 @@ def _fill(parser: argparse.ArgumentParser) -> None:
     r.add_argument('--out', required=True, help='output directory')
     r.add_argument('--title', default='')
     r.set_defaults(func=_safe(_report))
+
+    from .end_to_end import add_parser as add_e2e_parser
+    add_e2e_parser(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -62,10 +62,14 @@ class Rig:
         self.client.spin(0.05)
         self.t += 1.0
         n0, c0, f0 = len(self.status), len(self.cmd_n), len(self.cmd_f)
-        self.clock.publish(Clock(clock=Time(sec=int(self.t), nanosec=0)))
-        self.client.wait_until(lambda: len(self.status) > n0 and (
-            not cmd or (len(self.cmd_n) > c0 and len(self.cmd_f) > f0)), 20.0,
-            what=f'step at {self.t}')
+        stamp = Clock(clock=Time(sec=int(self.t), nanosec=0))
+
+        def stepped():
+            # /clock is best-effort for its subscribers: repeat the (same) time until seen
+            self.clock.publish(stamp)
+            return len(self.status) > n0 and (
+                not cmd or (len(self.cmd_n) > c0 and len(self.cmd_f) > f0))
+        self.client.wait_until(stepped, 20.0, what=f'step at {self.t}')
         return self.status[-1].data
 
     def commands(self):

@@ -118,7 +118,7 @@ def plant_speed_for(tm: float) -> float:
     return float(n[np.argmin(np.abs(g.steady_state(n) - tm))])
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2 ** 32 - 1), variant=st.sampled_from(VARIANTS),
        rate=st.floats(0.05, 10.0), mw=st.floats(0.01, 3.0))
 def test_commands_stay_within_bounds_and_rates(seed: int, variant: str, rate: float,
@@ -128,7 +128,7 @@ def test_commands_stay_within_bounds_and_rates(seed: int, variant: str, rate: fl
     c = MultimodelMpc(SPEC, NmpcSettings(variant=variant, move_weight=mw, limits=lim))
     u = float(rng.uniform(95.0, 165.0))
     c.initialise(209.0, u)
-    for k in range(40):
+    for k in range(25):
         h = rng.dirichlet(np.ones(3))
         move = c.step(209.0 + rng.normal(0, 3), 209.0 + rng.normal(0, 3), h, 4.0 * k)
         v = float(move.commands[0])

@@ -75,7 +75,7 @@ def test_thesis_tuning_follows_simc_from_the_model_fit(model, tuning):
     for t in tuning:
         f = t.fopdt
         assert f.rms_error < 0.03                        # FOPDT describes the channel well
-        assert t.tau_c_s == pytest.approx(max(f.theta_s, 1.0))
+        assert t.tau_c_s == pytest.approx(max(f.theta_s, 2.0 * f.tau_s / 3.0, 1.0))
         assert t.kc == pytest.approx(f.tau_s / (f.gain * (t.tau_c_s + f.theta_s)), rel=1e-12)
         assert t.tau_i_s == pytest.approx(min(f.tau_s, 4 * (t.tau_c_s + f.theta_s)))
         assert t.kc > 0                                   # both gains are positive

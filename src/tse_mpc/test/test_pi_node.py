@@ -56,9 +56,13 @@ def tick(client, r, skip=(), cmd=False):
     client.spin(0.05)
     r['t'] += 1.0
     n0, c0, f0 = len(r['status']), len(r['cmd_n']), len(r['cmd_f'])
-    r['clock'].publish(Clock(clock=Time(sec=int(r['t']), nanosec=0)))
-    client.wait_until(lambda: len(r['status']) > n0 and (
-        not cmd or (len(r['cmd_n']) > c0 and len(r['cmd_f']) > f0)), 20.0, what='PI step')
+    stamp = Clock(clock=Time(sec=int(r['t']), nanosec=0))
+
+    def stepped():
+        r['clock'].publish(stamp)      # /clock is best-effort: repeat the same time until seen
+        return len(r['status']) > n0 and (
+            not cmd or (len(r['cmd_n']) > c0 and len(r['cmd_f']) > f0))
+    client.wait_until(stepped, 20.0, what='PI step')
     return r['status'][-1].data
 
 
@@ -69,6 +73,8 @@ def commands(r):
 def test_manual_then_bumpless_auto(rig):
     from std_srvs.srv import SetBool
     proc, client, r = rig
+    res = client.call(SetBool, f'{FQN}/enable', SetBool.Request(data=True))
+    assert not res.success and 'missing or older than' in res.message   # no inputs seen yet
     assert [tick(client, r) for _ in range(3)][-1] == 'manual', proc.output()
     assert not r['cmd_n']
     res = client.call(SetBool, f'{FQN}/enable', SetBool.Request(data=True))

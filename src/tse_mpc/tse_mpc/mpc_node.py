@@ -32,12 +32,12 @@ Safety
 
 Parameters
     Read-only: ``model_file``, ``ts_s``, ``prediction_horizon``, ``control_horizon``,
-    ``start_auto``, the topics. Live: ``setpoint.melt_temperature`` (degC),
-    ``setpoint.melt_pressure`` (psi), ``weights.*``, ``screw_speed.*``, ``feed_rate.*``,
-    ``soft.*`` (0 = no bound), ``reference_time_constant.*``, ``estimator.*``, the
-    plausibility bands and timeouts. Defaults are the thesis's (Q = diag(3, 1),
-    R = diag(0.01, 0.1) on [u1 = N^1.8, F], P = 70, M = 1, N 110-170 rpm at 5 rpm/s,
-    F 2-10 kg/h at 0.1 kg/h/s).
+    ``realisation`` (``check`` | ``reduce``), ``start_auto``, the topics.
+    Live: ``setpoint.melt_temperature`` (degC), ``setpoint.melt_pressure`` (psi),
+    ``weights.*``, ``screw_speed.*``, ``feed_rate.*``, ``soft.*`` (0 = no bound),
+    ``reference_time_constant.*``, ``estimator.*``, the plausibility bands and timeouts.
+    Defaults are the thesis's (Q = diag(3, 1), R = diag(0.01, 0.1) on [u1 = N^1.8, F],
+    P = 70, M = 1, N 110-170 rpm at 5 rpm/s, F 2-10 kg/h at 0.1 kg/h/s).
 """
 from __future__ import annotations
 
@@ -251,7 +251,14 @@ class ControllerNodeBase(TseNode):
 
     # -- services ---------------------------------------------------------------------------
     def _on_enable(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
-        ok, why = self.controller.set_auto(bool(req.data), self.measured_inputs(self.now_s()))
+        u = self.measured_inputs(self.now_s())
+        if req.data and u is None and self.controller.mode is Mode.MANUAL:
+            res.success = False
+            res.message = ('measured screw speed / feed rate missing or older than '
+                           f'{self.params["stale_timeout_s"]:g} s: staying in MANUAL')
+            self.get_logger().warn(f'enable refused: {res.message}')
+            return res
+        ok, why = self.controller.set_auto(bool(req.data), u)
         res.success = ok
         if req.data:
             cmd = self.controller.last_command
@@ -323,6 +330,9 @@ class MpcNode(ControllerNodeBase):
                       read_only=True),
             ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 50,
                       read_only=True),
+            ParamSpec('realisation', 'check', "non-minimal model realisation: 'check' refuses "
+                      "it, 'reduce' removes the redundant states (channels sharing poles)",
+                      read_only=True, choices=('check', 'reduce')),
             ParamSpec('weights.melt_temperature', 3.0, 'Q weight of T_m', '1/degC^2', 0.0, 1e6),
             ParamSpec('weights.melt_pressure', 1.0, 'Q weight of P_m', '1/psi^2', 0.0, 1e6),
             ParamSpec('weights.screw_speed_move', 0.01, 'R weight of a move of u1 = N^1.8',
@@ -382,7 +392,7 @@ class MpcNode(ControllerNodeBase):
         self.settings_from(p)
 
     def make_controller(self, p: dict[str, Any]) -> MpcController:
-        return MpcController(self.spec, self.settings_from(p))
+        return MpcController(self.spec, self.settings_from(p), minimal=p['realisation'])
 
     def apply_settings(self, p: dict[str, Any]) -> None:
         self.controller.update_settings(self.settings_from(p))

@@ -7,9 +7,12 @@ Tuning rule (documented here, reported by :func:`tune_pi`):
    ``K exp(-theta s) / (tau s + 1)`` by least squares (``scipy.optimize.least_squares``).
 2. SIMC rules (Skogestad 2003, the IMC-derived PI rules):
    ``Kc = tau / (K (tau_c + theta))``, ``tau_I = min(tau, 4 (tau_c + theta))``, with the
-   closed-loop time constant ``tau_c`` defaulting to ``theta`` ("tight" control).
-   The thesis's ch. 7 direct synthesis ``Kc = 1.5/K`` (``tau_c = 2/3 tau``) ignores dead
-   time and would be unstable on the 24 s dead time of P_m/F, hence SIMC.
+   closed-loop time constant ``tau_c = max(theta, 2/3 tau)`` by default: SIMC's "tight"
+   ``tau_c = theta`` where the dead time dominates (P_m/F), the thesis's ch. 7 closed-loop
+   speed ``2/3 tau_p`` where the lag dominates (T_m/N; ``tau_c = theta`` there gives
+   ~22 rpm/degC, which turns 0.1 degC of T_m noise into 2 rpm moves). The thesis's
+   direct synthesis ``Kc = 1.5/K`` itself ignores dead time and would be unstable on the
+   24 s dead time of P_m/F, hence SIMC.
 
 The controller is the velocity form of eq. 7.6,
 ``du(k) = Kc [e(k) - e(k-1)] + Kc t_s / tau_I e(k)``, in *model* input units (``u1 = N^1.8``
@@ -128,7 +131,7 @@ def tune_pi(spec: ModelSpec, pairing: tuple[tuple[str, str], ...], ts: float,
     for (o, i), tc in zip(pairing, tau_c_s):
         oi, ii = spec.output_names.index(o), spec.input_names.index(i)
         fit = fit_fopdt(model, oi, ii)
-        tc = max(fit.theta_s, ts) if tc is None else float(tc)
+        tc = max(fit.theta_s, 2.0 * fit.tau_s / 3.0, ts) if tc is None else float(tc)
         if not (math.isfinite(tc) and tc > 0):
             raise ValueError(f'tau_c_s: must be > 0 for loop {o}<-{i}, got {tc}')
         kc = fit.tau_s / (fit.gain * (tc + fit.theta_s))
@@ -166,7 +169,8 @@ class PiSettings:
     pairing : tuple of (output, input)
         Loops (T_m by N, P_m by F).
     tau_c_s : tuple of float or None
-        SIMC closed-loop time constant per loop, s (None = theta of the fit).
+        SIMC closed-loop time constant per loop, s (None = ``max(theta, 2/3 tau)`` of the
+        fit).
     loops : tuple of PiLoop, optional
         Explicit gains, overriding the tuning.
     limits : InputLimits

@@ -7,7 +7,7 @@ from the same model file with the SIMC rules of :mod:`tse_mpc.pi_control` and lo
 
 Extra parameters
     ``tau_c.melt_temperature_s``, ``tau_c.melt_pressure_s`` (live, s): closed-loop time
-    constants of the SIMC rule (0 = the fitted dead time, "tight" control).
+    constants of the SIMC rule (0 = default ``max(theta, 2/3 tau)`` of the FOPDT fit).
 """
 from __future__ import annotations
 
@@ -30,9 +30,9 @@ class PiNode(ControllerNodeBase):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('pi_controller', [
             ParamSpec('tau_c.melt_temperature_s', 0.0, 'SIMC closed-loop time constant of the '
-                      'T_m loop (0 = fitted dead time)', 's', 0.0, 3600.0),
+                      'T_m loop (0 = max(theta, 2/3 tau) of the fit)', 's', 0.0, 3600.0),
             ParamSpec('tau_c.melt_pressure_s', 0.0, 'SIMC closed-loop time constant of the '
-                      'P_m loop (0 = fitted dead time)', 's', 0.0, 3600.0),
+                      'P_m loop (0 = max(theta, 2/3 tau) of the fit)', 's', 0.0, 3600.0),
         ], **kwargs)
         self._log_tuning()
 

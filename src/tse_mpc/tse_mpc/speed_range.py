@@ -364,6 +364,7 @@ def speed_range_report(run) -> dict:
     import re
 
     from tse_bringup.scenario_report import load_run_series
+    from tse_mpc.loop_metrics import CommandLimits, command_checks
     from tse_mpc.memberships import thesis_ch7_memberships
 
     names = ('regime1', 'regime2', 'regime3')
@@ -406,15 +407,24 @@ def speed_range_report(run) -> dict:
     band = float(2.0 * np.nanstd(resid[100:])) if pre.sum() > 200 else float('nan')
     limits = SpeedLimits()
     met = speed_range_metrics(rec, stair, mem, limits, band)
+    # bounds and rate on the messages as sent (a resampled series would show the gaps of a
+    # loaded recorder as jumps)
+    t_u, u_raw = s['drive/screw_speed/command']
+    sent = t_u >= t_enable - 1.0
+    checks = command_checks(t_u[sent], u_raw[sent], CommandLimits(
+        limits.u_min_rpm, limits.u_max_rpm, limits.rate_rpm_s * 0.1, rate_period_s=0.1))
+    row = met.row()
+    row['violations'] = checks['bound_violations'] + checks['rate_violations']
+    row['max|dN/dt| rpm/s'] = checks['max_move_per_period'] / 0.1
     ctrl = run.scenario.controller
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
-    return {'controller': ctrl, 'noise_band_c': band, **met.row(),
+    return {'controller': ctrl, 'noise_band_c': band, **row, 'command_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
                        'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
                        'weight_change': st.weight_change}
                       for st in met.steps],
-            'targets_met': {'zero_violations': met.bound_violations + met.rate_violations == 0,
+            'targets_met': {'zero_violations': row['violations'] == 0,
                             'no_kick_beyond_noise_band':
                                 bool(met.worst_crossing_overshoot_c <= band)}}

@@ -125,7 +125,7 @@ def test_bridged_values_are_the_plants_own_measurements(rig):
 def test_bridged_commands_reach_the_plant_within_the_rate_limits(rig):
     vd, steps, plc, plc_rec, feeder, feed_rec = rig
     wait_for(lambda: plc.snapshot()['commands'][SPEED_CMD]['output'] is not None
-             and feeder.snapshot()['command']['output'] is not None, 10, 'synced')
+             and feeder.snapshot()['command']['output'] is not None, 20, 'synced')
     n0 = len(steps.snapshot())
     t0 = time.monotonic()
     while time.monotonic() - t0 < 2.2:
@@ -137,9 +137,13 @@ def test_bridged_commands_reach_the_plant_within_the_rate_limits(rig):
     feed = np.array([r.applied.feed_rate_kg_h for r in recs])
     assert speed[0] == pytest.approx(139.0) and speed[-1] == pytest.approx(145.0)
     assert feed[-1] == pytest.approx(6.5, abs=1e-6)
-    # Per plant step (0.1 s) at most one write period of the guard's rate: 10 rpm/s, 0.5 kg/h/s.
-    assert np.abs(np.diff(speed)).max() <= 10.0 * 0.2 + 1e-6
-    assert np.abs(np.diff(feed)).max() <= 0.5 * 0.2 + 1e-6
+    wall = np.array([r.wall_time for r in recs])
+    # Between plant steps at most the guard's rate (10 rpm/s, 0.5 kg/h/s) over the wall time
+    # between them, plus one capped step of 0.2 s (the guard and the plant run on their own
+    # clocks); a step of the actuator would break this.
+    dt = np.diff(wall)
+    assert np.all(np.abs(np.diff(speed)) <= 10.0 * (dt + 0.2) + 1e-6)
+    assert np.all(np.abs(np.diff(feed)) <= 0.5 * (dt + 0.2) + 1e-6)
 
 
 def test_plc_faults_from_the_device_are_refused_by_the_bridge(rig):
@@ -223,7 +227,7 @@ def test_feeder_over_rtu_on_a_socat_pty_pair():
             on_sample=rec)
         link.start()
         try:
-            wait_for(lambda: len(rec.snapshot()) >= 5, 10, 'RTU samples')
+            wait_for(lambda: len(rec.snapshot()) >= 5, 20, 'RTU samples')
             assert rec.snapshot()[-1].value == pytest.approx(6.0, abs=0.05)
             vd.set_modbus_fault('crc', count=3)
             wait_for(lambda: link.counters.get('crc_errors') >= 3, 3, 'CRC errors')

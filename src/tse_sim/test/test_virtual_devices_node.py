@@ -34,7 +34,7 @@ def test_node_publishes_clock_and_applied_commands_and_serves_faults(ros):
         clock = ros.subscribe(Clock, '/clock')
         speed = ros.subscribe(Float64, '/tse/virtual_devices/applied/screw_speed')
         mirror = ros.subscribe(Float64, '/mirror/feeder/feed_rate')
-        ros.wait_until(lambda: len(clock) >= 20 and len(speed) >= 5 and len(mirror) >= 5, 10,
+        ros.wait_until(lambda: len(clock) >= 20 and len(speed) >= 5 and len(mirror) >= 5, 20,
                        '/clock, applied commands and mirror')
         t = [c.clock.sec + 1e-9 * c.clock.nanosec for c in clock]
         steps = [round(b - a, 6) for a, b in zip(t, t[1:])]

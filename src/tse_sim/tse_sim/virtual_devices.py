@@ -139,7 +139,7 @@ class VirtualDevices:
         self._initial = measurement_topics(self.plant.reset())
 
     # -- life cycle ----------------------------------------------------------------------
-    def start(self, timeout_s: float = 10.0) -> None:
+    def start(self, timeout_s: float = 30.0) -> None:
         """Start the servers (raises when one cannot listen) and the plant loop."""
         self._thread.start()
         try:

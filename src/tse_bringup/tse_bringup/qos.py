@@ -1,0 +1,27 @@
+"""QoS profiles of the workspace, and why.
+
+- Measurements are published RELIABLE with a deep history so the recorder (a reliable reader)
+  gets every sample even at 50-100x real time.
+- Controllers and filters read measurements BEST_EFFORT with a short queue: they only need the
+  latest value, and a reliable reader that falls behind (a slow first QP, a GC pause) would
+  make the simulator's writer block and drop samples for every reader, the recorder included.
+- Commands are RELIABLE, KEEP_LAST 10: every move matters and arrives in order.
+"""
+from __future__ import annotations
+
+from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
+
+__all__ = ['MEASUREMENT_PUB_QOS', 'MEASUREMENT_SUB_QOS', 'COMMAND_QOS', 'RECORDER_QOS',
+           'LATCHED_QOS']
+
+MEASUREMENT_PUB_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1000,
+                                 reliability=QoSReliabilityPolicy.RELIABLE)
+MEASUREMENT_SUB_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=10,
+                                 reliability=QoSReliabilityPolicy.BEST_EFFORT)
+COMMAND_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=QoSReliabilityPolicy.RELIABLE)
+RECORDER_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=QoSReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=100,
+                         reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)

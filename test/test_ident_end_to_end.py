@@ -1,0 +1,249 @@
+"""Identification end to end: excitation scenarios on the node graph, fits, 2x2 model file, MPC.
+
+The pure parts (model choice, bag reading, the combiner) are tested on records simulated from
+the thesis's transfer functions (eq. 6.5-6.8); ``test_short_excitation_runs_give_a_model_the_
+mpc_accepts`` runs a short version of the whole chain on the full node graph (simulator,
+excitation node, recorder; accelerated) and checks the identified gains and that the MPC
+builds on the combined model file. The long version with the closed-loop IAE comparison is
+``bench/bench_ident_end_to_end.py``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+
+import control
+import numpy as np
+import pytest
+from scipy.signal import lfilter
+
+from tse_ident.end_to_end import (CombineError, check_mpc_model, combine_fits, combine_runs)
+from tse_ident.errors import DataError
+from tse_ident.excitation_design import rbs
+from tse_ident.pem import PolyModel
+from tse_ident.records import IdData, write_bag
+from tse_ident.scenario_report import (RECIPES, TOPICS, ExperimentRecord, SelectionRule,
+                                       admissibility, fit_channel, load_experiment, load_fits)
+from tse_mpc.model_file import load_model_file
+
+DT = 0.1
+G11, G12, G22 = (RECIPES[k].thesis_tf for k in ('tm_speed', 'tm_feed', 'pm_feed'))
+DELAY = {'tm_feed': 56.0, 'pm_feed': 24.0}
+
+
+def _channel(tf, u, delay_s: float = 0.0) -> np.ndarray:
+    """Response of the continuous ``tf`` (ZOH at 0.1 s, dead time) to ``u`` from rest."""
+    d = control.c2d(control.tf(*tf), DT, 'zoh')
+    num, den = np.ravel(d.num[0][0]), np.ravel(d.den[0][0])
+    k = int(round(delay_s / DT))
+    shifted = np.concatenate([np.zeros(k), u[:u.size - k]])
+    return lfilter(num, den, shifted)
+
+
+def _record(kind: str, n_values: int, hold_s: float, *, seed: int = 1, pre_s: float = 60.0,
+            band=(0.0, 0.3)) -> ExperimentRecord:
+    """A synthetic experiment: RBS on one input, the other at nominal, white sensor noise."""
+    rng = np.random.default_rng(seed)
+    levels = (120.0, 160.0) if kind == 'speed' else (4.0, 8.0)
+    seq = rbs(n_values, band, levels, hold_s, rng=rng)
+    x = np.concatenate([np.full(int(pre_s / DT), 140.0 if kind == 'speed' else 6.0),
+                        seq.sample(DT)])
+    n = x.size
+    speed = x if kind == 'speed' else np.full(n, 140.0)
+    feed = x if kind == 'feed' else np.full(n, 6.0)
+    tm = (211.0 + _channel(G11, speed ** 1.8 - 140.0 ** 1.8)
+          + _channel(G12, feed - 6.0, DELAY['tm_feed']) + 0.02 * rng.standard_normal(n))
+    pm = 350.0 + _channel(G22, feed - 6.0, DELAY['pm_feed']) + 3.0 * rng.standard_normal(n)
+    k0 = int(pre_s / DT)
+    signals = {TOPICS['screw_speed']: speed, TOPICS['feed_rate']: feed,
+               TOPICS['melt_temperature']: tm, TOPICS['melt_pressure']: pm}
+    data = IdData(DT, {k: v[k0:] for k, v in signals.items()}, t0=pre_s)
+    nominal = {name: float(np.mean(signals[t][:k0])) for name, t in TOPICS.items()}
+    meta = {'state': 'done', 't_start_s': pre_s,
+            'channels': [{'topic': f'{kind}/command', 'sequence': seq.to_dict()}]}
+    return ExperimentRecord(data, nominal, meta, f'synthetic_{kind}')
+
+
+@pytest.fixture(scope='module')
+def speed_record():
+    return _record('speed', 30, 60.0)
+
+
+@pytest.fixture(scope='module')
+def feed_record():
+    return _record('feed', 40, 60.0)
+
+
+def _poly(A, B, ts=1.0) -> PolyModel:
+    return PolyModel.from_polynomials('oe', ts, B=B, F=A)
+
+
+@pytest.mark.parametrize('A, ts, match', [
+    ([1.0, -0.5], 1.0, r'time constant 1.44 s < 4 s'),          # -1/ln(0.5) = 1.4427 s
+    ([1.0, 0.3], 1.0, r'pole -0.3 on the non-positive real axis'),
+    ([1.0, -1.01], 1.0, r'unstable pole'),
+])
+def test_admissibility_names_the_reason(A, ts, match):
+    reason = admissibility(_poly(A, [0.0, 1.0], ts))
+    assert reason is not None and re.search(match, reason), reason
+
+
+def test_admissibility_accepts_slow_poles_and_checks_resampling():
+    assert admissibility(_poly([1.0, -0.9], [0.0, 1.0])) is None           # tau = 9.5 s
+    # at 2 s (not the MPC's 1 s) B longer than the denominator has no ZOH equivalent
+    reason = admissibility(_poly([1.0, -0.9], [0.0, 1.0, 0.5], ts=2.0))
+    assert reason is not None and 'resampling to 1 s' in reason
+    assert admissibility(_poly([1.0, -0.9], [0.0, 1.0, 0.5], ts=2.0),
+                         SelectionRule(mpc_ts=2.0)) is None
+
+
+def test_selection_rule_rejects_bad_values():
+    with pytest.raises(ValueError, match='mpc_ts'):
+        SelectionRule(mpc_ts=0.0)
+    with pytest.raises(ValueError, match='min_time_constant_s'):
+        SelectionRule(min_time_constant_s=float('nan'))
+
+
+def test_speed_channel_recovers_the_thesis_gain(speed_record):
+    fit = fit_channel(speed_record, RECIPES['tm_speed'])
+    s = fit.summary()
+    assert fit.admissible
+    # the record is made of eq. 6.5 exactly: the DC gain comes back within 3 %
+    np.testing.assert_allclose(fit.gain, 4.367e-6 / 0.003288, rtol=0.03)
+    assert s['fit_validation_percent'] > 85.0          # thesis eq. 4.13: 89 %
+    assert fit.candidates[0]['candidate'] == 'armax(2,2,2,1)@1s'       # the thesis's first
+    assert sum(r['selected'] for r in fit.candidates) == 1
+    assert fit.model.metadata['recipe'] == 'tm_speed'
+    np.testing.assert_allclose(fit.input_nominal, 140.0)
+
+
+@pytest.mark.parametrize('key, gain, rtol', [
+    ('pm_feed', 0.6405 / 0.01437, 0.03),
+    ('tm_feed', 9.7e-4 / 0.002571, 0.10),       # tau 99 s: 40 min hold only ~24 time constants
+])
+def test_feed_channels_recover_gain_and_dead_time(feed_record, key, gain, rtol):
+    fit = fit_channel(feed_record, RECIPES[key])
+    assert fit.admissible
+    np.testing.assert_allclose(fit.gain, gain, rtol=rtol)
+    # the model's delay is the physical dead time plus the ZOH sample (THESIS.md sec. 3)
+    np.testing.assert_allclose((fit.model.nk - 1) * fit.model.ts, DELAY[key], atol=2.0)
+
+
+def test_fit_channel_refuses_bad_estimation_fraction(speed_record):
+    with pytest.raises(ValueError, match='estimation_fraction'):
+        fit_channel(speed_record, RECIPES['tm_speed'], estimation_fraction=1.0)
+
+
+@pytest.fixture(scope='module')
+def fits(speed_record, feed_record):
+    return {k: fit_channel(speed_record if k == 'tm_speed' else feed_record, RECIPES[k])
+            for k in ('tm_speed', 'tm_feed', 'pm_feed')}
+
+
+def test_combined_model_is_the_thesis_2x2_and_the_mpc_accepts_it(fits):
+    spec = combine_fits(fits)
+    assert spec.input_names == ('screw_speed', 'feed_rate')
+    assert spec.output_names == ('melt_temperature', 'melt_pressure')
+    assert {c.label for c in spec.channels} == {'melt_temperature<-screw_speed',
+                                                 'melt_temperature<-feed_rate',
+                                                 'melt_pressure<-feed_rate'}
+    assert spec.inputs[0].transform.kind == 'power' and spec.inputs[0].transform.exponent == 1.8
+    # T_m's nominal is measured by both runs: the model takes their mean
+    expected = (fits['tm_speed'].output_nominal + fits['tm_feed'].output_nominal) / 2
+    np.testing.assert_allclose(spec.outputs[0].nominal, expected)
+    check_mpc_model(spec)
+
+
+def test_combine_names_what_is_missing_or_refused(fits):
+    with pytest.raises(CombineError, match=r"\['tm_feed'\] missing"):
+        combine_fits({k: v for k, v in fits.items() if k != 'tm_feed'})
+    bad = dict(fits, pm_feed=dataclasses.replace(fits['pm_feed'], admissible=False))
+    with pytest.raises(CombineError, match=r"\['pm_feed'\] are not admissible"):
+        combine_fits(bad)
+
+
+def test_mpc_check_refuses_a_fast_pole_behind_a_long_dead_time(fits):
+    # a 1.4 s mode on the 24 s dead-time chain: the MPC's realisation test rejects it, which
+    # is why such candidates are not admissible
+    fast = fits['pm_feed'].model.replace(A=np.array([1.0, -1.4, 0.4512]),
+                                         A_std=np.zeros(3), ts=1.0)
+    spec = combine_fits(dict(fits, pm_feed=dataclasses.replace(fits['pm_feed'], model=fast)))
+    with pytest.raises(CombineError, match='not minimal'):
+        check_mpc_model(spec)
+
+
+def _bag(tmp_path, meta_state='done', gap=True):
+    rec = _record('speed', 12, 40.0, pre_s=60.0)
+    t = np.arange(1, int(600 / DT)) * DT
+    rng = np.random.default_rng(0)
+    channels = {}
+    for name, topic in TOPICS.items():
+        v = 100.0 + rng.standard_normal(t.size)
+        tt = t.copy()
+        if gap and name == 'melt_pressure':
+            keep = (tt < 300.0) | (tt > 303.0)          # 3 s lost by the recorder
+            tt, v = tt[keep], v[keep]
+        # the recorder's held sample carries the first sample's stamp
+        channels[f'/tse/{topic}'] = (np.concatenate([[tt[0]], tt]),
+                                     np.concatenate([[-1.0], v]))
+    meta = dict(rec.metadata, state=meta_state, t_start_s=120.0)
+    strings = {'/tse/excitation/metadata': [(0.1, json.dumps(dict(meta, t_start_s=None,
+                                                                  state='idle'))),
+                                            (590.0, json.dumps(meta))]}
+    return write_bag(tmp_path / 'bag', channels, strings=strings)
+
+
+def test_load_experiment_cuts_the_window_and_bridges_short_gaps(tmp_path):
+    rec = load_experiment(_bag(tmp_path))
+    np.testing.assert_allclose(rec.data.t0, 120.0)
+    np.testing.assert_allclose(rec.data.ts, DT)
+    gaps = rec.gaps['die/melt_pressure']
+    assert gaps['count'] == 1 and 3.0 <= gaps['longest_s'] <= 3.2
+    assert rec.gaps['die/melt_temperature']['count'] == 0
+    assert np.all(np.isfinite(rec.data['die/melt_pressure']))
+    # nominal: mean of the 50 s before the start; the duplicate-stamp sample is not kept
+    assert 99.0 < rec.nominal['melt_pressure'] < 101.0
+
+
+def test_load_experiment_refuses_an_aborted_or_unstarted_run(tmp_path):
+    with pytest.raises(DataError, match='aborted'):
+        load_experiment(_bag(tmp_path / 'a', meta_state='aborted'))
+    plain = write_bag(tmp_path / 'plain', {'/tse/die/melt_pressure': ([0.1, 0.2], [1.0, 2.0])})
+    with pytest.raises(DataError, match='excitation/metadata'):
+        load_experiment(plain)
+
+
+@pytest.mark.slow
+def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id):
+    """Two short RBS runs on the node graph at x200 -> fits -> 2x2 file -> MPC builds."""
+    from tse_bringup.scenario import Scenario
+    from tse_bringup.scenario_runner import run_scenario
+
+    design = {'design.n_values': 16, 'design.hold_s': 40.0, 'design.band': [0.0, 0.4],
+              'start_delay_s': 20.0}
+    runs = {}
+    for name in ('rbs_speed', 'rbs_feed'):
+        sc = dataclasses.replace(Scenario.load(name), real_time_factor=200.0,
+                                 duration_s=20.0 + 16 * 40.0 + 40.0)
+        runs[name] = run_scenario(sc, tmp_path / name, domain_id=domain_id, progress=False,
+                                  extra_overrides={'excitation': design})
+    speed = runs['rbs_speed'].metrics
+    assert speed['excitation']['state'] == 'done'
+    assert speed['excitation']['n_values'] == 16
+    assert (tmp_path / 'rbs_speed' / 'rbs_speed_ident.png').is_file()
+    assert (tmp_path / 'rbs_speed' / 'ident' / 'tm_speed' / 'report.md').is_file()
+    got = {**load_fits(tmp_path / 'rbs_speed' / 'ident'),
+           **load_fits(tmp_path / 'rbs_feed' / 'ident')}
+    assert set(got) == {'tm_speed', 'pm_speed', 'pm_feed', 'tm_feed'}
+    # 11 min of data per input: the gains of the fast channels come back within 15 %
+    for key in ('tm_speed', 'pm_feed'):
+        assert math.isclose(got[key].gain, got[key].recipe.thesis_gain, rel_tol=0.15), \
+            (key, got[key].summary())
+    assert got['tm_feed'].gain > 0.0
+    spec, path = combine_runs([tmp_path / 'rbs_speed', tmp_path / 'rbs_feed'],
+                              tmp_path / 'identified.yaml')
+    loaded = load_model_file(path)
+    assert loaded.input_names == ('screw_speed', 'feed_rate')
+    check_mpc_model(loaded)
