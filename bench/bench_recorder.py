@@ -189,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--topics', type=int, default=16, help='Float64 topics (default 16)')
     p.add_argument('--duration', type=float, default=10.0, help='wall s per run (default 10)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
-    p.add_argument('--pub-depth', type=int, default=100,
-                   help='publisher history depth (default 100, as the simulator)')
+    p.add_argument('--pub-depth', type=int, default=1000,
+                   help='publisher history depth (default 1000, as the simulator)')
     p.add_argument('--domain-id', type=int, default=79)
     p.add_argument('--keep', type=Path, help='keep the bags in this directory')
     p.add_argument('--json', action='store_true', help='print one JSON line per run')

@@ -187,9 +187,9 @@ def test_killing_the_controller_trips_the_watchdogs_without_a_step(graph):
         'both watchdogs')
     assert time.monotonic() - t_kill > 2.5, 'the watchdog waits its 3 s timeout'
     assert graph.status('plc_bridge', 'command drive/screw_speed/command').level == b'\x02'
-    graph.tn.spin(1.0)
+    graph.tn.spin(0.5)
     n_held = len(speed)
-    graph.tn.spin(1.0)
+    graph.tn.spin(0.8)
     s = np.array([m.data for m in speed[n0 - 50:]])
     f = np.array([m.data for m in feed[n0 - 50:]])
     # Plant step 0.1 s; the guard writes every 0.1 s at <= 10 rpm/s and 0.5 kg/h/s (one write

@@ -67,6 +67,8 @@ class ParamSpec:
         Allowed values (strings or numbers).
     validator : callable, optional
         ``validator(value) -> str | None``; a string is the rejection reason.
+    item_type : type, optional
+        Element type of a list parameter (needed when the default is an empty list).
     """
 
     name: str
@@ -78,6 +80,7 @@ class ParamSpec:
     read_only: bool = False
     choices: tuple | None = None
     validator: Callable[[Any], str | None] | None = None
+    item_type: type | None = None
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -93,7 +96,7 @@ class ParamSpec:
     def ros_type(self) -> int:
         """The ROS parameter type implied by the default."""
         if isinstance(self.default, (list, tuple)):
-            inner = {type(x) for x in self.default} or {float}
+            inner = {type(x) for x in self.default} or {self.item_type or float}
             if inner <= {float, int} and float in inner:
                 return ParameterType.PARAMETER_DOUBLE_ARRAY
             if inner == {int}:
@@ -202,10 +205,18 @@ class TseNode(Node):
                 raise ValueError(f'parameter {spec.name} declared twice')
             self._specs[spec.name] = spec
             try:
-                param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
+                if isinstance(spec.default, (list, tuple)) and not spec.default:
+                    # rclpy infers a type from the value; [] would become BYTE_ARRAY.
+                    ptype = Parameter.Type(spec.ros_type)
+                    param = self.declare_parameter(spec.name, ptype, spec.descriptor())
+                    if param.value is None:
+                        self.set_parameters([Parameter(spec.name, ptype, [])])
+                        param = self.get_parameter(spec.name)
+                else:
+                    param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
             except Exception as exc:  # rclpy raises several types for a bad override
                 raise ParamFileError(f'parameter {spec.name}: {exc}') from exc
-            value = param.value
+            value = list(param.value) if isinstance(spec.default, list) else param.value
             if isinstance(spec.default, tuple):
                 value = tuple(value)
             reason = spec.check(value)
@@ -235,6 +246,8 @@ class TseNode(Node):
             value = p.value
             if isinstance(spec.default, float) and p.type_ == Parameter.Type.INTEGER:
                 value = float(value)
+            elif isinstance(spec.default, (list, tuple)) and value is not None:
+                value = type(spec.default)(value)  # rclpy may hand in array.array
             reason = spec.check(value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)

@@ -20,9 +20,10 @@ def run_node(node_factory: Callable[..., Any], args: Sequence[str] | None = None
         Node class (called with no argument after ``rclpy.init``).
     args : sequence of str, optional
         Command line including ``--ros-args`` (default ``sys.argv``).
-    executor : {'single', 'multi', 'events'}
-        ``SingleThreadedExecutor``, ``MultiThreadedExecutor`` (2 threads) or rclpy's
-        experimental ``EventsExecutor`` (faster dispatch for high-rate subscribers).
+    executor : {'single', 'multi'}
+        ``SingleThreadedExecutor`` or ``MultiThreadedExecutor`` (2 threads). rclpy 7.1's
+        experimental ``EventsExecutor`` is not offered: it holds the interpreter lock while
+        spinning and fires no timers with these wheels.
 
     Returns
     -------
@@ -56,10 +57,7 @@ def run_node(node_factory: Callable[..., Any], args: Sequence[str] | None = None
         except (ParamFileError, ValueError) as exc:
             print(f'[tse] configuration error: {exc}', file=sys.stderr)
             return 2
-        if executor == 'events':
-            from rclpy.experimental import EventsExecutor
-            ex = EventsExecutor()
-        elif executor == 'multi':
+        if executor == 'multi':
             ex = MultiThreadedExecutor(num_threads=2)
         else:
             ex = SingleThreadedExecutor()
@@ -67,6 +65,12 @@ def run_node(node_factory: Callable[..., Any], args: Sequence[str] | None = None
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        # A signal can shut the context down while the executor is inside a wait: rcl then
+        # raises "context is not valid". That is a clean stop, anything else is not.
+        if rclpy.ok():
+            raise
+        print(f'[tse] stopped during shutdown ({type(exc).__name__})', file=sys.stderr)
     finally:
         if node is not None:
             try:

@@ -45,6 +45,7 @@ __all__ = [
     'add_parser',
     'check_mpc_model',
     'combine_fits',
+    'comparison_figure',
     'combine_runs',
     'format_table',
     'run_end_to_end',
@@ -198,6 +199,9 @@ class EndToEndSettings:
     speed, feed : ExcitationPlan
     reference_model : str
         Model file of the reference MPC (``thesis_ch6``).
+    reuse_runs : (Path, Path) or None
+        Finished ``rbs_speed`` and ``rbs_feed`` run directories to take the fits from
+        instead of running the excitation again.
     """
 
     out_dir: Path
@@ -209,9 +213,14 @@ class EndToEndSettings:
     speed: ExcitationPlan = ExcitationPlan('rbs_speed')
     feed: ExcitationPlan = ExcitationPlan('rbs_feed')
     reference_model: str = THESIS_MODEL
+    reuse_runs: tuple[Path, Path] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'out_dir', Path(self.out_dir))
+        if self.reuse_runs is not None:
+            if len(self.reuse_runs) != 2:
+                raise ValueError('reuse_runs must be (speed run dir, feed run dir)')
+            object.__setattr__(self, 'reuse_runs', tuple(Path(p) for p in self.reuse_runs))
         for name in ('excitation_rtf', 'closed_loop_rtf'):
             v = getattr(self, name)
             if v is not None and not 1.0 <= v <= 200.0:
@@ -272,27 +281,36 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
         'seeds': list(settings.seeds), 'excitation_seed': settings.excitation_seed,
         'closed_loop': list(settings.closed_loop), 'reference_model': settings.reference_model}}
     try:
-        runs = {}
-        for key, plan in (('speed', settings.speed), ('feed', settings.feed)):
-            _say(f'excitation {plan.scenario} at x{settings.excitation_rtf:g}')
-            run, wall = _run(plan.scenario, out / plan.scenario, domain_id=domain_id,
-                             seed=settings.excitation_seed, rtf=settings.excitation_rtf,
-                             duration_s=plan.duration_s, overrides=plan.overrides,
-                             progress=progress)
-            runs[key] = run
-            result.setdefault('excitation', {})[key] = {
-                'scenario': run.scenario.name, 'run_dir': str(run.run_dir),
-                'sim_time_s': run.sim_time_s, 'wall_time_s': run.wall_time_s,
-                'total_wall_s': wall, 'metrics': run.metrics}
-            _say(f'  {run.sim_time_s:.0f} s sim in {run.wall_time_s:.1f} s wall '
-                 f'(x{run.sim_time_s / max(run.wall_time_s, 1e-9):.1f}), {wall:.1f} s total')
+        run_dirs = {}
+        for i, (key, plan) in enumerate((('speed', settings.speed), ('feed', settings.feed))):
+            if settings.reuse_runs is not None:
+                rd = settings.reuse_runs[i]
+                summary = json.loads((rd / 'metrics.json').read_text())
+                entry = {'scenario': summary['scenario'], 'run_dir': str(rd), 'reused': True,
+                         'sim_time_s': summary['sim_time_s'],
+                         'wall_time_s': summary['wall_time_s'], 'total_wall_s': float('nan'),
+                         'metrics': summary['metrics']}
+            else:
+                _say(f'excitation {plan.scenario} at x{settings.excitation_rtf:g}')
+                run, wall = _run(plan.scenario, out / plan.scenario, domain_id=domain_id,
+                                 seed=settings.excitation_seed, rtf=settings.excitation_rtf,
+                                 duration_s=plan.duration_s, overrides=plan.overrides,
+                                 progress=progress)
+                rd = Path(run.run_dir)
+                entry = {'scenario': run.scenario.name, 'run_dir': str(rd),
+                         'sim_time_s': run.sim_time_s, 'wall_time_s': run.wall_time_s,
+                         'total_wall_s': wall, 'metrics': run.metrics}
+                _say(f'  {run.sim_time_s:.0f} s sim in {run.wall_time_s:.1f} s wall '
+                     f'(x{run.sim_time_s / max(run.wall_time_s, 1e-9):.1f}), {wall:.1f} s '
+                     'total')
+            run_dirs[key] = rd
+            result.setdefault('excitation', {})[key] = entry
         t0 = time.monotonic()
-        spec, model_path = combine_runs([runs['speed'].run_dir, runs['feed'].run_dir],
+        spec, model_path = combine_runs([run_dirs['speed'], run_dirs['feed']],
                                         out / 'identified.yaml')
         result['model_file'] = str(model_path)
         result['combine_wall_s'] = time.monotonic() - t0
-        fits = {**load_fits(Path(runs['speed'].run_dir) / 'ident'),
-                **load_fits(Path(runs['feed'].run_dir) / 'ident')}
+        fits = {**load_fits(run_dirs['speed'] / 'ident'), **load_fits(run_dirs['feed'] / 'ident')}
         result['gains'] = {k: {**f.summary(), 'in_mpc': f.recipe.in_mpc,
                                'thesis_case': f.recipe.thesis_case}
                            for k, f in fits.items()}
@@ -364,7 +382,8 @@ def format_table(result: Mapping[str, Any]) -> str:
     for key, e in result.get('excitation', {}).items():
         lines.append(f'  {e["scenario"]:<12} {e["sim_time_s"]:7.0f} s sim in '
                      f'{e["wall_time_s"]:6.1f} s wall (x{e["sim_time_s"] / e["wall_time_s"]:.1f})'
-                     f', {e["total_wall_s"]:.1f} s with start-up and report')
+                     + (' (reused run)' if e.get('reused') else
+                        f', {e["total_wall_s"]:.1f} s with start-up and report'))
     for scen, per_model in result.get('closed_loop', {}).items():
         for m, rows in per_model.items():
             w = [r['total_wall_s'] for r in rows]
@@ -382,6 +401,63 @@ def format_table(result: Mapping[str, Any]) -> str:
                          f'{other} {c[f"iae_{other}_thesis"]:.1f} / '
                          f'{c[f"iae_{other}_identified"]:.1f}')
     return '\n'.join(lines)
+
+
+def comparison_figure(result: Mapping[str, Any], path: str | Path, *,
+                      namespace: str = '/tse', smooth_s: float = 10.0) -> Path:
+    """Closed-loop responses, MPC on the identified vs the thesis model (first seed).
+
+    One column per scenario: its stepped variable (raw, thin; ``smooth_s`` moving average,
+    bold) and the two commands.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from tse_bringup.bag_reader import read_bag_series
+
+    topics = {'T_m': 'die/melt_temperature', 'P_m': 'die/melt_pressure',
+              'N': 'drive/screw_speed/command', 'F': 'feeder/feed_rate/command'}
+    units = {'T_m': 'degC', 'P_m': 'psi', 'N': 'rpm', 'F': 'kg/h'}
+    scens = list(result.get('closed_loop', {}))
+    if not scens:
+        raise ValueError('result has no closed-loop runs to plot')
+    fig, axes = plt.subplots(3, len(scens), figsize=(6.5 * len(scens), 7.5), sharex='col',
+                             squeeze=False)
+    colours = {'thesis': 'k', 'identified': 'r'}
+    for j, scen in enumerate(scens):
+        cv = PRIMARY_CV[scen]
+        for label, rows in result['closed_loop'][scen].items():
+            bag = Path(rows[0]['run_dir']) / 'bag'
+            raw = read_bag_series(bag, [f"{namespace}/{topics[k]}" for k in (cv, 'N', 'F')])
+            t0 = min(v[0][0] for v in raw.values() if len(v[0]))
+            c = colours.get(label, 'b')
+            for i, key in enumerate((cv, 'N', 'F')):
+                t_ns, y = raw[f'{namespace}/{topics[key]}']
+                t = (np.asarray(t_ns) - t0) * 1e-9
+                ax = axes[i, j]
+                if i == 0:
+                    n = max(1, int(round(smooth_s / max(np.median(np.diff(t)), 1e-3))))
+                    ys = np.convolve(y, np.ones(n) / n, mode='same')
+                    ax.plot(t, y, color=c, lw=0.3, alpha=0.35)
+                    iae = rows[0]['iae'][cv]
+                    ax.plot(t[n:-n], ys[n:-n], color=c, lw=1.4,
+                            label=f'{label} model: IAE {iae:.1f} {units[cv]}*s')
+                else:
+                    ax.step(t, y, where='post', color=c, lw=1.0, label=f'{label} model')
+                ax.set_ylabel(f'{key} ({units[key]})' + (' command' if i else ''), fontsize=8)
+        comp = result.get('comparison', {}).get(scen, {})
+        axes[0, j].set_title(f"{scen}: MPC on identified vs thesis model (seed "
+                             f"{result['closed_loop'][scen]['thesis'][0]['seed']}), IAE ratio "
+                             f"{comp.get('ratio', float('nan')):.3f}", fontsize=9)
+        axes[0, j].legend(fontsize=7, loc='lower right')
+        axes[1, j].legend(fontsize=7, loc='best')
+        axes[2, j].set_xlabel('sim time (s)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
 
 
 # ---------------------------------------------------------------------------------------------

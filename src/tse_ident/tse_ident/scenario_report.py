@@ -17,21 +17,26 @@ and on the second half (eq. 4.8), and writes into ``<run_dir>/ident/``:
 
 Channels (thesis sec. 3 of THESIS.md)
 
-============  ==================  =====================  ======  ==========================
-key           output <- input     transform, EWMA        thesis  candidates (first: thesis)
-============  ==================  =====================  ======  ==========================
-tm_speed      T_m <- N            N^1.8, unfiltered      4.13    armax(2,2,2,1) at 1 s, 2 s
-pm_speed      P_m <- N            N^-0.2, alpha 0.03     4.14    armax(3,2,2,1) at 1 s
-pm_feed       P_m <- F            identity, alpha 0.03   5.4     armax(2,2,1,25) at 1 s ...
-tm_feed       T_m <- F            identity, unfiltered   5.7     armax(2,2,1,29) at 2 s ...
-============  ==================  =====================  ======  ==========================
+==========  ===============  ====================  ======  ================================
+key         output <- input  transform, EWMA       thesis  candidates (``armax(na,nb,nc,nk)
+                                                           @ts``; the thesis's first)
+==========  ===============  ====================  ======  ================================
+tm_speed    T_m <- N         N^1.8, unfiltered     4.13    (2,2,2,1)@1s, (2,2,2,1)@2s,
+                                                           (1,2,2,1)@1s
+pm_speed    P_m <- N         N^-0.2, alpha 0.03    4.14    (3,2,2,1)@1s, (2,2,2,1)@1s
+pm_feed     P_m <- F         identity, alpha 0.03  5.4     (2,2,1,25)@1s, (2,2,2,25)@1s,
+                                                           (2,2,1,13)@2s, (1,2,1,25)@1s
+tm_feed     T_m <- F         identity, unfiltered  5.7     (2,2,1,29)@2s, (2,2,1,57)@1s,
+                                                           (1,2,1,57)@1s, (1,1,1,57)@1s
+==========  ===============  ====================  ======  ================================
 
 The filters follow what the MPC sees in the closed loop (T_m unfiltered as in ch. 4 and
 6, P_m through the ``ewma_filter`` node's alpha = 0.03 at 10 Hz, the ch. 4 value), so the
 identified dynamics include exactly the filter the controller works through. The dead times
 are the thesis's physical ones (ZOH sample plus 24 s for P_m/F, 56 s for T_m/F), not
-re-estimated: like the thesis (sec. 4.5.4) the ARX delay estimate is biased by the filter and
-the short B polynomial.
+re-estimated: as in the thesis (T_m/N: first significant impulse lag 7, physics nk = 1), a
+data-driven delay estimate (ARX delay search) comes out biased long here, by the slow
+dynamics, the filter and the short B polynomial.
 
 Model choice (thesis sec. 4.3: fit, parsimony) among each channel's candidates: the highest
 fit on the second half (not used for estimation) among the *admissible* models; within
@@ -78,6 +83,7 @@ __all__ = [
     'identify_record',
     'load_experiment',
     'load_fits',
+    'save_fit',
     'speed_excitation_report',
 ]
 
@@ -85,7 +91,7 @@ RAW_TS = 0.1                    # s, the simulator's (and sensors') 10 Hz
 METADATA_TOPIC = 'excitation/metadata'
 NOMINAL_WINDOW_S = 50.0         # s before the excitation start averaged for the nominal point
 MAX_GAP_S = 60.0                # s, longest gap in a recorded channel bridged by interpolation
-MAX_MISSING_FRACTION = 0.02     # refuse a record with more of a channel's samples missing
+MAX_MISSING_FRACTION = 0.05     # refuse a record with more of a channel's samples missing
 TOPICS = {'screw_speed': 'drive/screw_speed', 'feed_rate': 'feeder/feed_rate',
           'melt_temperature': 'die/melt_temperature', 'melt_pressure': 'die/melt_pressure'}
 

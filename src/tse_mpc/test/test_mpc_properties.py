@@ -1,4 +1,5 @@
 """Property tests: whatever arrives, MPC and PI commands stay inside bounds and rates."""
+import copy
 import functools
 
 from hypothesis import given, HealthCheck, settings, strategies as st
@@ -68,4 +69,9 @@ def test_mpc_never_leaves_bounds_or_rates(steps, horizon, u0):
 @given(steps=st.lists(step, min_size=5, max_size=40),
        u0=st.tuples(st.floats(110.0, 170.0), st.floats(2.0, 10.0)))
 def test_pi_never_leaves_bounds_or_rates(steps, u0):
-    _exercise(PiController(SPEC), steps, np.array(u0))
+    _exercise(copy.deepcopy(_pi_prototype()), steps, np.array(u0))
+
+
+@functools.lru_cache(maxsize=None)
+def _pi_prototype():
+    return PiController(SPEC)        # tuning (a least-squares fit) done once

@@ -67,6 +67,7 @@ from typing import Any
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_PUB_QOS
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
@@ -157,14 +158,15 @@ class SimNode(TseNode):
         self._late_steps = 0
         self._published = 0  # measurement samples (not paused repeats): zero-loss checks
         self._last: dict[str, float | None] = {}
-        qos = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
-        self._pubs = {t: self.create_publisher(Float64, t, qos) for t in TOPICS}
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', qos)
+        # Deep reliable history: the recorder must get every sample at 50-100x (tse_bringup.qos)
+        self._pubs = {t: self.create_publisher(Float64, t, MEASUREMENT_PUB_QOS) for t in TOPICS}
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', MEASUREMENT_PUB_QOS)
         self._events_pub = self.create_publisher(String, 'events', QoSProfile(
             depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
-        self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed, qos)
-        self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed, qos)
+        self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed,
+                                 COMMAND_QOS)
+        self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed, COMMAND_QOS)
         for kind in EVENT_KINDS:
             self.create_service(Trigger, f'~/event/{kind}',
                                 lambda req, res, kind=kind: self._on_event(kind, res))

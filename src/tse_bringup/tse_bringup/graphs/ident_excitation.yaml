@@ -19,6 +19,9 @@ nodes:
   - name: recorder
     module: tse_bringup.recorder_node
     parameters:
-      # what identification needs: the die signals, actuators, commands, excitation metadata
+      # what identification needs: the die signals, the actuators, the excitation metadata;
+      # a scenario adds the command topic its excitation node publishes (a topic the
+      # recorder discovers only after the start costs samples at 100-200x real time)
       topics: [die/melt_temperature, die/melt_pressure, drive/screw_speed, feeder/feed_rate,
-               drive/screw_speed/command, feeder/feed_rate/command, 'excitation/*', events]
+               'excitation/*', events]
+      fsync: false               # a simulation run: flushed every 0.25 s is enough

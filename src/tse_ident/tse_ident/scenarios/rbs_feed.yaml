@@ -7,6 +7,9 @@ graph: ident_excitation
 duration_s: 9180.0             # 60 s nominal + 9000 s RBS + return ramp and 2 min at nominal
 real_time_factor: 100.0
 overrides:
+  recorder:
+    topics: [die/melt_temperature, die/melt_pressure, drive/screw_speed, feeder/feed_rate,
+             feeder/feed_rate/command, 'excitation/*', events]
   excitation:
     design.kind: rbs
     design.channel: feeder/feed_rate/command

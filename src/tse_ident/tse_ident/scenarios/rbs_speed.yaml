@@ -7,6 +7,9 @@ graph: ident_excitation
 duration_s: 7380.0             # 60 s nominal + 7200 s RBS + return ramp and 2 min at nominal
 real_time_factor: 100.0
 overrides:
+  recorder:
+    topics: [die/melt_temperature, die/melt_pressure, drive/screw_speed, feeder/feed_rate,
+             drive/screw_speed/command, 'excitation/*', events]
   excitation:
     design.kind: rbs
     design.channel: drive/screw_speed/command
@@ -17,4 +20,5 @@ overrides:
     design.seed: 2             # 8 switches, mean 140.7 rpm (thesis: mean 141, s.d. 20)
 actions:
   - {t: 0.0, publish: {topic: feeder/feed_rate/command, value: 6.0}}
+  - {t: 0.0, publish: {topic: drive/screw_speed/command, value: 140.0}}   # nominal, as in rbs_feed
 report: tse_ident.scenario_report:speed_excitation_report
