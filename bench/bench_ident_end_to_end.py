@@ -17,12 +17,12 @@ closed-loop comparison (``ident_*.png``).
 
 Usage::
 
-    .venv/bin/python bench/bench_ident_end_to_end.py [--rtf 100] [--closed-loop-rtf 50]
+    .venv/bin/python bench/bench_ident_end_to_end.py [--rtf 100] [--closed-loop-rtf 20]
         [--seeds 2] [--out runs/bench_e2e] [--figures docs/figures]
         [--reuse SPEED_RUN FEED_RUN]       # take the fits of finished excitation runs
 
 The full run takes about 2.5 h of sim time of excitation (x100: ~5 min wall when the
-simulator keeps up) plus 4 x seeds closed-loop runs of 15 min sim (x50: ~35 s wall each).
+simulator keeps up) plus 4 x seeds closed-loop runs of 15 min sim (x20: ~55 s wall each).
 """
 from __future__ import annotations
 
@@ -42,8 +42,10 @@ from tse_ident.end_to_end import (EndToEndSettings, comparison_figure,  # noqa: 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--rtf', type=float, default=100.0, help='excitation real-time factor')
-    ap.add_argument('--closed-loop-rtf', type=float, default=None,
-                    help="closed-loop real-time factor (default: the scenarios' 50)")
+    ap.add_argument('--closed-loop-rtf', type=float, default=20.0,
+                    help='closed-loop real-time factor (default 20: at the scenarios\' 50 a '
+                    'loaded 2-core machine starves the MPC node of measurements, which then '
+                    'dominates the IAE difference)')
     ap.add_argument('--seeds', type=int, default=2, help='closed-loop seeds 0..N-1')
     ap.add_argument('--excitation-seed', type=int, default=0)
     ap.add_argument('--out', type=Path, default=Path('runs') / 'bench_e2e')

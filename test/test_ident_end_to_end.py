@@ -231,7 +231,11 @@ def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id)
                                   extra_overrides={'excitation': design})
     speed = runs['rbs_speed'].metrics
     assert speed['excitation']['state'] == 'done'
-    assert speed['excitation']['n_values'] == 16
+    # the excitation node designed the RBS from its parameters (scenario seed 2)
+    played = load_experiment(tmp_path / 'rbs_speed' / 'bag').metadata['channels'][0]
+    expected = rbs(16, (0.0, 0.4), (120.0, 160.0), 40.0, rng=np.random.default_rng(2))
+    assert played['topic'] == 'drive/screw_speed/command'
+    np.testing.assert_array_equal(played['sequence']['values'], expected.values)
     assert (tmp_path / 'rbs_speed' / 'rbs_speed_ident.png').is_file()
     assert (tmp_path / 'rbs_speed' / 'ident' / 'tm_speed' / 'report.md').is_file()
     got = {**load_fits(tmp_path / 'rbs_speed' / 'ident'),
@@ -247,3 +251,36 @@ def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id)
     loaded = load_model_file(path)
     assert loaded.input_names == ('screw_speed', 'feed_rate')
     check_mpc_model(loaded)
+
+
+def _rows(values, cv):
+    other = 'P_m' if cv == 'T_m' else 'T_m'
+    return [{'seed': i, 'iae': {cv: v, other: 2.0 * v}, 'total_wall_s': 1.0}
+            for i, v in enumerate(values)]
+
+
+def test_comparison_is_the_ratio_of_mean_iae_of_the_stepped_variable():
+    from tse_ident.end_to_end import _comparison, format_table
+
+    cl = {'tm_step': {'thesis': _rows([100.0, 120.0], 'T_m'),
+                      'identified': _rows([110.0, 130.0], 'T_m')},
+          'pm_step': {'thesis': _rows([3000.0], 'P_m'), 'identified': _rows([3700.0], 'P_m')}}
+    comp = _comparison(cl)
+    np.testing.assert_allclose(comp['tm_step']['ratio'], 120.0 / 110.0)
+    np.testing.assert_allclose(comp['tm_step']['iae_P_m_identified'], 240.0)
+    assert comp['tm_step']['target_met'] and not comp['pm_step']['target_met']   # 1.233 > 1.2
+    table = format_table({'closed_loop': cl, 'comparison': comp})
+    assert 'NOT met' in table and '1.091' in table
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'excitation_rtf': 500.0}, 'excitation_rtf'),
+    ({'closed_loop': ('regulation',)}, 'unknown scenario'),
+    ({'seeds': ()}, 'seeds'),
+    ({'closed_loop_attempts': 0}, 'closed_loop_attempts'),
+])
+def test_end_to_end_settings_refuse_bad_values(tmp_path, kwargs, match):
+    from tse_ident.end_to_end import EndToEndSettings
+
+    with pytest.raises(ValueError, match=match):
+        EndToEndSettings(out_dir=tmp_path, **kwargs)

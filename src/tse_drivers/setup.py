@@ -22,7 +22,8 @@ setup(
     entry_points={
         'console_scripts': [
             'plc_bridge_node = tse_drivers.plc_bridge_node:main',
-            'feeder_bridge_node = tse_drivers.feeder_bridge_node:main'
+            'feeder_bridge_node = tse_drivers.feeder_bridge_node:main',
+            'command_source_node = tse_drivers.command_source_node:main'
         ],
         'tse.commands': [
             

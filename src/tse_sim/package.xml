@@ -22,6 +22,8 @@
   <exec_depend>python3-pymodbus</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>tse_bringup</exec_depend>
+  <exec_depend>tse_drivers</exec_depend>
+  <exec_depend>socat</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -202,6 +202,9 @@ class EndToEndSettings:
     reuse_runs : (Path, Path) or None
         Finished ``rbs_speed`` and ``rbs_feed`` run directories to take the fits from
         instead of running the excitation again.
+    closed_loop_attempts : int
+        Tries per closed-loop run (a run the graph aborts, e.g. an enable refused because
+        a starved node saw stale measurements, is repeated; the failures are kept).
     """
 
     out_dir: Path
@@ -214,8 +217,12 @@ class EndToEndSettings:
     feed: ExcitationPlan = ExcitationPlan('rbs_feed')
     reference_model: str = THESIS_MODEL
     reuse_runs: tuple[Path, Path] | None = None
+    closed_loop_attempts: int = 2
 
     def __post_init__(self) -> None:
+        if self.closed_loop_attempts < 1:
+            raise ValueError(f'closed_loop_attempts must be >= 1, got '
+                             f'{self.closed_loop_attempts}')
         object.__setattr__(self, 'out_dir', Path(self.out_dir))
         if self.reuse_runs is not None:
             if len(self.reuse_runs) != 2:
@@ -321,13 +328,23 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
             per_model: dict[str, list[dict[str, Any]]] = {}
             for label, ref in models.items():
                 for seed in settings.seeds:
-                    rd = out / scen / f'{label}-seed{seed}'
-                    run, wall = _run(scen, rd, domain_id=domain_id, seed=seed,
-                                     rtf=settings.closed_loop_rtf, duration_s=None,
-                                     overrides={'mpc': {'model_file': ref}}, controller='mpc',
-                                     progress=progress)
+                    errors = []
+                    for attempt in range(1, settings.closed_loop_attempts + 1):
+                        rd = out / scen / f'{label}-seed{seed}' / f'attempt{attempt}'
+                        try:
+                            run, wall = _run(scen, rd, domain_id=domain_id, seed=seed,
+                                             rtf=settings.closed_loop_rtf, duration_s=None,
+                                             overrides={'mpc': {'model_file': ref}},
+                                             controller='mpc', progress=progress)
+                            break
+                        except RuntimeError as exc:   # e.g. the enable refused: node starved
+                            errors.append(f'attempt {attempt}: {exc}')
+                            _say(f'{scen} {label} seed {seed}: {exc}')
+                    else:
+                        raise RuntimeError(f'{scen} with the {label} model, seed {seed}, failed '
+                                           f'{settings.closed_loop_attempts} times: {errors}')
                     cv = run.metrics.get('cv', {})
-                    row = {'seed': seed, 'run_dir': str(rd),
+                    row = {'seed': seed, 'run_dir': str(rd), 'failed_attempts': errors,
                            'iae': {k: cv.get(k, {}).get('iae') for k in ('T_m', 'P_m')},
                            'targets_met': run.metrics.get('targets_met', {}),
                            'violations_total': run.metrics.get('violations_total'),

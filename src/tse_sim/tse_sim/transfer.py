@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import control
 import numpy as np
 
 __all__ = ['DeadTime', 'FirstOrderLag', 'LtiChannel', 'delay_samples']
@@ -180,6 +179,7 @@ class LtiChannel:
         self.dt_s = float(dt_s)
         self.delay_samples = delay_samples(delay_s, dt_s, f'{name}.delay_s')
         self.gain = float(num_a[-1] / den_a[-1])
+        import control  # lazily: python-control pulls in matplotlib (~3 s per process)
         self.tf = control.tf(num_a, den_a)
         if den_a.size == 1:
             # Static gain: no states.

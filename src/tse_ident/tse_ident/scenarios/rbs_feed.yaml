@@ -2,7 +2,7 @@ scenario: rbs_feed
 description: >-
   Feed-rate RBS of thesis sec. 5.3 on the simulated extruder: 150 values between 4 and
   8 kg/h, each held 1 min, band [0, 0.06] of Nyquist, screw speed constant at 140 rpm; then
-  fit P_m/F (eq. 5.4, 1 s) and T_m/F (eq. 5.7, 2 s) with their dead times.
+  fit P_m/F (eq. 5.4) and T_m/F (eq. 5.7) with their dead times (24 s, 56 s).
 graph: ident_excitation
 duration_s: 9180.0             # 60 s nominal + 9000 s RBS + return ramp and 2 min at nominal
 real_time_factor: 100.0
