@@ -111,13 +111,14 @@ def closed_loop_report(run: Any) -> dict[str, Any]:
             break
     metrics['violations_total'] = int(sum(v['bound_violations'] + v['rate_violations']
                                           for v in metrics['inputs'].values()))
-    targets = TARGETS.get(run.scenario.name, {})
+    base = run.scenario.name.removesuffix('_virtual_devices')
+    targets = TARGETS.get(base, {})
     checks = {}
     for cv, (value, band, max_s) in targets.items():
         key = 'settling_time_s' if cv in changes and changes[cv] else 'recovery_time_s'
         took = metrics['cv'][cv].get(key, float('inf'))
         checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
-    if run.scenario.name == 'tm_step':
+    if base == 'tm_step':
         pm = metrics['cv']['P_m']
         checks['P_m_moves_less_than_noise'] = bool(
             pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
