@@ -123,6 +123,8 @@ def test_parameters_are_described_and_checked_with_reasons(rig):
     assert not bad.successful and 'outside its plausibility band' in bad.reason
     bad = c.set_parameters(FQN, {'screw_speed.min_rpm': 180.0})[0]
     assert not bad.successful and 'need minimum < maximum' in bad.reason
+    bad = c.set_parameters(FQN, {'screw_speed.min_rpm': 4.0})[0]     # N^1.8 needs N > 0
+    assert not bad.successful and 'minimum - max_rate*ts must be > 0' in bad.reason
     assert c.set_parameters(FQN, {'setpoint.melt_temperature': 211.0})[0].successful
     assert c.set_parameters(FQN, {'weights.melt_pressure': 2.0})[0].successful
     assert c.get_parameters(FQN, ['weights.melt_pressure']) == [2.0]

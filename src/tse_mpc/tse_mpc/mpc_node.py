@@ -218,8 +218,12 @@ class ControllerNodeBase(TseNode):
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         non_sp = [k for k in changed if not k.startswith('setpoint.')]
         if non_sp:
-            self.apply_settings(self.params)
-            self.get_logger().info(f'settings changed: {sorted(non_sp)}')
+            try:
+                self.apply_settings(self.params)
+            except ValueError as exc:   # validated before; keep the old controller settings
+                self.get_logger().error(f'settings {sorted(non_sp)} not applied: {exc}')
+            else:
+                self.get_logger().info(f'settings changed: {sorted(non_sp)}')
         if any(k.startswith('setpoint.') for k in changed):
             self.controller.set_setpoint(self._setpoint(self.params))
             self.get_logger().info(f'set-points {self._setpoint(self.params).tolist()}')
@@ -389,7 +393,9 @@ class MpcNode(ControllerNodeBase):
             guard=ControllerNodeBase.guard_from(p))
 
     def check_settings(self, p: dict[str, Any]) -> None:
-        self.settings_from(p)
+        settings = self.settings_from(p)
+        if getattr(self, 'spec', None) is not None:
+            settings.limits.validate_for(self.spec, settings.ts)
 
     def make_controller(self, p: dict[str, Any]) -> MpcController:
         return MpcController(self.spec, self.settings_from(p), minimal=p['realisation'])

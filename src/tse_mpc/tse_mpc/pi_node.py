@@ -45,7 +45,9 @@ class PiNode(ControllerNodeBase):
                           guard=ControllerNodeBase.guard_from(p))
 
     def check_settings(self, p: dict[str, Any]) -> None:
-        self.settings_from(p)
+        settings = self.settings_from(p)
+        if getattr(self, 'spec', None) is not None:
+            settings.limits.validate_for(self.spec, settings.ts)
 
     def make_controller(self, p: dict[str, Any]) -> PiController:
         return PiController(self.spec, self.settings_from(p))

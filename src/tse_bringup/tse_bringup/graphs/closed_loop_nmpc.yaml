@@ -1,0 +1,16 @@
+graph: closed_loop_nmpc
+description: thesis_ch7 plant, fuzzy scheduler, n-MPC and recorder (thesis ch. 7).
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    params_files: ['tse_sim:config/sim_node.params.yaml']
+    parameters: {profile: thesis_ch7}
+    wait_for_topics: [die/melt_temperature]
+  - name: scheduler
+    module: tse_mpc.scheduler_node
+    wait_for_topics: [scheduler/weights]
+  - name: nmpc
+    module: tse_mpc.nmpc_node
+  - name: recorder
+    module: tse_bringup.recorder_node
