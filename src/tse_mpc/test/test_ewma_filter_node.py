@@ -100,9 +100,6 @@ def test_read_only_channels_are_refused_with_a_reason(rig):
     assert not bad.successful and 'out of range' in bad.reason
 
 
-@pytest.mark.xfail(strict=True, reason='tse_bringup.base_node rejects every live change of an '
-                   'array parameter: rclpy hands array.array to ParamSpec.check, which wants '
-                   'a list ("alpha must be a list"); reported to the lead')
 def test_alpha_changes_live_and_bad_values_are_rejected(rig):
     proc, client, pubs, out, temp_out, diags = rig
     fqn = f'{NS}/ewma_filter'

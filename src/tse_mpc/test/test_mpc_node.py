@@ -72,6 +72,21 @@ class Rig:
         self.client.wait_until(stepped, 20.0, what=f'step at {self.t}')
         return self.status[-1].data
 
+    def prime(self):
+        """Advance /clock until the node has stepped once: its timer is created last in its
+        constructor, so a first /clock that arrives earlier only starts the timer."""
+        from builtin_interfaces.msg import Time
+        from rosgraph_msgs.msg import Clock
+        for _ in range(30):
+            self.t += 1.0
+            self.clock.publish(Clock(clock=Time(sec=int(self.t), nanosec=0)))
+            try:
+                self.client.wait_until(lambda: len(self.status) > 0, 1.0, what='first step')
+                return
+            except TimeoutError:
+                continue
+        raise TimeoutError(f'{self.node} never stepped')
+
     def commands(self):
         return np.array([self.cmd_n[-1].data, self.cmd_f[-1].data])
 
@@ -84,6 +99,7 @@ def rig(domain):
     r = Rig(client)
     try:
         r.wait_discovery()
+        r.prime()
         yield proc, r
     finally:
         client.close()
