@@ -457,10 +457,11 @@ def comparison_figure(result: Mapping[str, Any], path: str | Path, *,
                 if i == 0:
                     n = max(1, int(round(smooth_s / max(np.median(np.diff(t)), 1e-3))))
                     ys = np.convolve(y, np.ones(n) / n, mode='same')
-                    ax.plot(t, y, color=c, lw=0.3, alpha=0.35)
+                    ax.plot(t, y, color=c, lw=0.3, alpha=0.25, zorder=1)
                     iae = rows[0]['iae'][cv]
-                    ax.plot(t[n:-n], ys[n:-n], color=c, lw=1.4,
-                            label=f'{label} model: IAE {iae:.1f} {units[cv]}*s')
+                    ax.plot(t[n:-n], ys[n:-n], color=c, lw=1.4, zorder=3,
+                            label=f'{label} model: IAE {iae:.1f} {units[cv]}*s '
+                            f'({smooth_s:g} s mean)')
                 else:
                     ax.step(t, y, where='post', color=c, lw=1.0, label=f'{label} model')
                 ax.set_ylabel(f'{key} ({units[key]})' + (' command' if i else ''), fontsize=8)

@@ -83,6 +83,7 @@ __all__ = [
     'identify_record',
     'load_experiment',
     'load_fits',
+    'restamp_bursts',
     'save_fit',
     'speed_excitation_report',
 ]
@@ -274,12 +275,51 @@ class ExperimentRecord:
     gaps: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
 
 
-def _read_series(bag: Path, topics: Sequence[str]) -> dict[str, Series]:
-    """Float64 topics as :class:`Series`; of samples with equal stamps the last is kept.
+def restamp_bursts(t: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spread runs of equal time stamps over the gap after them; drop what does not fit.
 
-    The recorder writes the message it held while the sim clock was still at 0 with the
-    first positive stamp, which the first real sample also carries.
+    The simulator publishes one sample per topic per ``period``. When the recorder cannot
+    map a publication time onto the sim clock in time, it stamps a burst of samples with
+    the last sim time it knows: ``k`` equal stamps followed by a gap of about ``k``
+    periods. Such a burst is re-timed ``t_b, t_b + period, ...``; a run that does not fit
+    into the gap after it (the held first sample, which shares the first real stamp) keeps
+    only its last sample.
+
+    Parameters
+    ----------
+    t : ndarray
+        Time stamps (s), non-decreasing.
+    period : float
+        Sample period of the publisher (s).
+
+    Returns
+    -------
+    t_new : ndarray
+        Strictly increasing stamps.
+    keep : ndarray of bool
+        Which input samples ``t_new`` belongs to.
     """
+    t = np.asarray(t, dtype=float)
+    t_new = t.copy()
+    keep = np.ones(t.size, dtype=bool)
+    i = 0
+    while i < t.size:
+        j = i
+        while j + 1 < t.size and t[j + 1] == t[i]:
+            j += 1
+        if j > i:
+            k = j - i + 1
+            t_next = t[j + 1] if j + 1 < t.size else math.inf
+            if t[i] + (k - 1) * period < t_next - 0.5 * period:
+                t_new[i:j + 1] = t[i] + period * np.arange(k)
+            else:
+                keep[i:j] = False
+        i = j + 1
+    return t_new[keep], keep
+
+
+def _read_series(bag: Path, topics: Sequence[str]) -> dict[str, Series]:
+    """Float64 topics as :class:`Series`, bursts of equal stamps re-timed (restamp_bursts)."""
     from tse_bringup.bag_reader import BagReadError, read_bag_series
 
     try:
@@ -291,8 +331,8 @@ def _read_series(bag: Path, topics: Sequence[str]) -> dict[str, Series]:
         t_ns, v = raw[topic]
         if t_ns.size == 0:
             raise DataError(f'{bag}: topic {topic!r} has no messages')
-        keep = np.append(np.diff(t_ns) != 0, True)
-        out[topic] = Series(topic, t_ns[keep] * 1e-9, v[keep])
+        t, keep = restamp_bursts(t_ns * 1e-9, RAW_TS)
+        out[topic] = Series(topic, t, v[keep])
     return out
 
 

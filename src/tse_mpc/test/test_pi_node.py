@@ -40,10 +40,27 @@ def rig(domain):
                           and r['clock'].get_subscription_count() > 0
                           and n.count_publishers(f'{NS}/pi/status') > 0, 60.0,
                           what='pi_controller discovered')
+        prime(client, r)
         yield proc, client, r
     finally:
         client.close()
         proc.stop()
+
+
+def prime(client, r):
+    """Advance /clock until the node stepped once (its timer is created last, so an early
+    first /clock only starts it)."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    for _ in range(30):
+        r['t'] += 1.0
+        r['clock'].publish(Clock(clock=Time(sec=int(r['t']), nanosec=0)))
+        try:
+            client.wait_until(lambda: len(r['status']) > 0, 1.0, what='first step')
+            return
+        except TimeoutError:
+            continue
+    raise TimeoutError('pi_controller never stepped')
 
 
 def tick(client, r, skip=(), cmd=False):

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
+from tse_bringup.qos import MEASUREMENT_PUB_QOS, STREAM_SUB_QOS
 from tse_mpc.ewma import alpha_from_time_constant, EwmaFilter, THESIS_ALPHA
 
 __all__ = ['EwmaFilterNode', 'main', 'effective_alphas']
@@ -92,11 +93,12 @@ class EwmaFilterNode(TseNode):
         self.channels = list(self.params['channels'])
         self.filters = {name: EwmaFilter(a) for name, a in zip(self.channels, alphas)}
         self.last_reason = {name: '' for name in self.channels}
-        self._pubs = {name: self.create_publisher(Float64, f'{name}/filtered', 10)
+        self._pubs = {name: self.create_publisher(Float64, f'{name}/filtered',
+                                                      MEASUREMENT_PUB_QOS)
                       for name in self.channels}
         for name in self.channels:
             self.create_subscription(Float64, name, lambda msg, n=name: self._on_raw(n, msg),
-                                     10)
+                                     STREAM_SUB_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info('filtering ' + ', '.join(
             f'{n} (alpha {a:.4g})' for n, a in zip(self.channels, alphas)))

@@ -14,7 +14,7 @@ which is why the PBH test is written here.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import math
 from typing import Sequence
 
@@ -428,8 +428,3 @@ def check_minimal(model: DiscreteModel, tol: float = 1e-9) -> None:
     if any(defects.values()):
         parts = [f'{k}: {[complex(np.round(z, 6)) for z in v]}' for k, v in defects.items() if v]
         raise RealisationError(f'model realisation is not minimal ({"; ".join(parts)})')
-
-
-def with_ts(spec: ModelSpec, ts: float) -> ModelSpec:
-    """Copy of ``spec`` with another controller sample time ``ts`` (s)."""
-    return replace(spec, ts=ts)

@@ -51,6 +51,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
+from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_SUB_QOS
 from tse_mpc.control_move import ControlMove, Mode
 from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
@@ -143,13 +144,15 @@ class ControllerNodeBase(TseNode):
         self.controller = self.make_controller(p)
         self.controller.set_setpoint(self._setpoint(p))
         self._latest: dict[str, tuple[float, float]] = {}
-        self._cmd_pubs = (self.create_publisher(Float64, 'drive/screw_speed/command', 10),
-                          self.create_publisher(Float64, 'feeder/feed_rate/command', 10))
+        self._cmd_pubs = (
+            self.create_publisher(Float64, 'drive/screw_speed/command', COMMAND_QOS),
+            self.create_publisher(Float64, 'feeder/feed_rate/command', COMMAND_QOS))
         self._status_pub = self.create_publisher(String, self.status_topic, 10)
         for key in ('melt_temperature_topic', 'melt_pressure_topic', 'screw_speed_topic',
                     'feed_rate_topic'):
             self.create_subscription(Float64, p[key],
-                                     lambda msg, k=key: self._on_value(k, msg), 10)
+                                     lambda msg, k=key: self._on_value(k, msg),
+                                     MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._want_auto = bool(p['start_auto'])

@@ -44,6 +44,7 @@ from std_srvs.srv import SetBool
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
+from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_SUB_QOS
 from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
 from tse_mpc.multimodel import MultimodelSpec, load_multimodel
 from tse_mpc.npi_control import ControllerInputError, NonlinearPi, NpiSettings, SpeedLimits
@@ -142,11 +143,13 @@ class MultimodelControllerNode(TseNode):
         self.level, self.status, self.message = DiagLevel.WARN, 'waiting', 'no data yet'
         self.details: dict[str, Any] = {}
         self.steps = 0
-        self._pub = self.create_publisher(Float64, 'drive/screw_speed/command', 10)
-        self.create_subscription(Float64, p['measurement_topic'], self._on_y, 10)
-        self.create_subscription(Float64, p['speed_topic'], self._on_n, 10)
+        self._pub = self.create_publisher(Float64, 'drive/screw_speed/command', COMMAND_QOS)
+        self.create_subscription(Float64, p['measurement_topic'], self._on_y,
+                                 MEASUREMENT_SUB_QOS)
+        self.create_subscription(Float64, p['speed_topic'], self._on_n, MEASUREMENT_SUB_QOS)
         self.create_subscription(Float64, 'drive/screw_speed/command', self._on_cmd, 10)
-        self.create_subscription(Float64MultiArray, p['weights_topic'], self._on_h, 10)
+        self.create_subscription(Float64MultiArray, p['weights_topic'], self._on_h,
+                                 MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self._want_auto = bool(p['start_auto'])
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
