@@ -195,6 +195,34 @@ def _bag(tmp_path, meta_state='done', gap=True):
     return write_bag(tmp_path / 'bag', channels, strings=strings)
 
 
+def test_identify_record_writes_fits_reports_model_file_and_figure(tmp_path, feed_record):
+    from tse_ident.scenario_report import identify_record
+
+    fits_, metrics, figures = identify_record(feed_record, ['pm_feed'], tmp_path / 'ident',
+                                              name='rbs_feed')
+    assert (tmp_path / 'ident' / 'pm_feed' / 'report.md').is_file()
+    assert figures == [tmp_path / 'rbs_feed_ident.png'] and figures[0].is_file()
+    spec = load_model_file(metrics['model_file'])
+    assert [c.label for c in spec.channels] == ['melt_pressure<-feed_rate']
+    back = load_fits(tmp_path / 'ident')['pm_feed']
+    np.testing.assert_allclose(back.gain, fits_['pm_feed'].gain)
+    np.testing.assert_allclose(back.fit_validation_percent,
+                               metrics['channels']['pm_feed']['fit_validation_percent'],
+                               atol=0.01)
+
+
+def test_restamp_bursts_spreads_a_burst_over_its_gap_and_drops_the_held_sample():
+    from tse_ident.scenario_report import restamp_bursts
+
+    t = np.array([0.1, 0.1, 0.2, 0.3, 0.4, 0.4, 0.4, 0.7, 0.8])
+    t_new, keep = restamp_bursts(t, 0.1)
+    np.testing.assert_allclose(t_new, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8])
+    np.testing.assert_array_equal(keep, [False] + [True] * 8)
+    t_new, keep = restamp_bursts(np.array([1.0, 1.0, 1.0, 1.1]), 0.1)   # no room: last kept
+    np.testing.assert_allclose(t_new, [1.0, 1.1])
+    np.testing.assert_array_equal(keep, [False, False, True, True])
+
+
 def test_load_experiment_cuts_the_window_and_bridges_short_gaps(tmp_path):
     rec = load_experiment(_bag(tmp_path))
     np.testing.assert_allclose(rec.data.t0, 120.0)
@@ -217,31 +245,34 @@ def test_load_experiment_refuses_an_aborted_or_unstarted_run(tmp_path):
 
 @pytest.mark.slow
 def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id):
-    """Two short RBS runs on the node graph at x200 -> fits -> 2x2 file -> MPC builds."""
+    """Two short RBS runs on the node graph at x100 -> fits -> 2x2 file -> MPC builds."""
     from tse_bringup.scenario import Scenario
     from tse_bringup.scenario_runner import run_scenario
 
-    design = {'design.n_values': 16, 'design.hold_s': 40.0, 'design.band': [0.0, 0.4],
+    design = {'design.n_values': 14, 'design.hold_s': 40.0, 'design.band': [0.0, 0.4],
               'start_delay_s': 20.0}
     runs = {}
     for name in ('rbs_speed', 'rbs_feed'):
-        sc = dataclasses.replace(Scenario.load(name), real_time_factor=200.0,
-                                 duration_s=20.0 + 16 * 40.0 + 40.0)
+        kind = name.split('_')[1]
+        # the shipped scenario, shorter, faster, with the quick report (no Markdown pages)
+        sc = dataclasses.replace(Scenario.load(name), real_time_factor=100.0,
+                                 duration_s=20.0 + 14 * 40.0 + 40.0,
+                                 report=f'tse_ident.scenario_report:{kind}_excitation_fits')
         runs[name] = run_scenario(sc, tmp_path / name, domain_id=domain_id, progress=False,
                                   extra_overrides={'excitation': design})
     speed = runs['rbs_speed'].metrics
     assert speed['excitation']['state'] == 'done'
     # the excitation node designed the RBS from its parameters (scenario seed 2)
     played = load_experiment(tmp_path / 'rbs_speed' / 'bag').metadata['channels'][0]
-    expected = rbs(16, (0.0, 0.4), (120.0, 160.0), 40.0, rng=np.random.default_rng(2))
+    expected = rbs(14, (0.0, 0.4), (120.0, 160.0), 40.0, rng=np.random.default_rng(2))
     assert played['topic'] == 'drive/screw_speed/command'
     np.testing.assert_array_equal(played['sequence']['values'], expected.values)
     assert (tmp_path / 'rbs_speed' / 'rbs_speed_ident.png').is_file()
-    assert (tmp_path / 'rbs_speed' / 'ident' / 'tm_speed' / 'report.md').is_file()
+    assert (tmp_path / 'rbs_feed' / 'ident' / 'model_rbs_feed.yaml').is_file()
     got = {**load_fits(tmp_path / 'rbs_speed' / 'ident'),
            **load_fits(tmp_path / 'rbs_feed' / 'ident')}
     assert set(got) == {'tm_speed', 'pm_speed', 'pm_feed', 'tm_feed'}
-    # 11 min of data per input: the gains of the fast channels come back within 15 %
+    # 10 min of data per input: the gains of the fast channels come back within 15 %
     for key in ('tm_speed', 'pm_feed'):
         assert math.isclose(got[key].gain, got[key].recipe.thesis_gain, rel_tol=0.15), \
             (key, got[key].summary())

@@ -11,6 +11,7 @@ A description is a YAML file (shipped ones live in ``tse_bringup/graphs``)::
         params_files: [tse_sim:config/sim.yaml]   # 'package:relative/path' or a path
         parameters: {real_time_factor: 10.0}      # inline overrides (highest priority)
         wait_for_topics: [die/melt_temperature]   # ready when each has delivered a message
+        wait_for_subscriptions: [drive/screw_speed]   # ready when this node subscribes to each
         respawn: false                 # restart when it dies (else the graph stops)
         max_respawns: 3
         executor_args: []              # extra command-line arguments before --ros-args
@@ -73,6 +74,7 @@ class NodeLaunch:
     params_files: tuple[Path, ...] = ()
     parameters: dict[str, Any] = field(default_factory=dict)
     wait_for_topics: tuple[str, ...] = ()
+    wait_for_subscriptions: tuple[str, ...] = ()
     respawn: bool = False
     max_respawns: int = 3
     namespace: str | None = None
@@ -87,8 +89,8 @@ class NodeLaunch:
             raise GraphError(f'node {self.name}: max_respawns must be >= 0')
 
 
-_NODE_KEYS = {'name', 'module', 'params_files', 'parameters', 'wait_for_topics', 'respawn',
-              'max_respawns', 'namespace', 'extra_args'}
+_NODE_KEYS = {'name', 'module', 'params_files', 'parameters', 'wait_for_topics',
+              'wait_for_subscriptions', 'respawn', 'max_respawns', 'namespace', 'extra_args'}
 _GRAPH_KEYS = {'graph', 'description', 'namespace', 'nodes'}
 
 
@@ -154,6 +156,8 @@ class GraphDescription:
                 name=str(raw['name']), module=str(raw['module']), params_files=files,
                 parameters=dict(params),
                 wait_for_topics=tuple(str(t) for t in raw.get('wait_for_topics') or []),
+                wait_for_subscriptions=tuple(
+                    str(t) for t in raw.get('wait_for_subscriptions') or []),
                 respawn=bool(raw.get('respawn', False)),
                 max_respawns=int(raw.get('max_respawns', 3)),
                 namespace=None if ns is None else validate_namespace(str(ns)),

@@ -61,6 +61,11 @@ class GraphProbe:
         self._subscribe_known()
         return set(self._seen)
 
+    def subscribes(self, node_name: str, namespace: str, topic: str) -> bool:
+        """Whether the node has a subscription on ``topic`` that discovery has seen."""
+        return any(i.node_name == node_name and i.node_namespace == namespace
+                   for i in self.node.get_subscriptions_info_by_topic(topic))
+
     def spin(self, duration_s: float) -> None:
         """Process callbacks for about ``duration_s``."""
         end = time.monotonic() + duration_s

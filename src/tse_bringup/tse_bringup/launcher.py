@@ -246,7 +246,7 @@ class GraphLauncher:
             self._probe = None
 
     def wait_ready(self, timeout_s: float = 30.0) -> float:
-        """Block until every node is discoverable and every listed topic delivered a message.
+        """Block until every node is discoverable, listed topics delivered and subscriptions matched.
 
         Returns the seconds it took; raises :class:`GraphNotReady` naming what is missing or
         :class:`NodeDied` when a node exits meanwhile.
@@ -259,18 +259,25 @@ class GraphLauncher:
             for topic in p.launch.wait_for_topics:
                 wanted_topics.add(topic if topic.startswith('/') else
                                   f"{p.namespace.rstrip('/')}/{topic}")
+        wanted_subs = set()
+        for p in self.processes.values():
+            for topic in p.launch.wait_for_subscriptions:
+                wanted_subs.add((p.launch.name, p.namespace, topic if topic.startswith('/') else
+                                 f"{p.namespace.rstrip('/')}/{topic}"))
         probe.watch_topics(wanted_topics)
         while True:
             self.check()
             missing_nodes = wanted_nodes - probe.node_names()
             missing_topics = wanted_topics - probe.topics_with_data()
-            if not missing_nodes and not missing_topics:
+            missing_subs = {s for s in wanted_subs if not probe.subscribes(*s)}
+            if not missing_nodes and not missing_topics and not missing_subs:
                 return time.monotonic() - t0
             if time.monotonic() - t0 > timeout_s:
                 nodes = sorted(ns.rstrip('/') + '/' + n for n, ns in missing_nodes)
                 raise GraphNotReady(
                     f'graph {self.graph.name} not ready after {timeout_s:.0f} s: '
-                    f'nodes missing {nodes}, topics without data {sorted(missing_topics)}')
+                    f'nodes missing {nodes}, topics without data {sorted(missing_topics)}, '
+                    f'subscriptions not matched {sorted(f"{n}: {t}" for n, _, t in missing_subs)}')
             probe.spin(0.1)
 
     def supervise(self, stop_event: threading.Event, poll_s: float = 0.2) -> None:

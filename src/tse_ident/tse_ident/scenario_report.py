@@ -78,6 +78,7 @@ __all__ = [
     'SPEED_CHANNELS',
     'SelectionRule',
     'admissibility',
+    'feed_excitation_fits',
     'feed_excitation_report',
     'fit_channel',
     'identify_record',
@@ -85,6 +86,7 @@ __all__ = [
     'load_fits',
     'restamp_bursts',
     'save_fit',
+    'speed_excitation_fits',
     'speed_excitation_report',
 ]
 
@@ -623,10 +625,10 @@ def identify_record(record: ExperimentRecord, channels: Sequence[str], out_dir: 
     return fits, metrics, figures
 
 
-def _report(run: Any, channels: Sequence[str]) -> dict[str, Any]:
+def _report(run: Any, channels: Sequence[str], reports: bool = True) -> dict[str, Any]:
     record = load_experiment(run.bag_path)
     _fits, metrics, figures = identify_record(record, channels, Path(run.run_dir) / 'ident',
-                                              name=run.scenario.name)
+                                              name=run.scenario.name, reports=reports)
     run.figures.extend(figures)
     return metrics
 
@@ -639,3 +641,13 @@ def speed_excitation_report(run: Any) -> dict[str, Any]:
 def feed_excitation_report(run: Any) -> dict[str, Any]:
     """Report of ``rbs_feed``: P_m/F (eq. 5.4) and T_m/F (eq. 5.7)."""
     return _report(run, FEED_CHANNELS)
+
+
+def speed_excitation_fits(run: Any) -> dict[str, Any]:
+    """:func:`speed_excitation_report` without the per-channel Markdown reports (quick)."""
+    return _report(run, SPEED_CHANNELS, reports=False)
+
+
+def feed_excitation_fits(run: Any) -> dict[str, Any]:
+    """:func:`feed_excitation_report` without the per-channel Markdown reports (quick)."""
+    return _report(run, FEED_CHANNELS, reports=False)

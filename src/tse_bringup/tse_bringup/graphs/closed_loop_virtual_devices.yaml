@@ -26,8 +26,11 @@ nodes:
     wait_for_topics: [feeder/feed_rate]
   - name: ewma_filter
     module: tse_mpc.ewma_filter_node
+    wait_for_topics: [die/melt_pressure/filtered]
+    wait_for_subscriptions: [die/melt_pressure]
   - name: mpc
     module: tse_mpc.mpc_node
+    wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
     parameters: {start_auto: true}     # AUTO at once: the bridges then leave remote_waiting
   - name: recorder
     module: tse_bringup.recorder_node
