@@ -4,7 +4,7 @@ graph: closed_loop_{controller}
 controller: mpc
 controllers: [mpc, pi]
 duration_s: 900.0
-real_time_factor: 50.0
+real_time_factor: 20.0
 actions:
   - {t: 5.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
   - {t: 120.0, set: {node: '{controller}', param: setpoint.melt_pressure, value: 370.0}}

@@ -6,7 +6,7 @@ graph: closed_loop_{controller}
 controller: mpc
 controllers: [mpc, pi]
 duration_s: 1200.0
-real_time_factor: 50.0
+real_time_factor: 20.0
 actions:
   - {t: 5.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
 report: tse_mpc.scenario_report:closed_loop_report
