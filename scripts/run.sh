@@ -7,6 +7,6 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup_env.sh"
 cd "$ROOT"
 if [[ $# -eq 0 || "$1" == -* && "$1" != --list ]]; then
-  set -- "${TSE_MAIN_SCENARIO:-open_loop_steps}" "$@"
+  set -- "${TSE_MAIN_SCENARIO:-tm_step}" "$@"
 fi
 exec "${TSE_VENV:-$ROOT/.venv}/bin/tse" scenario "$@"

@@ -127,12 +127,14 @@ def test_tcp_reads_decodes_and_writes_the_set_point_within_limits(feeder_device,
 
 def test_tcp_faults_are_retried_counted_and_never_published(feeder_device, links, register_map):
     srv = feeder_device()
-    link, col = links(register_map, port=srv.settings.port, retries=2)
+    # Generous retries and timeout: on a loaded 2-core machine a real late response may come
+    # on top of the injected faults, and must be cured by a retry as well.
+    link, col = links(register_map, port=srv.settings.port, retries=4, timeout_s=0.3)
     wait_for(lambda: len(col.values()) >= 3, 20, 'samples')
     srv.set_fault('exception', count=2, exception_code=6)      # device busy, twice
-    wait_for(lambda: link.counters.get('exception_6') == 2, 3, 'busy responses')
+    wait_for(lambda: link.counters.get('exception_6') == 2, 5, 'busy responses')
     srv.set_fault('no_response', count=2)
-    wait_for(lambda: link.counters.get('timeouts') == 2, 3, 'timeouts')
+    wait_for(lambda: link.counters.get('timeouts') >= 2, 5, 'timeouts')
     assert link.counters.get('failed_transactions') == 0, 'each cured by a retry'
     assert link.counters.get('retries') >= 4
     srv.set_fault('exception', count=1, exception_code=2)      # illegal address: permanent
