@@ -173,6 +173,12 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
             while pending and pending[0].t_s <= elapsed:
                 action = pending.pop(0)
                 ok, reason = operator.do(action)
+                retry_until = time.monotonic() + 5.0
+                while not ok and action.kind == 'call' and time.monotonic() < retry_until:
+                    # A controller refuses AUTO until its inputs are fresh; right after the
+                    # start its first samples may still be on their way: ask again.
+                    client.spin(0.2)
+                    ok, reason = operator.do(action)
                 run.actions_done.append({'t_s': round(elapsed, 2), 'action': action.describe(),
                                          'ok': ok, 'reason': reason})
                 if not ok:
