@@ -466,8 +466,10 @@ def comparison_figure(result: Mapping[str, Any], path: str | Path, *,
                     ax.step(t, y, where='post', color=c, lw=1.0, label=f'{label} model')
                 ax.set_ylabel(f'{key} ({units[key]})' + (' command' if i else ''), fontsize=8)
         comp = result.get('comparison', {}).get(scen, {})
+        n_seeds = len(result['closed_loop'][scen]['thesis'])
         axes[0, j].set_title(f"{scen}: MPC on identified vs thesis model (seed "
-                             f"{result['closed_loop'][scen]['thesis'][0]['seed']}), IAE ratio "
+                             f"{result['closed_loop'][scen]['thesis'][0]['seed']}); IAE ratio "
+                             f"of the means over {n_seeds} seed(s) "
                              f"{comp.get('ratio', float('nan')):.3f}", fontsize=9)
         axes[0, j].legend(fontsize=7, loc='lower right')
         axes[1, j].legend(fontsize=7, loc='best')
@@ -492,8 +494,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help='root directory (default ./runs/e2e-<time>); with --combine: the '
                    'model file')
     p.add_argument('--rtf', type=float, default=100.0, help='excitation real-time factor')
-    p.add_argument('--closed-loop-rtf', type=float, default=None,
-                   help='closed-loop real-time factor (default: the scenarios\' 50)')
+    p.add_argument('--closed-loop-rtf', type=float, default=20.0,
+                   help='closed-loop real-time factor (default 20: at the scenarios\' 50 a '
+                   'loaded 2-core machine starves the MPC node, which then dominates the IAE)')
     p.add_argument('--seeds', type=int, default=1, help='closed-loop seeds 0..N-1')
     p.add_argument('--excitation-seed', type=int, default=0, help='plant seed of the RBS runs')
     p.add_argument('--no-closed-loop', action='store_true', help='identification only')

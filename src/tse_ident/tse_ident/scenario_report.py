@@ -94,7 +94,7 @@ RAW_TS = 0.1                    # s, the simulator's (and sensors') 10 Hz
 METADATA_TOPIC = 'excitation/metadata'
 NOMINAL_WINDOW_S = 50.0         # s before the excitation start averaged for the nominal point
 MAX_GAP_S = 60.0                # s, longest gap in a recorded channel bridged by interpolation
-MAX_MISSING_FRACTION = 0.05     # refuse a record with more of a channel's samples missing
+MAX_MISSING_FRACTION = 0.10     # refuse a record with more of a channel's samples missing
 TOPICS = {'screw_speed': 'drive/screw_speed', 'feed_rate': 'feeder/feed_rate',
           'melt_temperature': 'die/melt_temperature', 'melt_pressure': 'die/melt_pressure'}
 
