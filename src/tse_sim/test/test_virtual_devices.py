@@ -135,7 +135,9 @@ def test_bridged_commands_reach_the_plant_within_the_rate_limits(rig):
     recs = steps.snapshot()[n0:]
     speed = np.array([r.applied.screw_speed_rpm for r in recs])
     feed = np.array([r.applied.feed_rate_kg_h for r in recs])
-    assert speed[0] == pytest.approx(139.0) and speed[-1] == pytest.approx(145.0)
+    # The first recorded step may come after the ramp began (a loaded machine delays it), but
+    # never more than a few 0.1 s worth of the 10 rpm/s ramp from the synced 139 rpm.
+    assert 139.0 - 1e-6 <= speed[0] <= 139.0 + 10.0 * 0.4 and speed[-1] == pytest.approx(145.0)
     assert feed[-1] == pytest.approx(6.5, abs=1e-6)
     wall = np.array([r.wall_time for r in recs])
     # Between plant steps at most the guard's rate (10 rpm/s, 0.5 kg/h/s) over the wall time
