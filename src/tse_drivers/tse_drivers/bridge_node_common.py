@@ -203,3 +203,17 @@ def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: b
         return node.make_status(level, 'device value unknown: nothing written', values,
                                 component=comp)
     return node.make_status(DiagLevel.OK, state, values, component=comp)
+
+
+class BridgeNode(TseNode):
+    """Base of the bridge nodes: owns ``self.link`` and ``self._handoff``, stops them once."""
+
+    def on_shutdown(self) -> None:
+        """Stop the link (closes its session or port); idempotent."""
+        if hasattr(self, 'link'):
+            self._handoff.closed = True
+            self.link.stop()
+
+    def destroy_node(self) -> None:
+        self.on_shutdown()
+        super().destroy_node()

@@ -19,10 +19,10 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
     command_status, connection_status, counters_status, on_command)
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.feeder_link import FeederLink, FeederLinkSettings, FeederSample
@@ -68,7 +68,7 @@ _ERROR_KEYS = ['timeouts', 'crc_errors', 'failed_transactions', 'readback_mismat
                              Reject.OUT_OF_RANGE)]
 
 
-class FeederBridgeNode(TseNode):
+class FeederBridgeNode(BridgeNode):
     """Modbus feeder bridge (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -166,16 +166,6 @@ class FeederBridgeNode(TseNode):
                                     component='device')
         return self.make_status(DiagLevel.OK, 'running' if status.get('running') else 'stopped',
                                 values, component='device')
-
-    def on_shutdown(self) -> None:
-        """Stop the link (closes the port); idempotent."""
-        if hasattr(self, 'link'):
-            self._handoff.closed = True
-            self.link.stop()
-
-    def destroy_node(self) -> None:
-        self.on_shutdown()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

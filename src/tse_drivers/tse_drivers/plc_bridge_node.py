@@ -21,10 +21,10 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
-from tse_bringup.base_node import ParamSpec, TseNode
+from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
     command_status, connection_status, counters_status, on_command)
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.opcua_security import MODES, POLICIES, SecuritySettings
@@ -89,7 +89,7 @@ _ERROR_KEYS = [f'dropped_{r}' for r in (
                               'subscription_fallbacks']
 
 
-class PlcBridgeNode(TseNode):
+class PlcBridgeNode(BridgeNode):
     """OPC UA PLC bridge (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -178,16 +178,6 @@ class PlcBridgeNode(TseNode):
         out += [command_status(self, topic, c, connected)
                 for topic, c in snap['commands'].items()]
         return out
-
-    def on_shutdown(self) -> None:
-        """Stop the link (closes the OPC UA session); idempotent."""
-        if hasattr(self, 'link'):
-            self._handoff.closed = True
-            self.link.stop()
-
-    def destroy_node(self) -> None:
-        self.on_shutdown()
-        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
