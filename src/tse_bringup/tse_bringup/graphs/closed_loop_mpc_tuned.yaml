@@ -1,0 +1,18 @@
+graph: closed_loop_mpc_tuned
+description: Simulated extruder, EWMA filter, the 2x2 MPC with the project tuning (model with the N -> P_m path), recorder.
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    params_files: ['tse_sim:config/sim_node.params.yaml']
+    wait_for_topics: [die/melt_temperature, die/melt_pressure]
+  - name: ewma_filter
+    module: tse_mpc.ewma_filter_node
+    wait_for_topics: [die/melt_pressure/filtered]
+    wait_for_subscriptions: [die/melt_pressure]
+  - name: mpc_tuned
+    module: tse_mpc.mpc_node
+    params_files: ['tse_mpc:config/mpc_tuned.params.yaml']
+    wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
+  - name: recorder
+    module: tse_bringup.recorder_node
