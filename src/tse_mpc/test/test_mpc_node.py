@@ -212,3 +212,25 @@ def test_bad_model_file_exits_with_the_reason(domain):
                           params={'model_file': '/nonexistent/model.yaml'})
     assert proc.wait(60.0) == 2, proc.output()
     assert "model file '/nonexistent/model.yaml' not found" in proc.output()
+
+
+def test_shipped_tuned_params_file_starts_the_node_with_the_project_tuning(domain):
+    """``config/mpc_tuned.params.yaml`` (graph closed_loop_mpc_tuned) names only declared
+    parameters, and the node runs with its model and weights."""
+    from importlib.resources import files
+    path = files('tse_mpc').joinpath('config/mpc_tuned.params.yaml')
+    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name='mpc_tuned',
+                          params_file=str(path))
+    client = TestNode(domain)
+    try:
+        fqn = f'{NS}/mpc_tuned'
+        client.wait_until(lambda: client.node_visible('mpc_tuned', NS), 60.0,
+                          what='mpc_tuned visible')
+        got = client.get_parameters(fqn, ['model_file', 'weights.melt_pressure',
+                                          'weights.screw_speed_move', 'prediction_horizon'])
+        assert got == ['thesis_ch6_coupled', 0.001, 0.0001, 70], proc.output()
+        assert proc.popen.poll() is None, proc.output()
+        assert '65 states' in proc.output()      # 62 of thesis_ch6 + the third-order g21
+    finally:
+        client.close()
+        proc.stop()
