@@ -6,6 +6,7 @@ controllers:
 - npi
 - nmpc
 - nmpc_blended
+- nmpc_tuned
 - mpc130
 duration_s: 6900.0
 real_time_factor: 20.0
