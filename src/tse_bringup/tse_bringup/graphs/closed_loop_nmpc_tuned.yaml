@@ -1,5 +1,5 @@
 graph: closed_loop_nmpc_tuned
-description: thesis_ch7 plant, fuzzy scheduler, n-MPC with the project tuning (move weight 0.6 instead of the thesis 1.0), recorder.
+description: thesis_ch7 plant, fuzzy scheduler, n-MPC with the project tuning (move weight 0.5 instead of the thesis 1.0), recorder.
 namespace: tse
 nodes:
   - name: extruder_sim
@@ -12,9 +12,9 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc_tuned
     module: tse_mpc.nmpc_node
-    # bench/bench_multimodel_speed_range.py --move-weight 0.6: lower IAE than the n-PI on
+    # bench/bench_multimodel_speed_range.py --move-weight 0.5: lower IAE than the n-PI on
     # every seed with the hour-scale wander on (the thesis's 1.0 is not); see the README
-    parameters: {move_weight: 0.6}
+    parameters: {move_weight: 0.5}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node
