@@ -2,7 +2,8 @@
 
 rclpy silently ignores a params-file key that no node declares; our nodes refuse it
 (TseNode), so constructing each node with its file proves every key is real. Convention: a
-params file named ``<package>/config/<module>.params.yaml`` belongs to ``<package>.<module>``.
+params file named ``<package>/config/<module>[.<variant>].params.yaml`` belongs to
+``<package>.<module>``.
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ def _node_class(module_name: str) -> type:
     module = importlib.import_module(module_name)
     classes = [c for _, c in inspect.getmembers(module, inspect.isclass)
                if issubclass(c, TseNode) and c is not TseNode and c.__module__ == module_name]
+    # a module may also hold the base class its node shares with others (ControllerNodeBase)
+    classes = [c for c in classes if not any(o is not c and issubclass(o, c) for o in classes)]
     assert len(classes) == 1, f'{module_name} should define one node class, found {classes}'
     return classes[0]
 
@@ -46,7 +49,7 @@ def test_there_are_params_files():
 @pytest.mark.parametrize('path', FILES, ids=[p.name for p in FILES])
 def test_params_file_keys_all_declared(path: Path, domain_id, tmp_path):
     package = path.parents[1].name
-    module = f"{package}.{path.name.removesuffix('.params.yaml')}"
+    module = f"{package}.{path.name.removesuffix('.params.yaml').split('.')[0]}"
     cls = _node_class(module)
     data = yaml.safe_load(path.read_text())
     ctx = Context()

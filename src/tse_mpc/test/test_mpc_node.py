@@ -215,10 +215,10 @@ def test_bad_model_file_exits_with_the_reason(domain):
 
 
 def test_shipped_tuned_params_file_starts_the_node_with_the_project_tuning(domain):
-    """``config/mpc_tuned.params.yaml`` (graph closed_loop_mpc_tuned) names only declared
+    """``config/mpc_node.tuned.params.yaml`` (graph closed_loop_mpc_tuned) names only declared
     parameters, and the node runs with its model and weights."""
     from importlib.resources import files
-    path = files('tse_mpc').joinpath('config/mpc_tuned.params.yaml')
+    path = files('tse_mpc').joinpath('config/mpc_node.tuned.params.yaml')
     proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name='mpc_tuned',
                           params_file=str(path))
     client = TestNode(domain)
