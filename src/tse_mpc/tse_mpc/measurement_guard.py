@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-__all__ = ['GuardSettings', 'GuardResult', 'MeasurementGuard']
+__all__ = ['GuardSettings', 'GuardResult', 'MeasurementGuard', 'checked_setpoint',
+           'usable_measured_inputs']
 
 
 @dataclass(frozen=True)
@@ -98,3 +99,37 @@ class MeasurementGuard:
             else:
                 reasons.append(f'{self.names[i]} {why}')
         return GuardResult(inside, fault, tuple(reasons))
+
+
+def checked_setpoint(setpoint, n_outputs: int, guard: GuardSettings) -> np.ndarray:
+    """Set-points (engineering units) as an array, or ValueError with the reason.
+
+    They must be ``n_outputs`` finite values inside the plausibility band: a set-point the
+    guard would reject as a measurement could never be reached without a fault.
+    """
+    sp = np.asarray(setpoint, dtype=float).reshape(-1)
+    if sp.shape != (n_outputs,):
+        raise ValueError(f'setpoint: expected {n_outputs} values, got {sp.shape}')
+    lo, hi = np.asarray(guard.plausible_min), np.asarray(guard.plausible_max)
+    if not np.all(np.isfinite(sp)) or np.any(sp < lo) or np.any(sp > hi):
+        raise ValueError(f'setpoint: {sp.tolist()} must be finite and inside the '
+                         f'plausibility band {lo.tolist()}..{hi.tolist()}')
+    return sp
+
+
+def usable_measured_inputs(measured, inputs) -> np.ndarray | None:
+    """Measured inputs (engineering units) as an array, or None when they cannot be used.
+
+    ``inputs`` are the model's :class:`~tse_mpc.model_file.InputSpec`. None for no value, a
+    non-finite value, or a value <= 0 on a power transform (N^1.8 needs N > 0); ValueError
+    for the wrong number of values, which is a programming error rather than bad data.
+    """
+    if measured is None:
+        return None
+    u = np.asarray(measured, dtype=float).reshape(-1)
+    if u.shape != (len(inputs),):
+        raise ValueError(f'measured_inputs: expected {len(inputs)} values, got {u.shape}')
+    if not np.all(np.isfinite(u)) or any(inp.transform.kind == 'power' and v <= 0.0
+                                         for inp, v in zip(inputs, u)):
+        return None
+    return u

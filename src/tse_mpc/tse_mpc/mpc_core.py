@@ -37,7 +37,8 @@ from .control_move import ControlMove, Level, Mode
 from .estimator import EstimatorSettings, OffsetFreeEstimator
 from .limits import InputLimits
 from .lti_model import DiscreteModel, discretise
-from .measurement_guard import GuardResult, GuardSettings, MeasurementGuard
+from .measurement_guard import (GuardResult, GuardSettings, MeasurementGuard, checked_setpoint,
+                                usable_measured_inputs)
 from .model_file import ModelSpec, load_model_file
 
 __all__ = ['MpcSettings', 'MpcController', 'PredictionMatrices', 'prediction_matrices',
@@ -504,28 +505,10 @@ class MpcController:
         ValueError
             Wrong shape, not finite, or outside the plausibility band.
         """
-        sp = np.asarray(setpoint, dtype=float).reshape(-1)
-        if sp.shape != (self.ny,):
-            raise ValueError(f'setpoint: expected {self.ny} values, got {sp.shape}')
-        lo = np.asarray(self.settings.guard.plausible_min)
-        hi = np.asarray(self.settings.guard.plausible_max)
-        if not np.all(np.isfinite(sp)) or np.any(sp < lo) or np.any(sp > hi):
-            raise ValueError(f'setpoint: {sp.tolist()} must be finite and inside the '
-                             f'plausibility band {lo.tolist()}..{hi.tolist()}')
-        self.setpoint = sp
+        self.setpoint = checked_setpoint(setpoint, self.ny, self.settings.guard)
 
     def _valid_inputs(self, measured) -> np.ndarray | None:
-        if measured is None:
-            return None
-        u = np.asarray(measured, dtype=float).reshape(-1)
-        if u.shape != (self.nu,):
-            raise ValueError(f'measured_inputs: expected {self.nu} values, got {u.shape}')
-        if not np.all(np.isfinite(u)):
-            return None
-        for inp, v in zip(self.spec.inputs, u):
-            if inp.transform.kind == 'power' and v <= 0.0:
-                return None
-        return u
+        return usable_measured_inputs(measured, self.spec.inputs)
 
     def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None
                  ) -> tuple[bool, str]:

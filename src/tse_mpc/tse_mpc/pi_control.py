@@ -35,7 +35,8 @@ from scipy.optimize import least_squares
 from .control_move import ControlMove, Level, Mode
 from .limits import InputLimits
 from .lti_model import DiscreteModel, discretise
-from .measurement_guard import GuardSettings, MeasurementGuard
+from .measurement_guard import (GuardSettings, MeasurementGuard, checked_setpoint,
+                                usable_measured_inputs)
 from .model_file import ModelSpec, load_model_file
 
 __all__ = ['Fopdt', 'fit_fopdt', 'PiTuning', 'tune_pi', 'PiSettings', 'PiController']
@@ -261,25 +262,10 @@ class PiController:
 
     def set_setpoint(self, setpoint: np.ndarray) -> None:
         """Set-points in engineering units (finite, inside the plausibility band)."""
-        sp = np.asarray(setpoint, dtype=float).reshape(-1)
-        lo = np.asarray(self.settings.guard.plausible_min)
-        hi = np.asarray(self.settings.guard.plausible_max)
-        if sp.shape != (self.ny,) or not np.all(np.isfinite(sp)) or np.any(sp < lo) \
-                or np.any(sp > hi):
-            raise ValueError(f'setpoint: expected {self.ny} finite values inside '
-                             f'{lo.tolist()}..{hi.tolist()}, got {setpoint!r}')
-        self.setpoint = sp
+        self.setpoint = checked_setpoint(setpoint, self.ny, self.settings.guard)
 
     def _valid_inputs(self, measured) -> np.ndarray | None:
-        if measured is None:
-            return None
-        u = np.asarray(measured, dtype=float).reshape(-1)
-        if u.shape != (self.nu,):
-            raise ValueError(f'measured_inputs: expected {self.nu} values, got {u.shape}')
-        if not np.all(np.isfinite(u)) or any(inp.transform.kind == 'power' and v <= 0
-                                             for inp, v in zip(self.spec.inputs, u)):
-            return None
-        return u
+        return usable_measured_inputs(measured, self.spec.inputs)
 
     def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None
                  ) -> tuple[bool, str]:
