@@ -3,7 +3,7 @@
 Runs ``MpcController.step`` against the discretised thesis model (the controller's own
 model, so the loop is deterministic) through set-point steps, output-disturbance steps and
 measurement noise, for control horizons M = 1, 5, 10 at P = 70 (and M = 1 with soft output
-bounds). Prints p50 / p99 / max of the wall time (``time.perf_counter``) and of the thread
+bounds, and the project tuning on ``thesis_ch6_coupled``). Prints p50 / p99 / max of the wall time (``time.perf_counter``) and of the thread
 CPU time (``time.thread_time``, which excludes time the process waited for a core: the
 machine is shared), plus the solver iterations.
 
@@ -28,8 +28,9 @@ from tse_mpc.model_file import load_model_file  # noqa: E402
 from tse_mpc.mpc_core import MpcController, MpcSettings  # noqa: E402
 
 
-def run_case(label: str, settings: MpcSettings, steps: int, rng: np.random.Generator) -> None:
-    spec = load_model_file('thesis_ch6')
+def run_case(label: str, settings: MpcSettings, steps: int, rng: np.random.Generator,
+             model_file: str = 'thesis_ch6') -> None:
+    spec = load_model_file(model_file)
     model = discretise(spec)
     t0 = time.perf_counter()
     ctrl = MpcController(model, settings)
@@ -82,6 +83,10 @@ def main() -> None:
                                                       output_max=(np.inf, 380.0)))]
     for label, settings in cases:
         run_case(label, settings, args.steps, np.random.default_rng(args.seed))
+    # the project tuning (config/mpc_node.tuned.params.yaml): 65 states with g21
+    run_case('P=70 M=1 project tuning', MpcSettings(output_weights=(3.0, 0.001),
+                                                     move_weights=(0.0001, 0.1)),
+             args.steps, np.random.default_rng(args.seed), model_file='thesis_ch6_coupled')
     print(f'load average after: {os.getloadavg()}')
 
 
