@@ -165,6 +165,23 @@ def test_same_denominator_on_one_output_is_unobservable():
     check_minimal(reduced)
 
 
+def test_fast_pole_early_on_a_long_shared_register_is_minimal():
+    """P_m/F at 24 s with a 0.2 s lag shares the feed register with T_m/F at 56 s: the
+    assembled PBH matrix once called its pole z = e^-5 uncontrollable (the left eigenvector
+    grows like z^-m along the register). The realisation is minimal: the Kalman
+    decomposition keeps every state, and the impulse responses start at the dead times."""
+    chans = (ChannelSpec('melt_temperature', 'feed_rate', 'continuous', (0.3,), (10.0, 1.0),
+                         delay_s=56.0),
+             ChannelSpec('melt_pressure', 'feed_rate', 'continuous', (44.0,), (0.2, 1.0),
+                         delay_s=24.0))
+    spec = ModelSpec('fast', 1.0, IN[1:], OUT, chans)
+    m = discretise(spec)
+    assert m.n_states == discretise(spec, minimal='reduce').n_states == 2 + 56
+    h = m.impulse(0, 80)
+    assert np.flatnonzero(np.abs(h[:, 1]) > 1e-12)[0] == 25    # 24 s + the ZOH sample
+    assert np.flatnonzero(np.abs(h[:, 0]) > 1e-12)[0] == 57
+
+
 def test_same_channel_on_two_outputs_is_uncontrollable():
     den = (1.0, 0.2116, 0.01437)
     chans = (ChannelSpec('melt_temperature', 'feed_rate', 'continuous', (0.3,), den),

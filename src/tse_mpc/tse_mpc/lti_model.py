@@ -317,8 +317,11 @@ def discretise(spec: ModelSpec, ts: float | None = None, *, minimal: str = 'chec
     model = DiscreteModel(A, B, C, ts, ins, outs, tuple(labels), n_core, delays, spec)
     if minimal == 'none':
         return model
-    eigs = [np.linalg.eigvals(b.A) for b in blocks] + ([np.zeros(1)] if sum(chain_len) else [])
-    defects = hautus_defects(A, B, C, np.concatenate(eigs), tol)
+    defects = _block_defects(blocks, len(ins), len(outs), tol)
+    if sum(chain_len) or any(np.any(np.abs(np.linalg.eigvals(b.A)) < 1e-12) for b in blocks):
+        at_zero = hautus_defects(A, B, C, np.zeros(1), tol)
+        for kind in defects:
+            defects[kind].extend(at_zero[kind])
     if not any(defects.values()):
         return model
     if minimal == 'check':
@@ -326,6 +329,50 @@ def discretise(spec: ModelSpec, ts: float | None = None, *, minimal: str = 'chec
     Am, Bm, Cm = minimal_realisation(A, B, C, tol)
     return DiscreteModel(Am, Bm, Cm, ts, ins, outs,
                          tuple(f'x[{i}]' for i in range(Am.shape[0])), 0, delays, spec)
+
+
+def _block_defects(blocks: list[_Block], n_inputs: int, n_outputs: int, tol: float
+                   ) -> dict[str, list[complex]]:
+    """PBH test at every non-zero pole of the channel blocks, delay registers folded in.
+
+    On the assembled matrices a fast pole of a channel whose tap sits early in a long shared
+    register (P_m/F at 24 s when T_m/F needs 56 stages) looks uncontrollable: the left
+    eigenvector grows like z^-m along the register. For z != 0 the test reduces exactly to
+    the blocks that have the pole z: their left and right eigenvectors vanish on every other
+    block, the right ones vanish on the registers, and the input reaches them through
+    b_j(z) = sum_m z^-m b_jm, which is scaled here by z^L (L the longest tap among them) so
+    that no power of a small z is formed. z = 0 is tested on the full matrices.
+    """
+    out: dict[str, list[complex]] = {'uncontrollable': [], 'unobservable': []}
+    eig_lists = [np.linalg.eigvals(b.A) for b in blocks]
+    for z in _distinct(np.concatenate(eig_lists), 1e-7):
+        if abs(z) < 1e-12:
+            continue
+        members = [b for b, e in zip(blocks, eig_lists)
+                   if np.any(np.abs(e - z) <= 1e-7 * max(1.0, abs(z)))]
+        n = sum(b.A.shape[0] for b in members)
+        longest: dict[int, int] = {}
+        for b in members:
+            longest[b.inp] = max([longest.get(b.inp, 0)] + [m for m, _ in b.taps])
+        A_z = np.zeros((n, n), dtype=complex)
+        B_z = np.zeros((n, n_inputs), dtype=complex)
+        C_z = np.zeros((n_outputs, n))
+        row = 0
+        for b in members:
+            rows = slice(row, row + b.A.shape[0])
+            A_z[rows, rows] = b.A
+            for m, vec in b.taps:
+                B_z[rows, b.inp] += z ** (longest[b.inp] - m) * vec
+            C_z[b.out, rows] += b.C
+            row += b.A.shape[0]
+        bn = B_z / np.maximum(np.linalg.norm(B_z, axis=0), 1e-300)
+        cn = C_z / np.maximum(np.linalg.norm(C_z, axis=1, keepdims=True), 1e-300)
+        shifted = A_z - z * np.eye(n)
+        if _rank_deficient(np.hstack([shifted, bn]), n, tol):
+            out['uncontrollable'].append(z)
+        if _rank_deficient(np.vstack([shifted, cn]), n, tol):
+            out['unobservable'].append(z)
+    return out
 
 
 def _distinct(values: np.ndarray, tol: float) -> list[complex]:
