@@ -164,14 +164,16 @@ def test_combine_names_what_is_missing_or_refused(fits):
         combine_fits(bad)
 
 
-def test_mpc_check_refuses_a_fast_pole_behind_a_long_dead_time(fits):
-    # a 1.4 s mode on the 24 s dead-time chain: the MPC's realisation test rejects it, which
-    # is why such candidates are not admissible
+def test_a_fast_pole_behind_a_long_dead_time_builds_but_is_not_admissible(fits):
+    # a 1.46 s mode on the 24 s dead-time chain: the realisation is minimal and the MPC
+    # builds on it, but the selection rule keeps such candidates out (a mode that fast is not
+    # resolved at the controller's 1 s sample time)
+    from tse_ident.scenario_report import admissibility
     fast = fits['pm_feed'].model.replace(A=np.array([1.0, -1.4, 0.4512]),
                                          A_std=np.zeros(3), ts=1.0)
     spec = combine_fits(dict(fits, pm_feed=dataclasses.replace(fits['pm_feed'], model=fast)))
-    with pytest.raises(CombineError, match='not minimal'):
-        check_mpc_model(spec)
+    check_mpc_model(spec)
+    assert 'time constant 1.46 s < 4 s' in admissibility(fast)
 
 
 def _bag(tmp_path, meta_state='done', gap=True):

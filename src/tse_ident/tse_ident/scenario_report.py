@@ -43,8 +43,7 @@ fit on the second half (not used for estimation) among the *admissible* models; 
 ``tie_percent`` the fewer parameters win, then the earlier (thesis) candidate. Admissible:
 stable; no pole on the negative real axis (no continuous equivalent, the MPC cannot resample
 it); time constants of at least ``min_time_constant_s`` (faster modes are not resolved at the
-controller's 1 s sample time, and combined with the 24-56 s dead-time chains they make the
-realisation numerically non-minimal); a channel sampled at another ``ts`` than the MPC's must
+controller's 1 s sample time); a channel sampled at another ``ts`` than the MPC's must
 have a ZOH continuous equivalent. When no candidate is admissible, the best fit is kept and
 flagged (``admissible: false``).
 """
