@@ -53,7 +53,8 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
     spec = thesis_ch7_spec()
     mpc_settings = dict(ts_s=args.ts, limits=limits, move_weight=args.move_weight,
                         input_weight=args.input_weight, output_weight=1.0,
-                        horizon=args.horizon, disturbance_noise_ratio=args.dist_ratio)
+                        horizon=args.horizon, control_horizon=args.control_horizon,
+                        disturbance_noise_ratio=args.dist_ratio)
     if name == 'npi':
         c = npi_from_spec(spec, limits=limits, ts_s=args.ts,
                           setpoint_weight=args.setpoint_weight)
@@ -169,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--shape', default='triangular')
     ap.add_argument('--ts', type=float, default=4.0)
     ap.add_argument('--horizon', type=int, default=10)
+    ap.add_argument('--control-horizon', type=int, default=1)
     ap.add_argument('--move-weight', type=float, default=1.0)
     ap.add_argument('--input-weight', type=float, default=0.01)
     ap.add_argument('--dist-ratio', type=float, default=1.0)

@@ -78,6 +78,29 @@ def test_planner_matches_the_closed_form_m1() -> None:
     assert got is not None and got[0] == pytest.approx(min(du, 0.04), abs=1e-9)
 
 
+@pytest.mark.parametrize('m', [2, 3, 5])
+def test_planner_with_several_moves_matches_the_unconstrained_least_squares(m) -> None:
+    """M > 1: with no bound active the QP's moves are -H^-1 g of the same cost, built here
+    densely (the Hessian once reached OSQP in row order instead of CSC column order)."""
+    s = NmpcSettings(control_horizon=m, input_weight=0.01, move_weight=0.5,
+                     limits=SpeedLimits(50.0, 250.0, 100.0))
+    lp = LocalPredictor(SPEC.regimes[1], s)
+    lp.initialise(209.2, 128.0)
+    free = lp.free_response(128.0)
+    theta = lp.dynamic_matrix
+    r, u_prev, u_t = 209.8, 128.0, 130.0
+    p = s.horizon
+    cum = np.tril(np.ones((m, m)))
+    t = np.vstack([cum, np.tile(cum[-1], (p - m, 1))])
+    hess = theta.T @ theta + 0.25 * np.eye(m) + 1e-4 * t.T @ t
+    grad = -theta.T @ (r - free) + 1e-4 * t.T @ np.full(p, u_prev - u_t)
+    expected = -np.linalg.solve(hess, grad)
+    assert np.max(np.abs(np.cumsum(expected))) < 40.0 and np.max(np.abs(expected)) < 400.0
+    got = MovePlanner(s).solve(free, theta, r, u_prev, u_t)
+    assert got is not None
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6)
+
+
 def test_step_response_is_the_local_model() -> None:
     lp = LocalPredictor(SPEC.regimes[0], NmpcSettings(horizon=10))
     m = SPEC.regimes[0].model

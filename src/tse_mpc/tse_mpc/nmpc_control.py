@@ -209,8 +209,10 @@ class MovePlanner:
         self.m = m
         self._cum = np.tril(np.ones((m, m)))
         a = sparse.csc_matrix(np.vstack([np.eye(m), self._cum]))
-        self._triu = np.triu_indices(m)
         h0 = sparse.csc_matrix(np.triu(np.ones((m, m))))
+        # OSQP's Px is in CSC order (column by column), not the row order of np.triu_indices
+        cols = np.repeat(np.arange(m), np.diff(h0.indptr))
+        self._triu = (h0.indices.copy(), cols)
         self._solver = osqp.OSQP()
         self._solver.setup(P=h0, q=np.zeros(m), A=a, l=-np.ones(2 * m), u=np.ones(2 * m),
                            verbose=False, warm_starting=True, polishing=False,
@@ -252,8 +254,7 @@ class MovePlanner:
         u_amp = np.full(m, s.limits.u_max_rpm - u_prev)
         if lo0 == hi0:       # outside the bounds: forced back at the rate limit
             l_amp, u_amp = np.full(m, -np.inf), np.full(m, np.inf)
-        self._solver.update(Px=hess[self._triu[0], self._triu[1]] if m > 1 else
-                            np.array([hess[0, 0]]), q=grad,
+        self._solver.update(Px=hess[self._triu[0], self._triu[1]], q=grad,
                             l=np.r_[l_rate, l_amp], u=np.r_[u_rate, u_amp])
         res = self._solver.solve(raise_error=False)
         self.last_status = str(res.info.status)
