@@ -3,18 +3,11 @@ from __future__ import annotations
 
 import pytest
 
-from tse_bringup.testing.ros_processes import claim_domain_id, NodeSubprocess, TestNode
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 RAW, OUT = f'{NS}/die/melt_pressure', f'{NS}/die/melt_pressure/filtered'
 TEMP, TEMP_OUT = f'{NS}/die/melt_temperature', f'{NS}/die/melt_temperature/filtered'
-
-
-@pytest.fixture(scope='module')
-def domain():
-    lease = claim_domain_id(50, 59)
-    yield lease.domain_id
-    lease.release()
 
 
 @pytest.fixture(scope='module')

@@ -8,17 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tse_bringup.testing.ros_processes import claim_domain_id, NodeSubprocess, TestNode
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 FQN = f'{NS}/mpc'
-
-
-@pytest.fixture(scope='module')
-def domain():
-    lease = claim_domain_id(50, 59)
-    yield lease.domain_id
-    lease.release()
 
 
 class Rig:

@@ -9,18 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 NODES = {'npi': ('tse_mpc.npi_node', 'npi_controller'),
          'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller')}
-
-
-@pytest.fixture(scope='module')
-def domain():
-    lease = claim_domain_id(90, 99)
-    yield lease.domain_id
-    lease.release()
 
 
 class FakePlant:

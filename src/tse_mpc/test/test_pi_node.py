@@ -4,18 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tse_bringup.testing.ros_processes import claim_domain_id, NodeSubprocess, TestNode
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 FQN = f'{NS}/pi_controller'
 RATE = np.array([5.0, 0.1])
-
-
-@pytest.fixture(scope='module')
-def domain():
-    lease = claim_domain_id(50, 59)
-    yield lease.domain_id
-    lease.release()
 
 
 @pytest.fixture(scope='module')

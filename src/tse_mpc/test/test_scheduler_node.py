@@ -6,19 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
+from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 from tse_mpc.memberships import thesis_ch7_memberships
 from tse_mpc.multimodel import GlobalModel, thesis_ch7_spec
 
 
 NS = '/tse'
-
-
-@pytest.fixture(scope='module')
-def domain():
-    lease = claim_domain_id(90, 99)
-    yield lease.domain_id
-    lease.release()
 
 
 @pytest.fixture(scope='module')

@@ -317,8 +317,9 @@ def discretise(spec: ModelSpec, ts: float | None = None, *, minimal: str = 'chec
     model = DiscreteModel(A, B, C, ts, ins, outs, tuple(labels), n_core, delays, spec)
     if minimal == 'none':
         return model
-    defects = _block_defects(blocks, len(ins), len(outs), tol)
-    if sum(chain_len) or any(np.any(np.abs(np.linalg.eigvals(b.A)) < 1e-12) for b in blocks):
+    eig_lists = [np.linalg.eigvals(b.A) for b in blocks]
+    defects = _block_defects(blocks, eig_lists, len(ins), len(outs), tol)
+    if sum(chain_len) or any(np.any(np.abs(e) < 1e-12) for e in eig_lists):
         at_zero = hautus_defects(A, B, C, np.zeros(1), tol)
         for kind in defects:
             defects[kind].extend(at_zero[kind])
@@ -331,8 +332,8 @@ def discretise(spec: ModelSpec, ts: float | None = None, *, minimal: str = 'chec
                          tuple(f'x[{i}]' for i in range(Am.shape[0])), 0, delays, spec)
 
 
-def _block_defects(blocks: list[_Block], n_inputs: int, n_outputs: int, tol: float
-                   ) -> dict[str, list[complex]]:
+def _block_defects(blocks: list[_Block], eig_lists: list[np.ndarray], n_inputs: int,
+                   n_outputs: int, tol: float) -> dict[str, list[complex]]:
     """PBH test at every non-zero pole of the channel blocks, delay registers folded in.
 
     On the assembled matrices a fast pole of a channel whose tap sits early in a long shared
@@ -342,9 +343,9 @@ def _block_defects(blocks: list[_Block], n_inputs: int, n_outputs: int, tol: flo
     block, the right ones vanish on the registers, and the input reaches them through
     b_j(z) = sum_m z^-m b_jm, which is scaled here by z^L (L the longest tap among them) so
     that no power of a small z is formed. z = 0 is tested on the full matrices.
+    ``eig_lists`` holds each block's eigenvalues.
     """
     out: dict[str, list[complex]] = {'uncontrollable': [], 'unobservable': []}
-    eig_lists = [np.linalg.eigvals(b.A) for b in blocks]
     for z in _distinct(np.concatenate(eig_lists), 1e-7):
         if abs(z) < 1e-12:
             continue
@@ -365,13 +366,7 @@ def _block_defects(blocks: list[_Block], n_inputs: int, n_outputs: int, tol: flo
                 B_z[rows, b.inp] += z ** (longest[b.inp] - m) * vec
             C_z[b.out, rows] += b.C
             row += b.A.shape[0]
-        bn = B_z / np.maximum(np.linalg.norm(B_z, axis=0), 1e-300)
-        cn = C_z / np.maximum(np.linalg.norm(C_z, axis=1, keepdims=True), 1e-300)
-        shifted = A_z - z * np.eye(n)
-        if _rank_deficient(np.hstack([shifted, bn]), n, tol):
-            out['uncontrollable'].append(z)
-        if _rank_deficient(np.vstack([shifted, cn]), n, tol):
-            out['unobservable'].append(z)
+        _pbh_at(A_z, *_normalised(B_z, C_z), z, tol, out)
     return out
 
 
@@ -390,30 +385,41 @@ def _rank_deficient(mat: np.ndarray, n: int, tol: float) -> bool:
     return s.size < n or s[n - 1] <= tol * max(1.0, s[0])
 
 
+def _normalised(B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """B's columns and C's rows at unit norm, so that tiny gains (deg C per unit N^1.8) do
+    not fake a rank loss."""
+    return (B / np.maximum(np.linalg.norm(B, axis=0), 1e-300),
+            C / np.maximum(np.linalg.norm(C, axis=1, keepdims=True), 1e-300))
+
+
+def _pbh_at(A: np.ndarray, bn: np.ndarray, cn: np.ndarray, z: complex, tol: float,
+            out: dict[str, list[complex]]) -> None:
+    """Append ``z`` to ``out`` where ``[A - zI, bn]`` or ``[A - zI; cn]`` loses rank."""
+    n = A.shape[0]
+    shifted = A - z * np.eye(n)
+    if _rank_deficient(np.hstack([shifted, bn]), n, tol):
+        out['uncontrollable'].append(z)
+    if _rank_deficient(np.vstack([shifted, cn]), n, tol):
+        out['unobservable'].append(z)
+
+
 def hautus_defects(A: np.ndarray, B: np.ndarray, C: np.ndarray, eigenvalues: np.ndarray,
                    tol: float = 1e-9) -> dict[str, list[complex]]:
     """PBH test: eigenvalues at which ``[A - zI, B]`` or ``[A - zI; C]`` loses rank.
 
     ``eigenvalues`` must contain every eigenvalue of ``A`` (known here from the small channel
     blocks, so no ill-conditioned eigenvalue problem of the shift register is solved). B's
-    columns and C's rows are normalised first so that tiny gains (deg C per unit N^1.8) do not
-    fake a rank loss.
+    columns and C's rows are normalised first (:func:`_normalised`).
 
     Returns
     -------
     dict
         ``{'uncontrollable': [...], 'unobservable': [...]}``.
     """
-    n = A.shape[0]
-    bn = B / np.maximum(np.linalg.norm(B, axis=0), 1e-300)
-    cn = C / np.maximum(np.linalg.norm(C, axis=1, keepdims=True), 1e-300)
+    bn, cn = _normalised(B, C)
     out: dict[str, list[complex]] = {'uncontrollable': [], 'unobservable': []}
     for z in _distinct(np.asarray(eigenvalues), 1e-7):
-        shifted = A - z * np.eye(n)
-        if _rank_deficient(np.hstack([shifted, bn]), n, tol):
-            out['uncontrollable'].append(z)
-        if _rank_deficient(np.vstack([shifted, cn]), n, tol):
-            out['unobservable'].append(z)
+        _pbh_at(A, bn, cn, z, tol, out)
     return out
 
 
