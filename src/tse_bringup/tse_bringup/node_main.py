@@ -55,6 +55,11 @@ def run_node(node_factory: Callable[..., Any], args: Sequence[str] | None = None
         try:
             node = node_factory()
         except (ParamFileError, ValueError) as exc:
+            if not rclpy.ok():
+                # a signal during construction: declaring a parameter then fails to publish
+                # its event on the shut-down context, which is a stop, not a bad config
+                print(f'[tse] stopped while starting ({type(exc).__name__})', file=sys.stderr)
+                return 0
             print(f'[tse] configuration error: {exc}', file=sys.stderr)
             return 2
         if executor == 'multi':
