@@ -24,9 +24,11 @@ import json
 import sys
 import time
 from dataclasses import asdict
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
@@ -43,7 +45,8 @@ from tse_mpc.speed_range import (
 from tse_sim.plant import Commands, ExtruderPlant
 from tse_sim.profile import load_profile
 
-CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130')
+CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130', 'nmpc_global')
+GLOBAL_GRAPH = 'closed_loop_nmpc_global'
 DT = 0.1
 FEED = 6.0
 
@@ -85,8 +88,10 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
             return float(move.commands[0])
 
         return core_step, core_init
-    if name not in ('nmpc_fused', 'nmpc_blended'):
+    if name not in ('nmpc_fused', 'nmpc_blended', 'nmpc_global'):
         raise SystemExit(f'unknown controller {name!r}; choose from {CONTROLLERS}')
+    if name == 'nmpc_global':
+        mpc_settings.update(global_settings(args))
     c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
 
     def step(t, y, n, r, h):
@@ -96,6 +101,19 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
         return float(move.commands[0])
 
     return step, (lambda y, u: c.initialise(y, u))
+
+
+def global_settings(args: argparse.Namespace) -> dict:
+    """``nmpc_global`` tuning: the parameters of graph ``closed_loop_nmpc_global`` unless
+    ``--global-set key=value`` overrides one (keys of :class:`NmpcSettings`)."""
+    doc = yaml.safe_load(resources.files('tse_bringup').joinpath(
+        'graphs', f'{GLOBAL_GRAPH}.yaml').read_text())
+    node = next(n for n in doc['nodes'] if n['module'] == 'tse_mpc.nmpc_node')
+    params = {k: v for k, v in node['parameters'].items() if k != 'variant'}
+    for item in args.global_set:
+        key, _, value = item.partition('=')
+        params[key] = yaml.safe_load(value)
+    return params
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -180,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--n-min', type=float, default=95.0)
     ap.add_argument('--n-max', type=float, default=165.0)
     ap.add_argument('--rate', type=float, default=5.0)
+    ap.add_argument('--global-set', action='append', default=[], metavar='KEY=VALUE',
+                    help='override one nmpc_global setting of the graph (repeatable)')
     ap.add_argument('--no-plots', action='store_true')
     ap.add_argument('--no-drift', action='store_true',
                     help='switch off the slow wander and drift (white noise and surging stay) '

@@ -161,3 +161,32 @@ def test_bad_multimodel_file_names_the_key(edit, match: str) -> None:
 def test_missing_file_is_reported(tmp_path) -> None:
     with pytest.raises(MultimodelError, match='not found'):
         load_multimodel(tmp_path / 'nope.yaml')
+
+
+@pytest.mark.parametrize('shape', ['triangular', 'gaussian'])
+def test_path_prediction_equals_stepping_the_model(shape: str) -> None:
+    """predict() is the step loop of eq. 7.3 in one product, and leaves the state alone."""
+    from tse_mpc.memberships import RegimeMemberships
+    g = GlobalModel(SPEC, RegimeMemberships(SPEC.membership_settings(shape)))
+    g.reset(118.0)
+    g.step(124.0)                     # not at rest: the free response matters too
+    before = g.local_deviations
+    path = np.r_[np.full(3, 126.0), np.linspace(126.0, 101.0, 17), np.full(30, 152.0)]
+    predicted = g.predict(path)
+    np.testing.assert_array_equal(g.local_deviations, before)
+    stepped = [g.step(u) for u in path]
+    np.testing.assert_allclose(predicted, stepped, rtol=0, atol=1e-10)
+
+
+def test_inverse_static_map_is_the_steady_state_target() -> None:
+    g = GlobalModel(SPEC)
+    for n in (97.0, 110.0, 118.6, 131.0, 149.9, 163.0):
+        assert g.inverse_steady_state(g.steady_state(n), 95.0, 165.0) == \
+            pytest.approx(n, abs=0.01)
+    # beyond the map's range: the nearer bound
+    assert g.inverse_steady_state(250.0, 95.0, 165.0) == 165.0
+    assert g.inverse_steady_state(150.0, 95.0, 165.0) == 95.0
+    with pytest.raises(MultimodelError, match='u_min < u_max'):
+        g.inverse_steady_state(209.0, 165.0, 95.0)
+    with pytest.raises(MultimodelError, match='u_path'):
+        g.predict([120.0, float('nan')])

@@ -18,6 +18,10 @@ from tse_mpc.nmpc_control import (
 from tse_mpc.npi_control import ControllerInputError, SpeedLimits
 
 SPEC = thesis_ch7_spec()
+LOCAL_VARIANTS = ('fused', 'blended')     # the variants that predict with local models
+# the global variant as graph closed_loop_nmpc_global runs it
+GLOBAL = dict(variant='global', horizon=100, control_horizon=6, move_weight=0.3,
+              disturbance_noise_ratio=0.2)
 
 
 def _core(i: int, move_weight: float, limits: SpeedLimits) -> MpcController:
@@ -31,7 +35,7 @@ def _core(i: int, move_weight: float, limits: SpeedLimits) -> MpcController:
                     guard=GuardSettings((100.0,), (350.0,), 10.0)))
 
 
-@pytest.mark.parametrize('variant', VARIANTS)
+@pytest.mark.parametrize('variant', LOCAL_VARIANTS)
 @pytest.mark.parametrize('i', [0, 1, 2])
 @pytest.mark.parametrize('move_weight, rate', [(1.0, 5.0), (0.02, 1.0)])  # 2nd: rate-limited
 def test_one_hot_weights_equal_the_mpc_core_on_that_local_model(
@@ -123,7 +127,8 @@ def test_offset_free_on_the_global_model_plant(variant: str) -> None:
     """Plant = eq. 7.3 (gain far from every local model between the centres): no offset."""
     plant = GlobalModel(SPEC)
     y = plant.reset(140.0)
-    c = MultimodelMpc(SPEC, NmpcSettings(variant=variant))
+    c = MultimodelMpc(SPEC, NmpcSettings(**(GLOBAL if variant == 'global'
+                                            else {'variant': variant})))
     c.initialise(y, 140.0)
     from tse_mpc.memberships import thesis_ch7_memberships
     mem = thesis_ch7_memberships()

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import yaml
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tse_mpc.memberships import MembershipSettings, RegimeMemberships
 
@@ -337,6 +337,9 @@ class GlobalModel:
         self._k = np.array([m.gain for m in spec.models])
         self._x = np.zeros(len(spec.regimes))
         self._z = float(self._u0[len(self._u0) // 2])
+        self._conv_cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+        self._inverse_cache: dict[tuple[float, float],
+                                  tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
     @property
     def local_deviations(self) -> NDArray[np.float64]:
@@ -374,6 +377,63 @@ class GlobalModel:
         u = _finite('u', u)
         self._x = self._a * self._x + self._g * (u - self._u0)
         return self.output(u if z is None else z)
+
+    def predict(self, u_path: ArrayLike) -> NDArray[np.float64]:
+        """y_m (degC) at the end of each step of ``u_path`` (rpm), from the current state.
+
+        Eq. 7.3 along a path, scheduled on the input itself (h_i(u(k+j)) at the end of
+        step j), without changing the model's state. Vectorised: each local state is a
+        discrete convolution of its input, so one lower-triangular product per regime
+        replaces the step-by-step loop of :meth:`step` (same numbers to rounding).
+
+        Parameters
+        ----------
+        u_path : array_like, shape (P,)
+            Input held over steps 1..P (rpm).
+
+        Returns
+        -------
+        ndarray, shape (P,)
+        """
+        u = np.asarray(u_path, dtype=float).reshape(-1)
+        if u.size == 0 or not np.all(np.isfinite(u)):
+            raise MultimodelError('u_path: need a non-empty finite path')
+        powers, conv = self._convolution(u.size)
+        # x_i(j) = a_i^j x_i(0) + sum_{k<j} a_i^(j-1-k) g_i (u_k - u0_i), j = 1..P
+        x = powers * self._x + np.einsum('ijk,ki->ji', conv, u[:, None] - self._u0)
+        h = self.memberships.weights(u)
+        return np.sum(h * (x + self._y0), axis=1)
+
+    def _convolution(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        cached = self._conv_cache.get(n)
+        if cached is None:
+            j = np.arange(1, n + 1)
+            powers = self._a[None, :] ** j[:, None]                      # (P, M)
+            lag = j[:, None] - 1 - np.arange(n)[None, :]                  # j-1-k
+            conv = np.where(lag[None] >= 0,
+                            self._a[:, None, None] ** np.maximum(lag, 0)[None]
+                            * self._g[:, None, None], 0.0)               # (M, P, P)
+            cached = self._conv_cache[n] = (powers, conv)
+        return cached
+
+    def inverse_steady_state(self, y: float, u_min: float, u_max: float) -> float:
+        """Input (rpm) in [u_min, u_max] whose static output :meth:`steady_state` is ``y``.
+
+        The steady-state target of the global-model MPC. The static map of Table 7.1/7.2 is
+        increasing on 95-165 rpm (checked in the tests), so the inverse is unique; a ``y``
+        beyond the map's range gives the nearer bound. Interpolated on a 0.05 rpm grid
+        (np.interp; a root finder per sample buys nothing at this resolution).
+        """
+        lo, hi = _finite('u_min', u_min), _finite('u_max', u_max)
+        if not lo < hi:
+            raise MultimodelError(f'need u_min < u_max, got {lo}, {hi}')
+        key = (lo, hi)
+        grid = self._inverse_cache.get(key)
+        if grid is None:
+            u = np.linspace(lo, hi, max(2, int(round((hi - lo) / 0.05)) + 1))
+            ys = np.maximum.accumulate(self.steady_state(u))    # guard: keep np.interp valid
+            grid = self._inverse_cache[key] = (ys, u)
+        return float(np.interp(_finite('y', y), grid[0], grid[1]))
 
     def steady_state(self, u: float | NDArray[np.float64]) -> NDArray[np.float64] | float:
         """Static map T_m(N) of the global model: sum_i h_i(N) (y_i + K_i (N - N_i))."""

@@ -1,6 +1,6 @@
 """Fuzzy multimodel MPC (n-MPC) of T_m by the screw speed, thesis section 7.5.3.
 
-Two variants share the local models, estimators and the QP:
+Three variants share the local models, the estimator tuning and the safety behaviour:
 
 ``fused``
     The thesis's n-MPC: one MPC per regime on its local state-space model (eq. 7.9, Table
@@ -10,6 +10,12 @@ Two variants share the local models, estimators and the QP:
     One MPC per step on a scheduled prediction model: the local free and step responses are
     blended with the current weights (eq. 7.3 with frozen h over the horizon) and a single
     output disturbance, estimated on the global model's residual, makes it offset-free.
+``global``
+    The project's n-MPC: predicts with the global model eq. 7.3 itself, the weights moving
+    with the planned N along the horizon, over a long horizon (default of the graph
+    ``closed_loop_nmpc_global``: P = 100 samples, 400 s) with M move blocks of 1, 2, 4, ...
+    samples; its steady-state target is the inverse of the global static map. Nonlinear least
+    squares, :mod:`tse_mpc.global_planner`. One output disturbance on the global residual.
 
 Cost of every MPC (thesis ch. 7 tuning, MATLAB-style weights w, squared in the cost):
 
@@ -58,13 +64,15 @@ from tse_mpc.lti_model import DiscreteModel, discretise
 from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
 from tse_mpc.model_file import model_from_dict
 from tse_mpc.mpc_core import prediction_matrices
-from tse_mpc.multimodel import MultimodelSpec, Regime, local_tse_model
+from tse_mpc.global_planner import GlobalPlanner
+from tse_mpc.memberships import SHAPES, RegimeMemberships
+from tse_mpc.multimodel import GlobalModel, MultimodelSpec, Regime, local_tse_model
 from tse_mpc.npi_control import ControllerInputError, SpeedLimits, check_weights
 
 __all__ = ['VARIANTS', 'NmpcSettings', 'LocalPredictor', 'MovePlanner', 'MultimodelMpc',
            'linear_mpc']
 
-VARIANTS = ('fused', 'blended')
+VARIANTS = ('fused', 'blended', 'global')
 
 
 @dataclass(frozen=True)
@@ -74,13 +82,15 @@ class NmpcSettings:
     Parameters
     ----------
     variant : str
-        ``'fused'`` (local moves fused) or ``'blended'`` (one scheduled model).
+        ``'fused'`` (local moves fused), ``'blended'`` (one scheduled model) or ``'global'``
+        (nonlinear MPC on the global model eq. 7.3).
     ts_s : float
         Sample time (s), 4 s as the local models.
     horizon : int
         Prediction horizon P (samples).
     control_horizon : int
-        Control horizon M (samples), 1 <= M <= P.
+        Control horizon M (samples), 1 <= M <= P; for ``global`` the number of move blocks
+        (lengths 1, 2, 4, ... samples, the last stretched to P).
     output_weight, move_weight, input_weight : float
         MATLAB-style weights w_y (per degC), w_du and w_u (per rpm); squared in the cost.
     limits : SpeedLimits
@@ -92,6 +102,9 @@ class NmpcSettings:
         T_m values outside are invalid (degC).
     fault_timeout_s : float
         Invalid data for longer than this is an ERROR (s).
+    membership_shape : str
+        Membership shape the ``global`` variant predicts the weights with along the horizon
+        (must be the scheduler's; the other variants use the weights they are given only).
     """
 
     variant: str = 'fused'
@@ -105,10 +118,14 @@ class NmpcSettings:
     disturbance_noise_ratio: float = 1.0
     plausible_range_c: tuple[float, float] = (100.0, 350.0)
     fault_timeout_s: float = 10.0
+    membership_shape: str = 'triangular'
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f'variant {self.variant!r} is not one of {list(VARIANTS)}')
+        if self.membership_shape not in SHAPES:
+            raise ValueError(f'membership_shape {self.membership_shape!r} is not one of '
+                             f'{list(SHAPES)}')
         for f in ('ts_s', 'output_weight', 'disturbance_noise_ratio'):
             v = getattr(self, f)
             if not (math.isfinite(v) and v > 0.0):
@@ -290,8 +307,19 @@ class MultimodelMpc:
         self.spec = spec
         self.settings = settings or NmpcSettings()
         self.locals = [LocalPredictor(r, self.settings) for r in spec.regimes]
-        n_planners = len(self.locals) if self.settings.variant == 'fused' else 1
+        variant = self.settings.variant
+        n_planners = {'fused': len(self.locals), 'blended': 1}.get(variant, 0)
         self.planners = [MovePlanner(self.settings) for _ in range(n_planners)]
+        self.global_model: GlobalModel | None = None
+        self.global_planner: GlobalPlanner | None = None
+        if variant == 'global':
+            st = self.settings
+            self.global_model = GlobalModel(
+                spec, RegimeMemberships(spec.membership_settings(st.membership_shape)),
+                dt_s=st.ts_s)
+            self.global_planner = GlobalPlanner(
+                self.global_model, st.horizon, st.control_horizon, st.output_weight,
+                st.move_weight, st.input_weight, st.limits, st.ts_s)
         lo, hi = self.settings.plausible_range_c
         self.guard = MeasurementGuard(
             GuardSettings((lo,), (hi,), self.settings.fault_timeout_s), ('melt_temperature',))
@@ -331,6 +359,11 @@ class MultimodelMpc:
         # weights are known at the first correction only
         self._d_global = 0.0
         self._d_pending = (y, np.array([lp.model_output() for lp in self.locals]))
+        if self.global_model is not None:
+            assert self.global_planner is not None
+            self._d_global = y - self.global_model.reset(u)
+            self._d_pending = None
+            self.global_planner.reset()
         self.guard.reset()
 
     def set_limits(self, limits: SpeedLimits) -> None:
@@ -338,6 +371,8 @@ class MultimodelMpc:
         self.settings = dataclasses.replace(self.settings, limits=limits)
         for planner in self.planners:
             planner.s = self.settings
+        if self.global_planner is not None:
+            self.global_planner.limits = limits
 
     def set_guard(self, plausible_range_c: tuple[float, float], fault_timeout_s: float
                   ) -> None:
@@ -353,6 +388,8 @@ class MultimodelMpc:
         self.mode = Mode(mode)
 
     def _global_output(self, h: NDArray[np.float64]) -> float:
+        if self.global_model is not None:
+            return float(h @ self.global_model.local_outputs())
         return float(sum(hi * lp.model_output() for hi, lp in zip(h, self.locals)))
 
     def track(self, measurement: float, command: float, weights: ArrayLike,
@@ -395,6 +432,8 @@ class MultimodelMpc:
     def _predict(self, u: float) -> None:
         for lp in self.locals:
             lp.predict(u)
+        if self.global_model is not None:
+            self.global_model.step(u)
 
     def step(self, measurement: float, setpoint: float, weights: ArrayLike,
              time_s: float = 0.0) -> ControlMove:
@@ -461,6 +500,17 @@ class MultimodelMpc:
             self.last_local_moves = tuple(float(m[0]) for m in moves)
             pred = sum(hi * (f + lp.dynamic_matrix @ plan)
                        for hi, f, lp in zip(h, frees, self.locals))
+        elif self.global_planner is not None:
+            gplan = self.global_planner.solve(r, self._d_global, u_prev)
+            if gplan is None:
+                self._predict(u_prev)
+                return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
+                                  f'global-model plan failed ({self.global_planner.last_status})'
+                                  ': holding the command', time_s, t0,
+                                  solver=self.global_planner.last_status)
+            plan = np.diff(np.r_[u_prev, gplan.path])
+            self.last_local_moves = (float(plan[0]),)
+            pred = gplan.predicted
         else:
             free = sum(hi * lp.free_response(u_prev, with_disturbance=False)
                        for hi, lp in zip(h, self.locals)) + self._d_global
@@ -476,6 +526,8 @@ class MultimodelMpc:
             pred = free + dynamic @ plan
         solve_time = time.perf_counter() - t_solve
         statuses = {p.last_status for p in self.planners}
+        if self.global_planner is not None:
+            statuses = {self.global_planner.last_status}
         solver = 'solved' if statuses == {'solved'} else ','.join(sorted(statuses))
         du0 = float(plan[0])
         u, limited = self.settings.limits.apply(u_prev, u_prev + du0, self.settings.ts_s)
@@ -490,7 +542,9 @@ class MultimodelMpc:
             message = 'predicting without: ' + '; '.join(g.reasons)
         return self._move(u, True, Mode.AUTO, level, status, message, time_s, t0,
                           solver=solver, solve_time=solve_time,
-                          iterations=sum(p.last_iterations for p in self.planners),
+                          iterations=sum(p.last_iterations for p in self.planners)
+                          + (self.global_planner.last_iterations
+                             if self.global_planner is not None else 0),
                           clamped=limited and abs(u - u_prev - du0) > 1e-9,
                           predicted=pred, plan=u_prev + np.cumsum(plan),
                           valid=bool(g.valid[0]))
@@ -500,7 +554,7 @@ class MultimodelMpc:
               solve_time: float = 0.0, iterations: int = 0, clamped: bool = False,
               predicted: NDArray[np.float64] | None = None,
               plan: NDArray[np.float64] | None = None, valid: bool = True) -> ControlMove:
-        if self.settings.variant == 'blended':
+        if self.settings.variant in ('blended', 'global'):
             d = self._d_global
         else:
             w = np.asarray(self.last_weights) if self.last_weights else \

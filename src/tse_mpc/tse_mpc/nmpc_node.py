@@ -6,12 +6,15 @@ controller is :class:`tse_mpc.nmpc_control.MultimodelMpc`.
 
 Parameters (besides the common ones of :func:`tse_mpc.npi_node.common_specs`)
     ``variant`` (read-only): ``fused`` (the thesis: local MPC moves fused with the weights;
-    default, see the README for the comparison) or ``blended`` (one MPC on the blended local
-    models); ``regimes`` (read-only, string array; empty = every regime of the model file, one
+    default, see the README for the comparison), ``blended`` (one MPC on the blended local
+    models) or ``global`` (nonlinear MPC on the global model eq. 7.3; ``control_horizon`` is
+    then the number of move blocks, graph ``closed_loop_nmpc_global``); ``regimes`` (read-only, string array; empty = every regime of the model file, one
     name = a single linear MPC on that local model, e.g. ``[regime2]`` = the 130 rpm design,
     which then needs no scheduler); ``horizon``, ``control_horizon`` (read-only; thesis 10,
     1); ``output_weight``, ``move_weight``, ``input_weight`` (read-only; MATLAB-style weights,
-    thesis 1, 1, 0.01); ``disturbance_noise_ratio`` (read-only, Kalman tuning, 1).
+    thesis 1, 1, 0.01); ``disturbance_noise_ratio`` (read-only, Kalman tuning, 1);
+    ``membership_shape`` (read-only, the shape the ``global`` variant predicts the weights
+    with along the horizon: set it to the scheduler's ``shape``).
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ import numpy as np
 from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
 from tse_mpc.control_move import Level
+from tse_mpc.memberships import SHAPES
 from tse_mpc.multimodel import MultimodelSpec
 from tse_mpc.nmpc_control import VARIANTS, MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits
@@ -37,14 +41,15 @@ class NmpcNode(MultimodelControllerNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('nmpc_controller', [
-            ParamSpec('variant', 'fused', 'fused (local moves fused) or blended (one scheduled '
-                      'model)', choices=VARIANTS, read_only=True),
+            ParamSpec('variant', 'fused', 'fused (local moves fused), blended (one scheduled '
+                      'model) or global (nonlinear MPC on eq. 7.3)', choices=VARIANTS,
+                      read_only=True),
             ParamSpec('regimes', [''], 'regimes to use (empty: all; one: a linear MPC)',
                       read_only=True),
             ParamSpec('horizon', 10, 'prediction horizon P', 'samples', 1, 1000,
                       read_only=True),
-            ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 100,
-                      read_only=True),
+            ParamSpec('control_horizon', 1, 'control horizon M (global: number of move '
+                      'blocks 1, 2, 4, ... samples)', 'samples', 1, 100, read_only=True),
             ParamSpec('output_weight', 1.0, 'weight on T_m (MATLAB-style, squared in the cost)',
                       '1/degC', 1e-6, 1e6, read_only=True),
             ParamSpec('move_weight', 1.0, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
@@ -52,6 +57,9 @@ class NmpcNode(MultimodelControllerNode):
                       read_only=True),
             ParamSpec('disturbance_noise_ratio', 1.0, 'output-disturbance / measurement noise '
                       'std of the Kalman design', '', 1e-6, 1e6, read_only=True),
+            ParamSpec('membership_shape', 'triangular', 'membership shape the global variant '
+                      "predicts the weights with (set it to the scheduler's shape)",
+                      choices=SHAPES, read_only=True),
         ], **kwargs)
         p = self.params
         chosen = [r for r in p['regimes'] if r]
@@ -74,7 +82,7 @@ class NmpcNode(MultimodelControllerNode):
             move_weight=p['move_weight'], input_weight=p['input_weight'], limits=self.limits,
             disturbance_noise_ratio=p['disturbance_noise_ratio'],
             plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
-            fault_timeout_s=p['fault_timeout_s'])
+            fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'])
         self.mpc = MultimodelMpc(self.spec, settings)
         self.get_logger().info(
             f'n-MPC {p["variant"]} over {list(self.spec.names)}, P {p["horizon"]}, '

@@ -7,6 +7,7 @@ controllers:
 - nmpc
 - nmpc_blended
 - nmpc_tuned
+- nmpc_global
 - mpc130
 duration_s: 6900.0
 real_time_factor: 20.0

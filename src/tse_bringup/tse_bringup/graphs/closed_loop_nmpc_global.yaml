@@ -1,0 +1,21 @@
+graph: closed_loop_nmpc_global
+description: thesis_ch7 plant, fuzzy scheduler, n-MPC on the global model eq. 7.3 (nonlinear, 400 s horizon, 6 move blocks), recorder.
+namespace: tse
+nodes:
+  - name: extruder_sim
+    module: tse_sim.sim_node
+    params_files: ['tse_sim:config/sim_node.params.yaml']
+    parameters: {profile: thesis_ch7}
+    wait_for_topics: [die/melt_temperature]
+  - name: scheduler
+    module: tse_mpc.scheduler_node
+    wait_for_topics: [scheduler/weights]
+  - name: nmpc_global
+    module: tse_mpc.nmpc_node
+    # bench/bench_multimodel_speed_range.py --controllers nmpc_global reads these parameters;
+    # see the README (speed_range) for how they were chosen
+    parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,
+                 input_weight: 0.01, disturbance_noise_ratio: 0.2}
+    wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
+  - name: recorder
+    module: tse_bringup.recorder_node

@@ -1,0 +1,171 @@
+"""Move planner of the global-model n-MPC: nonlinear least squares on eq. 7.3 over move blocks.
+
+The ``global`` variant of :class:`tse_mpc.nmpc_control.MultimodelMpc` predicts T_m with the
+fuzzy global model itself (:meth:`tse_mpc.multimodel.GlobalModel.predict`: every local model
+runs on the planned N path and the weights h_i(N) move with it along the horizon), instead of
+one local model per regime. With the centre temperatures of Table 7.2 that model has, between
+110 and 130 rpm, an immediate response to N of about -0.1 degC/rpm (the weights shift) and a
+static one of only +0.025 degC/rpm (a right-half-plane zero near 1/214 s): a planner needs a
+horizon of several local time constants to see that a move pays off, and the moves a T_m step
+needs are 5-10x what a local gain suggests.
+
+Cost (MATLAB-style weights w, squared), over P samples and M move blocks:
+
+.. math:: J = \\sum_{j=1}^{P} w_y^2 (r - d - y_m(k+j))^2 + \\sum_{b=0}^{M-1} w_{\\Delta u}^2
+            (v_b - v_{b-1})^2 + \\sum_{b=0}^{M-1} L_b w_u^2 (v_b - N_{ss})^2,
+
+v_b the screw speed held over block b (v_{-1} the applied command), block lengths L_b = 1, 2,
+4, ... samples with the last stretched to P, d the output disturbance estimate, N_ss the
+steady-state target (the static map's inverse at r - d). Bounds: N within the limits, the first
+move within the rate limit. The cost is not convex (the inverse response), so it is solved
+from two starts, the previous plan shifted by one sample and the flat path at N_ss, and the
+better result is kept. scipy's bounded trust-region least squares (``trf``) does the solving:
+M is small (6) and the residuals are cheap, so a general NLP solver buys nothing.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from tse_mpc.multimodel import GlobalModel
+from tse_mpc.npi_control import SpeedLimits
+
+__all__ = ['move_blocks', 'GlobalPlan', 'GlobalPlanner']
+
+
+def move_blocks(horizon: int, n_blocks: int) -> tuple[int, ...]:
+    """Block lengths (samples) 1, 2, 4, ... with the last stretched so they sum to ``horizon``.
+
+    Fewer blocks come out when the doubling reaches the horizon first (e.g. P = 3, M = 6 gives
+    (1, 2)).
+    """
+    if not (isinstance(horizon, int) and horizon >= 1):
+        raise ValueError(f'horizon must be an integer >= 1, got {horizon!r}')
+    if not (isinstance(n_blocks, int) and n_blocks >= 1):
+        raise ValueError(f'n_blocks must be an integer >= 1, got {n_blocks!r}')
+    blocks: list[int] = []
+    used = 0
+    for b in range(n_blocks):
+        length = 2 ** b
+        if used + length >= horizon or b == n_blocks - 1:
+            blocks.append(horizon - used)
+            break
+        blocks.append(length)
+        used += length
+    return tuple(blocks)
+
+
+class GlobalPlan:
+    """Result of one solve: block values (rpm), the N path and the T_m prediction (degC)."""
+
+    def __init__(self, blocks: NDArray[np.float64], path: NDArray[np.float64],
+                 predicted: NDArray[np.float64], cost: float, status: str, evaluations: int,
+                 target_rpm: float) -> None:
+        self.blocks = blocks
+        self.path = path
+        self.predicted = predicted
+        self.cost = cost
+        self.status = status
+        self.evaluations = evaluations
+        self.target_rpm = target_rpm
+
+
+class GlobalPlanner:
+    """Plans the screw-speed path on the global model (see the module docstring).
+
+    Parameters
+    ----------
+    model : GlobalModel
+        The controller's copy of eq. 7.3, kept current by the caller (its state is read, not
+        changed).
+    horizon, n_blocks : int
+        P (samples) and the number of move blocks M.
+    output_weight, move_weight, input_weight : float
+        w_y (1/degC), w_du and w_u (1/rpm).
+    limits : SpeedLimits
+        Bounds and rate limit.
+    ts_s : float
+        Sample time (s), for the rate limit of the first move.
+    """
+
+    def __init__(self, model: GlobalModel, horizon: int, n_blocks: int, output_weight: float,
+                 move_weight: float, input_weight: float, limits: SpeedLimits, ts_s: float
+                 ) -> None:
+        self.model = model
+        self.horizon = horizon
+        self.blocks = move_blocks(horizon, n_blocks)
+        self.wy, self.wdu, self.wu = output_weight, move_weight, input_weight
+        self.limits = limits
+        self.ts_s = ts_s
+        self._sqrt_len = np.sqrt(np.asarray(self.blocks, dtype=float))
+        self._last: NDArray[np.float64] | None = None
+        self.last_status = 'none'
+        self.last_iterations = 0
+
+    def reset(self) -> None:
+        """Forget the previous plan (warm start)."""
+        self._last = None
+
+    def path(self, blocks: NDArray[np.float64]) -> NDArray[np.float64]:
+        """N over the P samples (rpm) from the block values."""
+        return np.repeat(blocks, self.blocks)
+
+    def solve(self, setpoint_c: float, disturbance_c: float, u_prev: float
+              ) -> GlobalPlan | None:
+        """Best block values from ``u_prev`` (rpm) for set-point ``setpoint_c`` (degC).
+
+        Returns None when the solver fails on both starts or returns non-finite values.
+        """
+        lim = self.limits
+        lo0, hi0 = lim.move_bounds(u_prev, self.ts_s)
+        n_b = len(self.blocks)
+        lb = np.full(n_b, lim.u_min_rpm)
+        ub = np.full(n_b, lim.u_max_rpm)
+        lb[0], ub[0] = u_prev + lo0, u_prev + hi0
+        if lo0 == hi0:
+            # outside the bounds: the first move is forced; least_squares wants lb < ub
+            ub[0] = lb[0] + 1e-9
+        lb = np.minimum(lb, ub - 1e-9)
+        target = self.model.inverse_steady_state(setpoint_c - disturbance_c,
+                                                 lim.u_min_rpm, lim.u_max_rpm)
+        r_eff = setpoint_c - disturbance_c
+
+        def residuals(v: NDArray[np.float64]) -> NDArray[np.float64]:
+            y = self.model.predict(self.path(v))
+            dv = np.diff(np.r_[u_prev, v])
+            return np.r_[self.wy * (r_eff - y), self.wdu * dv,
+                         self.wu * self._sqrt_len * (v - target)]
+
+        starts = [np.full(n_b, target)]
+        if self._last is not None and self._last.size == n_b:
+            starts.insert(0, np.r_[self._last[1:], self._last[-1]])
+        best = None
+        evaluations = 0
+        for s0 in starts:
+            x0 = np.clip(s0, lb, ub)
+            try:
+                sol = least_squares(residuals, x0, bounds=(lb, ub), method='trf',
+                                    x_scale=10.0, max_nfev=200)
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                self.last_status = f'error: {exc}'
+                continue
+            evaluations += int(sol.nfev)
+            if not (np.all(np.isfinite(sol.x)) and math.isfinite(sol.cost)):
+                continue
+            if best is None or sol.cost < best.cost:
+                best = sol
+        self.last_iterations = evaluations
+        if best is None:
+            self.last_status = self.last_status if self.last_status.startswith('error') \
+                else 'failed'
+            return None
+        self.last_status = 'solved' if best.status > 0 else f'max_nfev ({best.status})'
+        v = np.clip(np.asarray(best.x, dtype=float), lb, ub)
+        self._last = v
+        path = self.path(v)
+        return GlobalPlan(blocks=v, path=path, predicted=self.model.predict(path)
+                          + disturbance_c, cost=float(best.cost), status=self.last_status,
+                          evaluations=evaluations, target_rpm=target)
