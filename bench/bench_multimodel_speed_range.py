@@ -95,7 +95,7 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
     c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
 
     def step(t, y, n, r, h):
-        move = c.step(y, r, h, t)
+        move = c.step(y, r, h, t, n)
         if move.level.value >= 2:
             print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
         return float(move.commands[0])

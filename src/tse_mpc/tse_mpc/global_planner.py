@@ -113,11 +113,13 @@ class GlobalPlanner:
         """N over the P samples (rpm) from the block values."""
         return np.repeat(blocks, self.blocks)
 
-    def solve(self, setpoint_c: float, disturbance_c: float, u_prev: float
-              ) -> GlobalPlan | None:
-        """Best block values from ``u_prev`` (rpm) for set-point ``setpoint_c`` (degC).
+    def solve(self, setpoint_c: float, disturbance_c: float, u_prev: float,
+              speed_offset_rpm: float = 0.0) -> GlobalPlan | None:
+        """Best block values (commands, rpm) from ``u_prev`` for set-point ``setpoint_c``.
 
-        Returns None when the solver fails on both starts or returns non-finite values.
+        The model runs on command + ``speed_offset_rpm`` (the speed the screw really turns);
+        bounds and rates apply to the command. Returns None when the solver fails on both
+        starts or returns non-finite values.
         """
         lim = self.limits
         lo0, hi0 = lim.move_bounds(u_prev, self.ts_s)
@@ -129,12 +131,13 @@ class GlobalPlanner:
             # outside the bounds: the first move is forced; least_squares wants lb < ub
             ub[0] = lb[0] + 1e-9
         lb = np.minimum(lb, ub - 1e-9)
+        off = float(speed_offset_rpm)
         target = self.model.inverse_steady_state(setpoint_c - disturbance_c,
-                                                 lim.u_min_rpm, lim.u_max_rpm)
+                                                 lim.u_min_rpm + off, lim.u_max_rpm + off) - off
         r_eff = setpoint_c - disturbance_c
 
         def residuals(v: NDArray[np.float64]) -> NDArray[np.float64]:
-            y = self.model.predict(self.path(v))
+            y = self.model.predict(self.path(v) + off)
             dv = np.diff(np.r_[u_prev, v])
             return np.r_[self.wy * (r_eff - y), self.wdu * dv,
                          self.wu * self._sqrt_len * (v - target)]
@@ -166,6 +169,6 @@ class GlobalPlanner:
         v = np.clip(np.asarray(best.x, dtype=float), lb, ub)
         self._last = v
         path = self.path(v)
-        return GlobalPlan(blocks=v, path=path, predicted=self.model.predict(path)
+        return GlobalPlan(blocks=v, path=path, predicted=self.model.predict(path + off)
                           + disturbance_c, cost=float(best.cost), status=self.last_status,
                           evaluations=evaluations, target_rpm=target)

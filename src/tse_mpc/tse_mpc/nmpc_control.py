@@ -73,6 +73,7 @@ __all__ = ['VARIANTS', 'NmpcSettings', 'LocalPredictor', 'MovePlanner', 'Multimo
            'linear_mpc']
 
 VARIANTS = ('fused', 'blended', 'global')
+SPEED_OFFSET_MAX_RPM = 10.0   # a larger measured-minus-command gap is a drive fault, not an offset
 
 
 @dataclass(frozen=True)
@@ -327,6 +328,7 @@ class MultimodelMpc:
         self._d_global = 0.0
         self._d_pending: tuple[float, NDArray[np.float64]] | None = None
         self._u: float | None = None
+        self._speed_offset = 0.0
         self.mode = Mode.AUTO
         self.last_local_moves: tuple[float, ...] = ()
         self.last_weights: tuple[float, ...] = ()
@@ -393,8 +395,11 @@ class MultimodelMpc:
         return float(sum(hi * lp.model_output() for hi, lp in zip(h, self.locals)))
 
     def track(self, measurement: float, command: float, weights: ArrayLike,
-              time_s: float = 0.0) -> ControlMove:
-        """Manual mode: estimate with the applied ``command``; no move is sent."""
+              time_s: float = 0.0, speed_rpm: float = math.nan) -> ControlMove:
+        """Manual mode: estimate with the applied ``command``; no move is sent.
+
+        ``speed_rpm`` is the measured screw speed (NaN when unknown), see :meth:`step`.
+        """
         u = float(command)
         if not math.isfinite(u):
             raise ControllerInputError(f'track: command must be finite, got {command!r}')
@@ -406,6 +411,7 @@ class MultimodelMpc:
         y = np.array([float(measurement)])
         ok = bool(self.guard.check(y, time_s).valid[0])
         h = self._weights_or_none(weights)
+        self._update_speed_offset(speed_rpm, u)
         if ok:
             self._correct(y[0], h)
         self._u = u
@@ -433,10 +439,24 @@ class MultimodelMpc:
         for lp in self.locals:
             lp.predict(u)
         if self.global_model is not None:
-            self.global_model.step(u)
+            self.global_model.step(u + self._speed_offset)
+
+    def _update_speed_offset(self, speed_rpm: float, command: float) -> None:
+        """EWMA (alpha 0.1 per sample) of measured speed - command; implausible (NaN or
+        beyond +-SPEED_OFFSET_MAX_RPM) samples are skipped."""
+        if self.global_model is None:
+            return
+        off = float(speed_rpm) - float(command)
+        if math.isfinite(off) and abs(off) <= SPEED_OFFSET_MAX_RPM:
+            self._speed_offset += 0.1 * (off - self._speed_offset)
+
+    @property
+    def speed_offset_rpm(self) -> float:
+        """Estimated measured-minus-commanded screw speed (rpm; global variant, else 0)."""
+        return self._speed_offset
 
     def step(self, measurement: float, setpoint: float, weights: ArrayLike,
-             time_s: float = 0.0) -> ControlMove:
+             time_s: float = 0.0, speed_rpm: float = math.nan) -> ControlMove:
         """One controller sample.
 
         Parameters
@@ -449,6 +469,11 @@ class MultimodelMpc:
             Membership weights at the current screw speed.
         time_s : float
             Time of the sample (s).
+        speed_rpm : float
+            Measured screw speed (rpm; NaN when unknown). The ``global`` variant drives its
+            model with the speed the screw turns, command plus an estimated offset (the ZSK-25
+            drive turns about 1 rpm above its command, thesis ch. 3), because the weights
+            follow the real speed; the other variants ignore it.
 
         Returns
         -------
@@ -480,6 +505,7 @@ class MultimodelMpc:
             self._predict(u_prev)
             return self._move(u_prev, True, Mode.AUTO, Level.ERROR if g.fault else Level.WARN,
                               'hold_measurement', reason, time_s, t0, valid=bool(g.valid[0]))
+        self._update_speed_offset(speed_rpm, u_prev)
         if g.valid[0]:
             self._correct(y[0], h)
         t_solve = time.perf_counter()
@@ -501,7 +527,7 @@ class MultimodelMpc:
             pred = sum(hi * (f + lp.dynamic_matrix @ plan)
                        for hi, f, lp in zip(h, frees, self.locals))
         elif self.global_planner is not None:
-            gplan = self.global_planner.solve(r, self._d_global, u_prev)
+            gplan = self.global_planner.solve(r, self._d_global, u_prev, self._speed_offset)
             if gplan is None:
                 self._predict(u_prev)
                 return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',

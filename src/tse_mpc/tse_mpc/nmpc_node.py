@@ -107,7 +107,7 @@ class NmpcNode(MultimodelControllerNode):
 
     def controller_track(self, now: float, y: float, u: float, h: np.ndarray | None) -> None:
         weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
-        self.mpc.track(y, u, weights, now)
+        self.mpc.track(y, u, weights, now, self.measured_speed())
 
     def controller_step(self, now: float, y: float, r: float, h: np.ndarray | None
                         ) -> tuple[float, int, str, str]:
@@ -115,12 +115,13 @@ class NmpcNode(MultimodelControllerNode):
             return (self.target if self.target is not None else math.nan, DiagLevel.WARN,
                     'waiting', 'n-MPC not initialised: no valid T_m yet')
         weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
-        move = self.mpc.step(y, r, weights, now)
+        move = self.mpc.step(y, r, weights, now, self.measured_speed())
         message = move.message
         if h is None and move.status == 'hold_measurement' and math.isfinite(y):
             message = 'holding: ' + self.weights_reason()
         self.details = {'solver': move.solver_status, 'solve_time_ms': 1e3 * move.solve_time_s,
                         'disturbance_c': float(move.disturbance[0]),
+                        'speed_offset_rpm': self.mpc.speed_offset_rpm,
                         **{f'du.{n}': v for n, v in zip(self.spec.names,
                                                         self.mpc.last_local_moves)}}
         level = {Level.OK: DiagLevel.OK, Level.WARN: DiagLevel.WARN,

@@ -262,6 +262,11 @@ class MultimodelControllerNode(TseNode):
             return self._operator_cmd
         return self.fresh(self._n, self._t_n, self.params['stale_timeout_s'])
 
+    def measured_speed(self) -> float:
+        """Fresh measured screw speed (rpm), NaN when stale or missing."""
+        n = self.fresh(self._n, self._t_n, self.params['stale_timeout_s'])
+        return math.nan if n is None else n
+
     def current_weights(self) -> np.ndarray | None:
         """Weights if fresh and well-labelled (always [1] for a single regime)."""
         if len(self.regime_names()) == 1:
