@@ -73,6 +73,26 @@ def test_offset_defaults_to_the_profile_and_an_explicit_value_wins(context, tmp_
             node.destroy_node()
 
 
+def test_wander_and_drift_switch_off_alone(context):
+    from rclpy.parameter import Parameter
+
+    from tse_sim.sim_node import SimNode
+    node = SimNode(context=context, parameter_overrides=[
+        Parameter('profile', value='thesis_ch7'), Parameter('noise.wander', value=False),
+        Parameter('noise.drift', value=False)])
+    try:
+        noise = node.plant.profile.noise
+        assert not noise.wander.enabled and not noise.drift.enabled
+        assert noise.enabled and noise.surging.melt_temperature_std_c > 0.0
+    finally:
+        node.destroy_node()
+    node = SimNode(context=context, parameter_overrides=[Parameter('profile', value='thesis_ch7')])
+    try:
+        assert node.plant.profile.noise.wander.enabled and node.plant.profile.noise.drift.enabled
+    finally:
+        node.destroy_node()
+
+
 def test_bad_profile_or_unknown_parameter_is_a_configuration_error(context):
     from rclpy.parameter import Parameter
 

@@ -48,7 +48,9 @@ Services (``std_srvs/Trigger``)
 Parameters
     ``profile`` (read-only): packaged profile name (``thesis_ch6``, ``thesis_ch7``) or YAML
     path; ``seed`` (read-only); ``noise`` (read-only): false switches every noise and
-    disturbance source off; ``publish_rate_hz`` (read-only, 10 Hz = the plant step);
+    disturbance source off; ``noise.wander``, ``noise.drift`` (read-only): false switches only
+    the hour-scale wander or the heat-loss drift off (to tell kicks from slow disturbances);
+    ``publish_rate_hz`` (read-only, 10 Hz = the plant step);
     ``real_time_factor`` (live, 1-200); ``start_paused`` (live); ``drive.speed_offset_rpm``
     (live, default from the profile's +1 rpm: the thesis's uncorrected one-way DAC offset);
     the ``event.*`` parameters above (live).
@@ -125,6 +127,10 @@ def _param_specs() -> list[ParamSpec]:
         ParamSpec('seed', 0, 'seed of every noise source', '', 0, 2**31 - 1, read_only=True),
         ParamSpec('noise', True, 'noise and disturbances on (false: deterministic plant)',
                   read_only=True),
+        ParamSpec('noise.wander', True, "the profile's hour-scale wander of T_m and P_m "
+                  '(false: off, the other noise stays)', read_only=True),
+        ParamSpec('noise.drift', True, "the profile's slow T_m heat-loss drift (false: off)",
+                  read_only=True),
         ParamSpec('publish_rate_hz', 10.0, 'sample rate of the measurements = 1 / plant step '
                   '(sim time)', 'Hz', read_only=True, choices=(5.0, 10.0, 20.0)),
         ParamSpec('real_time_factor', 1.0, 'sim seconds per wall second', '', 1.0, 200.0),
@@ -146,7 +152,9 @@ class SimNode(TseNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, param_specs=_param_specs(), **kwargs)
         p = self.params
-        profile = load_profile(p['profile'])
+        overrides = {f'noise.{k}.enabled': False for k in ('wander', 'drift')
+                     if not p[f'noise.{k}']}
+        profile = load_profile(p['profile'], overrides=overrides)
         self.plant = ExtruderPlant(profile, seed=p['seed'], dt_s=1.0 / p['publish_rate_hz'],
                                    noise=p['noise'])
         self._dt = self.plant.dt_s
