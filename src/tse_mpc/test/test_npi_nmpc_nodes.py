@@ -13,7 +13,8 @@ from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 NODES = {'npi': ('tse_mpc.npi_node', 'npi_controller'),
-         'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller')}
+         'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller'),
+         'nmpc_global': ('tse_mpc.nmpc_node', 'nmpc_controller')}
 
 
 class FakePlant:
@@ -51,7 +52,7 @@ def _status(diags: list, name: str):
     return None
 
 
-@pytest.mark.parametrize('kind', ['npi', 'nmpc'])
+@pytest.mark.parametrize('kind', ['npi', 'nmpc', 'nmpc_global'])
 def test_controller_node_end_to_end(domain, kind: str) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
@@ -59,8 +60,11 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     module, name = NODES[kind]
     params = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
               'weights_timeout_s': 0.5}
-    if kind == 'nmpc':
+    if kind.startswith('nmpc'):
         params['move_weight'] = 0.05           # fast enough to see moves in a few samples
+    if kind == 'nmpc_global':
+        # its horizon must cover the local time constants (about 50 s): 300 s at 1 s
+        params.update(variant='global', ts_s=1.0, horizon=300, control_horizon=6)
     proc = NodeSubprocess(module, domain, namespace=NS, params=params)
     client = TestNode(domain)
     plant = FakePlant(client)

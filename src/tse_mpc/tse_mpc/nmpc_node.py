@@ -84,6 +84,12 @@ class NmpcNode(MultimodelControllerNode):
             plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
             fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'])
         self.mpc = MultimodelMpc(self.spec, settings)
+        slowest = max(m.time_constant_s for m in self.spec.models)
+        if p['variant'] == 'global' and p['horizon'] * p['ts_s'] < 3.0 * slowest:
+            self.get_logger().warn(
+                f'horizon {p["horizon"]} x {p["ts_s"]} s is shorter than 3 local time constants '
+                f'({3.0 * slowest:.0f} s): between the centres a move first turns T_m the '
+                'wrong way, and a short plan may not move at all')
         self.get_logger().info(
             f'n-MPC {p["variant"]} over {list(self.spec.names)}, P {p["horizon"]}, '
             f'M {p["control_horizon"]}, t_s {p["ts_s"]} s')
