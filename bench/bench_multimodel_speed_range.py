@@ -47,6 +47,7 @@ from tse_sim.profile import load_profile
 
 CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130', 'nmpc_global')
 GLOBAL_GRAPH = 'closed_loop_nmpc_global'
+STEP_TIMES: dict[str, list[float]] = {}     # controller -> compute time of each n-MPC step (s)
 DT = 0.1
 FEED = 6.0
 
@@ -96,6 +97,7 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
 
     def step(t, y, n, r, h):
         move = c.step(y, r, h, t, n)
+        STEP_TIMES.setdefault(name, []).append(move.step_time_s)
         if move.level.value >= 2:
             print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
         return float(move.commands[0])
@@ -220,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
         met = speed_range_metrics(rec, stair, mem, limits, band, controller_ts_s=args.ts)
         results[name] = {'metrics': met.row(), 'wall_s': wall,
                          'steps': [asdict(s) for s in met.steps]}
+        if name in STEP_TIMES:
+            ms = 1e3 * np.asarray(STEP_TIMES[name])
+            results[name]['step_ms'] = {'p50': float(np.percentile(ms, 50)),
+                                        'p99': float(np.percentile(ms, 99)),
+                                        'max': float(ms.max())}
         recs[name] = rec
         if not args.no_plots:
             plot_speed_range(rec, band, out / f'{name}.png', spec.names,
@@ -234,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, res in results.items():
         print(f'{name:<14}' + ''.join(f'{res["metrics"][c]:>18.3f}' for c in cols)
               + f'{res["wall_s"]:>9.1f}')
+    for name, res in results.items():
+        if 'step_ms' in res:
+            t = res['step_ms']
+            print(f'{name}: compute per step p50 {t["p50"]:.2f} ms, p99 {t["p99"]:.2f} ms, '
+                  f'max {t["max"]:.2f} ms')
     print('per tread: set-point degC: dip/overshoot degC [dominant regimes visited, '
           '* = crossing]')
     for name, res in results.items():

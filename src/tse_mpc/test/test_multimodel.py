@@ -190,3 +190,19 @@ def test_inverse_static_map_is_the_steady_state_target() -> None:
         g.inverse_steady_state(209.0, 165.0, 95.0)
     with pytest.raises(MultimodelError, match='u_path'):
         g.predict([120.0, float('nan')])
+
+
+def test_path_sensitivity_is_the_derivative_of_the_prediction() -> None:
+    g = GlobalModel(SPEC)
+    g.reset(118.0)
+    g.step(124.0)
+    u = np.r_[np.full(3, 126.0), np.linspace(126.0, 101.0, 17), np.full(30, 152.0)] + 0.37
+    y, jac = g.predict_with_sensitivity(u)
+    np.testing.assert_allclose(y, g.predict(u), rtol=0, atol=1e-12)
+    numeric = np.empty_like(jac)
+    for k in range(u.size):
+        e = np.zeros(u.size)
+        e[k] = 1e-5
+        numeric[:, k] = (g.predict(u + e) - g.predict(u - e)) / 2e-5
+    np.testing.assert_allclose(jac, numeric, rtol=0, atol=1e-7)
+    assert np.allclose(np.triu(jac, 1), 0.0)          # causal: no effect before the move

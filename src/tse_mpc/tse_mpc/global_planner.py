@@ -19,7 +19,8 @@ v_b the screw speed held over block b (v_{-1} the applied command), block length
 steady-state target (the static map's inverse at r - d). Bounds: N within the limits, the first
 move within the rate limit. The cost is not convex (the inverse response), so it is solved
 from two starts, the previous plan shifted by one sample and the flat path at N_ss, and the
-better result is kept. scipy's bounded trust-region least squares (``trf``) does the solving:
+better result is kept. scipy's bounded trust-region least squares (``trf``) does the solving
+with the exact Jacobian of :meth:`tse_mpc.multimodel.GlobalModel.predict_with_sensitivity`:
 M is small (6) and the residuals are cheap, so a general NLP solver buys nothing.
 """
 from __future__ import annotations
@@ -101,6 +102,11 @@ class GlobalPlanner:
         self.limits = limits
         self.ts_s = ts_s
         self._sqrt_len = np.sqrt(np.asarray(self.blocks, dtype=float))
+        n_b = len(self.blocks)
+        # constant parts of the Jacobian: path = expand @ blocks, the moves, the input weight
+        self._expand = np.repeat(np.eye(n_b), self.blocks, axis=0)          # (P, M)
+        self._move_jac = move_weight * (np.eye(n_b) - np.eye(n_b, k=-1))
+        self._input_jac = input_weight * np.diag(self._sqrt_len)
         self._last: NDArray[np.float64] | None = None
         self.last_status = 'none'
         self.last_iterations = 0
@@ -142,6 +148,11 @@ class GlobalPlanner:
             return np.r_[self.wy * (r_eff - y), self.wdu * dv,
                          self.wu * self._sqrt_len * (v - target)]
 
+        def jacobian(v: NDArray[np.float64]) -> NDArray[np.float64]:
+            _, dy_du = self.model.predict_with_sensitivity(self.path(v) + off)
+            return np.vstack([-self.wy * dy_du @ self._expand, self._move_jac,
+                              self._input_jac])
+
         starts = [np.full(n_b, target)]
         if self._last is not None and self._last.size == n_b:
             starts.insert(0, np.r_[self._last[1:], self._last[-1]])
@@ -150,8 +161,8 @@ class GlobalPlanner:
         for s0 in starts:
             x0 = np.clip(s0, lb, ub)
             try:
-                sol = least_squares(residuals, x0, bounds=(lb, ub), method='trf',
-                                    x_scale=10.0, max_nfev=200)
+                sol = least_squares(residuals, x0, jac=jacobian, bounds=(lb, ub),
+                                    method='trf', x_scale=10.0, max_nfev=100)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 self.last_status = f'error: {exc}'
                 continue

@@ -395,6 +395,27 @@ class GlobalModel:
         -------
         ndarray, shape (P,)
         """
+        return self._path(u_path)[0]
+
+    def predict_with_sensitivity(self, u_path: ArrayLike
+                                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`predict` and its Jacobian dy(k+j)/du(k+l), shape (P, P), lower triangular.
+
+        dy_j/du_l = sum_i h_i(u_j) a_i^(j-1-l) g_i for l < j (the local states), plus, on the
+        diagonal, sum_i h_i'(u_j) (x_i(j) + y_i) (the weights move with u; h' by central
+        differences of 1e-4 rpm, one-sided at the kinks of triangular memberships on
+        average).
+        """
+        y, u, x, h = self._path(u_path)
+        _, conv = self._convolution(u.size)
+        jac = np.einsum('ji,ijk->jk', h, conv)
+        eps = 1e-4
+        dh = (self.memberships.weights(u + eps) - self.memberships.weights(u - eps)) / (2 * eps)
+        jac[np.diag_indices(u.size)] += np.sum(dh * (x + self._y0), axis=1)
+        return y, jac
+
+    def _path(self, u_path: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                 NDArray[np.float64], NDArray[np.float64]]:
         u = np.asarray(u_path, dtype=float).reshape(-1)
         if u.size == 0 or not np.all(np.isfinite(u)):
             raise MultimodelError('u_path: need a non-empty finite path')
@@ -402,7 +423,7 @@ class GlobalModel:
         # x_i(j) = a_i^j x_i(0) + sum_{k<j} a_i^(j-1-k) g_i (u_k - u0_i), j = 1..P
         x = powers * self._x + np.einsum('ijk,ki->ji', conv, u[:, None] - self._u0)
         h = self.memberships.weights(u)
-        return np.sum(h * (x + self._y0), axis=1)
+        return np.sum(h * (x + self._y0), axis=1), u, x, h
 
     def _convolution(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         cached = self._conv_cache.get(n)
