@@ -16,6 +16,7 @@ Usage::
     .venv/bin/python bench/bench_multimodel_speed_range.py [--out runs/speed_range/]
         [--seed 3] [--controllers npi,nmpc_fused,nmpc_blended,mpc_130] [--shape triangular]
         [--move-weight 1.0] [--horizon 10] [--hold 900] [--no-drift] [--no-plots]
+        [--global-set KEY=VALUE] [--plant-set KEY=VALUE]
 """
 from __future__ import annotations
 
@@ -120,8 +121,12 @@ def global_settings(args: argparse.Namespace) -> dict:
 
 def _overrides(args: argparse.Namespace) -> dict:
     """``--no-drift``: switch off the hour-scale wander and the heat-loss drift only."""
-    return {'noise.wander.enabled': False, 'noise.drift.enabled': False} if args.no_drift \
+    out = {'noise.wander.enabled': False, 'noise.drift.enabled': False} if args.no_drift \
         else {}
+    for item in args.plant_set:      # model mismatch: the plant differs from Table 7.1
+        key, _, value = item.partition('=')
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
@@ -202,6 +207,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rate', type=float, default=5.0)
     ap.add_argument('--global-set', action='append', default=[], metavar='KEY=VALUE',
                     help='override one nmpc_global setting of the graph (repeatable)')
+    ap.add_argument('--plant-set', action='append', default=[], metavar='KEY=VALUE',
+                    help='override a thesis_ch7 profile entry of the plant only (repeatable), '
+                         'e.g. melt_temperature.multimodel.gamma=[0.0129,0.0126,0.0095]: the '
+                         'controllers keep Table 7.1')
     ap.add_argument('--no-plots', action='store_true')
     ap.add_argument('--no-drift', action='store_true',
                     help='switch off the slow wander and drift (white noise and surging stay) '
