@@ -96,13 +96,18 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         assert np.max(np.abs(np.diff(u))) <= 5.0 * 0.1 + 1e-9      # ramped at <= 5 rpm/s
         # stale T_m: the command is held, the diagnostics say why
         plant.send_tm = False
-        client.spin(2.0)       # stale 0.5 s (+ n-MPC: 0.6 s on the prediction), ramp settles
+        # stale after 0.5 s, then up to 0.6 s on the prediction (one more sample), then the
+        # ramp of the last move settles (5 rpm per second)
+        client.spin(params['stale_timeout_s'] + params['fault_timeout_s']
+                    + 2 * params['ts_s'] + 1.0)
         n0 = len(cmds)
         client.spin(1.0)
         held = np.array([m.data for m in cmds[n0:]])
         assert held.size > 5 and np.ptp(held) < 1e-9
-        st = _status(diags, name)
-        assert st is not None and st.level[0] >= 1 and 'hold' in st.message.lower()
+        # diagnostics go out once per wall second: poll for the one that reports the hold
+        client.wait_until(lambda: (st := _status(diags, name)) is not None
+                          and st.level[0] >= 1 and 'hold' in st.message.lower(), 5.0,
+                          what='hold reported in diagnostics')
         # wrongly labelled weights: held with the reason
         plant.send_tm = True
         plant.labels = 'a,b,c'
