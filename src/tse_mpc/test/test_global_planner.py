@@ -122,3 +122,20 @@ def test_disturbance_estimate_is_the_output_offset() -> None:
     assert m.disturbance[0] == pytest.approx(-0.4, abs=0.01)
     assert y - 0.4 == pytest.approx(210.0, abs=0.01)
     assert u == pytest.approx(GlobalModel(SPEC).inverse_steady_state(210.4, 95, 165), abs=0.1)
+
+
+def test_scheduler_weights_of_another_shape_are_reported() -> None:
+    """The global variant predicts h with its own memberships; a scheduler on another shape
+    is a WARN with the reason (the move is still made), the matching one is not."""
+    from tse_mpc.memberships import RegimeMemberships
+    trap = RegimeMemberships(SPEC.membership_settings('trapezoidal'))
+    c = MultimodelMpc(SPEC, NmpcSettings(**GLOBAL))
+    y = GlobalModel(SPEC).reset(120.0)
+    c.initialise(y, 120.0)
+    ok = c.step(y, 209.4, MEM.weights(120.0), 0.0, 120.0)
+    assert ok.status == 'ok', ok.message
+    bad = c.step(y, 209.4, trap.weights(135.0), 4.0, 135.0)        # 0.25 apart
+    assert bad.level is Level.WARN and bad.status == 'degraded' and bad.send
+    assert 'membership_shape' in bad.message and 'triangular' in bad.message
+    unknown_speed = c.step(y, 209.4, trap.weights(135.0), 8.0)
+    assert unknown_speed.status == 'ok'

@@ -74,6 +74,9 @@ __all__ = ['VARIANTS', 'NmpcSettings', 'LocalPredictor', 'MovePlanner', 'Multimo
 
 VARIANTS = ('fused', 'blended', 'global')
 SPEED_OFFSET_MAX_RPM = 10.0   # a larger measured-minus-command gap is a drive fault, not an offset
+# largest |h_scheduler - h_own(N)| the global variant accepts before it warns: the scheduler
+# samples N up to 0.1 s apart from the controller, 0.5 rpm at the rate limit = 0.025 in h
+WEIGHT_MISMATCH_MAX = 0.05
 
 
 @dataclass(frozen=True)
@@ -450,6 +453,24 @@ class MultimodelMpc:
         if math.isfinite(off) and abs(off) <= SPEED_OFFSET_MAX_RPM:
             self._speed_offset += 0.1 * (off - self._speed_offset)
 
+    def _weight_mismatch(self, h: NDArray[np.float64], speed_rpm: float) -> str | None:
+        """Reason when the scheduler's weights are not the global model's at the measured N.
+
+        The global variant predicts the weights along the horizon with its own memberships
+        (``membership_shape``); a scheduler with another shape or other centres makes that
+        prediction wrong. None when they agree or N is unknown.
+        """
+        if self.global_model is None or not math.isfinite(float(speed_rpm)):
+            return None
+        own = self.global_model.memberships.weights(float(speed_rpm))
+        worst = float(np.max(np.abs(own - h)))
+        if worst <= WEIGHT_MISMATCH_MAX:
+            return None
+        return (f'scheduler weights {np.round(h, 3).tolist()} differ from the '
+                f'{self.settings.membership_shape} memberships at {float(speed_rpm):.1f} rpm '
+                f'{np.round(own, 3).tolist()} by {worst:.2f}: set membership_shape to the '
+                "scheduler's shape")
+
     @property
     def speed_offset_rpm(self) -> float:
         """Estimated measured-minus-commanded screw speed (rpm; global variant, else 0)."""
@@ -561,6 +582,9 @@ class MultimodelMpc:
         self._u = u
         self._predict(u)
         level, status, message = Level.OK, 'ok', ''
+        mismatch = self._weight_mismatch(h, speed_rpm)
+        if mismatch is not None:
+            level, status, message = Level.WARN, 'degraded', mismatch
         if solver != 'solved':
             level, status, message = Level.WARN, 'degraded', f'solver: {solver}'
         if not g.valid[0]:
