@@ -25,12 +25,12 @@ import json
 import sys
 import time
 from dataclasses import asdict
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from tse_bringup.graph_description import GraphDescription
 from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
 from tse_mpc.measurement_guard import GuardSettings
@@ -106,26 +106,29 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
     return step, (lambda y, u: c.initialise(y, u))
 
 
+def _key_values(items: list[str]) -> dict:
+    """``['key=value', ...]`` -> {key: value} (values parsed as YAML)."""
+    out = {}
+    for item in items:
+        key, _, value = item.partition('=')
+        out[key] = yaml.safe_load(value)
+    return out
+
+
 def global_settings(args: argparse.Namespace) -> dict:
     """``nmpc_global`` tuning: the parameters of graph ``closed_loop_nmpc_global`` unless
     ``--global-set key=value`` overrides one (keys of :class:`NmpcSettings`)."""
-    doc = yaml.safe_load(resources.files('tse_bringup').joinpath(
-        'graphs', f'{GLOBAL_GRAPH}.yaml').read_text())
-    node = next(n for n in doc['nodes'] if n['module'] == 'tse_mpc.nmpc_node')
-    params = {k: v for k, v in node['parameters'].items() if k != 'variant'}
-    for item in args.global_set:
-        key, _, value = item.partition('=')
-        params[key] = yaml.safe_load(value)
-    return params
+    graph = GraphDescription.load(GLOBAL_GRAPH)
+    node = next(n for n in graph.nodes if n.module == 'tse_mpc.nmpc_node')
+    params = {k: v for k, v in node.parameters.items() if k != 'variant'}
+    return {**params, **_key_values(args.global_set)}
 
 
 def _overrides(args: argparse.Namespace) -> dict:
     """``--no-drift``: switch off the hour-scale wander and the heat-loss drift only."""
     out = {'noise.wander.enabled': False, 'noise.drift.enabled': False} if args.no_drift \
         else {}
-    for item in args.plant_set:      # model mismatch: the plant differs from Table 7.1
-        key, _, value = item.partition('=')
-        out[key] = yaml.safe_load(value)
+    out.update(_key_values(args.plant_set))    # model mismatch: the plant differs from Table 7.1
     return out
 
 

@@ -26,6 +26,7 @@ M is small (6) and the residuals are cheap, so a general NLP solver buys nothing
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,19 +60,17 @@ def move_blocks(horizon: int, n_blocks: int) -> tuple[int, ...]:
     return tuple(blocks)
 
 
+@dataclass(frozen=True)
 class GlobalPlan:
     """Result of one solve: block values (rpm), the N path and the T_m prediction (degC)."""
 
-    def __init__(self, blocks: NDArray[np.float64], path: NDArray[np.float64],
-                 predicted: NDArray[np.float64], cost: float, status: str, evaluations: int,
-                 target_rpm: float) -> None:
-        self.blocks = blocks
-        self.path = path
-        self.predicted = predicted
-        self.cost = cost
-        self.status = status
-        self.evaluations = evaluations
-        self.target_rpm = target_rpm
+    blocks: NDArray[np.float64]
+    path: NDArray[np.float64]
+    predicted: NDArray[np.float64]
+    cost: float
+    status: str
+    evaluations: int
+    target_rpm: float
 
 
 class GlobalPlanner:
@@ -158,13 +157,14 @@ class GlobalPlanner:
             starts.insert(0, np.r_[self._last[1:], self._last[-1]])
         best = None
         evaluations = 0
+        error = ''
         for s0 in starts:
             x0 = np.clip(s0, lb, ub)
             try:
                 sol = least_squares(residuals, x0, jac=jacobian, bounds=(lb, ub),
                                     method='trf', x_scale=10.0, max_nfev=100)
             except (ValueError, np.linalg.LinAlgError) as exc:
-                self.last_status = f'error: {exc}'
+                error = f'error: {exc}'
                 continue
             evaluations += int(sol.nfev)
             if not (np.all(np.isfinite(sol.x)) and math.isfinite(sol.cost)):
@@ -173,8 +173,7 @@ class GlobalPlanner:
                 best = sol
         self.last_iterations = evaluations
         if best is None:
-            self.last_status = self.last_status if self.last_status.startswith('error') \
-                else 'failed'
+            self.last_status = error or 'failed'
             return None
         self.last_status = 'solved' if best.status > 0 else f'max_nfev ({best.status})'
         v = np.clip(np.asarray(best.x, dtype=float), lb, ub)

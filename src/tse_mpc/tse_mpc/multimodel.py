@@ -338,8 +338,7 @@ class GlobalModel:
         self._x = np.zeros(len(spec.regimes))
         self._z = float(self._u0[len(self._u0) // 2])
         self._conv_cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-        self._inverse_cache: dict[tuple[float, float],
-                                  tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+        self._inverse_grid: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     @property
     def local_deviations(self) -> NDArray[np.float64]:
@@ -442,19 +441,23 @@ class GlobalModel:
 
         The steady-state target of the global-model MPC. The static map of Table 7.1/7.2 is
         increasing on 95-165 rpm (checked in the tests), so the inverse is unique; a ``y``
-        beyond the map's range gives the nearer bound. Interpolated on a 0.05 rpm grid
-        (np.interp; a root finder per sample buys nothing at this resolution).
+        beyond the map's range gives the nearer bound. Interpolated on one grid of 0.05 rpm
+        steps, widened only when a range beyond it is asked for (the caller's range moves with
+        the speed offset every sample; np.interp, a root finder per sample buys nothing at this
+        resolution).
         """
         lo, hi = _finite('u_min', u_min), _finite('u_max', u_max)
         if not lo < hi:
             raise MultimodelError(f'need u_min < u_max, got {lo}, {hi}')
-        key = (lo, hi)
-        grid = self._inverse_cache.get(key)
-        if grid is None:
-            u = np.linspace(lo, hi, max(2, int(round((hi - lo) / 0.05)) + 1))
+        grid = self._inverse_grid
+        if grid is None or lo < grid[1][0] or hi > grid[1][-1]:
+            step = 0.05
+            if grid is not None:
+                lo, hi = min(lo, grid[1][0]), max(hi, grid[1][-1])
+            u = step * np.arange(math.floor(lo / step), math.ceil(hi / step) + 1)
             ys = np.maximum.accumulate(self.steady_state(u))    # guard: keep np.interp valid
-            grid = self._inverse_cache[key] = (ys, u)
-        return float(np.interp(_finite('y', y), grid[0], grid[1]))
+            grid = self._inverse_grid = (ys, u)
+        return float(np.clip(np.interp(_finite('y', y), grid[0], grid[1]), u_min, u_max))
 
     def steady_state(self, u: float | NDArray[np.float64]) -> NDArray[np.float64] | float:
         """Static map T_m(N) of the global model: sum_i h_i(N) (y_i + K_i (N - N_i))."""

@@ -60,6 +60,7 @@ from scipy import sparse
 
 from tse_mpc.control_move import ControlMove, Level, Mode
 from tse_mpc.estimator import EstimatorSettings, OffsetFreeEstimator
+from tse_mpc.ewma import EwmaFilter
 from tse_mpc.lti_model import DiscreteModel, discretise
 from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
 from tse_mpc.model_file import model_from_dict
@@ -310,8 +311,10 @@ class MultimodelMpc:
     def __init__(self, spec: MultimodelSpec, settings: NmpcSettings | None = None) -> None:
         self.spec = spec
         self.settings = settings or NmpcSettings()
-        self.locals = [LocalPredictor(r, self.settings) for r in spec.regimes]
         variant = self.settings.variant
+        # the global variant predicts with eq. 7.3 alone: no local predictors to keep current
+        self.locals = [] if variant == 'global' else [LocalPredictor(r, self.settings)
+                                                      for r in spec.regimes]
         n_planners = {'fused': len(self.locals), 'blended': 1}.get(variant, 0)
         self.planners = [MovePlanner(self.settings) for _ in range(n_planners)]
         self.global_model: GlobalModel | None = None
@@ -331,7 +334,10 @@ class MultimodelMpc:
         self._d_global = 0.0
         self._d_pending: tuple[float, NDArray[np.float64]] | None = None
         self._u: float | None = None
-        self._speed_offset = 0.0
+        # measured - commanded speed (rpm); primed with 0 (no offset until measured)
+        self._speed_offset = EwmaFilter(0.1, valid_range=(-SPEED_OFFSET_MAX_RPM,
+                                                          SPEED_OFFSET_MAX_RPM))
+        self._speed_offset.step(0.0)
         self.mode = Mode.AUTO
         self.last_local_moves: tuple[float, ...] = ()
         self.last_weights: tuple[float, ...] = ()
@@ -339,7 +345,7 @@ class MultimodelMpc:
     @property
     def n_regimes(self) -> int:
         """Number of local models."""
-        return len(self.locals)
+        return len(self.spec.regimes)
 
     @property
     def command(self) -> float | None:
@@ -442,16 +448,13 @@ class MultimodelMpc:
         for lp in self.locals:
             lp.predict(u)
         if self.global_model is not None:
-            self.global_model.step(u + self._speed_offset)
+            self.global_model.step(u + self._speed_offset.value)
 
     def _update_speed_offset(self, speed_rpm: float, command: float) -> None:
         """EWMA (alpha 0.1 per sample) of measured speed - command; implausible (NaN or
         beyond +-SPEED_OFFSET_MAX_RPM) samples are skipped."""
-        if self.global_model is None:
-            return
-        off = float(speed_rpm) - float(command)
-        if math.isfinite(off) and abs(off) <= SPEED_OFFSET_MAX_RPM:
-            self._speed_offset += 0.1 * (off - self._speed_offset)
+        if self.global_model is not None:
+            self._speed_offset.step(float(speed_rpm) - float(command))
 
     def _weight_mismatch(self, h: NDArray[np.float64], speed_rpm: float) -> str | None:
         """Reason when the scheduler's weights are not the global model's at the measured N.
@@ -474,7 +477,7 @@ class MultimodelMpc:
     @property
     def speed_offset_rpm(self) -> float:
         """Estimated measured-minus-commanded screw speed (rpm; global variant, else 0)."""
-        return self._speed_offset
+        return self._speed_offset.value
 
     def step(self, measurement: float, setpoint: float, weights: ArrayLike,
              time_s: float = 0.0, speed_rpm: float = math.nan) -> ControlMove:
@@ -548,7 +551,8 @@ class MultimodelMpc:
             pred = sum(hi * (f + lp.dynamic_matrix @ plan)
                        for hi, f, lp in zip(h, frees, self.locals))
         elif self.global_planner is not None:
-            gplan = self.global_planner.solve(r, self._d_global, u_prev, self._speed_offset)
+            gplan = self.global_planner.solve(r, self._d_global, u_prev,
+                                              self._speed_offset.value)
             if gplan is None:
                 self._predict(u_prev)
                 return self._move(u_prev, True, Mode.AUTO, Level.ERROR, 'hold_solver',
