@@ -405,10 +405,34 @@ def test_update_settings_keeps_auto_and_continuity(model):
     assert ctrl.mode is Mode.AUTO and ctrl.estimator.initialised
     mv = ctrl.step(plant.y(), t)
     assert_within_limits(mv.commands, prev, ctrl.settings.limits)
-    narrow = replace(ctrl.settings, limits=InputLimits((110.0, 2.0), (120.0, 10.0), (5.0, 0.1)))
-    with pytest.raises(ValueError, match='outside the new bounds'):
-        ctrl.update_settings(narrow)
     assert ctrl.settings.output_weights == (5.0, 1.0)
+
+
+def test_tightened_bounds_are_accepted_and_the_command_returns_at_the_rate_limit(model):
+    """Issue 13: a live tightening below the AUTO command is accepted (never 'switch to
+    MANUAL first'); the command walks back inside at the rate limit, then the QP resumes."""
+    ctrl = make(model)
+    plant = Plant(model)
+    t = start_auto(ctrl, plant)
+    ctrl.set_setpoint([212.0, 350.0])
+    t += len(run(ctrl, plant, t, 20))
+    prev = ctrl.last_command
+    assert prev[0] > 141.0
+    narrow = replace(ctrl.settings, limits=InputLimits((110.0, 2.0), (125.0, 10.0), (5.0, 0.1)))
+    ctrl.set_setpoint([230.0, 350.0])     # pulls N up: the bound must win
+    ctrl.update_settings(narrow)
+    assert ctrl.mode is Mode.AUTO
+    statuses = []
+    for _ in range(15):
+        mv = ctrl.step(plant.y(), t)
+        plant.apply(mv.commands)
+        t += 1.0
+        assert abs(mv.commands[0] - prev[0]) <= 5.0 + 1e-9, 'rate limit while returning'
+        assert abs(mv.commands[1] - prev[1]) <= 0.1 + 1e-9
+        statuses.append(mv.status)
+        prev = mv.commands
+    assert statuses[0] == 'returning' and 'returning' not in statuses[-3:]
+    assert prev[0] <= 125.0 + 1e-9
 
 
 def test_manual_mode_reports_free_prediction_and_does_not_send(model):

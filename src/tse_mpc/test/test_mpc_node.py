@@ -1,87 +1,19 @@
 """Node tests of ``mpc`` over loopback DDS, driven by a test-owned /clock (sim time).
 
-Each tick publishes the measurements, then advances /clock by t_s = 1 s and waits for the
-node's ``mpc/status`` of that step, so the loop runs in lock step and fast.
+Each tick publishes the measurements and the actuators' read-back set-points, then advances
+/clock by t_s = 1 s and waits for the node's ``mpc/status`` of that step, so the loop runs in
+lock step and fast (:class:`tse_bringup.testing.controller_rig.ControllerRig`).
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from tse_bringup.testing.controller_rig import ControllerRig as Rig
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
 FQN = f'{NS}/mpc'
-
-
-class Rig:
-    """Test side: measurement publishers, /clock, and every output of the node."""
-
-    def __init__(self, client: TestNode, node: str = 'mpc', status: str = 'mpc/status'):
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Float64, Float64MultiArray, String
-        self.client, self.node = client, node
-        n = client.node
-        self.pubs = {k: n.create_publisher(Float64, f'{NS}/{t}', 10) for k, t in (
-            ('tm', 'die/melt_temperature'), ('pm', 'die/melt_pressure/filtered'),
-            ('n', 'drive/screw_speed'), ('f', 'feeder/feed_rate'))}
-        self.clock = n.create_publisher(Clock, '/clock', 10)
-        self.status_topic = f'{NS}/{status}'
-        self.status = client.subscribe(String, self.status_topic)
-        self.cmd_n = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
-        self.cmd_f = client.subscribe(Float64, f'{NS}/feeder/feed_rate/command')
-        self.pred = client.subscribe(Float64MultiArray, f'{NS}/mpc/predicted_outputs')
-        self.plan = client.subscribe(Float64MultiArray, f'{NS}/mpc/planned_moves')
-        self.solve = client.subscribe(Float64, f'{NS}/mpc/solve_time')
-        self.t = 0.0
-        self.values = {'tm': 211.0, 'pm': 350.0, 'n': 140.0, 'f': 6.0}
-
-    def wait_discovery(self):
-        self.client.wait_until(
-            lambda: all(p.get_subscription_count() > 0 for p in self.pubs.values())
-            and self.clock.get_subscription_count() > 0
-            and self.client.node.count_publishers(self.status_topic) > 0,
-            60.0, what=f'{self.node} discovered')
-
-    def tick(self, skip=(), cmd=False):
-        """Publish the measurements (except ``skip``), advance /clock 1 s, wait one step
-        (and, with ``cmd``, for its two commands: topics are not ordered among each other)."""
-        from builtin_interfaces.msg import Time
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Float64
-        for key, pub in self.pubs.items():
-            if key not in skip:
-                pub.publish(Float64(data=float(self.values[key])))
-        self.client.spin(0.05)
-        self.t += 1.0
-        n0, c0, f0 = len(self.status), len(self.cmd_n), len(self.cmd_f)
-        stamp = Clock(clock=Time(sec=int(self.t), nanosec=0))
-
-        def stepped():
-            # /clock is best-effort for its subscribers: repeat the (same) time until seen
-            self.clock.publish(stamp)
-            return len(self.status) > n0 and (
-                not cmd or (len(self.cmd_n) > c0 and len(self.cmd_f) > f0))
-        self.client.wait_until(stepped, 20.0, what=f'step at {self.t}')
-        return self.status[-1].data
-
-    def prime(self):
-        """Advance /clock until the node has stepped once: its timer is created last in its
-        constructor, so a first /clock that arrives earlier only starts the timer."""
-        from builtin_interfaces.msg import Time
-        from rosgraph_msgs.msg import Clock
-        for _ in range(30):
-            self.t += 1.0
-            self.clock.publish(Clock(clock=Time(sec=int(self.t), nanosec=0)))
-            try:
-                self.client.wait_until(lambda: len(self.status) > 0, 1.0, what='first step')
-                return
-            except TimeoutError:
-                continue
-        raise TimeoutError(f'{self.node} never stepped')
-
-    def commands(self):
-        return np.array([self.cmd_n[-1].data, self.cmd_f[-1].data])
 
 
 @pytest.fixture(scope='module')
@@ -145,15 +77,44 @@ def test_enable_is_bumpless(rig):
     r.tick()
     res = r.client.call(SetBool, f'{FQN}/enable', SetBool.Request(data=True))
     assert res.success, res.message
-    assert res.message == 'AUTO from [140.0, 6.0]'
+    assert res.message == 'AUTO from [140.0, 6.0] (read-back set-point)'
     assert r.tick(cmd=True) == 'ok'
     np.testing.assert_allclose(r.commands(), [140.0, 6.0], atol=1e-6)
 
 
-def test_auto_rejects_bounds_that_exclude_the_command(rig):
+def test_auto_accepts_bounds_that_exclude_the_command_and_returns_at_the_rate_limit(rig):
+    """Issue 13: tightening is always accepted in AUTO; the command walks inside at 5 rpm/s."""
     proc, r = rig
-    bad = r.client.set_parameters(FQN, {'screw_speed.min_rpm': 150.0})[0]
-    assert not bad.successful and 'outside the proposed bounds' in bad.reason
+    assert r.client.set_parameters(FQN, {'screw_speed.min_rpm': 150.0})[0].successful
+    prev = r.commands()
+    codes = []
+    for _ in range(5):
+        codes.append(r.tick(cmd=True).split(':')[0])
+        cmd = r.commands()
+        assert np.all(np.abs(cmd - prev) <= [5.0 + 1e-9, 0.1 + 1e-9]), (cmd, prev)
+        prev = cmd
+    assert codes[0] == 'returning' and prev[0] >= 150.0 - 1e-9, codes
+    assert r.client.set_parameters(FQN, {'screw_speed.min_rpm': 110.0})[0].successful
+
+
+def test_limits_may_not_leave_the_engineering_envelope(rig):
+    """Issue 13: one call loosening rate, bound and set-point was accepted and drove N to
+    333.8 rpm; the envelope (read-only, machine data) refuses each loosening with a reason."""
+    proc, r = rig
+    c = r.client
+    for name, value, why in (('screw_speed.max_rpm', 1200.0, 'above the engineering envelope'),
+                             ('screw_speed.rate_rpm_s', 100.0, 'exceeds the engineering '
+                              'envelope'),
+                             ('feed_rate.max_kg_h', 20.0, 'above the engineering envelope'),
+                             ('feed_rate.rate_kg_h_s', 1.0, 'exceeds the engineering '
+                              'envelope'),
+                             ('envelope.screw_speed.max_rpm', 1200.0, 'read-only')):
+        res = c.set_parameters(FQN, {name: value})[0]
+        assert not res.successful and why in res.reason, (name, res.reason)
+    assert c.get_parameters(FQN, ['screw_speed.max_rpm', 'screw_speed.rate_rpm_s']) == \
+        [170.0, 5.0]
+    assert c.set_parameters(FQN, {'screw_speed.max_rpm': 200.0})[0].successful   # = envelope
+    assert c.set_parameters(FQN, {'screw_speed.max_rpm': 170.0})[0].successful
 
 
 def test_setpoint_step_moves_within_the_rate_limits(rig):

@@ -26,11 +26,18 @@ class FakePlant:
         self.client = client
         self.tm = node.create_publisher(Float64, f'{NS}/die/melt_temperature', 10)
         self.n = node.create_publisher(Float64, f'{NS}/drive/screw_speed', 10)
+        self.sp = node.create_publisher(Float64, f'{NS}/drive/screw_speed/setpoint', 10)
         self.w = node.create_publisher(Float64MultiArray, f'{NS}/scheduler/weights', 10)
-        self.values = {'tm': 209.5, 'n': 130.0}
+        self.values = {'tm': 209.5, 'n': 130.0, 'sp': 130.0}
         self.labels = 'regime1,regime2,regime3'
         self.send_tm = True
+        self.follow = True     # a perfect drive: holds the last command and turns at it
+        node.create_subscription(Float64, f'{NS}/drive/screw_speed/command', self._on_cmd, 100)
         node.create_timer(0.1, self._tick)
+
+    def _on_cmd(self, msg) -> None:
+        if self.follow:
+            self.values['sp'] = self.values['n'] = msg.data
 
     def _tick(self) -> None:
         from std_msgs.msg import Float64
@@ -39,6 +46,8 @@ class FakePlant:
         if self.send_tm:
             self.tm.publish(Float64(data=self.values['tm']))
         self.n.publish(Float64(data=self.values['n']))
+        if self.values['sp'] is not None:
+            self.sp.publish(Float64(data=self.values['sp']))
         h = thesis_ch7_memberships().weights(self.values['n'])
         msg = weights_message(tuple(self.labels.split(',')), h)
         self.w.publish(msg)

@@ -10,7 +10,8 @@ input's monotonic transform (``u1 = N^1.8``):
 * later moves of the horizon (M > 1) start from unknown speeds; for them the interval of
   admissible ``du`` is intersected over every speed reachable by then (conservative: the true
   ``|dN|`` never exceeds the limit);
-* :meth:`InputLimits.clamp` is the last line of defence in engineering units.
+* :meth:`InputLimits.clamp` is the last line of defence in engineering units; a previous
+  command outside the bounds (tightened live) returns towards them at the rate limit.
 """
 from __future__ import annotations
 
@@ -101,18 +102,23 @@ class InputLimits:
         return (phys >= np.asarray(self.minimum)) & (phys <= np.asarray(self.maximum))
 
     def first_move_interval(self, prev: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-        """Admissible engineering interval for the next command given the previous one."""
+        """Admissible engineering interval for the next command given the previous one.
+
+        The bounds clipped to one rate step around ``prev``: inside the bounds that is
+        ``[max(min, prev - d), min(max, prev + d)]``; a ``prev`` outside them (the bounds were
+        tightened live) gives the one value that returns towards them at the full rate.
+        """
         prev = np.asarray(prev, dtype=float)
         d = self.step_limit(ts)
-        lo = np.maximum(np.asarray(self.minimum), prev - d)
-        hi = np.minimum(np.asarray(self.maximum), prev + d)
+        lo = np.clip(np.asarray(self.minimum), prev - d, prev + d)
+        hi = np.clip(np.asarray(self.maximum), prev - d, prev + d)
         return lo, hi
 
     def clamp(self, prev: np.ndarray, command: np.ndarray, ts: float) -> np.ndarray:
         """Clip ``command`` into the bounds and within one rate step of ``prev``.
 
-        ``prev`` must itself be inside the bounds (the controllers guarantee it). A NaN
-        command is replaced by ``prev``.
+        A ``prev`` outside the bounds moves back towards them by one full rate step. A NaN
+        command is replaced by ``prev`` (then clipped the same way).
         """
         prev = np.asarray(prev, dtype=float)
         command = np.where(np.isfinite(command), command, prev)

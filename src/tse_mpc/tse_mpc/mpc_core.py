@@ -465,18 +465,16 @@ class MpcController:
     def update_settings(self, settings: MpcSettings) -> None:
         """Apply new settings (weights, bounds, horizons...) keeping mode and estimate.
 
+        New bounds that exclude the current AUTO command are accepted: the command returns
+        inside at the rate limit (status ``returning``), then the optimisation resumes.
+
         Raises
         ------
         ValueError
-            Invalid settings for this model, or the previous command lies outside new
-            bounds in AUTO (the change is then not applied).
+            Invalid settings for this model (the change is then not applied).
         """
         if abs(settings.ts - self.model.ts) > 1e-9 * settings.ts:
             raise ValueError('ts: cannot change the sample time of a built controller')
-        if self.mode is Mode.AUTO and self._prev_cmd is not None and \
-                not np.all(settings.limits.contains(self._prev_cmd)):
-            raise ValueError(f'limits: current command {self._prev_cmd.tolist()} lies outside '
-                             'the new bounds; switch to manual first')
         old = self.settings
         self.settings = settings
         try:
@@ -510,13 +508,15 @@ class MpcController:
     def _valid_inputs(self, measured) -> np.ndarray | None:
         return usable_measured_inputs(measured, self.spec.inputs)
 
-    def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None
-                 ) -> tuple[bool, str]:
+    def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None, *,
+                 start_from: np.ndarray | None = None) -> tuple[bool, str]:
         """Switch AUTO (True) or MANUAL (False); returns ``(accepted, reason)``.
 
         AUTO is refused while the estimator has no valid measurement yet, no valid measured
-        inputs are known, a measurement fault is active, or the measured inputs lie outside
-        the bounds (the first command would have to jump).
+        inputs are known, a measurement fault is active, or the start lies outside the bounds
+        (the first command would have to jump). The start is ``start_from``, the commands the
+        actuators hold (engineering units; the nodes pass the read-back set-points or the
+        last commands sent), else the measured inputs (the plain core's behaviour).
         """
         u = self._valid_inputs(measured_inputs)
         if u is not None:
@@ -532,12 +532,17 @@ class MpcController:
             return False, 'estimator not initialised: no valid measurement yet'
         if self._last_guard is not None and self._last_guard.fault:
             return False, 'measurement fault: ' + '; '.join(self._last_guard.reasons)
-        inside = self.settings.limits.contains(self._last_measured)
+        start = self._last_measured if start_from is None else \
+            self._valid_inputs(start_from)
+        if start is None:
+            return False, f'actuator set-points {np.asarray(start_from).tolist()} not usable'
+        inside = self.settings.limits.contains(start)
         if not np.all(inside):
             names = [n for n, ok in zip(self.spec.input_names, inside) if not ok]
-            return False, (f'measured inputs {self._last_measured.tolist()} outside the bounds '
-                           f'for {names}; bring them inside in manual first')
-        self._prev_cmd = self._last_measured.copy()
+            what = 'measured inputs' if start_from is None else 'actuator set-points'
+            return False, (f'{what} {start.tolist()} outside the bounds for {names}; bring '
+                           'them inside in manual first')
+        self._prev_cmd = start.copy()
         self.mode = Mode.AUTO
         return True, ''
 
@@ -608,6 +613,16 @@ class MpcController:
             level, status = Level.ERROR, 'hold_measurement'
             message = 'holding inputs: ' + '; '.join(guard.reasons)
             cmd = self._prev_cmd.copy()
+        elif not np.all(s.limits.contains(self._prev_cmd)):
+            # bounds tightened live below the command: back inside at the rate limit first
+            # (the QP's first-move box would be a single point and its later rows infeasible)
+            level, status = Level.WARN, 'returning'
+            message = (f'command {np.round(self._prev_cmd, 4).tolist()} outside the bounds '
+                       f'{list(s.limits.minimum)}..{list(s.limits.maximum)}: returning at the '
+                       'rate limit')
+            inside = np.clip(self._prev_cmd, s.limits.minimum, s.limits.maximum)
+            cmd = s.limits.clamp(self._prev_cmd, inside, s.ts)
+            self._prev_cmd = cmd
         else:
             y_now = np.where(guard.valid, y_dev, (self.model.C @ est.x_plant) + est.disturbance)
             ok, dU, solver_status, iters, solve_time = self._solve(yfree, u_prev, y_now)

@@ -41,6 +41,7 @@ Parameters
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from typing import Any
@@ -51,8 +52,10 @@ from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
-from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_SUB_QOS
-from tse_mpc.control_move import ControlMove, Mode
+from tse_bringup.qos import MEASUREMENT_SUB_QOS
+from tse_mpc.actuator_channel import (FEED_RATE, SCREW_SPEED, ActuatorChannel, actuator_specs,
+                                      live_limits_reason)
+from tse_mpc.control_move import ControlMove, Level, Mode
 from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
 from tse_mpc.measurement_guard import GuardSettings
@@ -63,11 +66,12 @@ __all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_ar
 
 OUTPUTS = ('melt_temperature', 'melt_pressure')
 INPUTS = ('screw_speed', 'feed_rate')
+ACTUATORS = (SCREW_SPEED, FEED_RATE)
 
 
 def common_specs() -> list[ParamSpec]:
     """Parameters shared by the ``mpc`` and ``pi_controller`` nodes."""
-    return [
+    return actuator_specs(ACTUATORS) + [
         ParamSpec('model_file', 'thesis_ch6', "tse-model/1 file ('thesis_ch6' or a path)",
                   read_only=True),
         ParamSpec('ts_s', 1.0, 'controller sample time (ROS time)', 's', 0.05, 60.0,
@@ -144,9 +148,8 @@ class ControllerNodeBase(TseNode):
         self.controller = self.make_controller(p)
         self.controller.set_setpoint(self._setpoint(p))
         self._latest: dict[str, tuple[float, float]] = {}
-        self._cmd_pubs = (
-            self.create_publisher(Float64, 'drive/screw_speed/command', COMMAND_QOS),
-            self.create_publisher(Float64, 'feeder/feed_rate/command', COMMAND_QOS))
+        self._tracking: str | None = None    # why AUTO dropped to tracking (until ~/enable)
+        self.actuators = tuple(ActuatorChannel(self, kind, self._is_auto) for kind in ACTUATORS)
         self._status_pub = self.create_publisher(String, self.status_topic, 10)
         for key in ('melt_temperature_topic', 'melt_pressure_topic', 'screw_speed_topic',
                     'feed_rate_topic'):
@@ -210,15 +213,16 @@ class ControllerNodeBase(TseNode):
             if not a <= v <= b:
                 return (f'setpoint.{name}={v:g} lies outside its plausibility band '
                         f'[{a:g}, {b:g}]')
-        ctrl = self.controller
-        if ctrl is not None and ctrl.mode is Mode.AUTO and ctrl.last_command is not None:
-            inside = limits.contains(ctrl.last_command)
-            if not np.all(inside):
-                return (f'the current command {np.round(ctrl.last_command, 4).tolist()} lies '
-                        'outside the proposed bounds; switch to MANUAL first')
+        del limits   # valid; inside the envelope is checked per actuator:
+        for kind in ACTUATORS:
+            why = live_limits_reason(kind, proposed)
+            if why:
+                return why
         return None
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        for channel in self.actuators:
+            channel.apply_parameters(self.params)
         non_sp = [k for k in changed if not k.startswith('setpoint.')]
         if non_sp:
             try:
@@ -256,24 +260,90 @@ class ControllerNodeBase(TseNode):
                       self._fresh('feed_rate_topic', now)])
         return u if np.all(np.isfinite(u)) else None
 
+    def _is_auto(self) -> bool:
+        return self.controller is not None and self.controller.mode is Mode.AUTO
+
+    def start_commands(self) -> tuple[np.ndarray | None, str]:
+        """The commands the actuators hold (the bumpless start), with their sources.
+
+        ``(None, reason)`` when one is unknown or an actuator does not follow it.
+        """
+        values, sources = [], []
+        for channel in self.actuators:
+            value, source = channel.reference()
+            if value is None:
+                return None, source
+            if channel.not_following:
+                return None, channel.not_following
+            values.append(value)
+            sources.append(source)
+        return np.array(values), ', '.join(sorted(set(sources)))
+
+    def _try_auto(self, u: np.ndarray | None) -> tuple[bool, str]:
+        """Switch to AUTO bumplessly from the actuators' set-points; ``(ok, message)``."""
+        start, source = self.start_commands()
+        if start is None:
+            return False, f'{source}: staying in MANUAL'
+        ok, why = self.controller.set_auto(True, u, start_from=start)
+        if not ok:
+            return False, why
+        self._tracking = None
+        for channel in self.actuators:
+            channel.restart()
+        return True, f'AUTO from {np.round(start, 4).tolist()} ({source})'
+
+    def _supervise(self, now: float) -> None:
+        """Following check of both actuators; a failure in AUTO drops to tracking."""
+        auto = self._is_auto()
+        cmd = self.controller.last_command if auto else None
+        reasons = []
+        for i, (channel, key) in enumerate(zip(self.actuators, ('screw_speed_topic',
+                                                                 'feed_rate_topic'))):
+            measured = self._fresh(key, now)
+            command = float(cmd[i]) if cmd is not None else channel.reference()[0]
+            why = channel.check(command, measured if math.isfinite(measured) else None)
+            if why and auto:
+                reasons.append(why)
+        if reasons:
+            self._tracking = '; '.join(reasons)
+            self.controller.set_auto(False, self.measured_inputs(now))
+            for channel in self.actuators:
+                channel.restart()
+            self.get_logger().error(f'AUTO -> tracking (MANUAL, no command sent): '
+                                    f'{self._tracking}; ~/enable true to resume')
+
+    def _supervised(self, move: ControlMove) -> ControlMove:
+        """The step's status with the actuator alarms (tracking, foreign writer) on top."""
+        if self._tracking:
+            return dataclasses.replace(move, level=Level.ERROR, status='tracking',
+                                       message=f'tracking the actuators: {self._tracking}; '
+                                       '~/enable true to resume')
+        if move.mode is Mode.AUTO and int(move.level) < Level.ERROR:
+            alarms = [a for a in (c.foreign_alarm() for c in self.actuators) if a]
+            if alarms:
+                return dataclasses.replace(move, level=Level.ERROR, status='foreign_writer',
+                                           message='; '.join(alarms))
+        return move
+
     # -- services ---------------------------------------------------------------------------
     def _on_enable(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
         u = self.measured_inputs(self.now_s())
-        if req.data and u is None and self.controller.mode is Mode.MANUAL:
+        if not req.data:
+            self.controller.set_auto(False, u)
+            self._tracking = None
+            res.success, res.message = True, 'MANUAL'
+        elif self.controller.mode is Mode.AUTO:
+            res.success, res.message = True, 'already in auto'
+        elif u is None:
             res.success = False
             res.message = ('measured screw speed / feed rate missing or older than '
                            f'{self.params["stale_timeout_s"]:g} s: staying in MANUAL')
-            self.get_logger().warn(f'enable refused: {res.message}')
-            return res
-        ok, why = self.controller.set_auto(bool(req.data), u)
-        res.success = ok
-        if req.data:
-            cmd = self.controller.last_command
-            res.message = (f'AUTO from {np.round(cmd, 4).tolist()}' if ok and not why
-                           else why or 'AUTO')
         else:
-            res.message = 'MANUAL'
-        self.get_logger().info(f'enable={req.data}: {res.message}')
+            res.success, res.message = self._try_auto(u)
+        if res.success:     # one call site per severity (rclpy's logger insists)
+            self.get_logger().info(f'enable={req.data}: {res.message}')
+        else:
+            self.get_logger().warn(f'enable={req.data} refused: {res.message}')
         return res
 
     def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
@@ -287,23 +357,25 @@ class ControllerNodeBase(TseNode):
         now = self.now_s()
         y = self.measurement(now)
         u = self.measured_inputs(now)
-        move = self.controller.step(y, now, u)
-        if self._want_auto and self.controller.mode is Mode.MANUAL:
-            ok, _ = self.controller.set_auto(True, u)
+        self._supervise(now)
+        move = self._supervised(self.controller.step(y, now, u))
+        if self._want_auto and self.controller.mode is Mode.MANUAL and u is not None:
+            ok, message = self._try_auto(u)
             if ok:
                 self._want_auto = False
-                self.get_logger().info('start_auto: AUTO')
+                self.get_logger().info(f'start_auto: {message}')
         self.last_move = move
         self.steps += 1
         if move.send and np.all(np.isfinite(move.commands)):
-            for pub, value in zip(self._cmd_pubs, move.commands):
-                pub.publish(Float64(data=float(value)))
+            for channel, value in zip(self.actuators, move.commands):
+                channel.publish(float(value))
         text = move.status + (f': {move.message}' if move.message else '')
         self._status_pub.publish(String(data=text))
         self.publish_extras(move)
         if int(move.level) >= DiagLevel.WARN:
             self.log_once(f'status:{move.status}', text)
-        for key in ('hold_measurement', 'hold_solver', 'degraded', 'waiting'):
+        for key in ('hold_measurement', 'hold_solver', 'degraded', 'waiting', 'returning',
+                    'tracking', 'foreign_writer'):
             if key != move.status:
                 self.end_episode(f'status:{key}', f'{key} cleared')
 
@@ -318,6 +390,8 @@ class ControllerNodeBase(TseNode):
             values[f'{self.params[key]}'] = value
             values[f'{self.params[key]} age_s'] = now - stamp
         values.update(self.extra_values())
+        for channel in self.actuators:
+            values.update(channel.values())
         if move is None:
             return [self.make_status(DiagLevel.WARN, 'no step yet', values)]
         values.update({'status': move.status, 'command_rpm': float(move.commands[0]),

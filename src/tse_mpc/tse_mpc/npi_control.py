@@ -103,6 +103,10 @@ class SpeedLimits:
             lo = hi = (step if u_prev < self.u_min_rpm else -step)
         return lo, hi
 
+    def contains(self, u_rpm: float) -> bool:
+        """``u_min_rpm <= u_rpm <= u_max_rpm`` (False for NaN)."""
+        return self.u_min_rpm <= u_rpm <= self.u_max_rpm
+
     def apply(self, u_prev: float, u_target: float, dt_s: float) -> tuple[float, bool]:
         """Clip ``u_target`` to the bounds and to the rate limit from ``u_prev``.
 

@@ -44,7 +44,8 @@ from std_srvs.srv import SetBool
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
-from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_SUB_QOS
+from tse_bringup.qos import MEASUREMENT_SUB_QOS
+from tse_mpc.actuator_channel import SCREW_SPEED, ActuatorChannel, actuator_specs, live_limits_reason
 from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
 from tse_mpc.multimodel import MultimodelSpec, load_multimodel
 from tse_mpc.npi_control import ControllerInputError, NonlinearPi, NpiSettings, SpeedLimits
@@ -61,7 +62,7 @@ def _setpoint_reason(value: float) -> str | None:
 
 def common_specs() -> list[ParamSpec]:
     """Parameters shared by the n-PI and n-MPC nodes."""
-    return [
+    return actuator_specs((SCREW_SPEED,)) + [
         ParamSpec('model_file', 'thesis_ch7', "tse-multimodel/1 file ('thesis_ch7' or a path)",
                   read_only=True),
         ParamSpec('ts_s', 4.0, 'controller sample time', 's', 0.1, 60.0, read_only=True),
@@ -135,19 +136,18 @@ class MultimodelControllerNode(TseNode):
         self._h: np.ndarray | None = None
         self._t_h: float | None = None
         self._h_reason = 'no weights yet'
-        self._operator_cmd: float | None = None
         self.auto = False
+        self.tracking: str | None = None      # why AUTO dropped to tracking (until ~/enable)
         self.initialised = False
         self.target: float | None = None      # latest controller command (rpm)
         self.output: float | None = None      # last published (ramped) command (rpm)
         self.level, self.status, self.message = DiagLevel.WARN, 'waiting', 'no data yet'
         self.details: dict[str, Any] = {}
         self.steps = 0
-        self._pub = self.create_publisher(Float64, 'drive/screw_speed/command', COMMAND_QOS)
+        self.actuator = ActuatorChannel(self, SCREW_SPEED, lambda: self.auto)
         self.create_subscription(Float64, p['measurement_topic'], self._on_y,
                                  MEASUREMENT_SUB_QOS)
         self.create_subscription(Float64, p['speed_topic'], self._on_n, MEASUREMENT_SUB_QOS)
-        self.create_subscription(Float64, 'drive/screw_speed/command', self._on_cmd, 10)
         self.create_subscription(Float64MultiArray, p['weights_topic'], self._on_h,
                                  MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
@@ -196,9 +196,10 @@ class MultimodelControllerNode(TseNode):
         if sp != 0.0 and not proposed['tm_plausible_min'] <= sp <= proposed['tm_plausible_max']:
             return (f'setpoint.melt_temperature={sp} degC lies outside the plausible T_m range '
                     f'[{proposed["tm_plausible_min"]}, {proposed["tm_plausible_max"]}]')
-        return None
+        return live_limits_reason(SCREW_SPEED, proposed)
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        self.actuator.apply_parameters(self.params)
         if any(k.startswith('screw_speed.') for k in changed):
             self.limits = self._limits(self.params)
             self.apply_limits(self.limits)
@@ -220,10 +221,6 @@ class MultimodelControllerNode(TseNode):
     def _on_n(self, msg: Float64) -> None:
         self._n, self._t_n = float(msg.data), self.now_s()
 
-    def _on_cmd(self, msg: Float64) -> None:
-        if not self.auto and math.isfinite(msg.data):
-            self._operator_cmd = float(msg.data)
-
     def _on_h(self, msg: Float64MultiArray) -> None:
         h, reason = map_weights(msg, self.regime_names())
         self._h, self._h_reason = h, reason
@@ -231,22 +228,29 @@ class MultimodelControllerNode(TseNode):
 
     def _on_enable(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
         if req.data and not self.auto:
-            u = self._applied()
+            u, source = self.actuator.reference()
             if u is None:
-                res.success, res.message = False, 'no valid screw speed yet: staying in MANUAL'
-                return res
-            if self._valid_y() is None:
+                res.success, res.message = False, f'{source}: staying in MANUAL'
+            elif self.actuator.not_following:
+                res.success = False
+                res.message = f'{self.actuator.not_following}: staying in MANUAL'
+            elif self._valid_y() is None:
                 res.success, res.message = False, 'no valid T_m yet: staying in MANUAL'
-                return res
-            self._go_auto(u)
-            res.success, res.message = True, f'AUTO from {u:.2f} rpm'
-        elif not req.data and self.auto:
+            else:
+                self._go_auto(u)
+                res.success, res.message = True, f'AUTO from {u:.2f} rpm ({source})'
+        elif not req.data and (self.auto or self.tracking):
             self.auto = False
+            self.tracking = None
+            self.actuator.restart()
             self.status, self.message = 'manual', 'switched to MANUAL'
             res.success, res.message = True, 'MANUAL'
         else:
             res.success, res.message = True, 'already ' + ('AUTO' if self.auto else 'MANUAL')
-        self.get_logger().info(res.message)
+        if res.success:     # one call site per severity (rclpy's logger insists)
+            self.get_logger().info(res.message)
+        else:
+            self.get_logger().warn(f'enable refused: {res.message}')
         return res
 
     # -- helpers ----------------------------------------------------------------------------
@@ -257,10 +261,9 @@ class MultimodelControllerNode(TseNode):
         return value
 
     def _applied(self) -> float | None:
-        """The command the actuator follows: the operator's last command, else measured N."""
-        if self._operator_cmd is not None:
-            return self._operator_cmd
-        return self.fresh(self._n, self._t_n, self.params['stale_timeout_s'])
+        """The command the actuator holds (read-back set-point or last command sent), never
+        the measured speed (the ZSK-25 drive turns about 1 rpm above its command)."""
+        return self.actuator.reference()[0]
 
     def measured_speed(self) -> float:
         """Fresh measured screw speed (rpm), NaN when stale or missing."""
@@ -289,6 +292,8 @@ class MultimodelControllerNode(TseNode):
         self.controller_track(self.now_s(), self._valid_y_or_nan(), u, self.current_weights())
         self.target = self.output = u
         self.auto = True
+        self.tracking = None
+        self.actuator.restart()
         self.status, self.message = 'auto', f'AUTO from {u:.2f} rpm'
 
     def _valid_y(self) -> float | None:
@@ -335,8 +340,13 @@ class MultimodelControllerNode(TseNode):
             if u is not None:
                 self.controller_track(now, self._valid_y_or_nan(), u, h)
                 self.target = self.output = u
-            self.level, self.status = DiagLevel.OK, 'manual'
-            self.message = 'MANUAL: tracking the applied speed'
+            if self.tracking:
+                self.level, self.status = DiagLevel.ERROR, 'tracking'
+                self.message = (f'tracking the actuator: {self.tracking}; ~/enable true to '
+                                'resume')
+            else:
+                self.level, self.status = DiagLevel.OK, 'manual'
+                self.message = 'MANUAL: tracking the applied speed'
             return
         if r is None:
             self.level, self.status, self.message = DiagLevel.WARN, 'waiting', 'no set-point'
@@ -345,21 +355,45 @@ class MultimodelControllerNode(TseNode):
         u, level, status, message = self.controller_step(now, y, r, h)
         if math.isfinite(u):
             self.target = u
+        if self.output is not None and not self.limits.contains(self.output):
+            level, status = max(level, DiagLevel.WARN), 'returning'
+            message = (f'command {self.output:.2f} rpm outside [{self.limits.u_min_rpm:g}, '
+                       f'{self.limits.u_max_rpm:g}] rpm: returning at the rate limit')
+        foreign = self.actuator.foreign_alarm()
+        if foreign and level < DiagLevel.ERROR:
+            level, status, message = DiagLevel.ERROR, 'foreign_writer', foreign
         self.level, self.status, self.message = level, status, message
         self.steps += 1
         if level >= DiagLevel.WARN and message:
             self.log_once(f'status:{status}', f'{status}: {message}')
         else:
-            for key in ('hold_measurement', 'hold_weights', 'hold_solver', 'degraded'):
+            for key in ('hold_measurement', 'hold_weights', 'hold_solver', 'degraded',
+                        'returning', 'foreign_writer'):
                 self.end_episode(f'status:{key}', f'{key} cleared')
 
     def _on_publish(self) -> None:
-        if not self.auto or self.target is None or self.output is None \
-                or not math.isfinite(self.target):
+        measured = self.fresh(self._n, self._t_n, self.params['stale_timeout_s'])
+        if not self.auto:
+            self.actuator.check(self._applied(), measured)
+            return
+        why = self.actuator.check(self.output, measured)
+        if why:
+            self._drop_to_tracking(why)
+            return
+        if self.target is None or self.output is None or not math.isfinite(self.target):
             return
         out, _ = self.limits.apply(self.output, self.target, self.params['publish_period_s'])
         self.output = out
-        self._pub.publish(Float64(data=float(out)))
+        self.actuator.publish(out)
+
+    def _drop_to_tracking(self, why: str) -> None:
+        """The drive does not follow: MANUAL with an ERROR until ~/enable (no wind-up)."""
+        self.auto = False
+        self.tracking = why
+        self.actuator.restart()
+        self.level, self.status = DiagLevel.ERROR, 'tracking'
+        self.message = f'tracking the actuator: {why}; ~/enable true to resume'
+        self.get_logger().error(f'AUTO -> tracking (MANUAL, no command sent): {why}')
 
     # -- diagnostics ------------------------------------------------------------------------
     def diagnostics(self):
@@ -378,6 +412,7 @@ class MultimodelControllerNode(TseNode):
         else:
             values['weights'] = self.weights_reason()
         values.update(self.details)
+        values.update(self.actuator.values())
         return [self.make_status(int(self.level), self.message or self.status, values)]
 
 

@@ -239,16 +239,14 @@ class PiController:
     def update_settings(self, settings: PiSettings) -> None:
         """Apply new settings (re-tuning from the model) keeping mode, command and errors.
 
+        New bounds that exclude the current AUTO command are accepted: the command returns
+        inside at the rate limit (status ``returning``).
+
         Raises
         ------
         ValueError
-            Invalid settings, or the current AUTO command lies outside the new bounds (the
-            change is then not applied).
+            Invalid settings (the change is then not applied).
         """
-        if self.mode is Mode.AUTO and self._prev_cmd is not None and \
-                not np.all(settings.limits.contains(self._prev_cmd)):
-            raise ValueError(f'limits: current command {self._prev_cmd.tolist()} lies outside '
-                             'the new bounds; switch to manual first')
         fresh = PiController(self.spec, settings)
         fresh.setpoint = self.setpoint
         fresh.mode, fresh._prev_cmd = self.mode, self._prev_cmd
@@ -267,9 +265,14 @@ class PiController:
     def _valid_inputs(self, measured) -> np.ndarray | None:
         return usable_measured_inputs(measured, self.spec.inputs)
 
-    def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None
-                 ) -> tuple[bool, str]:
-        """Switch AUTO/MANUAL; refused when inputs are unknown/outside bounds or a fault."""
+    def set_auto(self, auto: bool, measured_inputs: np.ndarray | None = None, *,
+                 start_from: np.ndarray | None = None) -> tuple[bool, str]:
+        """Switch AUTO/MANUAL; refused when inputs are unknown/outside bounds or a fault.
+
+        ``start_from`` is the command the actuators hold (engineering units): the first AUTO
+        move is rate-limited from it. Without it the measured inputs are used (the plain
+        core's behaviour; the nodes always pass it).
+        """
         u = self._valid_inputs(measured_inputs)
         if u is not None:
             self._last_measured = u
@@ -278,14 +281,20 @@ class PiController:
             return True, ''
         if self.mode is Mode.AUTO:
             return True, 'already in auto'
+        start = self._last_measured if start_from is None else \
+            self._valid_inputs(start_from)
+        if start is None:
+            return False, 'no valid measured inputs yet' if start_from is None else \
+                f'actuator set-points {np.asarray(start_from).tolist()} not usable'
         if self._last_measured is None:
             return False, 'no valid measured inputs yet'
         if self._fault:
             return False, 'measurement fault active'
-        if not np.all(self.settings.limits.contains(self._last_measured)):
-            return False, (f'measured inputs {self._last_measured.tolist()} outside the '
-                           'bounds; bring them inside in manual first')
-        self._prev_cmd = self._last_measured.copy()
+        if not np.all(self.settings.limits.contains(start)):
+            what = 'measured inputs' if start_from is None else 'actuator set-points'
+            return False, (f'{what} {start.tolist()} outside the bounds; bring them inside '
+                           'in manual first')
+        self._prev_cmd = start.copy()
         self._e_prev = None        # first auto step: no proportional kick (bumpless)
         self.mode = Mode.AUTO
         return True, ''
@@ -335,7 +344,13 @@ class PiController:
             raw = self.spec.inputs_from_model(np.clip(u_prev + du, lo, hi))
             raw = np.where(du == 0.0, self._prev_cmd, raw)     # held exactly, no round-off
             cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
-            if not np.all(guard.valid):
+            outside = ~s.limits.contains(self._prev_cmd)
+            if np.any(outside):
+                level, status = Level.WARN, 'returning'
+                message = (f'command {np.round(self._prev_cmd, 4).tolist()} outside the bounds '
+                           f'{list(s.limits.minimum)}..{list(s.limits.maximum)}: returning at '
+                           'the rate limit')
+            elif not np.all(guard.valid):
                 level, status = Level.WARN, 'degraded'
                 message = 'loops holding: ' + '; '.join(guard.reasons)
             self._prev_cmd = cmd

@@ -18,7 +18,10 @@ Topics (relative, node run in namespace ``/tse``)
     ``zone_a/melt_pressure``, ``zone_b/melt_pressure``, ``drive/screw_speed``,
     ``drive/torque``, ``feeder/feed_rate``, ``barrel/zone1/temperature`` ..
     ``barrel/zone5/temperature`` (a sensor ``dropout`` fault skips the sample, ``nan``
-    publishes NaN).  ``events`` (``std_msgs/String``): one JSON object
+    publishes NaN).  ``drive/screw_speed/setpoint`` (rpm) and ``feeder/feed_rate/setpoint``
+    (kg/h): the read-back of the set-points the drive and the feeder hold (after the
+    rejection and clamping of bad commands), as a PLC or the feeder bridge reports them; the
+    controllers start AUTO from them.  ``events`` (``std_msgs/String``): one JSON object
     ``{"time_s", "kind", "detail"}`` per plant event as it happens (injected events, their
     ends, drive trips, bad commands, resets), so a recorder keeps them in the bag.
     Subscribed, ``std_msgs/Float64``: ``drive/screw_speed/command`` (rpm) and
@@ -169,6 +172,9 @@ class SimNode(TseNode):
         # Deep reliable history: the recorder must get every sample at 50-100x (tse_bringup.qos)
         self._pubs = {t: self.create_publisher(Float64, t, MEASUREMENT_PUB_QOS) for t in TOPICS}
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', MEASUREMENT_PUB_QOS)
+        self._setpoint_pubs = (
+            self.create_publisher(Float64, 'drive/screw_speed/setpoint', MEASUREMENT_PUB_QOS),
+            self.create_publisher(Float64, 'feeder/feed_rate/setpoint', MEASUREMENT_PUB_QOS))
         self._events_pub = self.create_publisher(String, 'events', QoSProfile(
             depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
@@ -262,13 +268,20 @@ class SimNode(TseNode):
             if value is not None:
                 self._pubs[topic].publish(Float64(data=float(value)))
                 self._published += 1
+        self._publish_setpoints()
         self._publish_events()
+
+    def _publish_setpoints(self) -> None:
+        held = self.plant.held_commands
+        for pub, value in zip(self._setpoint_pubs, (held.screw_speed_rpm, held.feed_rate_kg_h)):
+            pub.publish(Float64(data=float(value)))
 
     def _republish(self) -> None:
         self._publish_clock()
         for topic, value in self._last.items():
             if value is not None:
                 self._pubs[topic].publish(Float64(data=float(value)))
+        self._publish_setpoints()
 
     def _publish_clock(self) -> None:
         ns = int(round(self.sim_time_s * 1e9))
