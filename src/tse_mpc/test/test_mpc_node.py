@@ -19,7 +19,9 @@ FQN = f'{NS}/mpc'
 @pytest.fixture(scope='module')
 def rig(domain):
     proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, params={
-        'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 3.0})
+        'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 3.0,
+        # the rig's plant is noise-free: bit-identical values would read as a frozen sensor
+        'tm_flatline_timeout_s': 0.0, 'pm_flatline_timeout_s': 0.0})
     client = TestNode(domain)
     r = Rig(client)
     try:

@@ -68,7 +68,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     from std_srvs.srv import SetBool
     module, name = NODES[kind]
     params = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
-              'weights_timeout_s': 0.5}
+              'weights_timeout_s': 0.5, 'tm_flatline_timeout_s': 0.0}    # noise-free plant
     if kind.startswith('nmpc'):
         params['move_weight'] = 0.05           # fast enough to see moves in a few samples
     if kind == 'nmpc_global':

@@ -15,7 +15,8 @@ RATE = np.array([5.0, 0.1])
 @pytest.fixture(scope='module')
 def rig(domain):
     proc = NodeSubprocess('tse_mpc.pi_node', domain, namespace=NS, params={
-        'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 2.0})
+        'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 2.0,
+        'tm_flatline_timeout_s': 0.0, 'pm_flatline_timeout_s': 0.0})     # noise-free rig
     client = TestNode(domain)
     r = ControllerRig(client, 'pi_controller', 'pi/status', NS)
     try:

@@ -396,7 +396,11 @@ class MpcController:
         if old is not None and old.initialised:
             self._estimator.x = old.x.copy()
             self._estimator.initialised = True
-        self._guard = MeasurementGuard(s.guard, self.spec.output_names)
+        old_guard = getattr(self, '_guard', None)
+        if old_guard is None or old_guard.settings != s.guard:
+            # a new guard forgets its latches: only when its own settings changed
+            self._guard = MeasurementGuard(s.guard, self.spec.output_names,
+                                           units=tuple(o.unit for o in self.spec.outputs))
         self.pred = prediction_matrices(self.model, P, M)
         self._u_lo, self._u_hi = s.limits.model_amplitude(self.spec)
         # z = dU / scale with scale = the largest move per sample near the nominal point, so

@@ -62,7 +62,7 @@ from tse_mpc.control_move import ControlMove, Level, Mode
 from tse_mpc.estimator import EstimatorSettings, OffsetFreeEstimator
 from tse_mpc.ewma import EwmaFilter
 from tse_mpc.lti_model import DiscreteModel, discretise
-from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
+from tse_mpc.measurement_guard import MeasurementGuard, SignalChecks
 from tse_mpc.model_file import model_from_dict
 from tse_mpc.mpc_core import prediction_matrices
 from tse_mpc.global_planner import GlobalPlanner
@@ -107,6 +107,8 @@ class NmpcSettings:
         T_m values outside are invalid (degC).
     fault_timeout_s : float
         Invalid data for longer than this is an ERROR (s).
+    tm_checks : SignalChecks
+        Flat-line and rate-of-change checks of T_m (default off).
     membership_shape : str
         Membership shape the ``global`` variant predicts the weights with along the horizon
         (must be the scheduler's; the other variants use the weights they are given only).
@@ -124,6 +126,7 @@ class NmpcSettings:
     plausible_range_c: tuple[float, float] = (100.0, 350.0)
     fault_timeout_s: float = 10.0
     membership_shape: str = 'triangular'
+    tm_checks: SignalChecks = field(default_factory=SignalChecks)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -327,9 +330,7 @@ class MultimodelMpc:
             self.global_planner = GlobalPlanner(
                 self.global_model, st.horizon, st.control_horizon, st.output_weight,
                 st.move_weight, st.input_weight, st.limits, st.ts_s)
-        lo, hi = self.settings.plausible_range_c
-        self.guard = MeasurementGuard(
-            GuardSettings((lo,), (hi,), self.settings.fault_timeout_s), ('melt_temperature',))
+        self.guard = self._make_guard()
         self._l_d = _scalar_disturbance_gain(self.settings.disturbance_noise_ratio)
         self._d_global = 0.0
         self._d_pending: tuple[float, NDArray[np.float64]] | None = None
@@ -385,14 +386,19 @@ class MultimodelMpc:
         if self.global_planner is not None:
             self.global_planner.limits = limits
 
-    def set_guard(self, plausible_range_c: tuple[float, float], fault_timeout_s: float
-                  ) -> None:
-        """Live change of the T_m plausibility band (degC) and fault timeout (s)."""
-        self.settings = dataclasses.replace(self.settings, plausible_range_c=plausible_range_c,
-                                            fault_timeout_s=fault_timeout_s)
+    def _make_guard(self) -> MeasurementGuard:
         lo, hi = self.settings.plausible_range_c
-        self.guard = MeasurementGuard(GuardSettings((lo,), (hi,), fault_timeout_s),
-                                      ('melt_temperature',))
+        return MeasurementGuard(SignalChecks.settings(
+            (lo,), (hi,), self.settings.fault_timeout_s, (self.settings.tm_checks,)),
+            ('melt_temperature',), units=('degC',))
+
+    def set_guard(self, plausible_range_c: tuple[float, float], fault_timeout_s: float,
+                  tm_checks: SignalChecks | None = None) -> None:
+        """Live change of the T_m plausibility band (degC), fault timeout (s) and checks."""
+        self.settings = dataclasses.replace(
+            self.settings, plausible_range_c=plausible_range_c, fault_timeout_s=fault_timeout_s,
+            tm_checks=self.settings.tm_checks if tm_checks is None else tm_checks)
+        self.guard = self._make_guard()
 
     def set_mode(self, mode: Mode) -> None:
         """MANUAL or AUTO; moves continue from the tracked command (bumpless)."""

@@ -82,7 +82,8 @@ class NmpcNode(MultimodelControllerNode):
             move_weight=p['move_weight'], input_weight=p['input_weight'], limits=self.limits,
             disturbance_noise_ratio=p['disturbance_noise_ratio'],
             plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
-            fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'])
+            fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'],
+            tm_checks=self.tm_checks())
         self.mpc = MultimodelMpc(self.spec, settings)
         slowest = max(m.time_constant_s for m in self.spec.models)
         if p['variant'] == 'global' and p['horizon'] * p['ts_s'] < 3.0 * slowest:
@@ -103,9 +104,12 @@ class NmpcNode(MultimodelControllerNode):
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         super().on_parameters_changed(changed)
         p = self.params
-        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'} & set(changed):
+        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s', 'tm_flatline_timeout_s', 'tm_flatline_band_c', 'tm_max_rate_c_s'} & set(changed):
             self.mpc.set_guard((p['tm_plausible_min'], p['tm_plausible_max']),
-                               p['fault_timeout_s'])
+                               p['fault_timeout_s'], self.tm_checks())
+
+    def controller_reset(self) -> None:
+        self.mpc.guard.reset()
 
     def controller_initialise(self, y: float | None, u: float) -> None:
         if y is not None:

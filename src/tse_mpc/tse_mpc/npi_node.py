@@ -40,13 +40,13 @@ from typing import Any
 import numpy as np
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import SCREW_SPEED, ActuatorChannel, actuator_specs, live_limits_reason
-from tse_mpc.measurement_guard import GuardSettings, MeasurementGuard
+from tse_mpc.measurement_guard import MeasurementGuard, SignalChecks
 from tse_mpc.multimodel import MultimodelSpec, load_multimodel
 from tse_mpc.npi_control import ControllerInputError, NonlinearPi, NpiSettings, SpeedLimits
 
@@ -84,6 +84,14 @@ def common_specs() -> list[ParamSpec]:
                   0.0, 3600.0),
         ParamSpec('tm_plausible_min', 100.0, 'lowest plausible T_m', 'degC', 0.0, 1000.0),
         ParamSpec('tm_plausible_max', 350.0, 'highest plausible T_m', 'degC', 0.0, 1000.0),
+        ParamSpec('tm_flatline_timeout_s', 30.0, 'a T_m that stays within tm_flatline_band_c '
+                  'for longer than this is frozen (invalid; 0 = check off: noise-free '
+                  'simulations)', 's', 0.0, 3600.0),
+        ParamSpec('tm_flatline_band_c', 0.0, 'change of T_m that still counts as frozen (0 = '
+                  'bit-identical)', 'degC', 0.0, 100.0),
+        ParamSpec('tm_max_rate_c_s', 5.0, 'fastest real change of T_m; a faster jump latches '
+                  'T_m invalid until it returns or ~/reset (0 = check off)', 'degC/s', 0.0,
+                  1e4),
         ParamSpec('screw_speed.min_rpm', 95.0, 'lowest screw-speed command', 'rpm', 0.0,
                   1200.0),
         ParamSpec('screw_speed.max_rpm', 165.0, 'highest screw-speed command', 'rpm', 0.0,
@@ -151,6 +159,7 @@ class MultimodelControllerNode(TseNode):
         self.create_subscription(Float64MultiArray, p['weights_topic'], self._on_h,
                                  MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
         self._want_auto = bool(p['start_auto'])
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
         self._publish_timer = self.create_timer(p['publish_period_s'], self._on_publish)
@@ -178,6 +187,23 @@ class MultimodelControllerNode(TseNode):
 
     def apply_limits(self, limits: SpeedLimits) -> None:
         """Live change of the bounds/rate limit (subclasses pass it to their controller)."""
+
+    def controller_reset(self) -> None:
+        """``~/reset``: forget the measurement guard's timers and latches."""
+
+    def tm_checks(self) -> SignalChecks:
+        """The flat-line and rate-of-change checks of T_m from the parameters."""
+        p = self.params
+        return SignalChecks(p['tm_flatline_timeout_s'], p['tm_flatline_band_c'],
+                            p['tm_max_rate_c_s'])
+
+    def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.controller_reset()
+        res.success = True
+        res.message = ('measurement checks reset: the next T_m is accepted as it is (clears '
+                       'a jump latch)')
+        self.get_logger().info(f'reset: {res.message}')
+        return res
 
     # -- parameters -------------------------------------------------------------------------
     @staticmethod
@@ -389,8 +415,7 @@ class MultimodelControllerNode(TseNode):
     def _drop_to_tracking(self, why: str) -> None:
         """The drive does not follow: MANUAL with an ERROR until ~/enable (no wind-up)."""
         self.auto = False
-        self.tracking = why
-        self.actuator.restart()
+        self.tracking = why        # the monitor keeps its 'not following' until it follows
         self.level, self.status = DiagLevel.ERROR, 'tracking'
         self.message = f'tracking the actuator: {why}; ~/enable true to resume'
         self.get_logger().error(f'AUTO -> tracking (MANUAL, no command sent): {why}')
@@ -427,16 +452,22 @@ class NpiNode(MultimodelControllerNode):
         self.pi = NonlinearPi(NpiSettings.from_spec(
             self.spec, ts_s=self.params['ts_s'], limits=self.limits,
             setpoint_weight=self.params['setpoint_weight']))
-        lo, hi = self.params['tm_plausible_min'], self.params['tm_plausible_max']
-        self.guard = MeasurementGuard(GuardSettings((lo,), (hi,),
-                                                    self.params['fault_timeout_s']),
-                                      ('melt_temperature',))
+        self.guard = self._make_guard()
         self.get_logger().info(
             f'n-PI over {list(self.spec.names)} (K_c {self.pi.settings.kc.round(2).tolist()} '
             f'rpm/degC), t_s {self.params["ts_s"]} s')
 
     def regime_names(self) -> tuple[str, ...]:
         return self.spec.names
+
+    def _make_guard(self) -> MeasurementGuard:
+        p = self.params
+        return MeasurementGuard(SignalChecks.settings(
+            (p['tm_plausible_min'],), (p['tm_plausible_max'],), p['fault_timeout_s'],
+            (self.tm_checks(),)), ('melt_temperature',), units=('degC',))
+
+    def controller_reset(self) -> None:
+        self.guard.reset()
 
     def _rebuild(self) -> None:
         u = self.pi.command
@@ -455,16 +486,14 @@ class NpiNode(MultimodelControllerNode):
         super().on_parameters_changed(changed)
         if 'setpoint_weight' in changed:
             self._rebuild()
-        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'} & set(changed):
-            p = self.params
-            self.guard = MeasurementGuard(GuardSettings(
-                (p['tm_plausible_min'],), (p['tm_plausible_max'],), p['fault_timeout_s']),
-                ('melt_temperature',))
+        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s', 'tm_flatline_timeout_s', 'tm_flatline_band_c', 'tm_max_rate_c_s'} & set(changed):
+            self.guard = self._make_guard()
 
     def controller_initialise(self, y: float | None, u: float) -> None:
         self.pi.initialise(u)
 
     def controller_track(self, now: float, y: float, u: float, h: np.ndarray | None) -> None:
+        self.guard.check(np.array([y]), now)     # keeps its timers and latches current
         r = self.params['setpoint.melt_temperature']
         if math.isfinite(y) and r != 0.0:
             self.pi.track(u, r, y)

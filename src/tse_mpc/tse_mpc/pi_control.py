@@ -228,7 +228,8 @@ class PiController:
         self._kc = np.array([lp.kc for lp in loops])
         self._ki = self._kc * s.ts / np.array([lp.tau_i_s for lp in loops])
         self.ny, self.nu = self.spec.n_outputs, self.spec.n_inputs
-        self._guard = MeasurementGuard(s.guard, self.spec.output_names)
+        self._guard = MeasurementGuard(s.guard, self.spec.output_names,
+                                       units=tuple(o.unit for o in self.spec.outputs))
         self.setpoint = self.spec.output_nominal()
         self.mode = Mode.MANUAL
         self._prev_cmd: np.ndarray | None = None
@@ -251,6 +252,8 @@ class PiController:
         fresh.setpoint = self.setpoint
         fresh.mode, fresh._prev_cmd = self.mode, self._prev_cmd
         fresh._last_measured, fresh._e_prev = self._last_measured, self._e_prev
+        if settings.guard == self.settings.guard:
+            fresh._guard = self._guard       # keep its latches and timers
         self.__dict__.update(fresh.__dict__)
 
     @property
