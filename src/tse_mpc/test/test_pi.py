@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from tse_mpc.control_move import Level, Mode
+from tse_mpc.limits import InputLimits
 from tse_mpc.lti_model import discretise
 from tse_mpc.measurement_guard import GuardSettings
 from tse_mpc.model_file import ChannelSpec, InputSpec, ModelSpec, OutputSpec, load_model_file
@@ -189,3 +190,39 @@ def test_pi_loop_validation():
         PiLoop('a', 'b', 0.0, 1.0)
     with pytest.raises(ValueError, match='tau_i_s: must be > 0'):
         PiLoop('a', 'b', 1.0, -1.0)
+
+
+def test_start_from_the_actuator_setpoint_not_the_measured_input(model):
+    """Issue 13: the drive turns 1 rpm above the 142 rpm it holds; AUTO starts from 142."""
+    plant = Plant(model, np.array([143.0, 6.0]))
+    ctrl = PiController(SPEC)
+    for k in range(3):
+        ctrl.step(plant.y(), k, [143.0, 6.0])
+    ctrl.set_setpoint(plant.y())
+    assert ctrl.set_auto(True, [143.0, 6.0], start_from=[142.0, 6.0]) == (True, '')
+    first = ctrl.step(plant.y(), 3)
+    np.testing.assert_allclose(first.commands, [142.0, 6.0], atol=1e-9)
+    ok, why = PiController(SPEC).set_auto(True, [143.0, 6.0], start_from=[300.0, 6.0])
+    assert not ok
+
+
+def test_tightened_bounds_are_accepted_and_the_command_returns_at_the_rate_limit(model):
+    plant = Plant(model)
+    ctrl = PiController(SPEC)
+    t = start(ctrl, plant)
+    ctrl.set_setpoint(Y_NOM + [1.0, 0.0])     # pulls N up against the new bound
+    t += len(run(ctrl, plant, t, 30))
+    prev = ctrl.last_command
+    assert prev[0] > 145.0
+    narrow = PiSettings(limits=InputLimits((110.0, 2.0), (130.0, 10.0), (5.0, 0.1)))
+    ctrl.update_settings(narrow)
+    assert ctrl.mode is Mode.AUTO
+    codes = []
+    for k in range(12):
+        mv = ctrl.step(plant.y(), t + k)
+        assert np.all(np.abs(mv.commands - prev) <= RATE + 1e-9)
+        plant.apply(mv.commands)
+        prev = mv.commands
+        codes.append(mv.status)
+    assert codes[0] == 'returning' and codes[-1] != 'returning', codes
+    assert prev[0] <= 130.0 + 1e-9

@@ -45,7 +45,9 @@ class ControlMove:
         inaccurate solve) or ERROR (holding the inputs: measurement fault, failed solve).
     status : str
         Short code: ``ok``, ``manual``, ``waiting``, ``hold_measurement``, ``hold_solver``,
-        ``degraded``.
+        ``degraded``, ``returning`` (the command lies outside bounds tightened live and walks
+        back at the rate limit); the nodes add ``tracking`` and ``foreign_writer``
+        (:mod:`tse_mpc.actuator_supervision`).
     message : str
         Human-readable reason, empty when OK.
     time_s : float

@@ -9,26 +9,41 @@ Topics (relative; namespace ``/tse``; ``std_msgs/Float64`` unless said)
     T_m unfiltered), ``melt_pressure_topic`` (``die/melt_pressure/filtered``, psi, from
     ``ewma_filter``), ``screw_speed_topic`` (``drive/screw_speed``, rpm) and
     ``feed_rate_topic`` (``feeder/feed_rate``, kg/h): the measured inputs, used in MANUAL as
-    the applied inputs (estimator, bumpless transfer).
+    the applied inputs of the estimator and compared in AUTO with the commands;
+    ``drive/screw_speed/setpoint`` and ``feeder/feed_rate/setpoint`` (the actuators'
+    read-back of the set-point they hold: the bumpless start) and the node's own command
+    topics (the operator's command in MANUAL; a foreign writer's in AUTO).
     Published every ``ts_s`` of ROS time (so ``use_sim_time`` works): in AUTO
     ``drive/screw_speed/command`` (rpm) and ``feeder/feed_rate/command`` (kg/h), always inside
     the bounds and rate limits; ``mpc/predicted_outputs`` and ``mpc/planned_moves``
     (``std_msgs/Float64MultiArray``, layout ``[step (P) x 'melt_temperature,melt_pressure']``
     and ``[move (M) x 'screw_speed,feed_rate']``, engineering units), ``mpc/solve_time`` (ms,
     QP only) and ``mpc/status`` (``std_msgs/String``, ``'<status>'`` or
-    ``'<status>: <reason>'``; status is ok, manual, waiting, degraded, hold_measurement or
-    hold_solver).
+    ``'<status>: <reason>'``; status is ok, manual, waiting, degraded, hold_measurement,
+    hold_solver, returning, tracking or foreign_writer).
 
 Services
-    ``~/enable`` (``std_srvs/SetBool``): true = AUTO (bumpless from the measured inputs;
-    refused with a reason when they are unknown, outside the bounds, or a measurement fault
-    is active), false = MANUAL. ``~/reset`` (``std_srvs/Trigger``): re-initialise the
-    estimator from the next valid measurement.
+    ``~/enable`` (``std_srvs/SetBool``): true = AUTO, bumpless from the commands the
+    actuators hold (their fresh read-back set-point, else the last command seen on the
+    command topic; never a measurement); refused with a reason when one is unknown, outside
+    the bounds, an actuator does not follow it, the measured inputs are stale, or a
+    measurement fault is active. false = MANUAL. ``~/reset`` (``std_srvs/Trigger``):
+    re-initialise the estimator from the next valid measurement and clear the measurement
+    latches (a T_m the operator confirms after an implausible jump).
 
 Safety
-    A controlled variable older than ``stale_timeout_s``, NaN or outside its plausibility band
-    is predicted through; for longer than ``fault_timeout_s`` the inputs are held and the
-    status is an ERROR until it is valid again (then bumpless resume).
+    A controlled variable older than ``stale_timeout_s``, NaN, outside its plausibility band,
+    frozen (``*_flatline_*``) or arrived through an impossible jump (``*_max_rate_*``, latched
+    until it returns or ``~/reset``) is predicted through; for longer than ``fault_timeout_s``
+    the inputs are held and the status is an ERROR until it is valid again (then bumpless
+    resume). In AUTO each actuator must follow its command (through its lag, plus its learnt
+    offset, within ``actuator_check.*``): a tripped drive, a stalled feeder or a winning
+    second writer drops the node to tracking (MANUAL, no command, estimator on the measured
+    inputs, ERROR) until ``~/enable true``. A command on its command topics that the node did
+    not send, in AUTO, is an ERROR ``foreign_writer`` naming the writers. The live limits
+    ``screw_speed.*`` and ``feed_rate.*`` may move only inside the read-only engineering
+    envelope ``envelope.*`` (machine data); a tightening below the current command is always
+    accepted and the command returns inside at the rate limit (status ``returning``).
 
 Parameters
     Read-only: ``model_file``, ``ts_s``, ``prediction_horizon``, ``control_horizon``,

@@ -5,9 +5,11 @@ Also home of :class:`MultimodelControllerNode`, the ROS plumbing shared with
 
 Topics (relative; namespace ``/tse``)
     Subscribed (``std_msgs/Float64`` unless said): ``measurement_topic`` (default
-    ``die/melt_temperature``, degC), ``speed_topic`` (``drive/screw_speed``, rpm: the start
-    value and manual tracking), ``drive/screw_speed/command`` (the operator's command while in
-    manual, for a bumpless transfer), ``weights_topic`` (``scheduler/weights``,
+    ``die/melt_temperature``, degC), ``speed_topic`` (``drive/screw_speed``, rpm: compared
+    with the command), ``screw_speed_setpoint_topic`` (``drive/screw_speed/setpoint``, the
+    drive's read-back of the set-point it holds: the bumpless start), ``drive/screw_speed/
+    command`` (the operator's command in MANUAL, also a start; a foreign writer's in AUTO),
+    ``weights_topic`` (``scheduler/weights``,
     ``std_msgs/Float64MultiArray`` labelled with the regime names; matched by name).
     Published: ``drive/screw_speed/command`` (rpm) in AUTO only, every ``publish_period_s``,
     moving towards the controller's latest command within the rate limit (the actuator never
@@ -15,14 +17,21 @@ Topics (relative; namespace ``/tse``)
     at its set-point).
 
 Services
-    ``~/enable`` (``std_srvs/SetBool``): true = AUTO (bumpless from the applied speed), false =
-    MANUAL (no command published; the controller tracks the applied speed).
+    ``~/enable`` (``std_srvs/SetBool``): true = AUTO (bumpless from the set-point the drive
+    holds, never the measured speed), false = MANUAL (no command published; the controller
+    tracks the applied speed). ``~/reset`` (``std_srvs/Trigger``): clear the T_m checks'
+    timers and latches (the operator confirms a T_m after an implausible jump).
 
 Safety
     T_m or N older than ``stale_timeout_s``, NaN, or outside ``tm_plausible_*``: the command
     is held (WARN), for longer than ``fault_timeout_s`` it is an ERROR; weights older than
-    ``weights_timeout_s`` or labelled with other regimes: held (WARN). Bounds and rate limits
-    (``screw_speed.*``, live) apply to every command.
+    ``weights_timeout_s`` or labelled with other regimes: held (WARN); a frozen T_m or one
+    that jumped faster than ``tm_max_rate_c_s`` is invalid the same way. Bounds and rate
+    limits (``screw_speed.*``, live, only inside the read-only ``envelope.screw_speed.*``)
+    apply to every command; a tightening below the command is accepted and the command
+    returns at the rate limit. A drive that does not follow its command (``actuator_check.
+    screw_speed.*``) drops AUTO to tracking (ERROR, no command) until ``~/enable true``; a
+    foreign command in AUTO is an ERROR ``foreign_writer``.
 
 Parameters (n-PI)
     ``model_file`` (read-only, ``thesis_ch7``: the local tunings of Table 7.3), ``ts_s``
