@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import asyncio
+import threading
+import time
 from collections.abc import Callable, Iterator
 
+import numpy as np
 import pytest
 
 from tse_drivers.loop_thread import LoopThread
@@ -144,3 +147,89 @@ def feeder_device(io_loop, register_map) -> Iterator[Callable[..., RegisterServe
             io_loop.submit(srv.stop()).result(10)
         except Exception:
             pass
+
+
+class DeviceSampler:
+    """Reads a device value (what the actuator received) from a thread every ``period_s``.
+
+    Each sample is ``(t_before, value, t_after)`` (monotonic s around the read), so that a
+    rate computed between two samples never undercounts the time on a starved thread.
+    ``action`` (e.g. the controller's command) runs before each read.
+    """
+
+    def __init__(self, read: Callable[[], float | None], period_s: float = 0.01,
+                 action: Callable[[], object] | None = None) -> None:
+        self._read = read
+        self._period_s = period_s
+        self._action = action
+        self._lock = threading.Lock()
+        self._samples: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='device_sampler', daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._action is not None:
+                self._action()
+            t0 = time.monotonic()
+            v = self._read()
+            t1 = time.monotonic()
+            if v is not None:
+                with self._lock:
+                    self._samples.append((t0, float(v), t1))
+            self._stop.wait(self._period_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def arrays(self, since: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(t_before, value, t_after)`` of the samples read after ``since``."""
+        with self._lock:
+            rows = [r for r in self._samples if r[0] >= since]
+        a = np.array(rows, dtype=float).reshape(-1, 3)
+        return a[:, 0], a[:, 1], a[:, 2]
+
+    def last(self) -> float | None:
+        with self._lock:
+            return self._samples[-1][1] if self._samples else None
+
+
+def assert_rate_limited(t0: np.ndarray, y: np.ndarray, t1: np.ndarray, rate_per_s: float,
+                        slack: float, window_s: float = 2.0) -> float:
+    """Every pair of samples moved at most ``rate_per_s`` times the time between them (from
+    before the first read to after the second) plus ``slack``; returns the fastest mean rate
+    seen over ``window_s`` or more, units per s (a write's step also integrates the time
+    before the window: up to one command period more)."""
+    worst = 0.0
+    for i in range(len(y) - 1):
+        dy = np.abs(y[i + 1:] - y[i])
+        dt = t1[i + 1:] - t0[i]
+        assert np.all(dy <= rate_per_s * dt + slack + 1e-6), (
+            f'from t={t0[i]:.3f}: moved {dy.max():g} in {dt[np.argmax(dy)]:.3f} s')
+        long = dt >= window_s
+        if np.any(long):
+            worst = max(worst, float(np.max(dy[long] / dt[long])))
+    return worst
+
+
+@pytest.fixture
+def device_sampler() -> Iterator[Callable[..., DeviceSampler]]:
+    made: list[DeviceSampler] = []
+
+    def make(read: Callable[[], float | None], period_s: float = 0.01,
+             action: Callable[[], object] | None = None) -> DeviceSampler:
+        s = DeviceSampler(read, period_s, action)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.stop()
+
+
+@pytest.fixture
+def rate_limited() -> Callable[..., float]:
+    """:func:`assert_rate_limited` for the tests (conftest is not importable by name)."""
+    return assert_rate_limited

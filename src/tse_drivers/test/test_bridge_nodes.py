@@ -1,6 +1,9 @@
 """The two bridge nodes in-process (private context, loopback DDS) against in-process devices.
 
-Topics, commands through the guard, diagnostics, live command_mode, params files.
+Topics, commands through the guard, diagnostics, live command_mode, params files, and a
+foreign set-point written into each device by another client: ERROR naming it, restored at
+the rate limit (sampled in the device), OK again; the read-back topics carry the device's
+value.
 """
 from __future__ import annotations
 
@@ -8,9 +11,11 @@ import importlib.resources
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSReliabilityPolicy
 from std_msgs.msg import Float64
 
 from tse_bringup.base_node import ParamFileError
@@ -138,3 +143,128 @@ def test_unknown_params_file_key_and_bad_values_are_refused(ros, tmp_path):
     with pytest.raises(ValueError, match='missing.yaml not found'):
         PlcBridgeNode(context=ros.context, parameter_overrides=[
             Parameter('tag_table', value=str(tmp_path / 'missing.yaml'))])
+
+
+def _command_statuses(msgs: list[DiagnosticArray], name: str) -> list:
+    """Every status named ``name``, in arrival order."""
+    return [st for arr in msgs for st in arr.status if st.name == name]
+
+
+def _spin_commanding(ros, pub, value: float, until, timeout_s: float, what: str) -> None:
+    """Publish ``value`` at 10 Hz (a live controller) while waiting for ``until()``."""
+    def step() -> bool:
+        pub.publish(Float64(data=value))
+        ros.spin(0.1)
+        return until()
+
+    ros.wait_until(step, timeout_s, what)
+
+
+def _check_foreign_episode(ros, pub, sp_topic, make_sampler, foreign, component,
+                           rate_limited, *, commanded, foreign_value, rate, read_device):
+    """Write ``foreign_value`` with another client; ERROR naming it, ramp back, OK again.
+
+    Returns the time from the write to the device back at ``commanded`` with an OK status.
+    """
+    diags = ros.subscribe(DiagnosticArray, '/diagnostics')
+    sp_msgs = ros.subscribe(Float64, sp_topic)
+    _spin_commanding(ros, pub, commanded, lambda: read_device() == commanded
+                     and len(sp_msgs) > 0 and sp_msgs[-1].data == commanded, 20,
+                     'device and read-back topic at the command')
+    info = ros.node.get_publishers_info_by_topic(sp_topic)
+    assert [i.qos_profile.reliability for i in info] == [QoSReliabilityPolicy.RELIABLE]
+    n_diag, n_sp = len(diags), len(sp_msgs)
+    dev = make_sampler(read_device)
+    t_w = time.monotonic()
+    foreign(foreign_value)
+    seen = []
+
+    def level_sequence() -> list:
+        seen[:] = [(s.level, s.message) for s in _command_statuses(diags[n_diag:], component)]
+        return seen
+
+    _spin_commanding(ros, pub, commanded, lambda: any(
+        lvl == b'\x02' and f'foreign set-point {foreign_value:g}' in msg
+        for lvl, msg in level_sequence()), 5, 'ERROR naming the foreign value')
+    _spin_commanding(ros, pub, commanded, lambda: read_device() == commanded and
+                     level_sequence()[-1][0] == b'\x00', 15, 'restored and OK again')
+    dev.stop()
+    back_s = time.monotonic() - t_w
+    t0, y, t1 = dev.arrays(since=t_w)
+    assert y.min() >= commanded - 1e-9 and y.max() <= foreign_value + 1e-9
+    k = int(np.argmax(y >= foreign_value - 1e-9))    # from the foreign value on (no step back)
+    assert y[k] == pytest.approx(foreign_value)
+    rate_limited(t0[k:], y[k:], t1[k:], rate, rate * 0.2)
+    levels = [lvl for lvl, _ in seen]
+    first_error = levels.index(b'\x02')
+    assert all(lvl == b'\x02' for lvl in levels[first_error:levels.index(b'\x00',
+                                                                          first_error)])
+    assert seen[-1][1] == 'remote_active'
+    # The read-back topic: the device's own values, from the foreign one back to the command.
+    published = [m.data for m in sp_msgs[n_sp:]]
+    assert foreign_value in published and published[-1] == commanded == read_device()
+    assert all(commanded - 1e-9 <= v <= foreign_value + 1e-9 for v in published)
+    return back_s
+
+
+def test_feeder_bridge_undoes_a_foreign_set_point_and_publishes_the_read_back(
+        ros, feeder_device, device_sampler, rate_limited):
+    from pymodbus.client import ModbusTcpClient
+    srv = feeder_device(setpoint=10.0, actual=10.0)
+    node = FeederBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+        '--ros-args', '--params-file', str(CONFIG / 'feeder_bridge.yaml'),
+        '-p', f'port:={srv.settings.port}', '-p', 'timeout_s:=0.1'])
+    ros.executor.add_node(node)
+    rmap = node.rmap
+
+    def second_master(v: float) -> None:
+        client = ModbusTcpClient('127.0.0.1', port=srv.settings.port, timeout=1.0)
+        try:
+            assert client.connect()
+            f = rmap.command.field
+            assert not client.write_registers(f.address, f.encode(v), device_id=1).isError()
+        finally:
+            client.close()
+
+    try:
+        cmd = ros.node.create_publisher(Float64, '/tse/feeder/feed_rate/command', 10)
+        back_s = _check_foreign_episode(
+            ros, cmd, '/tse/feeder/feed_rate/setpoint', device_sampler,
+            second_master, '/tse/feeder_bridge: command feeder/feed_rate/command',
+            rate_limited, commanded=10.0, foreign_value=11.5, rate=0.5,
+            read_device=lambda: srv.get_field('setpoint'))
+        assert back_s == pytest.approx(1.5 / 0.5, abs=2.0)
+        print(f'\nfeeder node: 11.5 -> 10 kg/h and OK again {back_s:.2f} s after the write')
+    finally:
+        ros.executor.remove_node(node)
+        node.destroy_node()
+
+
+def test_plc_bridge_undoes_a_foreign_set_point_and_publishes_the_read_back(
+        ros, shared_plc, device_sampler, rate_limited):
+    from asyncua import Client, ua
+    dev = shared_plc
+    dev.call(dev.server.set_command('drive/screw_speed/command', 150.0))
+    node = PlcBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+        '--ros-args', '--params-file', str(CONFIG / 'plc_bridge.yaml'),
+        '-p', f'url:={dev.url}'])
+    ros.executor.add_node(node)
+    node_id = str(node.table.command('drive/screw_speed/command').node_id)
+
+    async def write(v: float) -> None:
+        async with Client(dev.url, timeout=5) as client:
+            await client.get_node(node_id).write_value(
+                ua.DataValue(ua.Variant(v, ua.VariantType.Double)))
+
+    try:
+        cmd = ros.node.create_publisher(Float64, '/tse/drive/screw_speed/command', 10)
+        back_s = _check_foreign_episode(
+            ros, cmd, '/tse/drive/screw_speed/setpoint', device_sampler,
+            lambda v: dev.call(write(v)), '/tse/plc_bridge: command drive/screw_speed/command',
+            rate_limited, commanded=150.0, foreign_value=180.0, rate=10.0,
+            read_device=lambda: dev.server.read_command('drive/screw_speed/command'))
+        assert back_s == pytest.approx(30.0 / 10.0, abs=2.0)
+        print(f'\nPLC node: 180 -> 150 rpm and OK again {back_s:.2f} s after the write')
+    finally:
+        ros.executor.remove_node(node)
+        node.destroy_node()

@@ -197,3 +197,57 @@ def test_property_output_never_moves_faster_than_the_rate_limit(events):
 def test_bad_settings_are_refused_naming_the_field(kwargs, match):
     with pytest.raises(DriverConfigError, match=match):
         GuardSettings(**kwargs)
+
+
+def test_a_device_above_the_bounds_at_a_take_over_is_clamped_and_written_at_once():
+    g = CommandGuard(SPEED)
+    g.sync(250.0, 0.0)              # e.g. written at the HMI while the bridge was away
+    assert g.state is GuardState.REMOTE_WAITING and g.output == 200.0
+    assert g.counters['clamped_syncs'] == 1
+    assert g.step(0.1) == pytest.approx(200.0), 'the high bound, at once'
+    g.command(180.0, 0.1)
+    ys = run(g, 0.1, 3.0)
+    assert np.abs(np.diff([200.0, *ys])).max() <= 1.0 + 1e-9
+    assert ys[-1] == pytest.approx(180.0)
+
+
+def test_local_mode_tracks_a_device_above_the_bounds_without_clamping():
+    g = CommandGuard(SPEED, remote=False)
+    g.sync(250.0, 0.0)
+    assert g.output == 250.0 and g.step(0.1) is None and g.counters['clamped_syncs'] == 0
+
+
+@pytest.mark.parametrize('foreign, first', [(250.0, 200.0), (20.0, 100.0), (170.0, 170.0)])
+def test_restore_clamps_a_foreign_value_and_returns_to_the_command_at_the_rate_limit(
+        foreign, first):
+    g = CommandGuard(SPEED)
+    g.sync(150.0, 0.0)
+    g.command(150.0, 0.0)
+    run(g, 0.0, 0.5)
+    assert g.restore(foreign, 0.5) and g.restoring
+    assert g.step(0.5) == pytest.approx(first), 'clamped into the bounds, no ramp yet'
+    ys = []
+    for k in range(1, 80):
+        g.command(150.0, 0.5 + 0.1 * k)
+        ys.append(g.step(0.5 + 0.1 * k))
+    assert np.abs(np.diff([first, *ys])).max() <= 1.0 + 1e-9
+    assert ys[-1] == pytest.approx(150.0) and not g.restoring
+    assert g.counters['restores'] == 1 and g.state is GuardState.REMOTE_ACTIVE
+
+
+def test_restore_without_commands_returns_to_the_held_value_even_across_a_watchdog_trip():
+    g = CommandGuard(SPEED)
+    g.sync(150.0, 0.0)
+    run(g, 0.0, 1.0)                # REMOTE_WAITING: holds the device's 150
+    g.restore(190.0, 1.0)
+    assert g.goal == 150.0
+    ys = run(g, 1.0, 8.0)           # the watchdog trips at 3 s, during the way back
+    assert g.state is GuardState.WATCHDOG_HOLD
+    assert np.abs(np.diff([190.0, *ys])).max() <= 1.0 + 1e-9
+    assert ys[-1] == pytest.approx(150.0), 'the held value, not the foreign 190'
+
+
+def test_restore_of_an_unsynced_guard_is_a_sync():
+    g = CommandGuard(SPEED)
+    assert g.restore(160.0, 0.0) and g.output == 160.0 and g.counters['restores'] == 0
+    assert not g.restore(math.nan, 0.1) and g.output == 160.0

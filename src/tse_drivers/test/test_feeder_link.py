@@ -2,7 +2,9 @@
 
 Read cycle, guarded set-point writes with read-back, exception responses, CRC errors,
 missing responses and NaN values (injected in the server), reconnect after repeated
-failures, local mode, and the RTU timeout check against the baud rate.
+failures, local mode, the RTU timeout check against the baud rate, and foreign set-points
+(a second Modbus master, the feeder's own panel) undone: clamped into the bounds at once and
+ramped back within the rate limit, as sampled in the device's register.
 """
 from __future__ import annotations
 
@@ -38,11 +40,16 @@ class Collector:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.samples = []
+        self.setpoints = []
         self.logs = []
 
     def __call__(self, s) -> None:
         with self.lock:
             self.samples.append(s)
+
+    def setpoint(self, s) -> None:
+        with self.lock:
+            self.setpoints.append(s)
 
     def log(self, level: str, msg: str) -> None:
         self.logs.append((level, msg))
@@ -56,12 +63,13 @@ class Collector:
 def links():
     made = []
 
-    def make(rmap, **kwargs):
+    def make(rmap, setpoints: bool = False, **kwargs):
         col = Collector()
         kwargs.setdefault('timeout_s', 0.1)
         kwargs.setdefault('backoff', BackoffSettings(initial_s=0.1, max_s=0.5))
+        extra = {'on_setpoint': col.setpoint} if setpoints else {}
         link = FeederLink(rmap, FeederLinkSettings(**kwargs), on_sample=col, on_log=col.log,
-                          rng=np.random.default_rng(0))
+                          rng=np.random.default_rng(0), **extra)
         link.start()
         made.append(link)
         return link, col
@@ -254,3 +262,88 @@ def test_nothing_listening_is_retried_with_backoff(links, register_map):
     snap = link.snapshot()
     assert snap['connection']['connects'] == 0 and snap['connection']['state'] != 'connected'
     assert sum(1 for lvl, m in col.logs if 'cannot connect' in m) == 1, 'logged once'
+
+
+def second_master_write(port: int, register_map, value: float) -> None:
+    """A raw Modbus TCP write of the set-point register by another client (an HMI)."""
+    from pymodbus.client import ModbusTcpClient
+    f = register_map.field('setpoint')
+    client = ModbusTcpClient('127.0.0.1', port=port, timeout=1.0)
+    try:
+        assert client.connect()
+        rr = client.write_registers(f.address, f.encode(value), device_id=register_map.device_id)
+        assert not rr.isError(), rr
+    finally:
+        client.close()
+
+
+@pytest.mark.parametrize('transport', ['tcp', 'rtu'])
+def test_out_of_bounds_foreign_set_point_is_clamped_at_once_and_ramped_back(
+        transport, feeder_device, links, register_map, request, device_sampler, rate_limited):
+    """25 kg/h written into the set-point register (guard [1, 12] kg/h, 0.5 kg/h/s) while the
+    controller commands 10 kg/h: the register is at 12 within a poll and ramps to 10."""
+    if transport == 'tcp':
+        srv = feeder_device(setpoint=10.0)
+        link, col = links(register_map, setpoints=True, port=srv.settings.port)
+
+        def foreign(v: float) -> None:
+            second_master_write(srv.settings.port, register_map, v)
+    else:
+        dev_end, bridge_end = request.getfixturevalue('pty_pair')
+        srv = feeder_device(RegisterServerSettings(transport='rtu', serial_port=dev_end,
+                                                   baudrate=115200, parity='N', stopbits=2),
+                            setpoint=10.0)
+        link, col = links(register_map, setpoints=True, transport='rtu',
+                          serial_port=bridge_end, timeout_s=0.05,
+                          line=SerialLine(baudrate=115200, parity='N', stopbits=2))
+
+        def foreign(v: float) -> None:
+            srv.set_field('setpoint', v)     # the feeder's own panel (one master per RTU line)
+    wait_for(lambda: link.snapshot()['command']['last_written'] == 10.0, 20, 'in control')
+    sampler = device_sampler(lambda: srv.get_field('setpoint'), period_s=0.005,
+                             action=lambda: link.command(FEED_CMD, 10.0))
+    wait_for(lambda: sampler.last() is not None, 2, 'sampling')
+    t_w0 = time.monotonic()
+    foreign(25.0)
+    t_w1 = time.monotonic()
+    wait_for(lambda: link.snapshot()['command']['foreign_value'] is not None
+             or link.snapshot()['command']['foreign_episodes'] == 1, 2, 'foreign value seen')
+    wait_for(lambda: link.snapshot()['command']['foreign_value'] is None and
+             sampler.last() == 10.0, 12, 'back at the command')
+    sampler.stop()
+    t0, y, t1 = sampler.arrays(since=t_w0)
+    out = np.nonzero(y > 12.0)[0]
+    # The out-of-bounds value stays at most about one poll (0.1 s) plus a transaction.
+    oob_s = (t1[out[-1]] - t_w0) if len(out) else 0.0
+    assert oob_s < 0.4, oob_s
+    after = slice(out[-1] + 1 if len(out) else 0, None)
+    ta0, ya, ta1 = t0[after], y[after], t1[after]
+    assert ya.max() <= 12.0 and ya[0] >= 12.0 - 0.5 * 0.2 - 1e-6, 'clamped to 12 at once'
+    assert np.all(np.diff(ya) <= 1e-6), 'straight back down, no overshoot'
+    worst = rate_limited(ta0, ya, ta1, 0.5, 0.5 * 0.2)
+    ramp_s = ta1[np.argmax(ya <= 10.0)] - ta0[0]
+    assert ramp_s == pytest.approx(2.0 / 0.5, abs=1.0), ramp_s
+    c = link.snapshot()['command']
+    assert c['foreign_episodes'] == 1 and c['last_foreign_value'] == 25.0
+    assert c['state'] == 'remote_active' and c['readback'] == 10.0
+    assert link.counters.get('readback_mismatches') >= 1
+    errors = [m for lvl, m in col.logs if lvl == 'error']
+    assert len(errors) == 1 and 'holds 25 kg/h' in errors[0] and 'outside the bounds' in errors[0]
+    assert any('follows the bridge again' in m for _, m in col.logs)
+    # The read-back topic carried the device's values: 25 (if polled), 12, the ramp, 10.
+    sp = [s.value for s in col.setpoints if s.received_mono >= t_w0]
+    assert sp[-1] == 10.0 and max(sp) <= 25.0 and any(11.0 < v <= 12.0 for v in sp)
+    print(f'\n{transport}: out-of-bounds value in the register for {oob_s * 1e3:.0f} ms '
+          f'(write took {(t_w1 - t_w0) * 1e3:.0f} ms), 12 -> 10 kg/h in {ramp_s:.2f} s, '
+          f'fastest mean rate over >= 2 s {worst:.3f} kg/h/s')
+
+
+def test_set_point_read_back_is_published_at_every_poll(feeder_device, links, register_map):
+    srv = feeder_device(setpoint=7.25)
+    link, col = links(register_map, setpoints=True, port=srv.settings.port)
+    wait_for(lambda: len(col.setpoints) >= 20, 20, 'set-point samples')
+    sp = list(col.setpoints)
+    assert {s.topic for s in sp} == {'feeder/feed_rate/setpoint'}
+    assert all(s.value == 7.25 for s in sp)
+    rate = np.median(np.diff([s.received_mono for s in sp]))
+    assert rate == pytest.approx(0.1, abs=0.03)

@@ -1,8 +1,10 @@
 """The PLC link against a real asyncua server on 127.0.0.1 (no ROS).
 
 Subscription and polling, value screening, staleness, guarded writes with read-back, the
-one-way (DAC-like) mode, fallback to polling, reconnect after the server went away, and
-Basic256Sha256 SignAndEncrypt with username/password login.
+one-way (DAC-like) mode, fallback to polling, reconnect after the server went away,
+Basic256Sha256 SignAndEncrypt with username/password login, the set-point read-back
+published at every command cycle, and a foreign set-point (another OPC UA client) undone:
+clamped into the bounds at once and ramped back, as sampled in the PLC's tag.
 """
 from __future__ import annotations
 
@@ -33,11 +35,16 @@ class Collector:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.samples: list[Sample] = []
+        self.setpoints: list[Sample] = []
         self.logs: list[tuple[str, str]] = []
 
     def __call__(self, s: Sample) -> None:
         with self.lock:
             self.samples.append(s)
+
+    def setpoint(self, s: Sample) -> None:
+        with self.lock:
+            self.setpoints.append(s)
 
     def log(self, level: str, msg: str) -> None:
         self.logs.append((level, msg))
@@ -54,10 +61,11 @@ class Collector:
 def links():
     made: list[PlcLink] = []
 
-    def make(table, url, **kwargs) -> tuple[PlcLink, Collector]:
+    def make(table, url, setpoints: bool = False, **kwargs) -> tuple[PlcLink, Collector]:
         col = Collector()
+        extra = {'on_setpoint': col.setpoint} if setpoints else {}
         link = PlcLink(table, PlcLinkSettings(url=url, **kwargs), on_sample=col,
-                       on_log=col.log, rng=np.random.default_rng(0))
+                       on_log=col.log, rng=np.random.default_rng(0), **extra)
         link.start()
         made.append(link)
         return link, col
@@ -233,8 +241,8 @@ def test_one_way_mode_starts_from_the_measured_tag_and_never_reads_back(plc_devi
     # A DAC-like path: the set-point is write-only; measured = set-point + 1 rpm.
     dev = plc_device(setpoint=139.0, write_only_commands=True,
                      values={'drive/screw_speed': 140.0})
-    link, col = links(tag_table, dev.url, one_way=True)
-    two_way, col2 = links(tag_table, dev.url)
+    link, col = links(tag_table, dev.url, setpoints=True, one_way=True)
+    two_way, col2 = links(tag_table, dev.url, setpoints=True)
     wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] is not None, 20,
              'first write')
     c = link.snapshot()['commands'][SPEED_CMD]
@@ -246,6 +254,13 @@ def test_one_way_mode_starts_from_the_measured_tag_and_never_reads_back(plc_devi
     assert col2.count('die/melt_temperature') > 0
     c2 = two_way.snapshot()['commands'][SPEED_CMD]
     assert c2['state'] == 'unsynced' and c2['last_written'] is None
+    # The read-back topic of a one-way path carries the last value written (from the first
+    # write on: 140, the ramp, 142); a set-point that cannot be read is not published.
+    wait_for(lambda: col.setpoints[-1].value == 142.0, 2, 'last write published')
+    values = [s.value for s in col.setpoints]
+    assert values[0] == pytest.approx(140.0) and np.all(np.diff(values) >= 0.0)
+    assert {s.topic for s in col.setpoints} == {'drive/screw_speed/setpoint'}
+    assert col2.setpoints == []
 
 
 def test_reconnects_after_the_server_went_away_and_resyncs_without_a_step(
@@ -290,6 +305,75 @@ def test_reconnects_after_the_server_went_away_and_resyncs_without_a_step(
     assert np.abs(np.diff(seen)).max() <= 2.0 + 1e-9
     assert link.snapshot()['commands'][SPEED_CMD]['guard_resyncs'] >= 1
     assert any('connection lost' in m for _, m in col.logs)
+
+
+async def second_client_write(url: str, node_id: str, value: float) -> None:
+    """Another OPC UA client (an HMI, a second master) writes the set-point tag."""
+    from asyncua import Client, ua
+    async with Client(url, timeout=5) as client:
+        await client.get_node(node_id).write_value(
+            ua.DataValue(ua.Variant(value, ua.VariantType.Double)))
+
+
+def test_out_of_bounds_foreign_set_point_is_clamped_at_once_and_ramped_back(
+        shared_plc, links, tag_table, device_sampler, rate_limited):
+    """250 rpm written into the set-point tag by another client (guard [100, 200] rpm,
+    10 rpm/s) while the controller commands 180 rpm: 200 within a command cycle, then 180."""
+    dev = shared_plc
+    node_id = str(tag_table.command(SPEED_CMD).node_id)
+    dev.call(dev.server.set_command(SPEED_CMD, 180.0))
+    link, col = links(tag_table, dev.url, setpoints=True)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] == 180.0, 20,
+             'in control')
+    sampler = device_sampler(lambda: dev.server.read_command(SPEED_CMD), period_s=0.005,
+                             action=lambda: link.command(SPEED_CMD, 180.0))
+    wait_for(lambda: sampler.last() is not None, 2, 'sampling')
+    t_w0 = time.monotonic()
+    dev.call(second_client_write(dev.url, node_id, 250.0))
+    t_w1 = time.monotonic()
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['foreign_episodes'] == 1, 2,
+             'foreign value seen')
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['foreign_value'] is None and
+             sampler.last() == 180.0, 10, 'back at the command')
+    sampler.stop()
+    t0, y, t1 = sampler.arrays(since=t_w0)
+    out = np.nonzero(y > 200.0)[0]
+    assert len(out), 'the foreign 250 rpm reached the tag'
+    oob_s = t1[out[-1]] - t0[out[0]]
+    assert oob_s < 0.4, oob_s
+    ta0, ya, ta1 = t0[out[-1] + 1:], y[out[-1] + 1:], t1[out[-1] + 1:]
+    assert ya.max() <= 200.0 and ya[0] >= 200.0 - 10.0 * 0.2, 'clamped to 200 at once'
+    assert np.all(np.diff(ya) <= 1e-9), 'straight back down, no overshoot'
+    worst = rate_limited(ta0, ya, ta1, 10.0, 10.0 * 0.2)
+    ramp_s = ta1[np.argmax(ya <= 180.0)] - ta0[0]
+    assert ramp_s == pytest.approx(20.0 / 10.0, abs=1.0), ramp_s
+    c = link.snapshot()['commands'][SPEED_CMD]
+    assert c['last_foreign_value'] == 250.0 and c['state'] == 'remote_active'
+    assert c['readback'] == 180.0 and link.counters.get('readback_mismatches') >= 1
+    errors = [m for lvl, m in col.logs if lvl == 'error']
+    assert len(errors) == 1 and 'holds 250 rpm' in errors[0] and 'outside the bounds' in errors[0]
+    assert any('follows the bridge again' in m for _, m in col.logs)
+    sp = [s.value for s in col.setpoints if s.received_mono >= t_w0]
+    assert 250.0 in sp and sp[-1] == 180.0 and any(190.0 < v <= 200.0 for v in sp)
+    print(f'\nOPC UA: out-of-bounds value in the tag for {oob_s * 1e3:.0f} ms (the other '
+          f'client took {(t_w1 - t_w0) * 1e3:.0f} ms), 200 -> 180 rpm in {ramp_s:.2f} s, '
+          f'fastest mean rate over >= 2 s {worst:.2f} rpm/s')
+
+
+def test_set_point_tag_is_read_back_and_published_at_every_command_cycle(
+        shared_plc, links, tag_table):
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 143.5))
+    link, col = links(tag_table, dev.url, setpoints=True, remote=False)
+    wait_for(lambda: len(col.setpoints) >= 20, 20, 'set-point samples')
+    sp = list(col.setpoints)
+    assert {s.topic for s in sp} == {'drive/screw_speed/setpoint'}
+    assert all(s.value == 143.5 for s in sp)
+    rate = np.median(np.diff([s.received_mono for s in sp]))
+    assert rate == pytest.approx(0.1, abs=0.03)
+    dev.call(dev.server.set_command(SPEED_CMD, 121.0))    # local mode: the operator's value
+    wait_for(lambda: col.setpoints[-1].value == 121.0, 2, 'new value published')
+    assert link.counters.get('writes') == 0
 
 
 @pytest.fixture(scope='module')

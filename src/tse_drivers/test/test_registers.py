@@ -151,10 +151,21 @@ def _mutate(raw, path, value):
     (('command', 'topic'), 'feeder/feed_rate', 'not a command topic'),
     (('device_id',), 300, 'device_id 300 outside'),
     (('fields', 0, 'table'), 'input', 'input registers cannot be written'),
+    (('command', 'setpoint_topic'), 'feeder/feed_rate', "already a topic of the map"),
+    (('command', 'setpoint_topic'), 'feeder/feed rate', 'not a relative topic name'),
 ])
 def test_bad_maps_are_refused_naming_the_field(raw_map, path, value, match):
     with pytest.raises(DriverConfigError, match=match):
         parse_register_map(_mutate(raw_map, path, value))
+
+
+def test_set_point_read_back_topic_defaults_to_the_contract_and_is_configurable(raw_map):
+    assert load_register_map().command.setpoint_topic == 'feeder/feed_rate/setpoint'
+    data = copy.deepcopy(raw_map)
+    del data['command']['setpoint_topic']
+    assert parse_register_map(data).command.setpoint_topic == 'feeder/feed_rate/setpoint'
+    other = parse_register_map(_mutate(raw_map, ('command', 'setpoint_topic'), 'feeder/sp'))
+    assert other.command.setpoint_topic == 'feeder/sp'
 
 
 def test_encode_raw_layout_is_big_endian_per_register():

@@ -82,10 +82,22 @@ def _mutate(raw, path, value):
     (('commands', 0, 'guard', 'low'), 300.0, 'guard.low 300.0 must be below'),
     (('commands', 0, 'topic'), 'drive/screw_speed', 'not in the interface table'),
     (('schema',), 'tse-plc-tags/0', 'schema must be'),
+    (('commands', 0, 'setpoint_topic'), '/tse/drive/sp', 'not a relative topic name'),
+    (('commands', 0, 'setpoint_topic'), 'drive//sp', 'not a relative topic name'),
+    (('commands', 0, 'setpoint_topic'), 'drive/screw_speed', 'duplicate topic'),
 ])
 def test_bad_tables_are_refused_naming_the_entry(raw_table, path, value, match):
     with pytest.raises(DriverConfigError, match=match):
         parse_tag_table(_mutate(raw_table, path, value))
+
+
+def test_set_point_read_back_topic_defaults_to_the_contract_and_is_configurable(raw_table):
+    assert load_tag_table().commands[0].setpoint_topic == 'drive/screw_speed/setpoint'
+    implicit = parse_tag_table(_mutate(raw_table, ('commands', 0, 'setpoint_topic'), KeyError))
+    assert implicit.commands[0].setpoint_topic == 'drive/screw_speed/setpoint'
+    other = parse_tag_table(_mutate(raw_table, ('commands', 0, 'setpoint_topic'),
+                                    'drive/screw_speed/active_setpoint'))
+    assert other.commands[0].setpoint_topic == 'drive/screw_speed/active_setpoint'
 
 
 def test_raw_values_are_scaled_and_rounded_into_the_data_type():

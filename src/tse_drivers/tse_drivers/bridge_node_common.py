@@ -180,24 +180,50 @@ def counters_status(node: TseNode, counters: Mapping[str, int], error_keys: list
     return node.make_status(DiagLevel.OK, 'no new errors', values, component='errors')
 
 
-def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: bool) -> Any:
-    """ERROR while the watchdog holds/ramps or the read-back disagrees; state and values."""
+def _foreign_problem(topic: str, c: Mapping[str, Any], seen: dict[str, int] | None
+                     ) -> str | None:
+    """The foreign set-point part of a command's status (open, or closed since last report)."""
+    episodes = int(c.get('foreign_episodes') or 0)
+    new = seen is not None and episodes > seen.get(topic, 0)
+    if seen is not None:
+        seen[topic] = episodes
+    if c.get('foreign_value') is not None:
+        return (f'foreign set-point {format_value(c["foreign_value"])} in the device (bridge '
+                f'wrote {format_value(c.get("foreign_written"))}): restoring, at '
+                f'{format_value(c.get("output"))}, returning to {format_value(c.get("goal"))} '
+                f'within {format_value(c.get("rate_limit_per_s"))}/s')
+    if new:
+        # Began and ended between two reports: still shown once.
+        return (f'foreign set-point {format_value(c.get("last_foreign_value"))} was undone in '
+                f'{format_value(c.get("last_foreign_episode_s"))} s')
+    return None
+
+
+def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: bool,
+                   seen: dict[str, int] | None = None) -> Any:
+    """ERROR while a foreign set-point is undone, the watchdog holds/ramps or the device is
+    below the bounds at a take-over; state and values.
+
+    ``seen`` (topic -> foreign episodes already reported, kept by the caller) makes an episode
+    that began and ended between two reports show once as ERROR too.
+    """
     values = {k: format_value(v) for k, v in c.items()}
     state = c.get('state', 'none')
     comp = f'command {topic}'
+    problems = []
+    foreign = _foreign_problem(topic, c, seen)
+    if foreign:
+        problems.append(foreign)
     if c.get('watchdog_tripped'):
         age = c.get('command_age_s')
-        return node.make_status(
-            DiagLevel.ERROR, f'watchdog: no command for {format_value(age)} s, '
-            f'{state.replace("watchdog_", "")} at {format_value(c.get("output"))}', values,
-            component=comp)
-    if c.get('readback_mismatch'):
-        return node.make_status(DiagLevel.ERROR, f'read-back {format_value(c.get("readback"))} '
-                                f'differs from written {format_value(c.get("last_written"))}',
-                                values, component=comp)
+        problems.append(f'watchdog: no command for {format_value(age)} s, '
+                        f'{state.replace("watchdog_", "")} at {format_value(c.get("output"))}')
+    if problems:
+        return node.make_status(DiagLevel.ERROR, '; '.join(problems), values, component=comp)
     if state == 'out_of_bounds':
-        return node.make_status(DiagLevel.ERROR, f'device at {format_value(c.get("output"))} is '
-                                'outside the bounds: not taken over', values, component=comp)
+        return node.make_status(
+            DiagLevel.ERROR, f'device at {format_value(c.get("output"))} is below the bounds '
+            f'{c.get("bounds", "")}: not taken over until it is inside', values, component=comp)
     if state == 'unsynced':
         level = DiagLevel.WARN if connected else DiagLevel.ERROR
         return node.make_status(level, 'device value unknown: nothing written', values,

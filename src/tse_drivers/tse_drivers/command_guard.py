@@ -1,8 +1,8 @@
 """Last line of defence on an actuator command: bounds, rate limit and a command watchdog.
 
 The bridges write every actuator command through a :class:`CommandGuard`.  The guard keeps
-the value it last sent (``output``) and moves it towards the latest accepted command at most
-``rate_limit_per_s * dt`` per step, so the actuator never sees a step:
+the value it last sent (``output``) and moves it towards its goal (the latest accepted
+command) at most ``rate_limit_per_s * dt`` per step, so the actuator never sees a step:
 
 .. math::
 
@@ -17,17 +17,28 @@ States::
 
     UNSYNCED --sync(device value)--> LOCAL | REMOTE_WAITING | OUT_OF_BOUNDS
     LOCAL: the output tracks the device (bumpless transfer to remote)
-    OUT_OF_BOUNDS: the device sits outside [low, high]: nothing is written until it is back
+    OUT_OF_BOUNDS: the device sits below low at a take-over: nothing is written until it is in
     REMOTE_WAITING --command--> REMOTE_ACTIVE
     REMOTE_* --no command for watchdog_timeout_s--> WATCHDOG_HOLD | WATCHDOG_RAMP
     WATCHDOG_* --valid command--> REMOTE_ACTIVE (ramping from the held value)
 
 ``WATCHDOG_HOLD`` keeps the last output; ``WATCHDOG_RAMP`` moves it to ``safe_value`` within
-the rate limit.  When the device sits outside ``[low, high]`` the guard does not take over
-(it writes nothing, neither the out-of-bounds value nor a jump to the nearest bound) until a
-later :meth:`CommandGuard.sync` finds it inside; the output therefore always stays inside
-the bounds and moves from the device's own value.  The guard is a plain state machine (no
-threads, no clock): the caller passes the time ``now`` in seconds of a monotonic clock.
+the rate limit.  Without a command (``REMOTE_WAITING``, ``WATCHDOG_HOLD``) the goal is the
+*held* value: the last output the guard chose itself.
+
+Two ways the device's value enters the output:
+
+- :meth:`CommandGuard.sync` (take-over: start-up, reconnect, local tracking) adopts it as the
+  guard's own.  In remote mode a value above ``high`` is clamped to ``high`` (written at once:
+  returning inside the bounds is the safety action and may be a step); a value below ``low``
+  is not taken over (``OUT_OF_BOUNDS``, nothing written) until a later sync finds it inside,
+  because a stopped or slowed machine must not be started by a bridge that connects.
+- :meth:`CommandGuard.restore` (a foreign write: the device holds what the guard did not
+  write) continues from it clamped into ``[low, high]`` but keeps the goal, so the output
+  returns to the controller's command (or the held value) within the rate limit.
+
+The guard is a plain state machine (no threads, no clock): the caller passes the time ``now``
+in seconds of a monotonic clock.
 """
 from __future__ import annotations
 
@@ -130,10 +141,12 @@ class CommandGuard:
         self._t_step: float | None = None
         self._t_trip: float | None = None
         self._tripped = False
+        self._hold: float | None = None
+        self._restoring = False
         self.counters: dict[str, int] = {
             'accepted': 0, 'clamped': 0, 'rejected': 0, 'ignored_local': 0,
             'watchdog_trips': 0, 'watchdog_recoveries': 0, 'rate_limited_steps': 0,
-            'resyncs': 0, 'out_of_bounds_steps': 0,
+            'resyncs': 0, 'out_of_bounds_steps': 0, 'clamped_syncs': 0, 'restores': 0,
         }
 
     # -- inspection -----------------------------------------------------------------------
@@ -173,8 +186,31 @@ class CommandGuard:
         """Whether the watchdog holds or ramps because commands stopped."""
         return self._tripped
 
+    @property
+    def goal(self) -> float | None:
+        """Where the output is moving to, engineering units (None: nothing is written)."""
+        if self._y is None or not self._remote or not self._inside(self._y):
+            return None
+        return self._goal()
+
+    @property
+    def restoring(self) -> bool:
+        """Whether the output is on its way back after :meth:`restore` or a clamped sync."""
+        return self._restoring
+
     def _inside(self, y: float) -> bool:
         return self.settings.low <= y <= self.settings.high
+
+    def _clamp(self, y: float) -> float:
+        return min(max(y, self.settings.low), self.settings.high)
+
+    def _goal(self) -> float:
+        s = self.settings
+        if self._tripped and s.on_timeout == 'ramp':
+            return s.safe_value  # type: ignore[return-value]
+        if self._tripped or self._target is None:
+            return self._hold if self._hold is not None else self._y  # type: ignore[return-value]
+        return self._target
 
     def command_age(self, now: float) -> float | None:
         """Seconds since the last accepted command (or since remote mode began)."""
@@ -184,16 +220,45 @@ class CommandGuard:
     def sync(self, device_value: float, now: float) -> bool:
         """Set the output to the device's present value (start-up, reconnect, local tracking).
 
-        Returns False (and changes nothing) when ``device_value`` is not finite.
+        In remote mode a value above ``high`` becomes ``high`` (counted in ``clamped_syncs``;
+        the next :meth:`step` returns it, to be written at once); a value below ``low`` leaves
+        the guard ``OUT_OF_BOUNDS``.  Returns False (and changes nothing) when
+        ``device_value`` is not finite.
         """
         if not math.isfinite(device_value):
             return False
         if self._y is not None and self._remote:
             self.counters['resyncs'] += 1
-        self._y = float(device_value)
+        y = float(device_value)
+        self._restoring = False
+        if self._remote and y > self.settings.high:
+            y = self.settings.high
+            self.counters['clamped_syncs'] += 1
+            self._restoring = True
+        self._y = y
+        self._hold = self._clamp(y)
         self._t_step = now
         if self._remote and self._t_cmd is None:
             self._t_cmd = now
+        return True
+
+    def restore(self, device_value: float, now: float) -> bool:
+        """Continue from a value the device holds but the guard did not write (foreign write).
+
+        The output becomes ``device_value`` clamped into ``[low, high]`` (the next
+        :meth:`step` returns exactly that, to be written at once); the goal stays (the latest
+        command, the held value or the watchdog's safe value), so later steps return to it
+        within the rate limit.  Not synced yet: same as :meth:`sync`.  Returns False (and
+        changes nothing) when ``device_value`` is not finite.
+        """
+        if not math.isfinite(device_value):
+            return False
+        if self._y is None or not self._remote:
+            return self.sync(device_value, now)
+        self._y = self._clamp(float(device_value))
+        self._t_step = now
+        self._restoring = True
+        self.counters['restores'] += 1
         return True
 
     def set_remote(self, remote: bool, now: float) -> None:
@@ -211,6 +276,8 @@ class CommandGuard:
         self._t_trip = None
         self._t_cmd = now if remote else None
         self._t_step = now
+        self._restoring = False
+        self._hold = None if self._y is None else self._clamp(self._y)
 
     def command(self, value: float, now: float) -> CommandVerdict:
         """Offer a new command (engineering units).
@@ -242,7 +309,7 @@ class CommandGuard:
 
     def step(self, now: float) -> float | None:
         """Advance to time ``now``; return the value to write, or None (nothing to write:
-        unsynced, local mode, or the device outside the bounds)."""
+        unsynced, local mode, or the device below the bounds at a take-over)."""
         if self._y is None or not self._remote:
             self._t_step = now
             return None
@@ -256,18 +323,19 @@ class CommandGuard:
             self._tripped = True
             self._t_trip = now
             self.counters['watchdog_trips'] += 1
-        if self._tripped:
-            goal = s.safe_value if s.on_timeout == 'ramp' else self._y
-        elif self._target is None:
-            goal = self._y
-        else:
-            goal = self._target
+        goal = self._goal()
         dt = 0.0 if self._t_step is None else min(max(now - self._t_step, 0.0), s.max_step_dt_s)
         self._t_step = now
         max_delta = s.rate_limit_per_s * dt
         delta = goal - self._y
         if abs(delta) > max_delta:
-            delta = math.copysign(max_delta, delta)
+            self._y += math.copysign(max_delta, delta)
             self.counters['rate_limited_steps'] += 1
-        self._y += delta
+        else:
+            self._y = goal          # exactly: a restore ends when the goal is reached
+            self._restoring = False
+        if not self._restoring:
+            # The held value follows the guard's own output, never a foreign value on its
+            # way back, so a watchdog trip during a restore still returns to it.
+            self._hold = self._y
         return self._y

@@ -3,10 +3,12 @@
 A thin adapter around :class:`tse_drivers.feeder_link.FeederLink` (pymodbus client in its own
 thread): the actual feed rate is published on ``feeder/feed_rate`` (``std_msgs/Float64``,
 kg/h; nothing when the value is invalid or stale), commands on ``feeder/feed_rate/command``
-go through the link's guard (bounds, rate limit, watchdog) to the set-point register, and
-``/diagnostics`` reports the connection, the topic's age and rate, the Modbus error counters
-(timeouts, CRC errors, exception codes, retries), the feeder's status and alarm bits and the
-command guard.
+go through the link's guard (bounds, rate limit, watchdog) to the set-point register, the
+set-point register as read at every poll (10 Hz) is published on ``feeder/feed_rate/setpoint``
+(kg/h, the register map's ``setpoint_topic``), and ``/diagnostics`` reports the connection,
+the topic's age and rate, the Modbus error counters (timeouts, CRC errors, exception codes,
+retries), the feeder's status and alarm bits and the command guard (ERROR while a foreign
+set-point is undone).
 """
 from __future__ import annotations
 
@@ -21,9 +23,10 @@ from std_msgs.msg import Float64
 
 from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
+from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
-    command_status, connection_status, counters_status, on_command)
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from,
+    channels_status, command_status, connection_status, counters_status, on_command)
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.feeder_link import FeederLink, FeederLinkSettings, FeederSample
 from tse_drivers.registers import load_register_map
@@ -93,12 +96,18 @@ class FeederBridgeNode(BridgeNode):
             remote=p['command_mode'] == 'remote', backoff=backoff_from(p))
         self._pubs = {f.topic: self.create_publisher(Float64, f.topic, 10)
                       for f in self.rmap.topic_fields}
+        cmd = self.rmap.command
+        if cmd is not None and cmd.setpoint_topic:
+            self._pubs[cmd.setpoint_topic] = self.create_publisher(
+                Float64, cmd.setpoint_topic, MEASUREMENT_PUB_QOS)
+        self._episodes_seen: dict[str, int] = {}
         self.latency = LatencyWindow()
         self._delta = CounterDelta()
         self._handoff = Handoff(self, self._publish)
         self.link = FeederLink(self.rmap, settings, on_sample=self._handoff.put_sample,
                                on_log=self._handoff.put_log,
-                               rng=np.random.default_rng(p['seed']))
+                               rng=np.random.default_rng(p['seed']),
+                               on_setpoint=self._handoff.put_sample)
         if self.rmap.command is not None:
             topic = self.rmap.command.topic
             self.create_subscription(Float64, topic, partial(self._on_command, topic), 10)
@@ -146,7 +155,7 @@ class FeederBridgeNode(BridgeNode):
                             {'cycle_p99_ms': snap['cycle_p99_ms']})]
         if snap['command']:
             out.append(command_status(self, self.rmap.command.topic, snap['command'],
-                                      conn['state'] == 'connected'))
+                                      conn['state'] == 'connected', self._episodes_seen))
         out.append(self._device_status(snap['bits'], snap['fields']))
         return out
 

@@ -2,9 +2,11 @@
 
 :class:`FeederLink` runs in its own asyncio thread.  Every ``poll_period_s`` it reads the
 register map in the fewest requests (:meth:`RegisterMap.read_blocks`), screens the values
-(NaN, inf, plausibility range), publishes the topic fields, compares the set-point register
-with the value last written (read-back) and steps the feed-rate
-:class:`~tse_drivers.command_guard.CommandGuard`, writing its output when it changed.
+(NaN, inf, plausibility range), publishes the topic fields and the set-point register (on the
+command's ``setpoint_topic``), hands the set-point to the feed-rate
+:class:`~tse_drivers.setpoint_channel.SetpointChannel` (take-over, foreign values: clamped
+into the guard's bounds at once and ramped back) and writes the guard's output when it is
+due, in the same cycle.
 
 Transactions are spaced by at least ``request_spacing_s`` (and, on RTU, by the 3.5-character
 silent interval of the line, :class:`~tse_drivers.rtu_timing.SerialLine`), time out after
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -29,7 +32,7 @@ import numpy as np
 
 from tse_drivers.backoff import Backoff, BackoffSettings
 from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
-from tse_drivers.command_guard import CommandGuard, CommandVerdict, GuardState
+from tse_drivers.command_guard import CommandVerdict
 from tse_drivers.interface import DeviceIOError, DriverConfigError
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.registers import RegisterMap
@@ -37,6 +40,7 @@ from tse_drivers.rtu_timing import (
     SerialLine, read_request_bytes, read_response_bytes, rtu_frame_status, write_request_bytes,
     write_response_bytes)
 from tse_drivers.scaling import check_value
+from tse_drivers.setpoint_channel import LogLine, SetpointChannel
 from tse_drivers.staleness import RateMeter, StalenessTracker
 
 __all__ = ['FeederLinkSettings', 'FeederSample', 'FeederLink', 'PERMANENT_EXCEPTIONS']
@@ -45,6 +49,9 @@ _logger = logging.getLogger(__name__)
 
 #: Modbus exception codes that retrying cannot cure (illegal function, address, value).
 PERMANENT_EXCEPTIONS = frozenset({1, 2, 3})
+
+#: An unchanged set-point is written again after this long, s.
+_REFRESH_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -149,15 +156,20 @@ class FeederLink:
         ``on_log(level, message)``.
     rng : numpy.random.Generator, optional
         Jitter of the reconnect backoff.
+    on_setpoint : callable, optional
+        ``on_setpoint(FeederSample)`` in the I/O thread with the set-point register as read at
+        every poll (topic: the command's ``setpoint_topic``; plausible values only).
     """
 
     def __init__(self, rmap: RegisterMap, settings: FeederLinkSettings,
                  on_sample: Callable[[FeederSample], None],
                  on_log: Callable[[str, str], None] | None = None,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None,
+                 on_setpoint: Callable[[FeederSample], None] | None = None) -> None:
         self.rmap = rmap
         self.settings = settings
         self._on_sample = on_sample
+        self._on_setpoint = on_setpoint
         self._on_log = on_log or (lambda level, msg: getattr(_logger, {
             'warn': 'warning'}.get(level, level))('%s', msg))
         self._rng = rng if rng is not None else np.random.default_rng(0)
@@ -178,12 +190,10 @@ class FeederLink:
         self._bits: dict[str, dict[str, bool]] = {}
         self._extra: dict[str, float] = {}
         cmd = rmap.command
-        self._guard = CommandGuard(cmd.guard, remote=settings.remote) if cmd else None
-        self._needs_sync = True
-        self._last_written: float | None = None
-        self._t_written: float | None = None
-        self._readback: float | None = None
-        self._mismatch = False
+        self._channel = None if cmd is None else SetpointChannel(
+            cmd.topic, cmd.guard, cmd.readback_tolerance, cmd.field.unit,
+            f'set-point register {cmd.field.address} ({cmd.field.name})',
+            remote=settings.remote, setpoint_topic=cmd.setpoint_topic)
         self._consecutive_failures = 0
         self._t_last_end = 0.0
         self._expect_len = 0
@@ -231,14 +241,14 @@ class FeederLink:
     # -- ROS-side API ----------------------------------------------------------------------
     def command(self, topic: str, value: float) -> CommandVerdict:
         with self._lock:
-            if self._guard is None or self.rmap.command.topic != topic:
+            if self._channel is None or self.rmap.command.topic != topic:
                 return CommandVerdict(False, None, f'no command for {topic}')
-            return self._guard.command(value, time.monotonic())
+            return self._channel.guard.command(value, time.monotonic())
 
     def set_remote(self, remote: bool) -> None:
         with self._lock:
-            if self._guard is not None:
-                self._guard.set_remote(remote, time.monotonic())
+            if self._channel is not None:
+                self._channel.guard.set_remote(remote, time.monotonic())
 
     def stale_transitions(self) -> tuple[list[str], list[str]]:
         with self._lock:
@@ -251,13 +261,7 @@ class FeederLink:
                             'stale': self._stale.is_stale(t, now),
                             'rate_hz': self._rates[t].rate_hz(now),
                             'value': self._last_value.get(t)} for t in self._rates}
-            g = self._guard
-            command = {} if g is None else {
-                'state': g.state.value, 'output': g.output, 'target': g.target,
-                'last_written': self._last_written, 'readback': self._readback,
-                'readback_mismatch': self._mismatch, 'command_age_s': g.command_age(now),
-                'watchdog_tripped': g.watchdog_tripped,
-                **{f'guard_{k}': v for k, v in g.counters.items()}}
+            command = {} if self._channel is None else self._channel.snapshot(now)
             bits = {k: dict(v) for k, v in self._bits.items()}
             extra = dict(self._extra)
         return {'connection': self.history.snapshot(now), 'channels': channels,
@@ -294,8 +298,7 @@ class FeederLink:
                 break
             was_connected = self.history.state == 'connected'
             self.history.set_state('backoff', time.monotonic(), error=error)
-            with self._lock:
-                self._needs_sync = True
+            self._resync()
             if was_connected:
                 self._log('error', f'feeder {self._where()}: connection lost ({error}); '
                                    'reconnecting')
@@ -329,7 +332,7 @@ class FeederLink:
             client.set_max_no_responses(1_000_000)  # the link decides when to reconnect
             with self._lock:
                 self._stale.restart(time.monotonic())
-                self._needs_sync = True
+            self._resync()
             self._consecutive_failures = 0
             first = True
             t_next = time.monotonic()
@@ -459,33 +462,39 @@ class FeederLink:
                 with self._lock:
                     self._extra[f.name] = value
 
-    async def _service_command(self, client: Any, values: dict[str, Any]) -> None:
-        cmd = self.rmap.command
-        if cmd is None or self._guard is None:
-            return
-        sp = values.get(cmd.field.name)
-        sp_ok = sp is not None and check_value(sp, cmd.field.valid)[1] is None
-        now = time.monotonic()
+    def _resync(self) -> None:
         with self._lock:
-            g = self._guard
-            if sp_ok:
-                self._readback = float(sp)
-                if self._needs_sync or not g.remote or g.state is GuardState.OUT_OF_BOUNDS:
-                    g.sync(float(sp), now)
-                    self._needs_sync = False
-                    self._last_written = None
-                elif self._last_written is not None:
-                    if abs(float(sp) - self._last_written) > cmd.readback_tolerance:
-                        self.counters.incr('readback_mismatches')
-                        self._mismatch = True
-                        g.sync(float(sp), now)   # follow the device: never step it later
-                    else:
-                        self._mismatch = False
-            y = g.step(now)
-            due = y is not None and not self._needs_sync and (
-                self._last_written is None or y != self._last_written
-                or self._t_written is None or now - self._t_written >= 1.0)
-        if not due:
+            if self._channel is not None:
+                self._channel.resync()
+
+    def _emit(self, logs: list[LogLine]) -> None:
+        for level, msg in logs:
+            self._log(level, msg)
+
+    async def _service_command(self, client: Any, values: dict[str, Any]) -> None:
+        """Read-back of this cycle's set-point register -> channel; write the guard's output."""
+        ch = self._channel
+        if ch is None:
+            return
+        cmd = self.rmap.command
+        sp = values.get(cmd.field.name)
+        now = time.monotonic()
+        logs: list[LogLine] = []
+        if isinstance(sp, float) and math.isfinite(sp):
+            # Implausible but finite values are still compared (and undone); only plausible
+            # ones are published, like every measurement.
+            if (self._on_setpoint is not None and ch.setpoint_topic
+                    and check_value(sp, cmd.field.valid)[1] is None):
+                wall = time.time()
+                self._on_setpoint(FeederSample(ch.setpoint_topic, sp, wall, wall, now))
+            with self._lock:
+                logs = ch.observe(sp, now)
+                if ch.mismatch:
+                    self.counters.incr('readback_mismatches')
+        with self._lock:
+            y = ch.next_output(now, _REFRESH_S)
+        self._emit(logs)
+        if y is None:
             return
         regs = cmd.field.encode(y)
         try:
@@ -499,5 +508,5 @@ class FeederLink:
             return
         self.counters.incr('writes')
         with self._lock:
-            self._last_written = y
-            self._t_written = now
+            logs = ch.written(y, now)
+        self._emit(logs)

@@ -3,9 +3,11 @@
 A thin adapter around :class:`tse_drivers.plc_link.PlcLink` (which runs the asyncua client in
 its own thread): accepted PLC values are published as ``std_msgs/Float64`` on the tag table's
 topics (nothing is published for a dropped or stale value: the topic stops), commands on
-``drive/screw_speed/command`` go to the link's guard, and ``/diagnostics`` reports connection
-state and outages, the age and rate of every topic, error counters, the command guard and
-latencies.
+``drive/screw_speed/command`` go to the link's guard, the set-point tag as read back at every
+command cycle (10 Hz; one-way: the last value written) is published on
+``drive/screw_speed/setpoint`` (rpm, the tag table's ``setpoint_topic``), and ``/diagnostics``
+reports connection state and outages, the age and rate of every topic, error counters, the
+command guard (ERROR while a foreign set-point is undone) and latencies.
 
 Parameters are declared with units and ranges (``ros2 param describe``); ``command_mode``
 (remote/local) can be changed live, everything else needs a restart.
@@ -23,9 +25,10 @@ from std_msgs.msg import Float64
 
 from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
+from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from, channels_status,
-    command_status, connection_status, counters_status, on_command)
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from,
+    channels_status, command_status, connection_status, counters_status, on_command)
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.opcua_security import MODES, POLICIES, SecuritySettings
 from tse_drivers.plc_link import PlcLink, PlcLinkSettings, Sample
@@ -127,12 +130,17 @@ class PlcBridgeNode(BridgeNode):
             raise ValueError('one_way needs measured_topic on every command of the tag table')
         self._pubs = {t.topic: self.create_publisher(Float64, t.topic, 10)
                       for t in self.table.tags}
+        self._pubs.update({c.setpoint_topic: self.create_publisher(
+            Float64, c.setpoint_topic, MEASUREMENT_PUB_QOS)
+            for c in self.table.commands if c.setpoint_topic})
+        self._episodes_seen: dict[str, int] = {}
         self.latency = LatencyWindow()
         self._delta = CounterDelta()
         self._handoff = Handoff(self, self._publish)
         self.link = PlcLink(self.table, settings, on_sample=self._handoff.put_sample,
                             on_log=self._handoff.put_log,
-                            rng=np.random.default_rng(p['seed']))
+                            rng=np.random.default_rng(p['seed']),
+                            on_setpoint=self._handoff.put_sample)
         for cmd in self.table.commands:
             self.create_subscription(Float64, cmd.topic, partial(self._on_command, cmd.topic), 10)
         self._stale_timer = self.create_timer(
@@ -175,7 +183,7 @@ class PlcBridgeNode(BridgeNode):
             channels_status(self, snap['channels']),
             counters_status(self, snap['counters'], _ERROR_KEYS, self._delta, self.latency, {
                 'transport_latency_p99_ms': snap['transport_latency_p99_ms']})]
-        out += [command_status(self, topic, c, connected)
+        out += [command_status(self, topic, c, connected, self._episodes_seen)
                 for topic, c in snap['commands'].items()]
         return out
 

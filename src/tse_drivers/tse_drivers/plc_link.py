@@ -9,11 +9,14 @@ and talks to the PLC through OPC UA:
   when the server refuses the subscription (automatic fallback);
 - every value is screened (:func:`~tse_drivers.sample_screen.screen_value`): status code,
   source timestamp, NaN / inf, plausibility range; rejects are counted by reason;
-- commands: one :class:`~tse_drivers.command_guard.CommandGuard` per command tag, stepped
-  every ``command_period_s`` in the I/O thread (so the watchdog works whatever the ROS side
-  does); the output is written when it changed (and re-written every ``command_refresh_s``);
-  in two-way mode the set-point tag is read back and compared, in one-way mode (the thesis's
-  DAC path) nothing is read back and the guard starts from the measured tag;
+- commands: one :class:`~tse_drivers.setpoint_channel.SetpointChannel` (guard + read-back
+  supervision) per command tag, served every ``command_period_s`` in the I/O thread (so the
+  watchdog works whatever the ROS side does): in two-way mode the set-point tag is read,
+  published on the command's ``setpoint_topic`` and compared with what the bridge wrote (a
+  foreign value is clamped into the guard's bounds at once and ramped back), then the guard's
+  output is written when it changed (and re-written every ``command_refresh_s``); in one-way
+  mode (the thesis's DAC path) nothing is read back, the guard starts from the measured tag
+  and the last value written is published;
 - the connection: on loss (socket closed, failed health probe, request error) the session is
   torn down and re-opened after an exponential backoff (:class:`~tse_drivers.backoff.Backoff`);
   the subscription is re-created on the new session and the guards re-synchronised to the
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -37,11 +41,12 @@ import numpy as np
 
 from tse_drivers.backoff import Backoff, BackoffSettings
 from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
-from tse_drivers.command_guard import CommandGuard, CommandVerdict, GuardState
+from tse_drivers.command_guard import CommandVerdict, GuardState
 from tse_drivers.interface import DriverConfigError
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.opcua_security import SecuritySettings
 from tse_drivers.sample_screen import ScreenSettings, screen_value
+from tse_drivers.setpoint_channel import LogLine, SetpointChannel
 from tse_drivers.staleness import RateMeter, StalenessTracker
 from tse_drivers.tag_table import CommandTag, TagTable
 
@@ -158,18 +163,14 @@ def variant_type_name(data_type: str) -> Any:
     return getattr(ua.VariantType, data_type)
 
 
-class _CommandChannel:
-    """Guard + write bookkeeping of one command tag (guarded by the link's lock)."""
+class _CommandChannel(SetpointChannel):
+    """The set-point channel of one command tag (guarded by the link's lock)."""
 
-    def __init__(self, tag: CommandTag, remote: bool) -> None:
+    def __init__(self, tag: CommandTag, remote: bool, one_way: bool) -> None:
+        super().__init__(tag.topic, tag.guard, tag.readback_tolerance, tag.unit,
+                         f'set-point tag {tag.node_id}', remote=remote,
+                         setpoint_topic=tag.setpoint_topic, two_way=not one_way)
         self.tag = tag
-        self.guard = CommandGuard(tag.guard, remote=remote)
-        self.needs_sync = True
-        self.last_written: float | None = None
-        self.t_written: float | None = None
-        self.readback: float | None = None
-        self.mismatch = False
-        self.out_reported = False
 
 
 class PlcLink:
@@ -187,15 +188,20 @@ class PlcLink:
         ``on_log(level, message)`` with level 'info' | 'warn' | 'error', I/O thread.
     rng : numpy.random.Generator, optional
         Jitter of the reconnect backoff (default seeded with 0).
+    on_setpoint : callable, optional
+        ``on_setpoint(Sample)``, I/O thread: each command's set-point as read back at every
+        command cycle (one-way: the last value written), topic = its ``setpoint_topic``.
     """
 
     def __init__(self, table: TagTable, settings: PlcLinkSettings,
                  on_sample: Callable[[Sample], None],
                  on_log: Callable[[str, str], None] | None = None,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None,
+                 on_setpoint: Callable[[Sample], None] | None = None) -> None:
         self.table = table
         self.settings = settings
         self._on_sample = on_sample
+        self._on_setpoint = on_setpoint
         self._on_log = on_log or (lambda level, msg: getattr(_logger, {
             'warn': 'warning'}.get(level, level))('%s', msg))
         self._rng = rng if rng is not None else np.random.default_rng(0)
@@ -210,7 +216,8 @@ class PlcLink:
         self._rates = {t.topic: RateMeter(2.0) for t in table.tags}
         self._last_source: dict[str, float] = {}
         self._last_value: dict[str, float] = {}
-        self._commands = {c.topic: _CommandChannel(c, settings.remote) for c in table.commands}
+        self._commands = {c.topic: _CommandChannel(c, settings.remote, settings.one_way)
+                          for c in table.commands}
         self._mode = 'none'
         self._handles: dict[int, str] = {}
         self._thread = LoopThread('plc_link')
@@ -257,7 +264,7 @@ class PlcLink:
             for ch in self._commands.values():
                 ch.guard.set_remote(remote, time.monotonic())
                 if not remote:
-                    ch.needs_sync = True
+                    ch.resync()
 
     def stale_transitions(self) -> tuple[list[str], list[str]]:
         """Topics that went stale / recovered since the previous call."""
@@ -274,14 +281,7 @@ class PlcLink:
                           'rate_hz': self._rates[t.topic].rate_hz(now),
                           'value': self._last_value.get(t.topic)}
                 for t in self.table.tags}
-            commands = {
-                topic: {'state': ch.guard.state.value, 'output': ch.guard.output,
-                        'target': ch.guard.target, 'last_written': ch.last_written,
-                        'readback': ch.readback, 'readback_mismatch': ch.mismatch,
-                        'command_age_s': ch.guard.command_age(now),
-                        'watchdog_tripped': ch.guard.watchdog_tripped,
-                        **{f'guard_{k}': v for k, v in ch.guard.counters.items()}}
-                for topic, ch in self._commands.items()}
+            commands = {topic: ch.snapshot(now) for topic, ch in self._commands.items()}
             mode = self._mode
         return {'connection': self.history.snapshot(now), 'acquisition': mode,
                 'channels': channels, 'commands': commands,
@@ -320,7 +320,7 @@ class PlcLink:
             with self._lock:
                 self._mode = 'none'
                 for ch in self._commands.values():
-                    ch.needs_sync = True
+                    ch.resync()
             if was_connected:
                 self._log('error', f'PLC {self.settings.url}: connection lost ({error}); '
                                    'reconnecting')
@@ -358,7 +358,7 @@ class PlcLink:
             with self._lock:
                 self._stale.restart(now)
                 for ch in self._commands.values():
-                    ch.needs_sync = True
+                    ch.resync()
             acquire = await self._start_acquisition(client, nodes)
             tasks = [asyncio.create_task(acquire, name='plc_acquire'),
                      asyncio.create_task(self._command_loop(client), name='plc_commands'),
@@ -517,61 +517,80 @@ class PlcLink:
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
 
-    async def _read_eng(self, client: Any, node_id: str, scale: Any) -> float | None:
+    async def _read_eng(self, client: Any, node_id: str, scale: Any
+                        ) -> tuple[float, float | None] | None:
+        """Engineering value and source timestamp (POSIX s) of a tag; None: unreadable."""
         dv = await client.get_node(node_id).read_data_value(raise_on_bad_status=False)
         if dv.StatusCode is not None and not dv.StatusCode.is_good():
             return None
         raw = None if dv.Value is None else dv.Value.Value
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             return None
-        return scale.to_engineering(raw)
+        value = scale.to_engineering(raw)
+        if not math.isfinite(value):
+            return None
+        return value, posix_time(dv.SourceTimestamp)
 
-    async def _sync_channel(self, client: Any, ch: _CommandChannel) -> None:
+    def _emit(self, logs: list[LogLine]) -> None:
+        for level, msg in logs:
+            self._log(level, msg)
+
+    def _publish_setpoint(self, ch: _CommandChannel, value: float,
+                          source_time: float | None) -> None:
+        if self._on_setpoint is None or not ch.setpoint_topic:
+            return
+        wall = time.time()
+        self._on_setpoint(Sample(ch.setpoint_topic, value, source_time or wall, wall,
+                               time.monotonic()))
+
+    async def _observe_setpoint(self, client: Any, ch: _CommandChannel) -> None:
+        """Two-way: read the set-point tag, publish it, hand it to the channel."""
         tag = ch.tag
-        if self.settings.one_way:
-            if tag.measured_topic is None:
-                raise DriverConfigError(
-                    f'{tag.topic}: one-way mode needs measured_topic in the tag table')
-            mtag = self.table.tag(tag.measured_topic)
-            value = await self._read_eng(client, str(mtag.node_id), mtag.scale)
-            source = f'measured tag {mtag.node_id}'
-        else:
-            value = await self._read_eng(client, str(tag.node_id), tag.scale)
-            source = f'set-point tag {tag.node_id}'
-        if value is None:
+        got = await self._read_eng(client, str(tag.node_id), tag.scale)
+        if got is None:
+            self.counters.incr('readback_errors')
+            return
+        value, src = got
+        self._publish_setpoint(ch, value, src)
+        with self._lock:
+            logs = ch.observe(value, time.monotonic())
+            if ch.mismatch:
+                self.counters.incr('readback_mismatches')
+        self._emit(logs)
+
+    async def _follow_measured(self, client: Any, ch: _CommandChannel) -> None:
+        """One-way: (re)start the guard from the measured tag when it has to (no read-back)."""
+        tag = ch.tag
+        with self._lock:
+            due = (ch.needs_sync or not ch.guard.remote
+                   or ch.guard.state is GuardState.OUT_OF_BOUNDS)
+        if not due:
+            return
+        if tag.measured_topic is None:
+            raise DriverConfigError(
+                f'{tag.topic}: one-way mode needs measured_topic in the tag table')
+        mtag = self.table.tag(tag.measured_topic)
+        got = await self._read_eng(client, str(mtag.node_id), mtag.scale)
+        if got is None:
             return
         with self._lock:
-            first = ch.needs_sync
-            if ch.guard.sync(value, time.monotonic()):
-                ch.needs_sync = False
-                ch.last_written = None
-            out = ch.guard.state is GuardState.OUT_OF_BOUNDS
-            report_out = out and not ch.out_reported
-            ch.out_reported = out
-        if first:
-            self._log('info', f'{tag.topic}: synchronised to {value:g} {tag.unit} from {source}')
-        if report_out:
-            g = tag.guard
-            self._log('error', f'{tag.topic}: device at {value:g} {tag.unit} is outside the '
-                               f'bounds [{g.low:g}, {g.high:g}]: not taken over')
+            logs = ch.take_over(got[0], time.monotonic(), f'measured tag {mtag.node_id}')
+        self._emit(logs)
 
     async def _service_command(self, client: Any, ch: _CommandChannel) -> None:
         from asyncua import ua
 
-        with self._lock:
-            needs_sync = (ch.needs_sync or not ch.guard.remote
-                          or ch.guard.state is GuardState.OUT_OF_BOUNDS)
-        if needs_sync:
-            # Unsynced, local mode or outside the bounds: follow the device, so that remote
-            # control starts (or resumes) bumpless from the device's own value.
-            await self._sync_channel(client, ch)
+        if self.settings.one_way:
+            await self._follow_measured(client, ch)
+        else:
+            await self._observe_setpoint(client, ch)
         now = time.monotonic()
         with self._lock:
-            y = ch.guard.step(now)
-            due = y is not None and (
-                ch.last_written is None or y != ch.last_written
-                or ch.t_written is None or now - ch.t_written >= self.settings.command_refresh_s)
-        if not due:
+            y = ch.next_output(now, self.settings.command_refresh_s)
+            last = ch.last_written
+        if y is None:
+            if self.settings.one_way and last is not None:
+                self._publish_setpoint(ch, last, None)
             return
         tag = ch.tag
         raw = tag.raw_for(y)
@@ -584,21 +603,7 @@ class PlcLink:
             return
         self.counters.incr('writes')
         with self._lock:
-            ch.last_written = y
-            ch.t_written = now
+            logs = ch.written(y, now)
+        self._emit(logs)
         if self.settings.one_way:
-            return
-        back = await self._read_eng(client, str(tag.node_id), tag.scale)
-        with self._lock:
-            ch.readback = back
-            if back is None:
-                self.counters.incr('readback_errors')
-                ch.mismatch = True
-            elif abs(back - y) > tag.readback_tolerance:
-                self.counters.incr('readback_mismatches')
-                ch.mismatch = True
-                # The device holds another value (it refused or limited the write): follow
-                # it, so that a later acceptance does not step the actuator.
-                ch.guard.sync(back, time.monotonic())
-            else:
-                ch.mismatch = False
+            self._publish_setpoint(ch, y, None)

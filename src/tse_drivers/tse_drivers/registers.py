@@ -24,6 +24,8 @@ Schema ``tse-feeder-registers/1`` (YAML)::
     command:
       field: setpoint
       topic: feeder/feed_rate/command
+      setpoint_topic: feeder/feed_rate/setpoint  # read-back published (default: the
+                                                 # command topic, /command -> /setpoint)
       readback_tolerance: 0.001
       guard: {low: 1.0, high: 12.0, rate_limit_per_s: 0.5, watchdog_timeout_s: 3.0}
 
@@ -42,7 +44,8 @@ from typing import Any
 from tse_drivers.command_guard import GuardSettings
 from tse_drivers.config_io import check_keys, get_float, get_int, get_str, read_yaml
 from tse_drivers.interface import (
-    COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError)
+    COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError, check_topic_name,
+    default_setpoint_topic)
 from tse_drivers.scaling import LinearScale, ValidRange
 from tse_drivers.tag_table import parse_guard
 
@@ -244,12 +247,13 @@ class ReadBlock:
 
 @dataclass(frozen=True)
 class FeederCommand:
-    """The set-point written by the bridge."""
+    """The set-point written by the bridge (and its read-back topic)."""
 
     field: RegisterField
     topic: str
     guard: GuardSettings
     readback_tolerance: float
+    setpoint_topic: str | None = None
 
 
 @dataclass(frozen=True)
@@ -311,7 +315,7 @@ _MAP_KEYS = {'schema', 'name', 'description', 'device_id', 'stale_timeout_s', 'm
              'fields', 'command'}
 _FIELD_KEYS = {'name', 'address', 'kind', 'word_order', 'byte_order', 'table', 'access',
                'scale', 'offset', 'range', 'unit', 'topic', 'bits'}
-_CMD_KEYS = {'field', 'topic', 'readback_tolerance', 'guard'}
+_CMD_KEYS = {'field', 'topic', 'setpoint_topic', 'readback_tolerance', 'guard'}
 
 
 def _parse_field(where: str, raw: Any) -> RegisterField:
@@ -408,7 +412,12 @@ def parse_register_map(data: Any, source: Path | None = None) -> RegisterMap:
         tol = get_float('command', c, 'readback_tolerance', 1e-3)
         if tol < 0.0:
             raise DriverConfigError('command.readback_tolerance must be >= 0')
-        command = FeederCommand(f, topic, guard, tol)
+        sp_topic = check_topic_name(
+            'command.setpoint_topic', c.get('setpoint_topic', default_setpoint_topic(topic)))
+        if sp_topic in topics or sp_topic == topic:
+            raise DriverConfigError(f'command.setpoint_topic {sp_topic!r} is already a topic '
+                                    'of the map')
+        command = FeederCommand(f, topic, guard, tol, sp_topic)
     return RegisterMap(name=str(top.get('name', '')), device_id=device_id,
                        stale_timeout_s=stale, max_block_gap=gap, fields=tuple(fields),
                        command=command, source=source)

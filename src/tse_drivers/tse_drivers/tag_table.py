@@ -20,6 +20,8 @@ Schema ``tse-plc-tags/1`` (YAML)::
         node_id: ns=2;s=ZSK25.Drive.SpeedSetpoint
         data_type: Double
         measured_topic: drive/screw_speed   # the tag of the measured value (one-way mode)
+        setpoint_topic: drive/screw_speed/setpoint  # read-back published (default: the
+                                        # command topic with /command -> /setpoint)
         readback_tolerance: 0.01        # engineering units
         guard: {low: 100.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
                 on_timeout: hold, safe_value: 140.0}
@@ -38,7 +40,8 @@ from typing import Any
 from tse_drivers.command_guard import GuardSettings
 from tse_drivers.config_io import check_keys, get_float, get_str, read_yaml
 from tse_drivers.interface import (
-    COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError)
+    COMMAND_TOPICS, MEASUREMENT_TOPICS, TOPIC_UNITS, DriverConfigError, check_topic_name,
+    default_setpoint_topic)
 from tse_drivers.scaling import LinearScale, ValidRange
 
 __all__ = ['SCHEMA', 'DATA_TYPES', 'OpcNodeId', 'MeasurementTag', 'CommandTag', 'TagTable',
@@ -131,6 +134,7 @@ class CommandTag:
     guard: GuardSettings
     measured_topic: str | None
     readback_tolerance: float
+    setpoint_topic: str | None = None
 
     @property
     def unit(self) -> str:
@@ -174,7 +178,7 @@ _TABLE_KEYS = {'schema', 'name', 'description', 'namespace_uri', 'stale_timeout_
 _TAG_KEYS = {'topic', 'node_id', 'data_type', 'scale', 'offset', 'range', 'unit',
              'stale_timeout_s'}
 _CMD_KEYS = {'topic', 'node_id', 'data_type', 'scale', 'offset', 'unit', 'measured_topic',
-             'readback_tolerance', 'guard'}
+             'setpoint_topic', 'readback_tolerance', 'guard'}
 _GUARD_KEYS = {'low', 'high', 'rate_limit_per_s', 'watchdog_timeout_s', 'on_timeout',
                'safe_value', 'max_step_dt_s'}
 
@@ -280,8 +284,12 @@ def parse_tag_table(data: Any, source: Path | None = None) -> TagTable:
         tol = get_float(where, raw, 'readback_tolerance', 1e-6)
         if tol < 0.0:
             raise DriverConfigError(f'{where}.readback_tolerance must be >= 0')
-        commands.append(CommandTag(topic, node_id, data_type, scale, guard, measured, tol))
-    for what, items in (('topic', [x.topic for x in (*tags, *commands)]),
+        sp_topic = check_topic_name(
+            f'{where}.setpoint_topic', raw.get('setpoint_topic', default_setpoint_topic(topic)))
+        commands.append(CommandTag(topic, node_id, data_type, scale, guard, measured, tol,
+                                   sp_topic))
+    published = [x.topic for x in (*tags, *commands)] + [c.setpoint_topic for c in commands]
+    for what, items in (('topic', published),
                         ('node id', [str(x.node_id) for x in (*tags, *commands)])):
         dup = sorted({x for x in items if items.count(x) > 1})
         if dup:

@@ -26,6 +26,9 @@ fields:
 command:
   field: setpoint
   topic: feeder/feed_rate/command
+  # The set-point register as read at every poll (10 Hz), published for the controllers'
+  # bumpless start (a contract with them).
+  setpoint_topic: feeder/feed_rate/setpoint
   readback_tolerance: 0.001
   # The bridge's own limits: looser than the MPC's F in [2, 10] kg/h, 0.1 kg/h per s.
   guard: {low: 1.0, high: 12.0, rate_limit_per_s: 0.5, watchdog_timeout_s: 3.0,

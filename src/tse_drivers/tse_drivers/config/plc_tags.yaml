@@ -42,6 +42,9 @@ commands:
     data_type: Double
     unit: rpm
     measured_topic: drive/screw_speed
+    # The set-point tag read back at every command cycle (10 Hz) and published here: what the
+    # drive follows, for the controllers' bumpless start (a contract with them).
+    setpoint_topic: drive/screw_speed/setpoint
     readback_tolerance: 0.001
     guard: {low: 100.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
             on_timeout: hold, safe_value: 140.0, max_step_dt_s: 0.2}
