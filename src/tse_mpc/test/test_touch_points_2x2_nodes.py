@@ -125,7 +125,7 @@ def test_a_tripped_drive_drops_auto_to_tracking_without_wind_up(make_rig):
         r.values['f'] = max(0.0, r.values['f'] - 2.0)
         r.values['tm'] -= 0.3
         codes.append(r.tick().split(':')[0])
-    assert 'tracking' in codes[:6], codes
+    assert 'tracking' in codes[:7], codes
     first = codes.index('tracking')
     assert all(c == 'tracking' for c in codes[first:]), codes
     n_cmds = len(r.cmd_n)

@@ -40,10 +40,12 @@ class ActuatorKind:
 # Envelope: the ZSK-25 must not run above 200 rpm (zone 4 oscillates, THESIS.md ch. 3); 90 rpm
 # is below every shipped controller's minimum; 10 rpm/s is the drive's own rate and the PLC
 # bridge's guard. The feeder: 1-12 kg/h at 0.5 kg/h/s, the feeder bridge's guard. Following:
-# the drive's lag is 0.5 s and its offset +1 rpm, the feeder's lag 2 s.
+# the drive's lag is 0.5 s and its offset +1 rpm, the feeder's lag 2 s; the tolerance of N
+# also covers a command ramping at 5 rpm/s that reaches the plant 1 s of sim time late (50 ms
+# of DDS latency at 20x real time), so an accelerated run does not trip on its own latency.
 SCREW_SPEED = ActuatorKind('screw_speed', 'screw speed', 'rpm', 'rpm',
                            'drive/screw_speed/command', 'drive/screw_speed/setpoint',
-                           (90.0, 200.0, 10.0), (5.0, 3.0, 0.5))
+                           (90.0, 200.0, 10.0), (10.0, 3.0, 0.5))
 FEED_RATE = ActuatorKind('feed_rate', 'feed rate', 'kg/h', 'kg_h',
                          'feeder/feed_rate/command', 'feeder/feed_rate/setpoint',
                          (1.0, 12.0, 0.5), (1.0, 5.0, 2.0))

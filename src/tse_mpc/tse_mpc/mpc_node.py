@@ -75,6 +75,7 @@ from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
 from tse_mpc.measurement_guard import GuardSettings, SignalChecks
 from tse_mpc.model_file import load_model_file, ModelSpec
+from tse_mpc.signal_check_params import MELT_PRESSURE, MELT_TEMPERATURE
 from tse_mpc.mpc_core import MpcController, MpcSettings
 
 __all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_array']
@@ -111,22 +112,8 @@ def common_specs() -> list[ParamSpec]:
         ParamSpec('tm_plausible_max', 350.0, 'highest plausible T_m', 'degC', -50.0, 1000.0),
         ParamSpec('pm_plausible_min', 0.0, 'lowest plausible P_m', 'psi', -100.0, 20000.0),
         ParamSpec('pm_plausible_max', 5000.0, 'highest plausible P_m', 'psi', -100.0, 20000.0),
-        ParamSpec('tm_flatline_timeout_s', 30.0, 'a T_m that stays within tm_flatline_band_c '
-                  'for longer than this is frozen (invalid; 0 = check off: noise-free '
-                  'simulations)', 's', 0.0, 3600.0),
-        ParamSpec('tm_flatline_band_c', 0.0, 'change of T_m that still counts as frozen (0 = '
-                  'bit-identical)', 'degC', 0.0, 100.0),
-        ParamSpec('tm_max_rate_c_s', 5.0, 'fastest real change of T_m; a faster jump latches '
-                  'T_m invalid until it returns or ~/reset (0 = check off)', 'degC/s', 0.0,
-                  1e4),
-        ParamSpec('pm_flatline_timeout_s', 30.0, 'a P_m that stays within pm_flatline_band_psi '
-                  'for longer than this is frozen (invalid; 0 = check off)', 's', 0.0, 3600.0),
-        ParamSpec('pm_flatline_band_psi', 0.2, 'change of the (filtered) P_m that still counts '
-                  'as frozen: a stuck raw sensor reaches the filter output only gradually',
-                  'psi', 0.0, 1000.0),
-        ParamSpec('pm_max_rate_psi_s', 2000.0, 'fastest real change of P_m (a die blockage '
-                  'jumps 100 psi at once); a faster jump latches P_m invalid (0 = check off)',
-                  'psi/s', 0.0, 1e6),
+        *MELT_TEMPERATURE.specs(),
+        *MELT_PRESSURE.specs(),
         ParamSpec('screw_speed.min_rpm', 110.0, 'lowest screw-speed command', 'rpm', 1.0,
                   1200.0),
         ParamSpec('screw_speed.max_rpm', 170.0, 'highest screw-speed command', 'rpm', 1.0,
@@ -226,10 +213,7 @@ class ControllerNodeBase(TseNode):
         return SignalChecks.settings(
             (p['tm_plausible_min'], p['pm_plausible_min']),
             (p['tm_plausible_max'], p['pm_plausible_max']), p['fault_timeout_s'],
-            (SignalChecks(p['tm_flatline_timeout_s'], p['tm_flatline_band_c'],
-                          p['tm_max_rate_c_s']),
-             SignalChecks(p['pm_flatline_timeout_s'], p['pm_flatline_band_psi'],
-                          p['pm_max_rate_psi_s'])))
+            (MELT_TEMPERATURE.checks(p), MELT_PRESSURE.checks(p)))
 
     @staticmethod
     def _setpoint(p: dict[str, Any]) -> np.ndarray:

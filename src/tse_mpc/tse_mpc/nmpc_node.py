@@ -32,6 +32,7 @@ from tse_mpc.multimodel import MultimodelSpec
 from tse_mpc.nmpc_control import VARIANTS, MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits
 from tse_mpc.npi_node import MultimodelControllerNode
+from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
 __all__ = ['NmpcNode', 'main']
 
@@ -104,7 +105,8 @@ class NmpcNode(MultimodelControllerNode):
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         super().on_parameters_changed(changed)
         p = self.params
-        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s', 'tm_flatline_timeout_s', 'tm_flatline_band_c', 'tm_max_rate_c_s'} & set(changed):
+        if ({'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'}
+                | MELT_TEMPERATURE.keys()) & set(changed):
             self.mpc.set_guard((p['tm_plausible_min'], p['tm_plausible_max']),
                                p['fault_timeout_s'], self.tm_checks())
 

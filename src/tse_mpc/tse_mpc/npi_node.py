@@ -57,6 +57,7 @@ from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import SCREW_SPEED, ActuatorChannel, actuator_specs, live_limits_reason
 from tse_mpc.measurement_guard import MeasurementGuard, SignalChecks
 from tse_mpc.multimodel import MultimodelSpec, load_multimodel
+from tse_mpc.signal_check_params import MELT_TEMPERATURE
 from tse_mpc.npi_control import ControllerInputError, NonlinearPi, NpiSettings, SpeedLimits
 
 __all__ = ['MultimodelControllerNode', 'NpiNode', 'main', 'common_specs', 'map_weights']
@@ -93,14 +94,7 @@ def common_specs() -> list[ParamSpec]:
                   0.0, 3600.0),
         ParamSpec('tm_plausible_min', 100.0, 'lowest plausible T_m', 'degC', 0.0, 1000.0),
         ParamSpec('tm_plausible_max', 350.0, 'highest plausible T_m', 'degC', 0.0, 1000.0),
-        ParamSpec('tm_flatline_timeout_s', 30.0, 'a T_m that stays within tm_flatline_band_c '
-                  'for longer than this is frozen (invalid; 0 = check off: noise-free '
-                  'simulations)', 's', 0.0, 3600.0),
-        ParamSpec('tm_flatline_band_c', 0.0, 'change of T_m that still counts as frozen (0 = '
-                  'bit-identical)', 'degC', 0.0, 100.0),
-        ParamSpec('tm_max_rate_c_s', 5.0, 'fastest real change of T_m; a faster jump latches '
-                  'T_m invalid until it returns or ~/reset (0 = check off)', 'degC/s', 0.0,
-                  1e4),
+        *MELT_TEMPERATURE.specs(),
         ParamSpec('screw_speed.min_rpm', 95.0, 'lowest screw-speed command', 'rpm', 0.0,
                   1200.0),
         ParamSpec('screw_speed.max_rpm', 165.0, 'highest screw-speed command', 'rpm', 0.0,
@@ -202,9 +196,7 @@ class MultimodelControllerNode(TseNode):
 
     def tm_checks(self) -> SignalChecks:
         """The flat-line and rate-of-change checks of T_m from the parameters."""
-        p = self.params
-        return SignalChecks(p['tm_flatline_timeout_s'], p['tm_flatline_band_c'],
-                            p['tm_max_rate_c_s'])
+        return MELT_TEMPERATURE.checks(self.params)
 
     def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         self.controller_reset()
@@ -495,7 +487,8 @@ class NpiNode(MultimodelControllerNode):
         super().on_parameters_changed(changed)
         if 'setpoint_weight' in changed:
             self._rebuild()
-        if {'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s', 'tm_flatline_timeout_s', 'tm_flatline_band_c', 'tm_max_rate_c_s'} & set(changed):
+        if ({'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'}
+                | MELT_TEMPERATURE.keys()) & set(changed):
             self.guard = self._make_guard()
 
     def controller_initialise(self, y: float | None, u: float) -> None:
