@@ -122,3 +122,69 @@ def test_graph_description_errors_name_the_key(tmp_path):
         GraphDescription.load('no_such_graph')
     g = GraphDescription.load(GRAPH).with_overrides(namespace='line1/tse')
     assert g.namespace == '/line1/tse'
+
+
+def _tse_up(domain_id: int, *args: str) -> subprocess.Popen:
+    """``tse up ...`` as its own process group, output merged into stdout."""
+    return subprocess.Popen([sys.executable, '-m', 'tse_bringup.cli', 'up', *args],
+                            env=middleware_env(domain_id=domain_id), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def _read_until(proc: subprocess.Popen, marker: str) -> list[str]:
+    """Lines of ``proc`` up to (and with) the first containing ``marker``."""
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if marker in line:
+            return seen
+    raise AssertionError(f'{marker!r} never printed:\n' + ''.join(seen))
+
+
+def _pids_of_ready_line(line: str) -> dict[str, int]:
+    """``name=pid`` pairs of the launcher's ready line."""
+    listed = line.split('): ', 1)[1].split(';')[0]
+    return {k: int(v) for k, v in (item.strip().split('=') for item in listed.split(','))}
+
+
+def test_tse_up_with_duration_exits_promptly_when_a_node_dies(domain_id):
+    proc = _tse_up(domain_id, str(GRAPH), '--no-sim-time', '--duration', '300')
+    try:
+        ready = _read_until(proc, 'ready in')[-1]
+        os.kill(_pids_of_ready_line(ready)['pub_b'], signal.SIGKILL)
+        t0 = time.monotonic()
+        out, _ = proc.communicate(timeout=30)    # before: the --duration timer held the exit
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 1 and 'node pub_b exited with code -9' in out, out
+    assert took < 30.0
+
+
+def test_tse_up_with_duration_exits_promptly_on_sigint(domain_id):
+    proc = _tse_up(domain_id, str(GRAPH), '--no-sim-time', '--duration', '300')
+    try:
+        _read_until(proc, 'ready in')
+        os.kill(proc.pid, signal.SIGINT)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0
+
+
+def test_tse_up_stops_promptly_on_sigint_before_the_graph_is_ready(domain_id, tmp_path):
+    data = yaml.safe_load(GRAPH.read_text())
+    data['nodes'][0]['wait_for_topics'] = ['nobody/publishes/this']
+    graph = tmp_path / 'never_ready.yaml'
+    graph.write_text(yaml.safe_dump(data))
+    proc = _tse_up(domain_id, str(graph), '--no-sim-time', '--ready-timeout', '300')
+    try:
+        wait_until(lambda: len(_descendants(proc.pid)) >= 2, 30.0, what='nodes started')
+        os.kill(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)    # before: waited for the ready timeout
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0 and 'stopped before it was ready' in out, out

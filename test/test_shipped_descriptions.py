@@ -2,10 +2,13 @@
 from __future__ import annotations
 
 import importlib.util
+from pathlib import Path
 
 import pytest
+import yaml
 
-from tse_bringup.graph_description import GraphDescription, shipped_graphs
+from tse_bringup.graph_description import (
+    CONTROLLER_MODULES, GraphDescription, GraphError, shipped_graphs)
 from tse_bringup.scenario import Scenario, shipped_scenarios
 
 GRAPHS = sorted(shipped_graphs())
@@ -33,3 +36,61 @@ def test_scenario_loads_for_each_controller(name):
             if action.kind == 'call':
                 assert action.spec['service'].split('/')[0] in nodes, (name, ctrl, action)
         assert s.report_function() is not None
+
+
+def _controller_modules_in_tse_mpc() -> set[str]:
+    """Node modules of tse_mpc that declare ``start_auto`` (the controllers)."""
+    root = Path(importlib.util.find_spec('tse_mpc').origin).parent
+    own = {p.stem for p in root.glob('*_node.py') if "'start_auto'" in p.read_text()}
+    users = set()
+    for p in root.glob('*_node.py'):    # nodes built on a controller base class
+        text = p.read_text()
+        if any(f'from tse_mpc.{m} import' in text for m in own):
+            users.add(p.stem)
+    return {f'tse_mpc.{m}' for m in own | users}
+
+
+def test_controller_modules_are_the_ones_with_start_auto_default_false():
+    from tse_mpc import mpc_node, npi_node
+    assert _controller_modules_in_tse_mpc() <= CONTROLLER_MODULES
+    for specs in (mpc_node.common_specs(), npi_node.common_specs()):
+        (start_auto,) = [s for s in specs if s.name == 'start_auto']
+        assert start_auto.default is False and start_auto.read_only
+
+
+@pytest.mark.parametrize('name', GRAPHS)
+def test_every_controller_states_its_start_mode(name):
+    graph = GraphDescription.load(name)
+    raw = yaml.safe_load(shipped_graphs()[name].read_text())
+    for node, entry in zip(graph.nodes, raw['nodes']):
+        if node.module in CONTROLLER_MODULES:
+            assert entry.get('start_mode') in ('manual', 'auto'), (name, node.name)
+            assert node.start_mode == entry['start_mode']
+    if name in ('closed_loop_mpc', 'plant_drivers'):
+        assert [(n.name, n.start_mode) for n in graph.controllers] == [('mpc', 'manual')]
+    if name == 'closed_loop_virtual_devices':
+        assert [(n.name, n.start_mode) for n in graph.controllers] == [('mpc', 'auto')]
+
+
+def _mpc_graph(**mpc: object) -> dict:
+    return {'graph': 'g', 'nodes': [{'name': 'mpc', 'module': 'tse_mpc.mpc_node', **mpc}]}
+
+
+def test_start_mode_must_agree_with_start_auto(tmp_path):
+    unstated = GraphDescription.from_dict(_mpc_graph(parameters={'start_auto': True}))
+    assert [n.start_mode for n in unstated.controllers] == ['auto']    # taken from start_auto
+    with pytest.raises(GraphError, match='start_mode auto disagrees with its start_auto false'):
+        GraphDescription.from_dict(_mpc_graph(start_mode='auto'))
+    with pytest.raises(GraphError, match='start_mode manual disagrees with its start_auto true'):
+        GraphDescription.from_dict(_mpc_graph(start_mode='manual',
+                                              parameters={'start_auto': True}))
+    params = tmp_path / 'mpc.params.yaml'
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'start_auto': True}}}))
+    with pytest.raises(GraphError, match='disagrees'):      # a params file counts too
+        GraphDescription.from_dict(_mpc_graph(start_mode='manual',
+                                              params_files=[str(params)]))
+    with pytest.raises(GraphError, match='must be one of'):
+        GraphDescription.from_dict(_mpc_graph(start_mode='on'))
+    graph = GraphDescription.from_dict(_mpc_graph(start_mode='manual'))
+    moved = graph.with_overrides({'mpc': {'start_auto': True}})
+    assert [n.start_mode for n in moved.controllers] == ['auto']

@@ -6,6 +6,10 @@ fails its type, range, choices or validator with a reason (``SetParametersResult
 params-file key that no spec declares (rclpy would silently ignore it), and publishes
 ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` about once a second of wall time (so
 diagnostics keep flowing when sim time is paused or accelerated).
+
+An integer given for a double parameter (``rate: 10`` in a params file, ``-p rate:=10``,
+``tse up --set node.rate=10``) is taken as that double, as users type it; likewise an integer
+list for a double-array parameter. rclpy itself would refuse the start with a type error.
 """
 from __future__ import annotations
 
@@ -204,6 +208,7 @@ class TseNode(Node):
             if spec.name in self._specs:
                 raise ValueError(f'parameter {spec.name} declared twice')
             self._specs[spec.name] = spec
+            self._coerce_override(spec)
             try:
                 if isinstance(spec.default, (list, tuple)) and not spec.default:
                     # rclpy infers a type from the value; [] would become BYTE_ARRAY.
@@ -223,6 +228,20 @@ class TseNode(Node):
             if reason:
                 raise ParamFileError(f'parameter {spec.name}: {reason}')
             self.params[spec.name] = value
+
+    def _coerce_override(self, spec: ParamSpec) -> None:
+        """Turn an integer (list) override of a double (array) parameter into doubles."""
+        overrides = getattr(self, '_parameter_overrides', None)
+        given = overrides.get(spec.name) if overrides else None
+        if given is None:
+            return
+        if (spec.ros_type == ParameterType.PARAMETER_DOUBLE
+                and given.type_ == Parameter.Type.INTEGER):
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
+        elif (spec.ros_type == ParameterType.PARAMETER_DOUBLE_ARRAY
+              and given.type_ == Parameter.Type.INTEGER_ARRAY):
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY,
+                                             [float(v) for v in given.value])
 
     def _check_overrides_declared(self) -> None:
         overrides = getattr(self, '_parameter_overrides', {}) or {}
@@ -274,7 +293,14 @@ class TseNode(Node):
         if key in self._once.active:
             return False
         self._once.active.add(key)
-        getattr(self.get_logger(), level)(message)
+        # one call site per severity: rclpy refuses a severity change at one call site
+        logger = self.get_logger()
+        if level == 'error':
+            logger.error(message)
+        elif level == 'info':
+            logger.info(message)
+        else:
+            logger.warn(message)
         return True
 
     def end_episode(self, key: str, message: str | None = None) -> None:

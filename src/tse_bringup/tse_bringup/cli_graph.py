@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -11,11 +12,14 @@ from typing import Any
 
 import yaml
 
-from tse_bringup.graph_description import GraphDescription, GraphError, shipped_graphs
-from tse_bringup.launcher import GraphLauncher, GraphNotReady, NodeDied
+from tse_bringup.graph_description import (
+    GraphDescription, GraphError, enable_command, shipped_graphs)
+from tse_bringup.launcher import (
+    ClockConflict, GraphLauncher, GraphNotReady, NodeDied, StopRequested)
 from tse_bringup.middleware import MiddlewareConfigError
 
-__all__ = ['register_up', 'register_graphs', 'parse_overrides', 'start_graph']
+__all__ = ['register_up', 'register_graphs', 'parse_overrides', 'start_graph', 'ready_line',
+           'controller_lines']
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
@@ -47,14 +51,49 @@ def register_up(subparsers: argparse._SubParsersAction) -> None:
                    help='leave a node out, repeatable')
     p.add_argument('--sim-time', action=argparse.BooleanOptionalAction, default=True,
                    help='set use_sim_time on every node (the simulator publishes /clock)')
-    p.add_argument('--private-clock', action='store_true',
-                   help='remap /clock to <namespace>/clock (several simulated lines side by '
-                   'side in one domain)')
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument('--private-clock', dest='private_clock', action='store_const',
+                       const=True, default=None,
+                       help='remap /clock to <namespace>/clock (the default whenever the '
+                       'namespace is not tse: several simulated lines side by side in one '
+                       'domain)')
+    clock.add_argument('--shared-clock', dest='private_clock', action='store_const',
+                       const=False, help='keep /clock even under another namespace (refused '
+                       'when another simulator already publishes it)')
     p.add_argument('--ready-timeout', type=float, default=60.0, help='seconds (default 60)')
     p.add_argument('--duration', type=float, default=0.0,
-                   help='stop after this many wall seconds (0 = until Ctrl-C)')
+                   help='stop this many wall seconds after the graph is ready (0 = until '
+                   'Ctrl-C); a node death or a signal still stops it at once')
     p.add_argument('--log-dir', type=Path, help='also write each node log to DIR/<node>.log')
     p.set_defaults(func=_run_up)
+
+
+def controller_lines(graph: GraphDescription, domain_id: int | None = None) -> list[str]:
+    """One sentence per controller: its start mode and the exact command that switches it."""
+    out = []
+    for node in graph.controllers:
+        ns = node.namespace or graph.namespace
+        if node.start_mode == 'auto':
+            out.append(f'controller {node.name} starts in AUTO (start_auto); MANUAL: '
+                       + enable_command(ns, node.name, auto=False, domain_id=domain_id))
+        else:
+            out.append(f'controller {node.name} starts in MANUAL; enable AUTO: '
+                       + enable_command(ns, node.name, auto=True, domain_id=domain_id))
+    return out
+
+
+def ready_line(launcher: GraphLauncher, took_s: float) -> str:
+    """The line ``tse up`` prints when the graph is ready (pids, clock, controllers)."""
+    graph = launcher.graph
+    env_domain = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    shell_domain = None if launcher.domain_id == env_domain else launcher.domain_id
+    pids = ', '.join(f'{n}={pid}' for n, pid in launcher.pids().items())
+    parts = [f'[launcher] graph {graph.name} ready in {took_s:.1f} s under {graph.namespace} '
+             f'(domain {launcher.domain_id}): {pids}']
+    if graph.publishes_clock and launcher.use_sim_time:
+        parts.append(f'sim time on {launcher.clock_topic}')
+    parts.extend(controller_lines(graph, shell_domain))
+    return '; '.join(parts)
 
 
 def _run_up(args: argparse.Namespace) -> int:
@@ -74,19 +113,17 @@ def _run_up(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     try:
-        launcher.start()
-        took = launcher.wait_ready(args.ready_timeout)
-        print(f'[launcher] graph {graph.name} ready in {took:.1f} s under {graph.namespace} '
-              f'(domain {launcher.domain_id}): ' + ', '.join(
-                  f'{n}={pid}' for n, pid in launcher.pids().items()), flush=True)
-        if args.duration > 0:
-            threading.Timer(args.duration, stop.set).start()
-        launcher.supervise(stop)
+        launcher.start(stop)
+        took = launcher.wait_ready(args.ready_timeout, stop_event=stop)
+        print(ready_line(launcher, took), flush=True)
+        launcher.supervise(stop, duration_s=args.duration if args.duration > 0 else None)
         print('[launcher] stopping', flush=True)
-    except NodeDied as exc:
-        print(f'[launcher] {exc}', file=sys.stderr, flush=True)
-        code = 1
-    except GraphNotReady as exc:
+    except StopRequested as exc:
+        print(f'[launcher] {exc}', flush=True)
+    except ClockConflict as exc:
+        print(f'tse up: refusing to start: {exc}', file=sys.stderr, flush=True)
+        code = 2
+    except (NodeDied, GraphNotReady) as exc:
         print(f'[launcher] {exc}', file=sys.stderr, flush=True)
         code = 1
     finally:
@@ -118,7 +155,8 @@ def _run_graphs(args: argparse.Namespace) -> int:
         print(f'{name}: {g.description}')
         if args.verbose:
             for n in g.nodes:
-                print(f'    {n.name} ({n.module})')
+                mode = f', starts in {n.start_mode.upper()}' if n.start_mode else ''
+                print(f'    {n.name} ({n.module}{mode})')
     return 0
 
 

@@ -22,7 +22,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from .model_file import ChannelSpec, ModelSpec
+from .model_file import ChannelSpec, ModelFileError, ModelSpec, check_model_size
 
 __all__ = ['RealisationError', 'DiscreteModel', 'discretise', 'check_minimal',
            'minimal_realisation', 'd2c_zoh', 'hautus_defects']
@@ -254,15 +254,20 @@ def discretise(spec: ModelSpec, ts: float | None = None, *, minimal: str = 'chec
     Raises
     ------
     RealisationError
-        Direct feed-through with no dead time, a channel that cannot be resampled, or (with
-        ``minimal='check'``) a non-minimal realisation; the message names the modes and
-        channels.
+        A model too large at ``ts`` (:func:`~tse_mpc.model_file.check_model_size`: the limits
+        are in samples of ``ts``), direct feed-through with no dead time, a channel that
+        cannot be resampled, or (with ``minimal='check'``) a non-minimal realisation; the
+        message names the modes and channels.
     """
     if minimal not in ('check', 'reduce', 'none'):
         raise ValueError(f"minimal: expected 'check', 'reduce' or 'none', got {minimal!r}")
     ts = spec.ts if ts is None else float(ts)
     if not (math.isfinite(ts) and ts > 0.0):
         raise ValueError(f'ts: must be a positive number, got {ts}')
+    try:
+        check_model_size(spec, ts)
+    except ModelFileError as exc:
+        raise RealisationError(f'model {spec.name}: {exc}') from None
     outs, ins = spec.output_names, spec.input_names
     blocks = [_channel_block(ch, outs.index(ch.output), ins.index(ch.input), ts)
               for ch in spec.channels]

@@ -21,6 +21,7 @@ with the frozen dataclasses below. The layout (see ``/tmp/team/common.md``)::
          num: [0.0, 0.0879, 0.488], den: [1.0, -1.796, 0.809], delay_s: 24.0,
          noise: {C: [...], D: [...]}, std: {num: [...], den: [...]}, fit_percent: 93.0}
     provenance: {}                 # optional free mapping
+    allow_unstable: false          # optional: true accepts poles that are not stable
 
 Conventions
 -----------
@@ -31,6 +32,23 @@ Conventions
   ``delay_s`` is extra dead time beyond the leading zeros of ``num``.
 * The model input is the transformed deviation ``u_j = f_j(phys_j) - f_j(nominal_j)`` with
   ``f`` the input's :class:`Transform`; outputs are deviations from their nominal values.
+
+Limits checked at load (:func:`model_from_dict`, :func:`load_model_file`) and again by the
+realisation at the controller's own sample time (:func:`check_model_size`), so that a wrong
+file fails in milliseconds with the file, the channel and the limit instead of allocating
+(a 1e6 s dead time is a 1e6-state register) or computing for minutes:
+
+* :data:`MAX_DELAY_SAMPLES` (300): dead time of one channel in samples of the sample time
+  (the thesis's longest is 56 s at 1 s); a fractional dead time counts as the next sample;
+* :data:`MAX_ORDER` (10): order of one channel (its number of poles; the thesis's are 2 and 3);
+* :data:`MAX_STATES` (400): states of the whole realisation, the channel orders plus one shift
+  register per input as long as its longest dead time (62 for the thesis model). The MPC's
+  set-up grows with the cube of the states: about 0.05 s at 62, 1 s at 300, 8 s at 600.
+
+A channel with a pole that is not asymptotically stable (continuous ``Re(s) >= 0``, discrete
+``|z| >= 1``, integrators included) is refused unless the file says ``allow_unstable: true``:
+an identified model with such a pole is usually a bad fit, and the MPC's offset-free
+estimator is designed for a stable plant.
 
 Stable API (imported by ``tse_ident`` to write identified models): :class:`Transform`,
 :class:`InputSpec`, :class:`OutputSpec`, :class:`ChannelSpec`, :class:`ModelSpec`,
@@ -51,10 +69,15 @@ import yaml
 __all__ = [
     'SCHEMA', 'ModelFileError', 'Transform', 'InputSpec', 'OutputSpec', 'ChannelSpec',
     'ModelSpec', 'load_model_file', 'save_model_file', 'model_from_dict', 'model_to_dict',
-    'models_dir', 'resolve_model_path',
+    'models_dir', 'resolve_model_path', 'check_model_size', 'check_model_stability',
+    'unstable_poles', 'MAX_DELAY_SAMPLES', 'MAX_ORDER', 'MAX_STATES',
 ]
 
 SCHEMA = 'tse-model/1'
+MAX_DELAY_SAMPLES = 300
+MAX_ORDER = 10
+MAX_STATES = 400
+_STABILITY_MARGIN = 1e-9    # a pole this close to the stability boundary counts as on it
 _TRANSFORM_KINDS = ('identity', 'power')
 _FORMS = ('continuous', 'discrete')
 
@@ -298,9 +321,12 @@ class ModelSpec:
     channels: tuple[ChannelSpec, ...]
     description: str = ''
     provenance: Mapping[str, Any] = field(default_factory=dict)
+    allow_unstable: bool = False
 
     def __post_init__(self) -> None:
         _name('name', self.name)
+        if not isinstance(self.allow_unstable, bool):
+            raise _err('allow_unstable', f'expected true or false, got {self.allow_unstable!r}')
         ts = _finite('ts', self.ts)
         if ts <= 0.0:
             raise _err('ts', f'must be > 0, got {ts}')
@@ -410,7 +436,7 @@ class ModelSpec:
 
 
 _TOP_KEYS = ('schema', 'name', 'description', 'ts', 'inputs', 'outputs', 'channels',
-             'provenance')
+             'provenance', 'allow_unstable')
 _INPUT_KEYS = ('name', 'unit', 'nominal', 'transform')
 _OUTPUT_KEYS = ('name', 'unit', 'nominal')
 _CHANNEL_KEYS = ('output', 'input', 'form', 'num', 'den', 'delay_s', 'ts', 'noise', 'std',
@@ -482,9 +508,109 @@ def model_from_dict(data: Mapping[str, Any]) -> ModelSpec:
                               fit_percent=m.get('fit_percent')))
     provenance = top.get('provenance') or {}
     description = top.get('description') or ''
-    return ModelSpec(name=top['name'], ts=top['ts'], inputs=tuple(inputs),
+    spec = ModelSpec(name=top['name'], ts=top['ts'], inputs=tuple(inputs),
                      outputs=tuple(outputs), channels=tuple(channels),
-                     description=description, provenance=provenance)
+                     description=description, provenance=provenance,
+                     allow_unstable=top.get('allow_unstable', False))
+    check_model_size(spec)
+    check_model_stability(spec)
+    return spec
+
+
+def _leading_zeros(coeffs: tuple[float, ...]) -> int:
+    return next(i for i, c in enumerate(coeffs) if c != 0.0)
+
+
+def _channel_order(ch: ChannelSpec) -> int:
+    """Number of poles of the channel's delay-free part (its state count)."""
+    if ch.form == 'continuous':
+        return len(ch.den) - 1
+    return max(len(ch.den) - 1, len(ch.num) - _leading_zeros(ch.num))
+
+
+def _channel_delay_s(ch: ChannelSpec) -> float:
+    """Dead time of the channel (s); leading zeros of a discrete ``num`` beyond the one ZOH
+    delay count as dead time."""
+    if ch.form == 'discrete':
+        return ch.delay_s + max(_leading_zeros(ch.num) - 1, 0) * ch.ts
+    return ch.delay_s
+
+
+def check_model_size(spec: ModelSpec, ts: float | None = None) -> None:
+    """Refuse a model too large to realise quickly (see the module docstring for the limits).
+
+    Parameters
+    ----------
+    spec : ModelSpec
+    ts : float, optional
+        Sample time the model will be realised at (s); default ``spec.ts``.
+
+    Raises
+    ------
+    ModelFileError
+        The message names the channel (``channels[i] (output<-input)``), the size and the
+        limit.
+    """
+    ts = spec.ts if ts is None else _finite('ts', ts)
+    at = f' at ts {ts:g} s'
+    register = {name: 0 for name in spec.input_names}
+    states = 0
+    for i, ch in enumerate(spec.channels):
+        key = f'channels[{i}] ({ch.label})'
+        order = _channel_order(ch)
+        if order > MAX_ORDER:
+            raise _err(key, f'order {order} is more than the maximum {MAX_ORDER} (MAX_ORDER)')
+        delay_s = _channel_delay_s(ch)
+        samples = delay_s / ts      # may be inf for an absurd ratio: compare before ceil
+        if samples > MAX_DELAY_SAMPLES:
+            raise _err(key, f'dead time {delay_s:g} s is {samples:.6g} samples{at}, more than '
+                       f'the maximum {MAX_DELAY_SAMPLES} samples (MAX_DELAY_SAMPLES)')
+        register[ch.input] = max(register[ch.input], math.ceil(samples - 1e-9))
+        states += order
+    states += sum(register.values())
+    if states > MAX_STATES:
+        raise _err('channels', f'the realisation{at} would have {states} states (channel '
+                   f'orders plus one delay register per input), more than the maximum '
+                   f'{MAX_STATES} (MAX_STATES)')
+
+
+def unstable_poles(ch: ChannelSpec) -> list[complex]:
+    """Poles of ``ch`` that are not asymptotically stable (integrators included).
+
+    Continuous: ``Re(s) >= 0``; discrete: ``|z| >= 1`` (``den`` in powers of ``q^-1`` is the
+    polynomial in ``z`` of the same coefficients); both within a margin of 1e-9.
+    """
+    poles = np.roots(np.asarray(ch.den, dtype=float))
+    if ch.form == 'continuous':
+        bad = poles[poles.real > -_STABILITY_MARGIN]
+    else:
+        bad = poles[np.abs(poles) > 1.0 - _STABILITY_MARGIN]
+    return [complex(p) for p in bad]
+
+
+def _fmt_poles(poles: list[complex]) -> str:
+    return '[' + ', '.join(f'{p.real:.6g}' if abs(p.imag) < 1e-12 else f'{p:.6g}'
+                           for p in poles) + ']'
+
+
+def check_model_stability(spec: ModelSpec) -> None:
+    """Refuse a channel with a pole that is not stable unless ``spec.allow_unstable``.
+
+    Raises
+    ------
+    ModelFileError
+        Names the channel, its form, the poles and the opt-in key.
+    """
+    if spec.allow_unstable:
+        return
+    for i, ch in enumerate(spec.channels):
+        bad = unstable_poles(ch)
+        if bad:
+            where = 'Re(s) >= 0' if ch.form == 'continuous' else '|z| >= 1'
+            raise _err(f'channels[{i}] ({ch.label})',
+                       f'{ch.form} pole(s) {_fmt_poles(bad)} are not stable ({where}); '
+                       'if the plant really is unstable or integrating, say so with '
+                       '`allow_unstable: true` at the top of the model file')
 
 
 def model_to_dict(spec: ModelSpec) -> dict[str, Any]:
@@ -517,6 +643,7 @@ def model_to_dict(spec: ModelSpec) -> dict[str, Any]:
                     for o in spec.outputs],
         'channels': channels,
         'provenance': dict(spec.provenance),
+        **({'allow_unstable': True} if spec.allow_unstable else {}),
     }
 
 

@@ -14,6 +14,13 @@ blends the local outputs with the normalised membership weights h_i[z(k)] of
 The regimes are read from a ``tse-multimodel/1`` YAML file (``models/thesis_ch7_local.yaml``
 holds Tables 7.1-7.4); :func:`local_tse_model` turns one regime into a 1x1 ``tse-model/1``
 mapping for the MPC core.
+
+Loading checks, each error naming the file and the regime: at most :data:`MAX_REGIMES` (16)
+regimes (the n-MPC's global variant holds regimes x horizon^2 numbers), and every local model
+stable and non-oscillating (-1 < beta < 0). Unlike ``tse-model/1`` there is no
+``allow_unstable`` opt-in: the scheduler's static map, the global model's steady state and
+the n-PI tuning all need each local model's steady-state gain gamma / (1 + beta), which an
+unstable or integrating local model does not have; the key is refused with that reason.
 """
 from __future__ import annotations
 
@@ -36,6 +43,7 @@ __all__ = ['MultimodelError', 'LocalArmax', 'PiTuning', 'Regime', 'MultimodelSpe
 
 SCHEMA = 'tse-multimodel/1'
 THESIS_CH7_FILE = 'thesis_ch7_local.yaml'
+MAX_REGIMES = 16
 
 
 class MultimodelError(ValueError):
@@ -86,6 +94,11 @@ class LocalArmax:
         for f in ('beta', 'gamma', 'delta', 'ts_s', 'centre_input', 'centre_output',
                   'state_b'):
             object.__setattr__(self, f, _finite(f, getattr(self, f)))
+        if self.beta <= -1.0:
+            raise MultimodelError(
+                f'beta must be in (-1, 0): beta {self.beta} makes the local model unstable '
+                f'(pole -beta = {-self.beta} >= 1); tse-multimodel/1 has no allow_unstable, '
+                'the fuzzy global model needs a steady-state gain per regime')
         if not -1.0 < self.beta < 0.0:
             raise MultimodelError(
                 f'beta must be in (-1, 0) (stable first-order pole -beta in (0, 1)), '
@@ -222,11 +235,23 @@ def parse_multimodel(doc: Mapping[str, Any]) -> MultimodelSpec:
         raise MultimodelError('multimodel document must be a mapping')
     if doc.get('schema') != SCHEMA:
         raise MultimodelError(f'schema must be {SCHEMA!r}, got {doc.get("schema")!r}')
+    if 'allow_unstable' in doc:
+        raise MultimodelError(
+            'allow_unstable: not supported by tse-multimodel/1 (the scheduler, the global '
+            'model and the n-PI tuning need every local model stable, -1 < beta < 0)')
     ts = _finite('ts', _get(doc, 'ts', 'file'))
+    if ts <= 0.0:
+        raise MultimodelError(f'ts must be > 0, got {ts}')
     b = _finite('state_space_b', doc.get('state_space_b', 0.125))
     raw = _get(doc, 'regimes', 'file')
     if not isinstance(raw, Sequence) or isinstance(raw, str):
         raise MultimodelError('regimes must be a list')
+    if len(raw) > MAX_REGIMES:
+        raise MultimodelError(f'regimes: {len(raw)} regimes, more than the maximum '
+                              f'{MAX_REGIMES} (MAX_REGIMES)')
+    scheduling = doc.get('scheduling') or {}
+    if not isinstance(scheduling, Mapping):
+        raise MultimodelError('scheduling must be a mapping, e.g. {variable: screw_speed}')
     regimes = []
     for i, r in enumerate(raw):
         where = f'regimes[{i}]'
@@ -234,39 +259,64 @@ def parse_multimodel(doc: Mapping[str, Any]) -> MultimodelSpec:
         centre = _get(r, 'centre', where)
         armax = _get(r, 'armax', where)
         pi = _get(r, 'pi', where)
-        rng = r.get('range')
-        model = LocalArmax(
-            beta=_get(armax, 'beta', where + '.armax'),
-            gamma=_get(armax, 'gamma', where + '.armax'),
-            delta=_get(armax, 'delta', where + '.armax'),
-            ts_s=ts,
-            centre_input=_get(centre, 'screw_speed', where + '.centre'),
-            centre_output=_get(centre, 'melt_temperature', where + '.centre'),
-            state_b=b)
         try:
+            model = LocalArmax(
+                beta=_get(armax, 'beta', where + '.armax'),
+                gamma=_get(armax, 'gamma', where + '.armax'),
+                delta=_get(armax, 'delta', where + '.armax'),
+                ts_s=ts,
+                centre_input=_get(centre, 'screw_speed', where + '.centre'),
+                centre_output=_get(centre, 'melt_temperature', where + '.centre'),
+                state_b=b)
             regimes.append(Regime(
                 name=name, model=model,
                 pi=PiTuning(kc=_get(pi, 'kc', where + '.pi'),
                             tau_i_s=_get(pi, 'tau_i_s', where + '.pi')),
-                range=None if rng is None else (float(rng[0]), float(rng[1])),
-                fit_percent=None if r.get('fit_percent') is None else float(r['fit_percent'])))
+                range=_range(r.get('range')),
+                fit_percent=(None if r.get('fit_percent') is None
+                             else _finite('fit_percent', r['fit_percent']))))
         except MultimodelError as exc:
-            raise MultimodelError(f'{where}: {exc}') from exc
+            text = str(exc)
+            raise MultimodelError(text if text.startswith(where) else f'{where}: {text}'
+                                  ) from None
     return MultimodelSpec(name=str(doc.get('name', '')), regimes=tuple(regimes),
                           description=str(doc.get('description', '')),
-                          scheduling_variable=str(doc.get('scheduling', {}).get(
-                              'variable', 'screw_speed')), ts_s=ts)
+                          scheduling_variable=str(scheduling.get('variable', 'screw_speed')),
+                          ts_s=ts)
+
+
+def _range(value: Any) -> tuple[float, float] | None:
+    """A regime's ``range: [low, high]`` (rpm), or None."""
+    if value is None:
+        return None
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
+        raise MultimodelError(f'range must be [low, high], got {value!r}')
+    return _finite('range[0]', value[0]), _finite('range[1]', value[1])
 
 
 def load_multimodel(path: str | Path | None = None) -> MultimodelSpec:
-    """Load a ``tse-multimodel/1`` YAML file (default: the shipped thesis ch. 7 file)."""
+    """Load a ``tse-multimodel/1`` YAML file (default: the shipped thesis ch. 7 file).
+
+    Raises
+    ------
+    MultimodelError
+        Missing file, invalid YAML or any check of :func:`parse_multimodel`; the message
+        starts with the file path.
+    """
     if path is None or str(path) in ('', 'thesis_ch7', THESIS_CH7_FILE):
         path = Path(str(importlib.resources.files('tse_mpc') / 'models' / THESIS_CH7_FILE))
     path = Path(path)
     if not path.is_file():
         raise MultimodelError(f'multimodel file not found: {path}')
-    with path.open(encoding='utf-8') as fh:
-        return parse_multimodel(yaml.safe_load(fh))
+    try:
+        with path.open(encoding='utf-8') as fh:
+            doc = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise MultimodelError(f'{path}: not valid YAML: {exc}') from None
+    try:
+        return parse_multimodel(doc)
+    except MultimodelError as exc:
+        raise MultimodelError(f'{path}: {exc}') from None
 
 
 def thesis_ch7_spec() -> MultimodelSpec:

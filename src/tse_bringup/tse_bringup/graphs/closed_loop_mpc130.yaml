@@ -9,6 +9,7 @@ nodes:
     wait_for_topics: [die/melt_temperature]
   - name: mpc130
     module: tse_mpc.nmpc_node
+    start_mode: manual
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed]
     parameters: {regimes: [regime2]}
   - name: recorder

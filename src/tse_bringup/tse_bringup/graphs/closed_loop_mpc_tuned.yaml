@@ -12,6 +12,7 @@ nodes:
     wait_for_subscriptions: [die/melt_pressure]
   - name: mpc_tuned
     module: tse_mpc.mpc_node
+    start_mode: manual
     params_files: ['tse_mpc:config/mpc_node.tuned.params.yaml']
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
   - name: recorder

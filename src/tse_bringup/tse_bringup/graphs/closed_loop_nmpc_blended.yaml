@@ -12,6 +12,7 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc_blended
     module: tse_mpc.nmpc_node
+    start_mode: manual
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
     parameters: {variant: blended}
   - name: recorder

@@ -12,6 +12,7 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc_global
     module: tse_mpc.nmpc_node
+    start_mode: manual
     # bench/bench_multimodel_speed_range.py --controllers nmpc_global reads these parameters;
     # see the README (speed_range) for how they were chosen
     parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,

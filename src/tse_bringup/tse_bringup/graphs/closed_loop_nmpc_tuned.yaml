@@ -12,6 +12,7 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc_tuned
     module: tse_mpc.nmpc_node
+    start_mode: manual
     # bench/bench_multimodel_speed_range.py --move-weight 0.5: lower IAE than the n-PI on
     # every seed with the hour-scale wander on (the thesis's 1.0 is not); see the README
     parameters: {move_weight: 0.5}

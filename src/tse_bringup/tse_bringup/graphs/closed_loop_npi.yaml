@@ -12,6 +12,7 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: npi
     module: tse_mpc.npi_node
+    start_mode: manual
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node

@@ -12,6 +12,7 @@ nodes:
     wait_for_subscriptions: [die/melt_pressure]
   - name: pi
     module: tse_mpc.pi_node
+    start_mode: manual
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
   - name: recorder
     module: tse_bringup.recorder_node

@@ -30,6 +30,7 @@ nodes:
     wait_for_subscriptions: [die/melt_pressure]
   - name: mpc
     module: tse_mpc.mpc_node
+    start_mode: auto
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
     parameters: {start_auto: true}     # AUTO at once: the bridges then leave remote_waiting
   - name: recorder

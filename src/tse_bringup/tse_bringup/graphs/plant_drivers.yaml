@@ -20,6 +20,7 @@ nodes:
     parameters: {use_sim_time: false}
   - name: mpc
     module: tse_mpc.mpc_node
+    start_mode: manual
     parameters: {use_sim_time: false}
   - name: recorder
     module: tse_bringup.recorder_node

@@ -28,6 +28,7 @@ nodes:
     module: tse_mpc.ewma_filter_node
   - name: mpc
     module: tse_mpc.mpc_node
+    start_mode: auto
     parameters: {start_auto: true}     # AUTO at once: the bridges then leave remote_waiting
   - name: recorder
     module: tse_bringup.recorder_node
