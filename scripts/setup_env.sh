@@ -11,6 +11,24 @@ hash_inputs() {
       "$ROOT"/src/*/setup.py "$ROOT"/src/*/setup.cfg "$ROOT"/src/*/package.xml | sha256sum | cut -d' ' -f1
 }
 
+# Debian packages the test suite needs, so that the README's two commands work on a machine
+# that never ran .ci/run: socat (Modbus RTU over a pty pair) and headless Chromium with its
+# driver (the operator station's browser tests).
+need=()
+command -v socat >/dev/null 2>&1 || need+=(socat)
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
+command -v chromedriver >/dev/null 2>&1 || need+=(chromium-driver)
+if (( ${#need[@]} )); then
+  if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
+    echo "[setup] installing ${need[*]} (apt-get)" >&2
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" \
+        >/dev/null; } || echo "[setup] installing ${need[*]} failed" >&2
+  else
+    echo "[setup] missing ${need[*]} and not root (or no apt-get): install them, or the RTU" \
+         "and browser tests fail" >&2
+  fi
+fi
+
 want="$(hash_inputs)"
 if [[ -x "$VENV/bin/python" && -f "$VENV/.tse-inputs" && "$(cat "$VENV/.tse-inputs")" == "$want" ]]; then
   exit 0
@@ -29,6 +47,6 @@ done
 log="$VENV/.tse-editable.log"
 "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation "${args[@]}" >"$log" 2>&1 \
   || { cat "$log" >&2; echo "[setup] editable install failed" >&2; exit 1; }
-"$VENV/bin/python" -c 'import rclpy, numpy, scipy, control, osqp, rosbags, tse_bringup' \
+"$VENV/bin/python" -c 'import rclpy, numpy, scipy, control, osqp, rosbags, aiohttp, tse_bringup, tse_hmi' \
   || { echo "[setup] environment is broken" >&2; exit 1; }
 echo "$want" > "$VENV/.tse-inputs"

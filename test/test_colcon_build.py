@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['tse_bringup', 'tse_drivers', 'tse_ident', 'tse_mpc', 'tse_sim']
+PACKAGES = ['tse_bringup', 'tse_drivers', 'tse_hmi', 'tse_ident', 'tse_mpc', 'tse_sim']
 
 
 @pytest.mark.colcon

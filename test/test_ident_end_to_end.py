@@ -247,7 +247,11 @@ def test_load_experiment_refuses_an_aborted_or_unstarted_run(tmp_path):
 
 @pytest.mark.slow
 def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id):
-    """Two short RBS runs on the node graph at x100 -> fits -> 2x2 file -> MPC builds."""
+    """Two short RBS runs on the node graph at x50 -> fits -> 2x2 file -> MPC builds.
+
+    x50, not x100: on the shared 2-core machine the graph no longer keeps x100 without losing
+    samples, and the lost samples bias the fit (T_m/N gain +32 %, on main as well).
+    """
     from tse_bringup.scenario import Scenario
     from tse_bringup.scenario_runner import run_scenario
 
@@ -257,7 +261,7 @@ def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id)
     for name in ('rbs_speed', 'rbs_feed'):
         kind = name.split('_')[1]
         # the shipped scenario, shorter, faster, with the quick report (no Markdown pages)
-        sc = dataclasses.replace(Scenario.load(name), real_time_factor=100.0,
+        sc = dataclasses.replace(Scenario.load(name), real_time_factor=50.0,
                                  duration_s=20.0 + 14 * 40.0 + 40.0,
                                  report=f'tse_ident.scenario_report:{kind}_excitation_fits')
         runs[name] = run_scenario(sc, tmp_path / name, domain_id=domain_id, progress=False,

@@ -1,0 +1,427 @@
+"""The HMI node over loopback DDS with a real HTTP / WebSocket client.
+
+The ``line`` fixture (conftest) runs the simulator, the MPC and the HMI as separate processes.
+Every write goes through the real server: session cookie, CSRF token, role, validation, then
+the MPC's own ``~/enable`` and ``set_parameters`` services.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
+
+from tse_bringup.middleware import middleware_env
+from tse_bringup.testing.ros_processes import NodeSubprocess, claim_domain_id, wait_until
+from tse_hmi.audit import AuditLog
+from tse_hmi.client import HmiClient, controller_of, signal_of, wait_for_update
+
+SP = 'setpoint.melt_temperature'
+
+
+@pytest.fixture
+def op(ready_line, users):
+    c = HmiClient(ready_line.url)
+    assert c.login('op', users['op'][0]) == 200
+    yield c
+    c.close()
+
+
+def mpc_param(line, name):
+    return line.test.get_parameters('/tse/mpc', [name])[0]
+
+
+def set_mode(client, auto: bool):
+    status, body = client.action({'action': 'mode', 'line': '/tse', 'controller': 'mpc',
+                                  'auto': auto})
+    return status, body
+
+
+def _self_signed(tmp_path):
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, 'tse-hmi-test')])
+    now = datetime.datetime.now(datetime.timezone.utc)
+    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name)
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.SubjectAlternativeName(
+                [x509.IPAddress(ipaddress.ip_address('127.0.0.1'))]), critical=False)
+            .sign(key, hashes.SHA256()))
+    cert_path, key_path = tmp_path / 'cert.pem', tmp_path / 'key.pem'
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    key_path.write_bytes(key.private_bytes(serialization.Encoding.PEM,
+                                           serialization.PrivateFormat.PKCS8,
+                                           serialization.NoEncryption()))
+    return cert_path, key_path
+
+
+def test_start_refusals_and_tls(tmp_path, users_file, users):
+    """No users file: exit 2 with the reason. With TLS the station answers over HTTPS and
+    its session cookie is Secure; ``tse hmi`` starts the same station.
+    """
+    import ssl
+    cert, key = _self_signed(tmp_path)
+    with claim_domain_id(90, 101) as lease:
+        d = lease.domain_id
+        none = NodeSubprocess('tse_hmi.hmi_node', d, params={'port': 0})
+        tls = NodeSubprocess('tse_hmi.hmi_node', d, params={
+            'port': 0, 'users_file': str(users_file), 'tls_cert': str(cert),
+            'tls_key': str(key), 'port_file': str(tmp_path / 'port'),
+            'audit_file': str(tmp_path / 'audit.jsonl')})
+        cli_port = tmp_path / 'cli_port'
+        cli = subprocess.Popen(
+            [str(Path(sys.executable).with_name('tse')), 'hmi', '--users-file', str(users_file),
+             '--port', '0', '--port-file', str(cli_port), '--audit-file',
+             str(tmp_path / 'cli_audit.jsonl')], env=middleware_env(None, domain_id=d),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True)
+        try:
+            assert none.wait(30.0) == 2
+            assert 'users_file is required' in none.output()
+            wait_until(lambda: (tmp_path / 'port').exists() or tls.popen.poll() is not None,
+                       30.0, what='TLS station port')
+            assert tls.popen.poll() is None, tls.output()
+            url = f'https://127.0.0.1:{int((tmp_path / "port").read_text())}'
+            c = HmiClient(url)
+            ctx = ssl.create_default_context(cafile=str(cert))
+            status, body, headers = c._run(_get_tls(c, url + '/api/session', ctx))
+            assert status == 401
+            status, body, headers = c._run(_post_tls(c, url + '/api/login', ctx, users))
+            assert status == 200 and 'Secure' in headers['Set-Cookie']
+            c.close()
+            # `tse hmi` (tse.commands plugin) serves the same station and stops cleanly
+            wait_until(lambda: cli_port.exists() or cli.poll() is not None, 30.0,
+                       what='tse hmi port file')
+            assert cli.poll() is None, cli.communicate()[0]
+            plain = HmiClient(f'http://127.0.0.1:{int(cli_port.read_text())}')
+            assert plain.login('vi', users['vi'][0]) == 200
+            plain.close()
+            os.killpg(cli.pid, signal.SIGINT)
+            assert cli.wait(20.0) == 0
+        finally:
+            tls.stop()
+            if cli.poll() is None:
+                os.killpg(cli.pid, signal.SIGKILL)
+                cli.wait(5.0)
+
+
+async def _get_tls(c, url, ctx):
+    async with c.http.get(url, ssl=ctx) as r:
+        return r.status, await r.text(), dict(r.headers)
+
+
+async def _post_tls(c, url, ctx, users):
+    origin = url.rsplit('/api', 1)[0]
+    async with c.http.post(url, ssl=ctx, json={'user': 'op', 'password': users['op'][0]},
+                           headers={'Origin': origin}) as r:
+        return r.status, await r.text(), dict(r.headers)
+
+
+def test_login_cookie_and_live_overview(ready_line, users):
+    c = HmiClient(ready_line.url)
+    try:
+        assert c.get_json('/api/session')[0] == 401
+        assert c.login('op', 'wrong-password') == 401
+        assert c.login('op', users['op'][0]) == 200
+        cookie = c.last_set_cookie
+        assert 'HttpOnly' in cookie and 'SameSite=Strict' in cookie, cookie
+        status, body = c.get_json('/api/session')
+        assert status == 200 and body['role'] == 'operator'
+        assert c.ws_connect('/tse') == 101
+        first = wait_for_update(c, lambda u: signal_of(u, 'die/melt_temperature')['quality']
+                                == 'fresh')
+        tm = signal_of(first, 'die/melt_temperature')
+        assert tm['unit'] == 'degC' and 150 < tm['value'] < 300 and tm['age'] < 1.5
+        assert signal_of(first, 'drive/torque')['unit'] == 'N·m'
+        topics = {s['topic'] for s in first['signals']}
+        assert {'barrel/zone5/temperature', 'die/melt_pressure/filtered',
+                'feeder/feed_rate/setpoint', 'drive/screw_speed/command'} <= topics
+        # live at about 10 Hz: the next updates carry newer sim time
+        t0, n, start = first['t'], 0, time.monotonic()
+        while n < 10:
+            u = c.ws_recv()
+            n += 1
+        assert u['t'] > t0
+        assert 0.5 < (time.monotonic() - start) < 3.0
+        names = {d['name'] for d in u['diagnostics']}
+        assert '/tse/mpc' in names and '/tse/extruder_sim' in names
+        assert '/tse' in c.get_json('/api/lines')[1]['lines']
+        # the page and its vendored uPlot come from the node, with a strict CSP
+        status, html, headers = c.request('GET', '/', origin=None)
+        assert status == 200 and "default-src 'self'" in headers['Content-Security-Policy']
+        assert 'http://' not in html and 'https://' not in html
+        status, js, _ = c.request('GET', '/static/vendor/uplot/uPlot.iife.min.js', origin=None)
+        assert status == 200 and 'uPlot (v1.6.32)' in js
+    finally:
+        c.close()
+
+
+def test_websocket_origin_and_login_required(ready_line, users):
+    anon = HmiClient(ready_line.url)
+    assert anon.ws_connect('/tse') == 401
+    anon.close()
+    c = HmiClient(ready_line.url)
+    assert c.login('vi', users['vi'][0]) == 200
+    assert c.ws_connect('/tse', origin='http://evil.example') == 403
+    assert c.ws_connect('/tse', origin=None) == 403
+    assert c.ws_connect('/tse') == 101
+    c.close()
+
+
+def test_manual_auto_and_back(op, ready_line):
+    status, body = set_mode(op, True)
+    assert status == 200 and body['ok'], body
+    assert 'AUTO' in body['message']
+    assert op.ws_connect('/tse') == 101
+    u = wait_for_update(op, lambda u: controller_of(u)['mode'] == 'auto')
+    assert controller_of(u)['last_answer'].startswith('accepted')
+    status, body = set_mode(op, False)
+    assert status == 200 and body['message'] == 'MANUAL'
+    wait_for_update(op, lambda u: controller_of(u)['mode'] == 'manual')
+
+
+def test_setpoint_read_back_and_rejection_reason(op, ready_line):
+    status, body = op.action({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc',
+                              'name': SP, 'value': 212.5})
+    assert status == 200 and body['ok'], body
+    assert mpc_param(ready_line, SP) == 212.5
+    status, body = op.action({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc',
+                              'name': SP, 'value': 400.0})
+    assert status == 409 and not body['ok']
+    assert 'mpc refused' in body['message'] and 'out of range' in body['message']
+    assert 'Max: 350.0' in body['message']
+    assert mpc_param(ready_line, SP) == 212.5
+    op.action({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc', 'name': SP,
+               'value': 211.0})
+
+
+def test_viewer_write_refused_and_nothing_changes(ready_line, users):
+    before = mpc_param(ready_line, SP)
+    c = HmiClient(ready_line.url)
+    assert c.login('vi', users['vi'][0]) == 200
+    status, body = c.action({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc',
+                             'name': SP, 'value': before + 1.0})
+    assert status == 403 and 'viewer' in body['message']
+    status, _ = c.action({'action': 'mode', 'line': '/tse', 'controller': 'mpc',
+                          'auto': True})
+    assert status == 403
+    c.close()
+    assert mpc_param(ready_line, SP) == before
+
+
+def test_engineer_only_tuning(op, ready_line, users):
+    status, body = op.action({'action': 'tune', 'line': '/tse', 'controller': 'mpc',
+                              'name': 'weights.melt_temperature', 'value': 4.0})
+    assert status == 403
+    eng = HmiClient(ready_line.url)
+    assert eng.login('eng', users['eng'][0]) == 200
+    status, body = eng.action({'action': 'tune', 'line': '/tse', 'controller': 'mpc',
+                               'name': 'weights.melt_temperature', 'value': 4.0})
+    assert status == 200, body
+    assert mpc_param(ready_line, 'weights.melt_temperature') == 4.0
+    eng.action({'action': 'tune', 'line': '/tse', 'controller': 'mpc',
+                'name': 'weights.melt_temperature', 'value': 3.0})
+    eng.close()
+
+
+def test_csrf_and_origin_required_on_writes(op, ready_line):
+    before = mpc_param(ready_line, SP)
+    payload = {'action': 'setpoint', 'line': '/tse', 'controller': 'mpc', 'name': SP,
+               'value': before + 1.0}
+    status, body = op.action(payload, csrf=False)
+    assert status == 403 and 'CSRF' in body['message']
+    status, body = op.action(payload, csrf='forged-token')
+    assert status == 403
+    status, body, _ = op.request('POST', '/api/action', data=json.dumps(payload),
+                                 headers={'X-CSRF-Token': op.csrf,
+                                          'Content-Type': 'application/json'},
+                                 origin='http://evil.example')
+    assert status == 403 and 'cross-origin' in body['message']
+    assert mpc_param(ready_line, SP) == before
+
+
+@pytest.mark.parametrize('raw, status, text', [
+    ('{"action": "setpoint", "line": "/tse"', 400, 'malformed JSON'),
+    ('[1, 2]', 400, 'JSON object'),
+    ('{"action": "launch"}', 400, 'unknown action'),
+    ('{"action": "manual", "line": "/tse", "topic": "drive/torque", "value": 1}', 404,
+     'unknown topic'),
+    ('{"action": "setpoint", "line": "/tse", "controller": "mpc", "name": "ts_s", '
+     '"value": 2}', 404, 'unknown parameter'),
+    ('{"action": "setpoint", "line": "/tse", "controller": "mpc", "name": '
+     '"setpoint.melt_temperature", "value": 1e300}', 400, 'sane range'),
+    ('{"action": "setpoint", "line": "/tse", "controller": "mpc", "name": '
+     '"setpoint.melt_temperature", "value": NaN}', 400, 'NaN'),
+    ('{"action": "setpoint", "line": "/tse", "controller": "mpc", "name": '
+     '"setpoint.melt_temperature", "value": "212"}', 400, 'must be a number'),
+    ('{"action": "setpoint", "line": "/nowhere", "controller": "mpc", "name": '
+     '"setpoint.melt_temperature", "value": 212}', 404, 'unknown line'),
+    ('{"action": "setpoint", "line": "/tse", "controller": "nmpc_controller", "name": '
+     '"setpoint.melt_temperature", "value": 212}', 404, 'not running'),
+    ('{"action": "mode", "line": "/tse", "controller": "mpc", "auto": true, "x": 1}', 400,
+     'unknown field'),
+])
+def test_bad_input_is_refused_with_a_reason(op, ready_line, raw, status, text):
+    before = mpc_param(ready_line, SP)
+    got, body = op.action(raw=raw)
+    assert got == status, body
+    assert text in body['message'], body
+    assert mpc_param(ready_line, SP) == before
+
+
+def test_manual_values_only_in_manual_and_inside_bounds(op, ready_line):
+    commands = ready_line.test.subscribe(Float64, '/tse/drive/screw_speed/command')
+    set_mode(op, False)
+    status, body = op.action({'action': 'manual', 'line': '/tse',
+                              'topic': 'drive/screw_speed/command', 'value': 200.0})
+    assert status == 409 and 'outside the controller\'s bounds [110, 170]' in body['message']
+    status, body = op.action({'action': 'manual', 'line': '/tse',
+                              'topic': 'drive/screw_speed/command', 'value': 141.5})
+    assert status == 200, body
+    ready_line.test.wait_until(lambda: any(m.data == 141.5 for m in commands), 10.0,
+                               'manual command on the topic')
+    assert not any(m.data == 200.0 for m in commands)
+    status, body = set_mode(op, True)
+    assert status == 200, body
+    assert op.ws_connect('/tse') == 101
+    wait_for_update(op, lambda u: controller_of(u)['mode'] == 'auto')
+    status, body = op.action({'action': 'manual', 'line': '/tse',
+                              'topic': 'drive/screw_speed/command', 'value': 140.0})
+    assert status == 409 and 'only in MANUAL' in body['message']
+    set_mode(op, False)
+    op.action({'action': 'manual', 'line': '/tse', 'topic': 'drive/screw_speed/command',
+               'value': 140.0})
+
+
+def test_writes_are_rate_limited(ready_line, users):
+    c = HmiClient(ready_line.url)
+    assert c.login('op2', users['op2'][0]) == 200
+    codes = [c.action({'action': 'ack', 'key': 'no such alarm'})[0] for _ in range(16)]
+    c.close()
+    assert 429 in codes and codes[0] == 409, codes
+
+
+def test_every_write_is_audited_to_file_and_events(op, ready_line):
+    events = ready_line.test.subscribe(String, '/tse/events')
+    op.action({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc', 'name': SP,
+               'value': 400.0})
+    ready_line.test.wait_until(lambda: any('operator_action' in m.data for m in events), 10.0,
+                               'audit record on events')
+    rec = next(json.loads(m.data) for m in events if 'operator_action' in m.data)
+    assert rec['user'] == 'op' and rec['target'] == 'mpc/' + SP
+    assert rec['accepted'] is False and 'out of range' in rec['reason']
+    assert rec['new'] == 400.0 and rec['old'] == 211.0
+    records = AuditLog.read(ready_line.audit)
+    assert any(r['action'] == 'setpoint' and r['accepted'] and r['new'] == 212.5
+               for r in records)
+    assert any(r['action'] == 'setpoint' and r['role'] == 'viewer' and not r['accepted']
+               for r in records)
+    assert any(r['action'] == 'login' and not r['accepted'] for r in records)
+
+
+def test_second_line_and_stale_line(op, ready_line):
+    pub = ready_line.test.node.create_publisher(Float64, '/line2/tse/die/melt_temperature', 10)
+    deadline = time.monotonic() + 20.0
+    while '/line2/tse' not in op.get_json('/api/lines')[1]['lines']:
+        pub.publish(Float64(data=211.0))
+        ready_line.test.spin(0.1)
+        assert time.monotonic() < deadline, 'second line not discovered'
+    weights = ready_line.test.node.create_publisher(Float64MultiArray,
+                                                    '/line2/tse/scheduler/weights', 10)
+    msg = Float64MultiArray(data=[0.25, 0.75, 0.0])
+    msg.layout.dim = [MultiArrayDimension(label='regime1,regime2,regime3', size=3, stride=3)]
+    assert op.ws_connect('/line2/tse') == 101
+
+    def with_weights(u):
+        pub.publish(Float64(data=211.0))
+        weights.publish(msg)
+        return u['line'] == '/line2/tse' and u['weights']['values'] == [0.25, 0.75, 0.0]
+    u = wait_for_update(op, with_weights)
+    assert u['weights']['labels'] == ['regime1', 'regime2', 'regime3']
+    assert u['frame']['values']['h.1'] == 0.75
+    assert '/tse' in u['lines'] and '/line2/tse' in u['lines']
+    pub.publish(Float64(data=float('nan')))
+    ready_line.test.spin(0.2)
+    u = wait_for_update(op, lambda u: signal_of(u, 'die/melt_temperature')['quality'] == 'nan')
+    # silence: the line goes stale and refuses plant writes
+    u = wait_for_update(op, lambda u: signal_of(u, 'die/melt_temperature')['quality']
+                        == 'stale', 10.0)
+    status, body = op.action({'action': 'manual', 'line': '/line2/tse',
+                              'topic': 'drive/screw_speed/command', 'value': 140.0})
+    assert status == 409 and 'is stale' in body['message'] and 'nothing sent' in body['message']
+    key = '/line2/tse: signal die/melt_temperature'
+    u = wait_for_update(op, lambda u: any(a['key'] == key for a in u['alarms']))
+    alarm = next(a for a in u['alarms'] if a['key'] == key)
+    assert alarm['state'] == 'unack_active' and alarm['severity'] == 'ERROR'
+    status, body = op.action({'action': 'ack', 'key': key})
+    assert status == 200 and 'unack_active -> ack_active' in body['message'], body
+    u = wait_for_update(op, lambda u: any(a['key'] == key and a['state'] == 'ack_active'
+                                          and a['acked_by'] == 'op' for a in u['alarms']))
+    status, body = op.action({'action': 'ack', 'key': 'no such alarm'})
+    assert status == 409 and 'unknown alarm' in body['message']
+    ready_line.test.node.destroy_publisher(pub)
+    ready_line.test.node.destroy_publisher(weights)
+
+
+def test_history_and_csv(op, ready_line):
+    status, body = op.get_json('/api/history?line=/tse&span=30&period=1')
+    assert status == 200 and len(body['t']) >= 3
+    dt = [b - a for a, b in zip(body['t'], body['t'][1:])]
+    assert min(dt) >= 0.99
+    assert any(v is not None and math.isfinite(v)
+               for v in body['series']['die/melt_temperature'])
+    status, text, headers = op.request('GET', '/api/trend.csv?line=/tse&span=30', origin=None)
+    assert status == 200 and headers['Content-Type'].startswith('text/csv')
+    header = text.splitlines()[0].split(',')
+    assert header[0] == 'time_s' and 'die/melt_temperature' in header
+    assert op.get_json('/api/history?line=/tse&span=nan')[0] == 400
+
+
+def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
+    from tse_ident import excitation_design as xd
+    seq = xd.steps([141.0, 139.0], 100.0, unit='rpm', channel='drive/screw_speed/command')
+    path = tmp_path / 'seq.json'
+    path.write_text(seq.to_json())
+    ns = '/line3/tse'
+    tm = ready_line.test.node.create_publisher(Float64, ns + '/die/melt_temperature', 10)
+    exc = NodeSubprocess('tse_ident.excitation_node', ready_line.domain, namespace=ns,
+                         params={'sequence_files': [str(path)], 'period_s': 0.1})
+    try:
+        deadline = time.monotonic() + 30.0
+        while ns not in op.get_json('/api/lines')[1]['lines']:
+            tm.publish(Float64(data=211.0))
+            ready_line.test.spin(0.1)
+            assert time.monotonic() < deadline, 'line3 not discovered'
+        assert op.ws_connect(ns) == 101
+
+        def playing(u):
+            tm.publish(Float64(data=211.0))
+            e = u['excitation']
+            return u['line'] == ns and e.get('progress', 0) > 0 and isinstance(
+                e.get('metadata'), dict) and e['metadata'].get('state') == 'playing'
+        u = wait_for_update(op, playing, 30.0)
+        assert 0 < u['excitation']['progress'] < 1
+        assert 'channels' in u['excitation']['metadata']
+        status, body = op.action({'action': 'abort_excitation', 'line': ns})
+        assert status == 200 and 'nominal' in body['message'], body
+        assert exc.wait(30.0) == 3
+        status, body = op.action({'action': 'record', 'line': ns, 'start': True})
+        assert status == 409 and 'no ~/start service' in body['message']
+    finally:
+        exc.stop()
+        ready_line.test.node.destroy_publisher(tm)

@@ -1,0 +1,280 @@
+// tse operator station page: no framework, uPlot (vendored) for trends, everything from the node.
+'use strict';
+(function () {
+  const $ = (id) => document.getElementById(id);
+  const S = { csrf: null, role: null, user: null, line: null, ws: null, last: null,
+    paused: false, span: 300, rate: 10, tab: 'overview', charts: [], data: null,
+    rowsBuilt: false, weightLabels: '' };
+  window.__hmi = { updates: 0, seen: [], lastMessage: null, actions: [] };
+
+  const fmt = (v, d = 2) => (v === null || v === undefined || !isFinite(v)) ? '—' : Number(v).toFixed(d);
+  const esc = (s) => String(s).replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
+  function clock(s) { s = ((s % 86400) + 86400) % 86400; const h = Math.floor(s / 3600), m = Math.floor(s / 60) % 60, x = Math.floor(s % 60);
+    return [h, m, x].map((n) => String(n).padStart(2, '0')).join(':'); }
+
+  function show(ok, text) {
+    const el = $('action-msg'); el.textContent = text; el.className = 'msg banner ' + (ok ? 'ok' : 'err');
+    window.__hmi.actions.push({ ok: ok, text: text });
+  }
+
+  async function api(path, opts) {
+    const r = await fetch(path, Object.assign({ credentials: 'same-origin' }, opts || {}));
+    let body = null; try { body = await r.json(); } catch (e) { body = null; }
+    return { status: r.status, body: body };
+  }
+
+  async function act(payload) {
+    if (!S.csrf) { show(false, 'not logged in'); return null; }
+    const r = await api('/api/action', { method: 'POST', headers: { 'Content-Type': 'application/json', 'X-CSRF-Token': S.csrf },
+      body: JSON.stringify(payload) });
+    const msg = (r.body && r.body.message) || ('HTTP ' + r.status);
+    show(r.status === 200 && r.body && r.body.ok, (r.status === 200 ? '' : (r.status === 403 ? 'refused: ' : 'rejected: ')) + msg);
+    return r;
+  }
+  window.__hmiAct = act;
+
+  // ---- login ----
+  async function boot() {
+    const r = await api('/api/session');
+    if (r.status === 200 && r.body && r.body.ok) { start(r.body); } else { $('login-view').classList.remove('hidden'); }
+  }
+  $('login-form').addEventListener('submit', async (ev) => {
+    ev.preventDefault();
+    const r = await api('/api/login', { method: 'POST', headers: { 'Content-Type': 'application/json' },
+      body: JSON.stringify({ user: $('user').value, password: $('password').value }) });
+    if (r.status === 200 && r.body.ok) { $('password').value = ''; start(r.body); }
+    else { $('login-msg').textContent = (r.body && r.body.message) || ('HTTP ' + r.status); $('login-msg').className = 'msg err'; }
+  });
+  $('logout-btn').addEventListener('click', async () => {
+    await api('/api/logout', { method: 'POST', headers: { 'X-CSRF-Token': S.csrf || '' } });
+    location.reload();
+  });
+
+  function start(sess) {
+    S.csrf = sess.csrf; S.role = sess.role; S.user = sess.user;
+    $('login-view').classList.add('hidden'); $('app-view').classList.remove('hidden');
+    $('who').textContent = sess.user + ' (' + sess.role + ')';
+    document.querySelectorAll('button.write').forEach((b) => { b.disabled = sess.role === 'viewer'; });
+    if (sess.role === 'viewer') { document.querySelectorAll('#tab-controller input').forEach((i) => { i.disabled = true; }); }
+    connect();
+  }
+
+  // ---- push ----
+  function connect() {
+    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+    const ws = new WebSocket(proto + '//' + location.host + '/ws' + (S.line ? '?line=' + encodeURIComponent(S.line) : ''));
+    S.ws = ws;
+    ws.onopen = () => { $('conn').textContent = 'live'; $('conn').className = 'conn ok'; };
+    ws.onclose = () => { $('conn').textContent = 'disconnected'; $('conn').className = 'conn bad'; setTimeout(() => boot2(), 1000); };
+    ws.onmessage = (ev) => { const m = JSON.parse(ev.data); onUpdate(m); };
+  }
+  async function boot2() { const r = await api('/api/session'); if (r.status === 200) connect(); else location.reload(); }
+
+  function onUpdate(m) {
+    const first = S.line === null;
+    if (S.line !== null && m.line !== S.line) return; // old line's message still in flight
+    S.line = m.line; S.last = m; window.__hmi.updates += 1; window.__hmi.lastMessage = m;
+    const sel = $('line');
+    if (sel.options.length !== m.lines.length) {
+      sel.innerHTML = m.lines.map((l) => '<option>' + esc(l) + '</option>').join('');
+    }
+    sel.value = m.line;
+    renderOverview(m); renderController(m); renderAlarms(m); renderRecording(m);
+    trendUpdate(m, first);
+  }
+  $('line').addEventListener('change', () => {
+    S.line = $('line').value; S.data = null; S.rowsBuilt = false;
+    if (S.ws) S.ws.send(JSON.stringify({ line: S.line }));
+    loadHistory();
+  });
+
+  // ---- overview ----
+  function renderOverview(m) {
+    const tb = document.querySelector('#signals tbody');
+    if (!S.rowsBuilt) {
+      tb.innerHTML = m.signals.map((s) => '<tr data-topic="' + esc(s.topic) + '"><td>' + esc(s.label) + '</td><td>' + esc(s.topic) +
+        '</td><td class="num v"></td><td>' + esc(s.unit) + '</td><td class="num a"></td><td class="q"></td></tr>').join('');
+      S.rowsBuilt = true;
+    }
+    const rows = tb.rows;
+    m.signals.forEach((s, i) => {
+      const r = rows[i]; if (!r) return;
+      r.cells[2].textContent = s.quality === 'nan' ? 'NaN' : fmt(s.value, s.unit === 'kg/h' ? 3 : 2);
+      r.cells[4].textContent = s.age === null ? '—' : s.age.toFixed(1) + ' s';
+      r.cells[5].textContent = s.quality; r.cells[5].className = 'q q-' + s.quality;
+      if (s.topic === 'die/melt_temperature' && s.value !== null) {
+        const seen = window.__hmi.seen; seen.push([s.value, Date.now()]); if (seen.length > 3000) seen.splice(0, 1000);
+      }
+    });
+    const by = {}; m.signals.forEach((s) => { by[s.topic] = s; });
+    $('big-tm').textContent = fmt(by['die/melt_temperature'].value);
+    $('big-pm').textContent = fmt(by['die/melt_pressure'].value, 1);
+    $('big-n').textContent = fmt(by['drive/screw_speed'].value, 1);
+    $('big-f').textContent = fmt(by['feeder/feed_rate'].value, 3);
+    // field connections: the PLC / feeder bridges' diagnostics (or the simulator's)
+    const conn = m.diagnostics.filter((d) => /(plc_bridge|feeder_bridge|extruder_sim|virtual_devices)$/.test(d.name.split(':')[0]));
+    $('connections').innerHTML = conn.length ? 'Connections: ' + conn.map((d) => '<span class="lv-' + d.level + '">' +
+      esc(d.name.split('/').pop().replace(': ', ' · ')) + ' ' + d.level + (d.values.state ? ' (' + esc(d.values.state) + ')' : '') + ': ' +
+      esc(d.message) + '</span>').join(' · ') : 'Connections: no simulator or bridge reports on this line';
+    const c = activeCtrl(m); $('big-mode').textContent = c ? (c.name + ' ' + (c.mode || '?').toUpperCase()) : 'no controller';
+  }
+
+  // ---- controller faceplate ----
+  function activeCtrl(m) {
+    const sel = $('ctrl');
+    const names = m.controllers.map((c) => c.name);
+    if (sel.dataset.names !== names.join(',')) {
+      sel.innerHTML = names.map((n) => '<option>' + esc(n) + '</option>').join('');
+      sel.dataset.names = names.join(',');
+      if (m.active_controller) sel.value = m.active_controller;
+    }
+    return m.controllers.find((c) => c.name === sel.value) || null;
+  }
+  function renderController(m) {
+    const c = activeCtrl(m);
+    const p = c ? c.params : {};
+    $('mode').textContent = c ? (c.mode || 'unknown').toUpperCase() : 'no controller on this line';
+    $('ctrl-status').textContent = c ? (c.status || '—') : '—';
+    $('ctrl-answer').textContent = c ? (c.last_answer || '—') : '—';
+    $('sp-tm-cur').textContent = fmt(p['setpoint.melt_temperature']);
+    $('sp-pm-cur').textContent = fmt(p['setpoint.melt_pressure'], 1);
+    const by = {}; m.signals.forEach((s) => { by[s.topic] = s; });
+    $('man-n-cur').textContent = fmt(by['drive/screw_speed/command'].value, 1);
+    $('man-f-cur').textContent = fmt(by['feeder/feed_rate/command'].value, 3);
+    const rows = [['N min', 'screw_speed.min_rpm', 'rpm'], ['N max', 'screw_speed.max_rpm', 'rpm'], ['N rate', 'screw_speed.rate_rpm_s', 'rpm/s'],
+      ['F min', 'feed_rate.min_kg_h', 'kg/h'], ['F max', 'feed_rate.max_kg_h', 'kg/h'], ['F rate', 'feed_rate.rate_kg_h_s', 'kg/h/s']];
+    document.querySelector('#bounds tbody').innerHTML = rows.map((r) => '<tr><td>' + r[0] + '</td><td>' + esc(r[1]) + '</td><td class="num">' +
+      fmt(p[r[1]], 3) + '</td><td>' + r[2] + '</td></tr>').join('');
+    const manual = c && c.mode === 'manual' && S.role !== 'viewer';
+    ['man-n-btn', 'man-f-btn'].forEach((id) => { $(id).disabled = !manual; });
+  }
+  function ctrlName() { return $('ctrl').value; }
+  $('btn-auto').addEventListener('click', () => act({ action: 'mode', line: S.line, controller: ctrlName(), auto: true }));
+  $('btn-manual').addEventListener('click', () => act({ action: 'mode', line: S.line, controller: ctrlName(), auto: false }));
+  function numberOf(id) { const t = $(id).value.trim(); if (t === '') return null; const v = Number(t); return v; }
+  function sendNumber(id, payload) {
+    const v = numberOf(id);
+    if (v === null || !isFinite(v)) { show(false, 'rejected: enter a finite number'); return; }
+    payload.value = v; act(payload);
+  }
+  $('sp-tm-btn').addEventListener('click', () => sendNumber('sp-tm', { action: 'setpoint', line: S.line, controller: ctrlName(), name: 'setpoint.melt_temperature' }));
+  $('sp-pm-btn').addEventListener('click', () => sendNumber('sp-pm', { action: 'setpoint', line: S.line, controller: ctrlName(), name: 'setpoint.melt_pressure' }));
+  $('man-n-btn').addEventListener('click', () => sendNumber('man-n', { action: 'manual', line: S.line, topic: 'drive/screw_speed/command' }));
+  $('man-f-btn').addEventListener('click', () => sendNumber('man-f', { action: 'manual', line: S.line, topic: 'feeder/feed_rate/command' }));
+
+  // ---- alarms, diagnostics, events ----
+  function renderAlarms(m) {
+    const unack = m.alarms.filter((a) => a.state.startsWith('unack')).length;
+    $('alarm-count').textContent = unack ? String(unack) : '';
+    if (S.tab !== 'alarms') return;
+    document.querySelector('#alarms tbody').innerHTML = m.alarms.map((a) => '<tr class="st-' + a.state + '"><td>' + a.state + '</td><td class="lv-' + a.severity + '">' +
+      a.severity + '</td><td>' + esc(a.key) + '</td><td>' + esc(a.message) + '</td><td>' + new Date(a.since * 1000).toLocaleTimeString() +
+      '</td><td>' + (a.state.startsWith('unack') ? '<button class="ack write" data-key="' + esc(a.key) + '">Ack</button>' : esc(a.acked_by)) + '</td></tr>').join('');
+    document.querySelector('#diagnostics tbody').innerHTML = m.diagnostics.map((d) => '<tr><td class="lv-' + d.level + '">' + d.level + '</td><td>' + esc(d.name) +
+      '</td><td>' + esc(d.message) + '</td><td class="num">' + d.age.toFixed(1) + ' s</td><td class="vals">' +
+      esc(Object.entries(d.values).slice(0, 12).map((kv) => kv[0] + '=' + kv[1]).join(' · ')) + '</td></tr>').join('');
+    const items = m.audit.map((r) => ['action', new Date(r.time * 1000).toLocaleTimeString() + ' ' + r.user + ' ' + r.action + ' ' + r.target + ' ' +
+      JSON.stringify(r.old) + ' -> ' + JSON.stringify(r.new) + ' ' + (r.accepted ? 'accepted' : 'REJECTED: ' + r.reason)])
+      .concat(m.events.filter((e) => e.source !== 'hmi').map((e) => ['event', new Date(e._received * 1000).toLocaleTimeString() + ' ' + JSON.stringify(e)]));
+    $('events').innerHTML = items.map((i) => '<li class="' + i[0] + '">' + esc(i[1]) + '</li>').join('');
+    document.querySelectorAll('button.ack').forEach((b) => { b.disabled = S.role === 'viewer'; });
+  }
+  $('alarms').addEventListener('click', (ev) => {
+    const b = ev.target.closest('button.ack'); if (b) act({ action: 'ack', key: b.dataset.key });
+  });
+  $('ack-all-btn').addEventListener('click', () => act({ action: 'ack_all', line: S.line }));
+
+  // ---- recording and identification ----
+  function renderRecording(m) {
+    const rec = m.diagnostics.find((d) => /\/recorder$/.test(d.name.split(':')[0]));
+    $('rec-state').textContent = rec ? (rec.level + ' ' + rec.message) : 'no recorder node on this line';
+    const e = m.excitation || {};
+    if (e.progress !== undefined) {
+      $('exc-progress').value = e.progress;
+      $('exc-pct').textContent = (100 * e.progress).toFixed(1) + ' %' + (e.age > 5 ? ' (no update for ' + e.age.toFixed(0) + ' s)' : '');
+    }
+    if (e.metadata && S.tab === 'recording') $('exc-meta').textContent = JSON.stringify(e.metadata, null, 1);
+  }
+  $('rec-start').addEventListener('click', () => act({ action: 'record', line: S.line, start: true }));
+  $('rec-stop').addEventListener('click', () => act({ action: 'record', line: S.line, start: false }));
+  $('exc-abort').addEventListener('click', () => { if (confirm('Abort the excitation and ramp to nominal?')) act({ action: 'abort_excitation', line: S.line }); });
+
+  // ---- tabs ----
+  document.querySelectorAll('nav .tab').forEach((b) => b.addEventListener('click', () => {
+    document.querySelectorAll('nav .tab').forEach((x) => x.classList.toggle('active', x === b));
+    S.tab = b.dataset.tab;
+    document.querySelectorAll('.tab-page').forEach((p) => p.classList.toggle('hidden', p.id !== 'tab-' + S.tab));
+    if (S.tab === 'trends') { buildCharts(); redraw(); }
+    if (S.last) { renderAlarms(S.last); renderRecording(S.last); }
+  }));
+
+  // ---- trends ----
+  const CHARTS = [
+    { title: 'T_m die melt temperature [°C]', cols: [['die/melt_temperature', 'T_m', '#c0392b'], ['die/melt_temperature/filtered', 'T_m filtered', '#e59866'], ['sp.melt_temperature', 'set-point', '#17202a', [6, 4]]] },
+    { title: 'P_m die melt pressure [psi]', cols: [['die/melt_pressure', 'P_m', '#2471a3'], ['die/melt_pressure/filtered', 'P_m filtered', '#85c1e9'], ['sp.melt_pressure', 'set-point', '#17202a', [6, 4]]] },
+    { title: 'N screw speed [rpm]', cols: [['drive/screw_speed', 'N', '#1e8449'], ['drive/screw_speed/command', 'command', '#7d3c98'], ['screw_speed.min_rpm', 'min', '#999', [2, 3]], ['screw_speed.max_rpm', 'max', '#999', [2, 3]]] },
+    { title: 'F feed rate [kg/h]', cols: [['feeder/feed_rate', 'F', '#b9770e'], ['feeder/feed_rate/command', 'command', '#7d3c98'], ['feed_rate.min_kg_h', 'min', '#999', [2, 3]], ['feed_rate.max_kg_h', 'max', '#999', [2, 3]]] },
+    { title: 'drive torque [N·m]', cols: [['drive/torque', 'torque', '#5d6d7e']] },
+    { title: 'barrel zones [°C]', cols: [1, 2, 3, 4, 5].map((i) => ['barrel/zone' + i + '/temperature', 'zone ' + i, ['#c0392b', '#d35400', '#b7950b', '#1e8449', '#2471a3'][i - 1]]) },
+    { title: 'regime weights h_i', weights: true, cols: [0, 1, 2, 3, 4, 5].map((i) => ['h.' + i, 'h' + (i + 1), ['#c0392b', '#1e8449', '#2471a3', '#b7950b', '#7d3c98', '#5d6d7e'][i]]) },
+  ];
+  function emptyData() { const d = { t: [] }; CHARTS.forEach((c) => c.cols.forEach((col) => { d[col[0]] = []; })); return d; }
+  function buildCharts() {
+    if (S.charts.length) return;
+    const host = $('charts');
+    const labels = (S.last && S.last.weights.labels) || [];
+    CHARTS.forEach((c) => {
+      const div = document.createElement('div'); div.className = 'chart';
+      div.innerHTML = '<h4>' + esc(c.title) + '</h4>'; host.appendChild(div);
+      if (c.weights) { div.dataset.weights = '1'; div.classList.toggle('hidden', !labels.length); }
+      const series = [{ value: (u, v) => v === null ? '—' : clock(v) }].concat(c.cols.map((col, i) => ({
+        label: c.weights && labels[i] ? labels[i] : col[1], stroke: col[2], dash: col[3], width: 1.5, spanGaps: false,
+        value: (u, v) => v === null || v === undefined ? '—' : v.toFixed(3) })));
+      const entry = { def: c, div: div, zoomed: false };
+      const u = new uPlot({ width: Math.max(400, div.clientWidth - 8), height: 220, series: series, scales: { x: { time: false } },
+        axes: [{ values: (u, splits) => splits.map(clock) }, { size: 60 }], cursor: { drag: { x: true, y: false } },
+        hooks: { setSelect: [(u) => { if (u.select.width > 0) entry.zoomed = true; }] } },
+      [[]].concat(c.cols.map(() => [])), div);
+      div.addEventListener('dblclick', () => { entry.zoomed = false; redraw(); });
+      entry.u = u; S.charts.push(entry);
+    });
+  }
+  async function loadHistory() {
+    if (!S.line) return;
+    const period = 1 / S.rate;
+    const r = await api('/api/history?line=' + encodeURIComponent(S.line) + '&span=' + S.span + '&period=' + period);
+    if (r.status !== 200) return;
+    const d = emptyData(); d.t = r.body.t;
+    Object.keys(d).forEach((k) => { if (k !== 't') d[k] = r.body.series[k] || d.t.map(() => null); });
+    S.data = d; redraw();
+  }
+  function trendUpdate(m, first) {
+    if (first || !S.data) { if (!S.loading) { S.loading = true; loadHistory().finally(() => { S.loading = false; }); } return; }
+    const d = S.data, f = m.frame, n = d.t.length;
+    if (n && f.t <= d.t[n - 1] + 1 / S.rate - 1e-6) return;  // acquisition rate
+    d.t.push(f.t);
+    Object.keys(d).forEach((k) => { if (k !== 't') d[k].push(f.values[k] === undefined ? null : f.values[k]); });
+    let cut = 0; while (cut < d.t.length && d.t[cut] < f.t - S.span) cut++;
+    if (cut) Object.keys(d).forEach((k) => d[k].splice(0, cut));
+    const wl = (m.weights.labels || []).join(',');
+    if (wl !== S.weightLabels) { S.weightLabels = wl; S.charts.forEach((c) => { if (c.def.weights) { c.div.classList.toggle('hidden', !wl); } }); }
+    if (S.tab === 'trends' && !S.paused) redraw();
+  }
+  function redraw() {
+    if (!S.data || !S.charts.length) return;
+    S.charts.forEach((c) => {
+      if (c.div.classList.contains('hidden')) return;
+      c.u.setData([S.data.t].concat(c.def.cols.map((col) => S.data[col[0]])), !c.zoomed);
+    });
+  }
+  $('window').addEventListener('change', () => { S.span = Number($('window').value); S.charts.forEach((c) => { c.zoomed = false; }); loadHistory(); });
+  $('rate').addEventListener('change', () => { S.rate = Number($('rate').value); loadHistory(); });
+  $('pause-btn').addEventListener('click', () => { S.paused = !S.paused; $('pause-btn').textContent = S.paused ? 'Resume' : 'Pause'; if (!S.paused) redraw(); });
+  $('csv-btn').addEventListener('click', () => {
+    const a = document.createElement('a');
+    a.href = '/api/trend.csv?line=' + encodeURIComponent(S.line) + '&span=' + S.span + '&period=' + (1 / S.rate);
+    a.download = ''; document.body.appendChild(a); a.click(); a.remove();
+  });
+
+  boot();
+})();
