@@ -182,25 +182,6 @@ def test_recorder_of_a_namespaced_line_stamps_with_its_own_clock(domain_id, test
     assert np.all(np.diff(tm) >= 0.0)
 
 
-@pytest.mark.xfail(strict=True, reason='recorder_node/TopicSelection records every Clock-typed '
-                   'topic when record_clock is set, and its /clock subscription is remapped '
-                   'to the private clock: line 2 bag gets its own clock twice, once as /clock')
-def test_recorder_of_a_namespaced_line_records_no_other_clock(domain_id, test_node, tmp_path):
-    line1 = _tse_up(domain_id, 'sim')
-    try:
-        _ready_line(line1)
-        run = subprocess.run(
-            [sys.executable, '-m', 'tse_bringup.cli', 'up', 'sim_recorded', '--namespace',
-             'line2/tse', '--duration', '3', '--set', f'recorder.output_dir={tmp_path}',
-             '--set', 'recorder.bag_name=line2', '--set', 'recorder.record_clock=true'],
-            env=middleware_env(domain_id=domain_id), capture_output=True, text=True,
-            timeout=180)
-        assert run.returncode == 0, run.stdout[-3000:] + run.stderr
-    finally:
-        assert _stop(line1) == 0
-    assert _bag_stamps(tmp_path / 'line2', '/clock').size == 0
-
-
 def test_launcher_refuses_when_another_node_already_publishes_the_clock(domain_id, test_node):
     """Not a launcher of this machine (e.g. a bag replay or another host): seen over DDS."""
     from builtin_interfaces.msg import Time

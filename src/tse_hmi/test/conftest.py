@@ -1,6 +1,7 @@
 """Shared fixtures of the tse_hmi tests: users file, and one simulated line with the HMI.
 
-The ``line`` fixture (session scope: the server and browser tests share it) runs, each as its
+The ``line`` fixture (session scope: the server and browser tests share it; ``pytest.ini``
+lists this folder last, so the line's processes do not load the rest of the suite) runs, each as its
 own process over loopback DDS in a private ROS_DOMAIN_ID: the simulator at 10x real time,
 the MPC (use_sim_time, P_m read unfiltered so no EWMA node is needed) and the HMI node on a
 free port. A second line ``/line2/tse`` is a test-side publisher that the tests start and stop.

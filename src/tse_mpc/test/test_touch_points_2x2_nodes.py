@@ -19,10 +19,9 @@ KINDS = {'mpc': ('tse_mpc.mpc_node', 'mpc', 'mpc/status'),
 RATE = np.array([5.0, 0.1])       # rpm and kg/h per 1 s sample
 
 
-@pytest.fixture(params=sorted(KINDS))
-def make_rig(request, domain):
-    """``make_rig(**params) -> (proc, rig, fqn)``: a fresh node of the kind and its rig."""
-    module, name, status = KINDS[request.param]
+def _rig_factory(kind: str, domain: int):
+    """``make(**params) -> (proc, rig, fqn)`` with a fresh node of ``kind``; and a closer."""
+    module, name, status = KINDS[kind]
     started: list[tuple[NodeSubprocess, TestNode]] = []
 
     def make(**params):
@@ -37,10 +36,30 @@ def make_rig(request, domain):
         rig.wait_discovery()
         rig.prime()
         return proc, rig, f'{NS}/{name}'
+
+    def close() -> None:
+        for proc, client in started:
+            client.close()
+            proc.stop()
+    return make, close
+
+
+@pytest.fixture(params=sorted(KINDS))
+def make_rig(request, domain):
+    """Both 2x2 nodes: for the cases whose path runs through the controller core (the start
+    of AUTO, the drop to tracking, the return inside tightened bounds)."""
+    make, close = _rig_factory(request.param, domain)
     yield make
-    for proc, client in started:
-        client.close()
-        proc.stop()
+    close()
+
+
+@pytest.fixture
+def make_mpc_rig(domain):
+    """The MPC only: for the cases handled wholly by the shared node base and the shared
+    guard core (``ControllerNodeBase``, ``MeasurementGuard``), the same code for the PI."""
+    make, close = _rig_factory('mpc', domain)
+    yield make
+    close()
 
 
 def enable(rig: ControllerRig, fqn: str, on: bool = True):
@@ -66,12 +85,12 @@ def test_a_wrong_speed_reading_at_the_switch_does_not_become_the_first_command(m
     assert abs(r.commands()[0] - 140.46) <= RATE[0] + 1e-9, (r.commands(), proc.output())
 
 
-def test_auto_starts_from_the_hand_set_speed_not_the_measured_one(make_rig):
+def test_auto_starts_from_the_hand_set_speed_not_the_measured_one(make_mpc_rig):
     """Reproduced: after 30 s of MANUAL at a hand-set 142 rpm the first AUTO command was
     143.18: the drive turns about 1 rpm above its command and AUTO started from the
     measurement. No read-back here: the reference is the operator's last command."""
     from std_msgs.msg import Float64
-    proc, r, fqn = make_rig()
+    proc, r, fqn = make_mpc_rig()
     r.follow = False
     r.setpoints = {'n': None, 'f': None}        # a bridge without read-back
     r.values.update(n=143.0, f=6.0)
@@ -149,8 +168,8 @@ def test_a_tripped_drive_drops_auto_to_tracking_without_wind_up(make_rig):
     assert np.all(np.abs(r.commands() - [hold['n'], hold['f']]) <= RATE + 1e-9)
 
 
-def test_a_stalled_feeder_drops_auto_to_tracking(make_rig):
-    proc, r, fqn = make_rig()
+def test_a_stalled_feeder_drops_auto_to_tracking(make_mpc_rig):
+    proc, r, fqn = make_mpc_rig()
     for _ in range(3):
         r.tick()
     assert enable(r, fqn).success
@@ -164,11 +183,11 @@ def test_a_stalled_feeder_drops_auto_to_tracking(make_rig):
         codes
 
 
-def test_a_second_writer_is_reported_and_a_winning_one_drops_to_tracking(make_rig):
+def test_a_second_writer_is_reported_and_a_winning_one_drops_to_tracking(make_mpc_rig):
     """Reproduced: commands published straight to the command topics drove N to 221 and 88 rpm
     while the MPC reported ``ok``."""
     from std_msgs.msg import Float64
-    proc, r, fqn = make_rig()
+    proc, r, fqn = make_mpc_rig()
     rogue = r.client.node.create_publisher(Float64, f'{NS}/drive/screw_speed/command', 10)
     for _ in range(3):
         r.tick()
@@ -189,9 +208,9 @@ def test_a_second_writer_is_reported_and_a_winning_one_drops_to_tracking(make_ri
     assert 'tracking' in codes, codes
 
 
-def test_a_frozen_melt_temperature_is_detected_and_holds(make_rig):
+def test_a_frozen_melt_temperature_is_detected_and_holds(make_mpc_rig):
     """Reproduced: a T_m frozen at 211.0 degC for 60 s was not detected."""
-    proc, r, fqn = make_rig(tm_flatline_timeout_s=20.0)
+    proc, r, fqn = make_mpc_rig(tm_flatline_timeout_s=20.0)
     rng = np.random.default_rng(0)
     for _ in range(3):
         r.values['tm'] = 211.0 + 0.02 * rng.standard_normal()
@@ -210,10 +229,10 @@ def test_a_frozen_melt_temperature_is_detected_and_holds(make_rig):
     assert all(abs(m.data - n_held) < 1e-9 for m in r.cmd_n[-5:]), 'inputs held'
 
 
-def test_an_implausible_jump_inside_the_band_is_not_taken_as_real(make_rig):
+def test_an_implausible_jump_inside_the_band_is_not_taken_as_real(make_mpc_rig):
     """Reproduced: a jump of T_m to 300 degC (inside the band 100-350) drove N to 110 rpm."""
     from std_srvs.srv import Trigger
-    proc, r, fqn = make_rig()
+    proc, r, fqn = make_mpc_rig()
     for _ in range(3):
         r.tick()
     assert enable(r, fqn).success
