@@ -221,9 +221,8 @@ class ControllerNodeBase(TseNode):
 
     def validate_parameters(self, proposed: dict[str, Any]) -> str | None:
         try:
-            limits = self.limits_from(proposed)
             guard = self.guard_from(proposed)
-            self.check_settings(proposed)
+            self.check_settings(proposed)      # builds the settings, the limits among them
         except ValueError as exc:
             return str(exc)
         sp = self._setpoint(proposed)
@@ -232,7 +231,6 @@ class ControllerNodeBase(TseNode):
             if not a <= v <= b:
                 return (f'setpoint.{name}={v:g} lies outside its plausibility band '
                         f'[{a:g}, {b:g}]')
-        del limits   # valid; inside the envelope is checked per actuator:
         for kind in ACTUATORS:
             why = live_limits_reason(kind, proposed)
             if why:
