@@ -46,10 +46,10 @@ def _sequence(tmp_path, values, hold):
 class Rig:
     """The node process, a client with subscriptions, and the 'manual' gate."""
 
-    def __init__(self, domain_id, seq_file, **params):
+    def __init__(self, domain_id, seq_file, listen=True, **params):
         self.client = TestNode(domain_id, name='excitation_test')
         n = self.client.node
-        self.cmd = self.client.subscribe(Float64, CMD)
+        self.cmd = self.client.subscribe(Float64, CMD) if listen else []
         self.progress = self.client.subscribe(Float64, f'{NS}/excitation/progress')
         self.meta: list[String] = []
         latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -63,7 +63,7 @@ class Rig:
         self.proc = NodeSubprocess('tse_ident.excitation_node', domain_id, namespace=NS,
                                    params=all_params)
 
-    def go(self):
+    def go(self, first_command=True):
         c = self.client
         c.wait_until(lambda: c.node.count_publishers(CMD) > 0
                      and c.node.count_publishers(f'{NS}/excitation/progress') > 0
@@ -71,7 +71,8 @@ class Rig:
                      and self.temp.get_subscription_count() > 0, 30.0,
                      what='excitation node discovered')
         self.mode.publish(String(data='manual'))
-        c.wait_until(lambda: len(self.cmd) > 0, 20.0, what='first command')
+        if first_command:
+            c.wait_until(lambda: len(self.cmd) > 0, 20.0, what='first command')
 
     def wait_exit(self, timeout=30.0):
         self.client.wait_until(lambda: self.proc.popen.poll() is not None, timeout,
@@ -91,8 +92,8 @@ class Rig:
 def rig_factory(domain):
     rigs = []
 
-    def make(seq_file, **params):
-        r = Rig(domain, seq_file, **params)
+    def make(seq_file, listen=True, **params):
+        r = Rig(domain, seq_file, listen, **params)
         rigs.append(r)
         return r
 
@@ -122,6 +123,19 @@ def test_plays_the_sequence_and_exits_0(rig_factory, tmp_path):
     assert first['channels'][0]['sequence']['values'] == [141.0, 139.0]
     assert first['channels'][0]['rate_limit'] == RATE
     assert 'excitation  ' in rig.proc.output() and '%' in rig.proc.output()
+
+
+def test_waits_for_a_receiver_and_loses_no_value(rig_factory, tmp_path):
+    rig = rig_factory(_sequence(tmp_path, [141.0], 0.6), listen=False)
+    rig.go(first_command=False)
+    rig.client.wait_until(lambda: 'waiting for a subscriber on drive/screw_speed/command'
+                          in rig.proc.output(), 20.0, what='waiting log')
+    assert rig.progress == [] and rig.meta == []       # nothing played into the void
+    rig.cmd = rig.client.subscribe(Float64, CMD)
+    assert rig.wait_exit() == 0
+    cmd = rig.commands()
+    assert cmd[0] == 140.0                             # the first tick: the start value
+    _assert_rate_limited(cmd)
 
 
 def test_abort_service_ramps_to_nominal_and_exits_3(rig_factory, tmp_path):

@@ -15,7 +15,8 @@ signal stops at once), on the service ``~/abort`` (std_srvs/Trigger), or when
 ``die/melt_temperature`` / ``die/melt_pressure`` leave their safe bands. With
 ``controller_mode_topic`` set it waits for ``manual`` on that topic (std_msgs/String) and
 stops publishing at once if the controller leaves manual (the controller then owns the
-commands). Exit code: 0 after a complete sequence, 3 after an abort, 2 on a configuration
+commands). With ``wait_for_receiver`` (default) it also waits until every command topic has a
+subscriber, so the first values of a sequence are not lost to discovery. Exit code: 0 after a complete sequence, 3 after an abort, 2 on a configuration
 error.
 
 Run it through ``tse-ident excite seq.json`` or ``python -m tse_ident.excitation_node
@@ -82,6 +83,9 @@ def _specs() -> list[ParamSpec]:
         ParamSpec('exit_when_done', True, 'end the process when the sequence is over'),
         ParamSpec('controller_mode_topic', '', "std_msgs/String topic with the controller "
                   "mode; play only while it reads 'manual' ('' = not checked)", read_only=True),
+        ParamSpec('wait_for_receiver', True, 'start only when every command topic has a '
+                  'subscriber (the bridge or simulator), so no value is played into the void',
+                  read_only=True),
         ParamSpec('safe_band.enabled', True, 'abort when a controlled variable leaves its band'),
         ParamSpec('design.kind', '', "'rbs': design the sequence from the design.* parameters "
                   "when sequence_files is empty ('' = files only)", read_only=True,
@@ -230,6 +234,12 @@ class ExcitationNode(TseNode):
                 self.log_once('mode', f'waiting for {mode_topic} = manual (now {self._mode})',
                               'info')
                 return
+            if self.params['wait_for_receiver']:
+                deaf = [t for t, pub in self._pubs.items() if pub.get_subscription_count() == 0]
+                if deaf:
+                    self.log_once('receiver', 'waiting for a subscriber on '
+                                  + ', '.join(deaf), 'info')
+                    return
             self.player.start(now, self._measured)
             self.get_logger().info(f'excitation started at t={now:.3f} s')
             self._publish_meta()
