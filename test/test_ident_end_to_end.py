@@ -24,7 +24,7 @@ from tse_ident.errors import DataError
 from tse_ident.excitation_design import rbs
 from tse_ident.pem import PolyModel
 from tse_ident.records import IdData, write_bag
-from tse_ident.scenario_report import (RECIPES, TOPICS, ExperimentRecord, SelectionRule,
+from tse_ident.excitation_report import (RECIPES, TOPICS, ExperimentRecord, SelectionRule,
                                        admissibility, fit_channel, load_experiment, load_fits)
 from tse_mpc.model_file import load_model_file
 
@@ -168,7 +168,7 @@ def test_a_fast_pole_behind_a_long_dead_time_builds_but_is_not_admissible(fits):
     # a 1.46 s mode on the 24 s dead-time chain: the realisation is minimal and the MPC
     # builds on it, but the selection rule keeps such candidates out (a mode that fast is not
     # resolved at the controller's 1 s sample time)
-    from tse_ident.scenario_report import admissibility
+    from tse_ident.excitation_report import admissibility
     fast = fits['pm_feed'].model.replace(A=np.array([1.0, -1.4, 0.4512]),
                                          A_std=np.zeros(3), ts=1.0)
     spec = combine_fits(dict(fits, pm_feed=dataclasses.replace(fits['pm_feed'], model=fast)))
@@ -198,7 +198,7 @@ def _bag(tmp_path, meta_state='done', gap=True):
 
 
 def test_identify_record_writes_fits_reports_model_file_and_figure(tmp_path, feed_record):
-    from tse_ident.scenario_report import identify_record
+    from tse_ident.excitation_report import identify_record
 
     fits_, metrics, figures = identify_record(feed_record, ['pm_feed'], tmp_path / 'ident',
                                               name='rbs_feed')
@@ -214,7 +214,7 @@ def test_identify_record_writes_fits_reports_model_file_and_figure(tmp_path, fee
 
 
 def test_restamp_bursts_spreads_a_burst_over_its_gap_and_drops_the_held_sample():
-    from tse_ident.scenario_report import restamp_bursts
+    from tse_ident.excitation_report import restamp_bursts
 
     t = np.array([0.1, 0.1, 0.2, 0.3, 0.4, 0.4, 0.4, 0.7, 0.8])
     t_new, keep = restamp_bursts(t, 0.1)
@@ -263,7 +263,7 @@ def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id)
         # the shipped scenario, shorter, faster, with the quick report (no Markdown pages)
         sc = dataclasses.replace(Scenario.load(name), real_time_factor=50.0,
                                  duration_s=20.0 + 14 * 40.0 + 40.0,
-                                 report=f'tse_ident.scenario_report:{kind}_excitation_fits')
+                                 report=f'tse_ident.excitation_report:{kind}_excitation_fits')
         runs[name] = run_scenario(sc, tmp_path / name, domain_id=domain_id, progress=False,
                                   extra_overrides={'excitation': design})
     speed = runs['rbs_speed'].metrics

@@ -13,7 +13,7 @@ A scenario YAML (shipped ones live in ``<package>/scenarios/``)::
       - {t: 0.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
       - {t: 120.0, set: {node: '{controller}', param: setpoint.melt_temperature, value: 212.0}}
       - {t: 60.0, publish: {topic: drive/screw_speed/command, value: 150.0}}
-    report: tse_mpc.scenario_report:closed_loop_report   # module:function(run) -> metrics
+    report: tse_mpc.closed_loop_report:closed_loop_report   # module:function(run) -> metrics
 
 Service names and topics are relative to the graph namespace. ``report`` names a function
 that takes a :class:`tse_bringup.scenario_runner.ScenarioRun` and returns a JSON-able metrics

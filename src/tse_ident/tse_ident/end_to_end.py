@@ -4,7 +4,7 @@ The chain of the issue, each step a scenario of :mod:`tse_bringup.scenario_runne
 its own process, accelerated sim time):
 
 1. ``rbs_speed`` and ``rbs_feed`` (graph ``ident_excitation``): RBS into the screw speed,
-   then into the feed rate; their report (:mod:`tse_ident.scenario_report`) fits the channels
+   then into the feed rate; their report (:mod:`tse_ident.excitation_report`) fits the channels
    of that input from the bag;
 2. :func:`combine_runs`: the fits of both runs -> ONE tse-model/1 file of the thesis's
    G = [[g11, g12], [0, g22]] (T_m/N^1.8 from the speed run; T_m/F and P_m/F from the feed
@@ -34,7 +34,7 @@ from tse_mpc import model_file as mf
 
 from .errors import DataError
 from .model_export import build_model_spec
-from .scenario_report import ChannelFit, load_fits
+from .excitation_report import ChannelFit, load_fits
 
 __all__ = [
     'CombineError',

@@ -150,7 +150,7 @@ def test_report_from_run_series(monkeypatch, tmp_path) -> None:
     """The scenario-runner report: actions -> staircase, bag series -> metrics and figure."""
     import types
 
-    import tse_bringup.scenario_report as sr
+    import tse_bringup.run_series as sr
     from tse_mpc.speed_range import speed_range_report
     stair = Staircase((SetpointStep(0.0, 210.32), SetpointStep(300.0, 208.3)), 900.0)
     rec = _closed_loop('fused', stair)

@@ -363,7 +363,7 @@ def speed_range_report(run) -> dict:
     """
     import re
 
-    from tse_bringup.scenario_report import load_run_series
+    from tse_bringup.run_series import load_run_series
     from tse_mpc.loop_metrics import CommandLimits, command_checks
     from tse_mpc.memberships import thesis_ch7_memberships
 

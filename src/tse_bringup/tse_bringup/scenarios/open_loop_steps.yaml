@@ -12,4 +12,4 @@ actions:
   - {t: 300.0, publish: {topic: feeder/feed_rate/command, value: 7.0}}
   - {t: 540.0, publish: {topic: drive/screw_speed/command, value: 140.0}}
   - {t: 540.0, publish: {topic: feeder/feed_rate/command, value: 6.0}}
-report: tse_bringup.scenario_report:open_loop_report
+report: tse_bringup.open_loop_report:open_loop_report

@@ -7,4 +7,4 @@ real_time_factor: 1.0
 actions:
   - {t: 5.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
   - {t: 120.0, set: {node: '{controller}', param: setpoint.melt_pressure, value: 370.0}}
-report: tse_mpc.scenario_report:closed_loop_report
+report: tse_mpc.closed_loop_report:closed_loop_report

@@ -21,4 +21,4 @@ overrides:
     feed_rate.rate_limit: 1.0  # kg/h per s: a 4 kg/h step in 4 s (the MPC's 0.1 would take 40 s)
 actions:
   - {t: 0.0, publish: {topic: drive/screw_speed/command, value: 140.0}}
-report: tse_ident.scenario_report:feed_excitation_report
+report: tse_ident.excitation_report:feed_excitation_report

@@ -21,4 +21,4 @@ overrides:
 actions:
   - {t: 0.0, publish: {topic: feeder/feed_rate/command, value: 6.0}}
   - {t: 0.0, publish: {topic: drive/screw_speed/command, value: 140.0}}   # nominal, as in rbs_feed
-report: tse_ident.scenario_report:speed_excitation_report
+report: tse_ident.excitation_report:speed_excitation_report

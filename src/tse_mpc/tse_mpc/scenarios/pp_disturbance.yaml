@@ -10,4 +10,4 @@ real_time_factor: 20.0
 actions:
   - {t: 5.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
   - {t: 305.0, call: {service: extruder_sim/event/polypropylene, type: Trigger}}
-report: tse_mpc.scenario_report:closed_loop_report
+report: tse_mpc.closed_loop_report:closed_loop_report

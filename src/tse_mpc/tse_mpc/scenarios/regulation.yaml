@@ -9,4 +9,4 @@ duration_s: 1200.0
 real_time_factor: 20.0
 actions:
   - {t: 5.0, call: {service: '{controller}/enable', type: SetBool, data: true}}
-report: tse_mpc.scenario_report:closed_loop_report
+report: tse_mpc.closed_loop_report:closed_loop_report

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from tse_bringup.run_figures import plot_extruder_run
-from tse_bringup.scenario_report import load_run_series
+from tse_bringup.run_series import load_run_series
 from tse_mpc.loop_metrics import (
     CommandLimits, command_checks, integral_errors, moving_average, overshoot_percent,
     percentiles_ms, piecewise_reference, resample, settling_time, steady_state_error)

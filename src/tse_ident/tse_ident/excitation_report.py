@@ -535,7 +535,7 @@ def load_fits(ident_dir: str | Path) -> dict[str, ChannelFit]:
                              bool(meta['admissible']), tuple(meta.get('candidates', ())),
                              float(meta['input_nominal']), float(meta['output_nominal']))
         except (KeyError, TypeError, ValueError) as exc:
-            raise DataError(f'{p}: not a channel fit of tse_ident.scenario_report ({exc})') \
+            raise DataError(f'{p}: not a channel fit of tse_ident.excitation_report ({exc})') \
                 from None
         out[recipe.key] = fit
     return out
