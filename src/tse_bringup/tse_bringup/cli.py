@@ -36,7 +36,9 @@ def _broken(name: str, exc: Exception) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``tse``; returns the subcommand's exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.command_line = ['tse', *argv]          # for result pages that name their command
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -3,48 +3,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 from tse_bringup.scenario import Scenario, ScenarioError, shipped_scenarios
+from tse_bringup.seed_summary import SeedOutcome, results_page, summarise
 
-__all__ = ['register', 'aggregate_metrics', 'default_run_root']
+__all__ = ['register', 'default_run_root']
 
 
 def default_run_root() -> Path:
     """Where runs go unless --out says otherwise: ``$TSE_RUNS`` or ``./runs``."""
     return Path(os.environ.get('TSE_RUNS', 'runs')).resolve()
-
-
-def _flatten(d: dict[str, Any], prefix: str = '') -> dict[str, float]:
-    out: dict[str, float] = {}
-    for k, v in d.items():
-        key = f'{prefix}{k}'
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + '.'))
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            out[key] = float(v)
-    return out
-
-
-def aggregate_metrics(per_seed: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean, standard deviation, min and max over seeds of every numeric metric."""
-    flat = [_flatten(m) for m in per_seed]
-    keys = sorted(set().union(*flat)) if flat else []
-    out = {}
-    for k in keys:
-        vals = [f[k] for f in flat if k in f and math.isfinite(f[k])]
-        if not vals:
-            continue
-        mean = sum(vals) / len(vals)
-        var = sum((v - mean) ** 2 for v in vals) / (len(vals) - 1) if len(vals) > 1 else 0.0
-        out[k] = {'mean': mean, 'std': math.sqrt(var), 'min': min(vals), 'max': max(vals),
-                  'n': len(vals)}
-    return out
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -68,6 +41,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help='parameter override for a node of the graph, repeatable '
                    '(e.g. mpc.model_file=identified.yaml)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.add_argument('--results-dir', type=Path, metavar='DIR',
+                   help='also write scenario_<name>_<controller>.md/.json (metrics of every '
+                   'seed, mean, range, targets met k of n) and the first seed\'s figure '
+                   'into DIR, e.g. docs/results')
     p.set_defaults(func=_run)
 
 
@@ -104,35 +81,54 @@ def _run(args: argparse.Namespace) -> int:
 
     root = (args.out or default_run_root()) / scenario.name / (
         f"{scenario.controller or 'run'}-{time.strftime('%Y%m%d-%H%M%S')}")
-    per_seed = []
-    results = []
+    outcomes: list[SeedOutcome] = []
     lease = None
     domain = args.domain_id
     if domain is None:
         lease = claim_domain_id(1, 101)
         domain = lease.domain_id
+    page_command = getattr(args, 'command_line', None)
     try:
         for seed in range(args.seed, args.seed + args.seeds):
             print(f'[tse] scenario {scenario.name} ({scenario.controller or "-"}), seed {seed}, '
                   f'x{scenario.real_time_factor:g}, {scenario.duration_s:.0f} s sim',
                   file=sys.stderr)
-            run = run_scenario(scenario, root / f'seed{seed}', domain_id=domain, seed=seed,
-                               namespace=args.namespace, progress=not args.quiet,
-                               extra_overrides=overrides)
-            per_seed.append(run.metrics)
-            results.append({'seed': seed, 'run_dir': str(run.run_dir), 'bag': str(run.bag_path),
-                            'figures': [str(f) for f in run.figures],
-                            'wall_time_s': round(run.wall_time_s, 1), 'metrics': run.metrics})
+            started = time.monotonic()
+            try:
+                run = run_scenario(scenario, root / f'seed{seed}', domain_id=domain, seed=seed,
+                                   namespace=args.namespace, progress=not args.quiet,
+                                   extra_overrides=overrides)
+            except Exception as exc:      # noqa: BLE001 - a failed seed is reported, not dropped
+                outcomes.append(SeedOutcome(seed, error=f'{type(exc).__name__}: {exc}',
+                                            run_dir=str(root / f'seed{seed}'),
+                                            wall_time_s=time.monotonic() - started))
+                print(f'[tse] seed {seed} FAILED: {type(exc).__name__}: {exc}', file=sys.stderr)
+                continue
+            outcomes.append(SeedOutcome(seed, run.metrics, run_dir=str(run.run_dir),
+                                        bag=str(run.bag_path),
+                                        figures=[str(f) for f in run.figures],
+                                        wall_time_s=run.wall_time_s))
             print(f'[tse] bag: {run.bag_path}', file=sys.stderr)
             for f in run.figures:
                 print(f'[tse] figure: {f}', file=sys.stderr)
     finally:
         if lease is not None:
             lease.release()
-    out: dict[str, Any] = {'scenario': scenario.name, 'controller': scenario.controller,
-                           'runs': results}
-    if len(per_seed) > 1:
-        out['aggregate'] = aggregate_metrics(per_seed)
+    out = summarise(scenario.name, scenario.controller, outcomes)
+    root.mkdir(parents=True, exist_ok=True)
     (root / 'summary.json').write_text(json.dumps(out, indent=2, default=float))
     print(json.dumps(out, indent=2, default=float))
+    if args.results_dir:
+        page = results_page(out, command=page_command)
+        first = next((o for o in outcomes if o.ok and o.figures), None)
+        if first is not None:
+            src = Path(first.figures[0])
+            args.results_dir.mkdir(parents=True, exist_ok=True)
+            dst = args.results_dir / f'{page.name}.png'
+            shutil.copyfile(src, dst)
+            page.figure(dst, f'{scenario.name}, seed {first.seed}', args.results_dir)
+        print(f'[tse] results: {page.write(args.results_dir, out)}', file=sys.stderr)
+    if out['failed_seeds']:
+        print(f"[tse] failed seeds: {out['failed_seeds']} of {out['seeds']}", file=sys.stderr)
+        return 1
     return 0
