@@ -105,6 +105,17 @@ def test_user_cli(tmp_path, monkeypatch, capsys):
     assert user_cli.main(['--users-file', path, 'remove', 'anna']) == 1
 
 
+def test_user_cli_takes_the_users_file_after_the_subcommand(tmp_path, monkeypatch, capsys):
+    path = str(tmp_path / 'u.json')
+    monkeypatch.setattr('sys.stdin', io.StringIO('a-long-password\n'))
+    assert user_cli.main(['add', 'anna', '--role', 'operator', '--users-file', path,
+                          '--password-stdin']) == 0
+    assert user_cli.main(['list', '--users-file', path]) == 0
+    assert 'anna\toperator' in capsys.readouterr().out
+    assert user_cli.main(['list']) == 2
+    assert '--users-file is required' in capsys.readouterr().err
+
+
 def test_tse_hmi_command_line():
     import argparse
 

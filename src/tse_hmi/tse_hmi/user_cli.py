@@ -1,4 +1,8 @@
-"""``tse-hmi-user add|remove|list --users-file PATH``: manage the operator station's users."""
+"""``tse-hmi-user add|remove|list --users-file PATH``: manage the operator station's users.
+
+``--users-file`` may stand before or after the subcommand (``tse hmi-user add anna --role
+operator --users-file F`` and ``tse hmi-user --users-file F add anna --role operator``).
+"""
 from __future__ import annotations
 
 import argparse
@@ -23,17 +27,23 @@ def _parser() -> argparse.ArgumentParser:
 
 def fill(ap: argparse.ArgumentParser) -> None:
     """Add the options and subcommands (also used by ``tse hmi-user``)."""
-    ap.add_argument('--users-file', required=True, help='users file (JSON, created 0600)')
+    users = argparse.ArgumentParser(add_help=False)
+    # SUPPRESS: a subcommand's own default must not overwrite a value given before it
+    users.add_argument('--users-file', default=argparse.SUPPRESS,
+                       help='users file (JSON, created 0600); required')
+    ap.add_argument('--users-file', default=argparse.SUPPRESS,
+                    help='users file (JSON, created 0600); required, here or after the '
+                    'subcommand')
     sub = ap.add_subparsers(dest='cmd', required=True)
-    add = sub.add_parser('add', help='add (or with --replace change) a user')
+    add = sub.add_parser('add', help='add (or with --replace change) a user', parents=[users])
     add.add_argument('name')
     add.add_argument('--role', choices=ROLES, required=True)
     add.add_argument('--password-stdin', action='store_true',
                      help='read the password from the first line of stdin (for scripts)')
     add.add_argument('--replace', action='store_true', help='change an existing user')
-    rm = sub.add_parser('remove', help='remove a user')
+    rm = sub.add_parser('remove', help='remove a user', parents=[users])
     rm.add_argument('name')
-    sub.add_parser('list', help='list users and roles')
+    sub.add_parser('list', help='list users and roles', parents=[users])
     ap.set_defaults(func=run)
 
 
@@ -42,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not getattr(args, 'users_file', None):
+        print('tse-hmi-user: --users-file is required', file=sys.stderr)
+        return 2
     try:
         store = UserStore(args.users_file)
         if args.cmd == 'add':
