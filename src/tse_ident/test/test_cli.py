@@ -203,3 +203,135 @@ def test_excite_starts_the_node_with_the_sequences(capsys, monkeypatch, tmp_path
     assert rc == 0
     assert seen['args'] == ['--ros-args', '-p', f'sequence_files:=[{a},{b}]', '-r',
                             '__ns:=/tse', '-p', 'period_s:=0.5']
+
+
+# ---------------------------------------------------------------------------------------------
+# fit: what was filled, the samples used, the defaults in --help
+
+def _write_csv(path, t, columns):
+    """CSV with NaN cells (IdData.to_csv refuses non-finite samples)."""
+    with open(path, 'w', newline='') as fh:
+        fh.write(','.join(['t', *columns]) + '\n')
+        for i, ti in enumerate(t):
+            fh.write(','.join(repr(float(x)) for x in [ti, *(c[i] for c in columns.values())])
+                     + '\n')
+    return path
+
+
+def _gap_csv(tmp_path, nan_slice):
+    speed, tm, _ = _speed_record()
+    tm = tm.copy()
+    tm[nan_slice] = np.nan
+    t = 50.0 + np.arange(speed.size)
+    return _write_csv(tmp_path / 'gap.csv', t, {'drive/screw_speed': speed,
+                                               'die/melt_temperature': tm}), speed.size
+
+
+def test_fit_prints_and_stores_a_filled_nan_gap(capsys, tmp_path):
+    path, n = _gap_csv(tmp_path, slice(1000, 1004))       # t = 1050..1053 s
+    rc, out, err = run(capsys, 'fit', path, *FIT, '--json')
+    assert rc == 0, err
+    d = json.loads(out)                                   # stdout is the JSON alone
+    lines = err.splitlines()
+    assert 'filled drive/screw_speed: no gaps (limit 5 s)' in lines
+    assert ('filled die/melt_temperature: 1 gap (NaN/inf: 1, missing messages: 0), 4 samples '
+            'at 1 s held at the last finite value; longest 5 s between finite samples, from '
+            '1049 s (limit 5 s)') in lines
+    filled = d['metadata']['samples']['filled']
+    assert filled['die/melt_temperature'] == {
+        'gaps': 1, 'nan_gaps': 1, 'samples': 4, 'longest_s': 5.0, 'longest_start_s': 1049.0,
+        'limit_s': 5.0, 'nan_limit_s': 5.0, 'method': 'zoh'}
+    assert filled['drive/screw_speed']['gaps'] == filled['drive/screw_speed']['samples'] == 0
+    assert filled['drive/screw_speed']['longest_start_s'] is None
+    assert d['metadata']['samples']['total'] == n
+
+
+def test_fit_gap_over_the_limit_names_signal_start_and_length(capsys, tmp_path):
+    path, _ = _gap_csv(tmp_path, slice(1000, 1005))       # 6 s between finite samples > 5 s
+    rc, out, err = run(capsys, 'fit', path, *FIT, '--json')
+    assert rc == 2 and out == '' and len(err.splitlines()) == 1
+    assert err.startswith("tse-ident: error: channel 'die/melt_temperature': 5 non-finite "
+                          'samples from 1050 s to 1054 s, 6 s between finite samples (limit 5 s)')
+    assert '--max-gap' in err
+    rc, out, err = run(capsys, 'fit', path, *FIT, '--json', '--max-gap', 6)
+    assert rc == 0, err
+    f = json.loads(out)['metadata']['samples']['filled']['die/melt_temperature']
+    assert (f['gaps'], f['samples'], f['longest_s'], f['limit_s']) == (1, 5, 6.0, 6.0)
+
+
+def test_fit_without_gaps_says_so_and_stores_the_sample_ranges(capsys, csv_record):
+    path, speed, _ = csv_record
+    rc, out, err = run(capsys, 'fit', path, *FIT, '--json')
+    assert rc == 0, err
+    for name in ('drive/screw_speed', 'die/melt_temperature'):
+        assert f'filled {name}: no gaps (limit 5 s)' in err.splitlines()
+    s = json.loads(out)['metadata']['samples']
+    n = speed.size
+    assert (s['total'], s['raw_total'], s['ts_s'], s['raw_ts_s'], s['t0_s']) == (n, n, 1.0,
+                                                                                1.0, 50.0)
+    assert s['estimation'] == [0, n // 2] and s['validation'] == [0, n]
+    assert s['detrend'] == 'linear'
+    assert f'samples: {n} x 1 s from 50 s; estimation [0, {n // 2}), validation [0, {n})' in err
+    rc, out, _ = run(capsys, 'fit', path, *FIT, '--json', '--estimation-fraction', 0.3,
+                     '--validate-on', 'rest', '--detrend', 'constant')
+    s = json.loads(out)['metadata']['samples']
+    k = round(0.3 * n)
+    assert s['estimation'] == [0, k] and s['validation'] == [k, n] and s['detrend'] == 'constant'
+
+
+def test_fit_on_a_bag_counts_nan_runs_and_missing_messages(capsys, tmp_path):
+    speed, tm, _ = _speed_record(seed=3, n_values=60)
+    t = 100.0 + np.arange(speed.size * 10) * 0.1
+    s10, tm10 = np.repeat(speed, 10), np.repeat(tm, 10)
+    tm10[7000:7003] = np.nan                              # 3 NaN samples: 0.4 s <= 0.5 s
+    keep = np.ones(t.size, bool)
+    keep[5000:5003] = False                               # 3 messages lost
+    bag = tmp_path / 'bag'
+    write_bag(bag, {'/tse/drive/screw_speed': (t[keep], s10[keep]),
+                    '/tse/die/melt_temperature': (t + 0.03, tm10)})
+    rc, out, err = run(capsys, 'fit', bag, *FIT, '--ts', 1.0, '--json', '--save',
+                       tmp_path / 'm.json')
+    assert rc == 0, err
+    s = json.loads(out)['metadata']['samples']
+    assert json.loads((tmp_path / 'm.json').read_text())['metadata']['samples'] == s
+    sp, tmf = s['filled']['drive/screw_speed'], s['filled']['die/melt_temperature']
+    assert (sp['gaps'], sp['nan_gaps'], sp['samples']) == (1, 0, 3)
+    assert (tmf['gaps'], tmf['nan_gaps'], tmf['samples']) == (1, 1, 3)
+    assert sp['longest_s'] == pytest.approx(0.4) and tmf['longest_s'] == pytest.approx(0.4)
+    assert sp['longest_start_s'] == pytest.approx(599.9)
+    assert tmf['longest_start_s'] == pytest.approx(799.93)
+    assert 'filled drive/screw_speed: 1 gap (NaN/inf: 0, missing messages: 1), 3 samples at ' \
+           '0.1 s' in err
+    # the sample ranges are at the model's ts, the fill counts at the raw time base
+    assert (s['ts_s'], s['raw_ts_s'], s['t0_s']) == (1.0, 0.1, pytest.approx(100.03))
+    assert s['raw_total'] == t.size - 1                   # the output starts 0.03 s later
+    assert s['total'] == -(-s['raw_total'] // 10)         # resample_poly: ceil(n / 10)
+    assert s['estimation'] == [0, round(s['total'] / 2)] and s['validation'] == [0, s['total']]
+
+
+def test_fit_help_shows_every_default(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(['fit', '--help'])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    flat = ' '.join(text.split())
+    for shown in ('--structure {arx,armax,oe,bj} model structure (default: armax)',
+                  '--nk NK input delay (samples) (default: 1)',
+                  'the thesis (default: 0.5)', '(default: linear)', '(default: whole)',
+                  '(default: identity)', '--criterion {aic,fpe,fit} ranking of --search '
+                  '(default: aic)'):
+        assert shown in flat, shown
+    # what happens by default, in words
+    for phrase in ('holding the last finite value, up to --max-gap per gap',
+                   'default: 5 raw intervals', 'on the first half of the samples',
+                   'scores the simulated fit (eq. 4.8) and the one-step fit on all samples',
+                   'removes a least-squares line', 'metadata.samples'):
+        assert phrase in flat, phrase
+    # every option's help states its default, apart from -h and the required ones
+    options = text.split('options:', 1)[1]
+    blocks = [' '.join(b.split()) for b in options.split('\n  -') if b.strip()]
+    assert len(blocks) >= 30
+    for b in blocks:
+        if b.startswith(('h, --help', '-input', '-output')):
+            continue
+        assert '(default' in b or 'default:' in b, b

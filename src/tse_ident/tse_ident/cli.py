@@ -10,6 +10,9 @@ Examples::
     tse-ident report run/ --model tm.json --out report_tm/
 
 Errors in the data or the request end with exit code 2 and one line on stderr.
+
+``fit`` prints per signal what it filled across gaps (stderr) and stores the samples it used
+in the model JSON under ``metadata.samples`` (see :func:`_samples_block`).
 """
 
 from __future__ import annotations
@@ -24,11 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from . import excitation_design as xd
-from .errors import ConversionError, DataError, IdentificationError
+from .errors import ConversionError, DataError, GapError, IdentificationError, NaNRunError
 from .order_search import order_grid, order_search
 from .pem import STRUCTURES, ModelOrders, PolyModel, estimate
 from .preprocess import Pipeline, Prepared, parse_transform
-from .records import align, load_series
+from .records import GapFill, IdData, align_with_fills, load_series
 from .validation import compare, residual_tests
 
 __all__ = ['build_parser', 'main', 'register']
@@ -93,6 +96,24 @@ def _timing(args) -> int:
 # ---------------------------------------------------------------------------------------------
 # data
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keep the description's layout; end every option's help with its default.
+
+    A help text that states its default itself (``default`` in it) is left alone, so options
+    whose default is None say in words what happens without them; flags get
+    ``(default: off)``.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ''
+        if ('default' in text or not action.option_strings or action.required
+                or action.default is argparse.SUPPRESS):
+            return text
+        if action.nargs == 0:
+            return f'{text} (default: off)' if action.default is False else text
+        return f'{text} (default: %(default)s)'
+
+
 def _add_data_args(p: argparse.ArgumentParser, with_names: bool = True) -> None:
     p.add_argument('data', help='CSV file or rosbag2 bag (directory, .mcap or .db3)')
     if with_names:
@@ -104,31 +125,58 @@ def _add_data_args(p: argparse.ArgumentParser, with_names: bool = True) -> None:
                        help="input transform, e.g. 'N**1.8' (eq. 4.5), 'N**-0.2' (eq. 4.7) "
                        "or 'N**(n+1)' / 'N**(n-1)' with --power-law-n")
         p.add_argument('--power-law-n', type=float, default=None,
-                       help='power-law index n for N**(n+1) / N**(n-1) (HDPE1: 0.8)')
+                       help='power-law index n for N**(n+1) / N**(n-1) (HDPE1: 0.8; '
+                       'default: none, only those two transforms need it)')
         p.add_argument('--ewma-alpha', type=float, default=None,
-                       help='EWMA weight on the output at the raw rate (eq. 4.11)')
+                       help='EWMA weight on the output at the raw rate (eq. 4.11) '
+                       '(default: no filter)')
         p.add_argument('--ts', type=float, default=None,
-                       help='model sample time (s); resampled with anti-aliasing')
+                       help='model sample time (s); resampled with anti-aliasing '
+                       '(default: keep the raw time base, --raw-ts)')
         p.add_argument('--no-anti-alias', action='store_true',
                        help='downsample by picking samples (no low-pass)')
-        p.add_argument('--detrend', choices=('linear', 'constant', 'none'), default='linear')
+        p.add_argument('--detrend', choices=('linear', 'constant', 'none'), default='linear',
+                       help='trend removed from input and output over all samples')
     p.add_argument('--raw-ts', type=float, default=None,
-                   help='common time base of the raw channels (s); default: median interval')
-    p.add_argument('--time-column', default=None, help='CSV time column (s)')
-    p.add_argument('--t-start', type=float, default=None, help='window start (s)')
-    p.add_argument('--t-end', type=float, default=None, help='window end (s)')
-    p.add_argument('--max-gap', type=float, default=None, help='largest allowed gap (s)')
+                   help='common time base of the raw channels (s) (default: median stamp '
+                   'interval of the output, 6 significant digits)')
+    p.add_argument('--time-column', default=None, help='CSV time column (s) (default: the '
+                   'first of t, time, time_s, t_s, stamp, timestamp in the header)')
+    p.add_argument('--t-start', type=float, default=None,
+                   help='window start (s) (default: the first time every channel covers with '
+                   'a finite value)')
+    p.add_argument('--t-end', type=float, default=None,
+                   help='window end (s) (default: the last time every channel covers with a '
+                   'finite value)')
+    p.add_argument('--max-gap', type=float, default=None,
+                   help='longest gap bridged (s): interval between messages, or between '
+                   'finite values around a NaN/inf run, of one channel; longer is an error '
+                   '(default: 5 raw intervals, max(5 x --raw-ts, 5 x the median stamp '
+                   'interval of the channel))')
 
 
-def _load(args, pipe: Pipeline) -> Prepared:
+def _load_with_fills(args, pipe: Pipeline) -> tuple[Prepared, IdData, dict[str, GapFill]]:
+    """Read, align (zero-order hold) and preprocess the record.
+
+    Returns the prepared data, the aligned raw record (at ``raw_ts``) and what the alignment
+    filled per signal. A gap longer than the limit is an error that names the channel, where
+    the gap starts and how long it is, and points at ``--max-gap``.
+    """
     series = load_series(args.data, [pipe.input, pipe.output], time_column=args.time_column)
     raw_ts = args.raw_ts
     if raw_ts is None:
         raw_ts = float(np.median(np.diff(series[pipe.output].t)))
         raw_ts = float(f'{raw_ts:.6g}')
-    data = align(series, raw_ts, t_start=args.t_start, t_end=args.t_end,
-                 max_gap_s=args.max_gap)
-    return pipe.run(data)
+    try:
+        data, fills = align_with_fills(series, raw_ts, t_start=args.t_start, t_end=args.t_end,
+                                       max_gap_s=args.max_gap)
+    except (GapError, NaNRunError) as exc:
+        raise type(exc)(f'{exc}; allow longer gaps with --max-gap SECONDS') from None
+    return pipe.run(data), data, fills
+
+
+def _load(args, pipe: Pipeline) -> Prepared:
+    return _load_with_fills(args, pipe)[0]
 
 
 def _pipeline(args) -> Pipeline:
@@ -181,15 +229,67 @@ def _split(prep: Prepared, args) -> tuple[slice, int]:
     return slice(0, k), start
 
 
+def _fill_line(name: str, f: GapFill, raw_ts: float) -> str:
+    """One human-readable line: what the alignment filled in signal ``name``.
+
+    ``raw_ts`` is the sample time (s) the filled samples are counted at.
+    """
+    head = f'filled {name}:'
+    if f.gaps == 0:
+        return f'{head} no gaps (limit {f.limit_s:g} s)'
+    how = 'held at the last finite value' if f.method == 'zoh' else 'interpolated'
+    return (f'{head} {f.gaps} gap{"s" if f.gaps != 1 else ""} (NaN/inf: {f.nan_gaps}, '
+            f'missing messages: {f.gaps - f.nan_gaps}), {f.samples} samples at {raw_ts:g} s '
+            f'{how}; longest {f.longest_s:.3g} s between finite samples, from '
+            f'{f.longest_start_s:.6g} s (limit {f.limit_s:g} s)')
+
+
+def _samples_block(prep: Prepared, raw: IdData, fills: dict[str, GapFill], est: slice,
+                   vstart: int, detrend: str) -> dict[str, object]:
+    """The samples a fit used, stored as ``metadata.samples`` of the model JSON.
+
+    Keys
+    ----
+    ts_s : float
+        Model sample time (s); every index below counts samples at this rate.
+    t0_s : float
+        Time of sample 0 (s, the record's clock, e.g. sim time; rounded to 1 ns).
+    total : int
+        Samples after preprocessing (transform, EWMA, resampling, detrending).
+    estimation : [start, stop]
+        Half-open index range given to the estimator (the first ``--estimation-fraction``).
+    validation : [start, stop]
+        Half-open index range the fit (eq. 4.8) and one-step fit are scored on; the model
+        is simulated from sample 0 either way.
+    detrend : str
+        Trend removed from input and output over all ``total`` samples.
+    raw_ts_s : float
+        Sample time of the aligned raw record, where gaps were filled (s).
+    raw_total : int
+        Samples of the aligned raw record.
+    filled : mapping
+        Per signal (``--input``, ``--output`` names): :meth:`GapFill.to_dict`, i.e. ``gaps``,
+        ``nan_gaps``, ``samples`` (raw samples filled, at ``raw_ts_s``), ``longest_s``,
+        ``longest_start_s``, ``limit_s``, ``nan_limit_s`` and ``method`` ('zoh' = held).
+    """
+    n = int(prep.y.size)
+    return {'ts_s': float(prep.ts), 't0_s': round(float(prep.t0), 9), 'total': n,
+            'estimation': [int(est.start or 0), int(est.stop)], 'validation': [int(vstart), n],
+            'detrend': detrend, 'raw_ts_s': float(raw.ts), 'raw_total': int(raw.n),
+            'filled': {k: f.to_dict() for k, f in fills.items()}}
+
+
 def _fit(args) -> int:
     pipe = _pipeline(args)
-    prep = _load(args, pipe)
+    prep, raw, fills = _load_with_fills(args, pipe)
     est, vstart = _split(prep, args)
+    samples = _samples_block(prep, raw, fills, est, vstart, pipe.detrend)
     meta = {'pipeline': pipe.to_dict(), 'source': str(args.data),
             'u_mean': prep.u_mean, 'y_mean': prep.y_mean,
             'input_nominal': float(pipe.transform.inverse(prep.u_mean)),
             'estimation': {'start': 0, 'stop': est.stop}, 'validate_on': args.validate_on,
-            'estimation_fraction': args.estimation_fraction, 't0': prep.t0}
+            'estimation_fraction': args.estimation_fraction, 't0': prep.t0,
+            'samples': samples}
     search_table = None
     if args.search:
         res = order_search(prep.y, prep.u, _grid(args), prep.ts, estimation=est,
@@ -207,6 +307,14 @@ def _fit(args) -> int:
         Path(args.save).write_text(model.to_json(indent=1) + '\n', encoding='utf-8')
     if args.model_file:
         _export(args, model, pipe, prep)
+    # only now: an error before this point must stay the one line on stderr
+    for name, f in fills.items():
+        print(_fill_line(name, f, raw.ts), file=sys.stderr)
+    n = samples['total']
+    print(f'samples: {n} x {prep.ts:g} s from {prep.t0:.6g} s; estimation [0, {est.stop}), '
+          f'validation [{vstart}, {n}); detrend {pipe.detrend}', file=sys.stderr)
+    if args.model_file:
+        print(f'model file written: {args.model_file}', file=sys.stderr)
     if args.json:
         d = model.to_dict()
         if search_table is not None:
@@ -236,7 +344,6 @@ def _export(args, model: PolyModel, pipe: Pipeline, prep: Prepared) -> None:
                          provenance={'source': str(args.data), 'pipeline': pipe.to_dict()})
     except ConversionError as exc:
         raise ConversionError(f'{exc}; write the model with --form discrete') from None
-    print(f'model file written: {args.model_file}', file=sys.stderr)
 
 
 def _print_model(model: PolyModel, search_table=None) -> None:
@@ -336,6 +443,37 @@ def _safe(fn):
     return run
 
 
+FIT_DESCRIPTION = """\
+Estimate a polynomial model (ARX, ARMAX, OE, BJ) of --output from --input.
+
+What fit does, with the defaults:
+  1. reads both channels and samples them onto one time base of --raw-ts
+     (default: the output's median stamp interval) by zero-order hold: each
+     sample is the last value at or before its time;
+  2. fills gaps - NaN/inf runs and missing messages - by holding the last
+     finite value, up to --max-gap per gap (default: 5 raw intervals, e.g.
+     5 s for a 1 s record, 0.5 s at 10 Hz); a longer gap is an error naming
+     the channel, where the gap starts and how long it is. What was filled is
+     printed per signal on stderr ("filled NAME: ..." or "... no gaps");
+  3. transforms the input (--transform, default identity); EWMA-filters the
+     output only with --ewma-alpha; resamples to --ts (anti-alias low-pass)
+     only with --ts;
+  4. removes a least-squares line from input and output over all samples
+     (--detrend linear);
+  5. estimates ARMAX(2,2,2) with nk=1 (--structure, --na ... --nk, --search)
+     on the first half of the samples (--estimation-fraction 0.5);
+  6. scores the simulated fit (eq. 4.8) and the one-step fit on all samples,
+     simulating from the first (--validate-on whole; rest: only the samples
+     after the estimation part).
+
+stdout: a summary, or with --json one JSON object (the model, as --save
+writes it). Its metadata.samples holds ts_s, t0_s, total, the half-open index
+ranges estimation and validation, detrend, raw_ts_s, raw_total and, per
+signal, what was filled (gaps, samples at raw_ts_s, longest_s, limit_s).
+stderr: the fill lines and one "samples:" line.
+"""
+
+
 def _fill(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest='ident_command', metavar='SUBCOMMAND', required=True)
 
@@ -386,43 +524,61 @@ def _fill(parser: argparse.ArgumentParser) -> None:
     e.add_argument('-p', '--param', action='append', help='extra node parameter name:=value')
     e.set_defaults(func=_safe(_excite))
 
-    f = sub.add_parser('fit', help='estimate a polynomial model')
+    f = sub.add_parser('fit', help='estimate a polynomial model', description=FIT_DESCRIPTION,
+                       formatter_class=_HelpFormatter)
     _add_data_args(f)
-    f.add_argument('--structure', choices=STRUCTURES, default='armax')
+    f.add_argument('--structure', choices=STRUCTURES, default='armax', help='model structure')
     for name in ('na', 'nb', 'nc', 'nd', 'nf'):
-        f.add_argument(f'--{name}', type=int, default=None)
+        f.add_argument(f'--{name}', type=int, default=None,
+                       help=f'order {name} (default: 2 if --structure has it, else 0)')
     f.add_argument('--nk', type=int, default=1, help='input delay (samples)')
     f.add_argument('--search', default=None,
-                   help="order grid, e.g. 'na=1:3;nb=1:3;nc=0:2;nk=1:4' (ranked by --criterion)")
-    f.add_argument('--criterion', choices=('aic', 'fpe', 'fit'), default='aic')
+                   help="order grid, e.g. 'na=1:3;nb=1:3;nc=0:2;nk=1:4' (ranked by --criterion; "
+                   'default: no search, fit the orders of --na ... --nk)')
+    f.add_argument('--criterion', choices=('aic', 'fpe', 'fit'), default='aic',
+                   help='ranking of --search')
     f.add_argument('--estimation-fraction', type=float, default=0.5,
-                   help='first part used for estimation (thesis: 0.5)')
-    f.add_argument('--validate-on', choices=('whole', 'rest'), default='whole')
-    f.add_argument('--json', action='store_true', help='print one JSON object')
-    f.add_argument('--save', default=None, help='write the model JSON here')
-    f.add_argument('--model-file', default=None, help='write a tse-model/1 YAML file here')
-    f.add_argument('--form', choices=('discrete', 'continuous'), default='discrete')
-    f.add_argument('--name', default=None, help='model name in the model file')
-    f.add_argument('--input-name', default=None)
-    f.add_argument('--output-name', default=None)
-    f.add_argument('--input-nominal', type=float, default=None)
-    f.add_argument('--output-nominal', type=float, default=None)
+                   help='first part of the samples used for estimation, as in the thesis')
+    f.add_argument('--validate-on', choices=('whole', 'rest'), default='whole',
+                   help='samples the fit %% is scored on: all, or those after the '
+                   'estimation part')
+    f.add_argument('--json', action='store_true',
+                   help='print one JSON object (the model) instead of a summary')
+    f.add_argument('--save', default=None,
+                   help='write the model JSON here (default: not written)')
+    f.add_argument('--model-file', default=None,
+                   help='write a tse-model/1 YAML file here (default: not written)')
+    f.add_argument('--form', choices=('discrete', 'continuous'), default='discrete',
+                   help='model form in the model file')
+    f.add_argument('--name', default=None,
+                   help='model name in the model file (default: <output name>_<input name>)')
+    f.add_argument('--input-name', default=None, help='input name in the model file '
+                   '(default: last part of --input, e.g. screw_speed)')
+    f.add_argument('--output-name', default=None, help="output name in the model file "
+                   "(default: last part of --output, the one before a trailing 'filtered')")
+    f.add_argument('--input-nominal', type=float, default=None,
+                   help='input operating point in physical units (default: inverse transform '
+                   'of the mean transformed input)')
+    f.add_argument('--output-nominal', type=float, default=None,
+                   help='output operating point (default: mean of the output)')
     f.set_defaults(func=_safe(_fit))
 
-    v = sub.add_parser('validate', help='fit and residual tests of a saved model on a record')
+    v = sub.add_parser('validate', help='fit and residual tests of a saved model on a record',
+                       formatter_class=_HelpFormatter)
     _add_data_args(v, with_names=False)
     v.add_argument('--model', required=True, help='model JSON from `fit --save`')
     v.add_argument('--start-fraction', type=float, default=0.0,
                    help='score from this fraction of the record on')
-    v.add_argument('--max-lag', type=int, default=25)
-    v.add_argument('--json', action='store_true')
+    v.add_argument('--max-lag', type=int, default=25, help='lags of the residual tests')
+    v.add_argument('--json', action='store_true', help='print one JSON object')
     v.set_defaults(func=_safe(_validate))
 
-    r = sub.add_parser('report', help='figures and a Markdown page for a saved model')
+    r = sub.add_parser('report', help='figures and a Markdown page for a saved model',
+                       formatter_class=_HelpFormatter)
     _add_data_args(r, with_names=False)
-    r.add_argument('--model', required=True)
+    r.add_argument('--model', required=True, help='model JSON from `fit --save`')
     r.add_argument('--out', required=True, help='output directory')
-    r.add_argument('--title', default='')
+    r.add_argument('--title', default='', help='report title (default: none)')
     r.set_defaults(func=_safe(_report))
 
     from .end_to_end import add_parser as add_e2e_parser

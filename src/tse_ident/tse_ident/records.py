@@ -21,9 +21,11 @@ from .errors import (DataError, GapError, MissingChannelError, NaNRunError,
                      NonMonotonicTimeError, RecordTooShortError)
 
 __all__ = [
+    'GapFill',
     'IdData',
     'Series',
     'align',
+    'align_with_fills',
     'bag_topics',
     'load_series',
     'read_bag',
@@ -427,6 +429,81 @@ def _nan_runs(valid: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
+@dataclass(frozen=True)
+class GapFill:
+    """What :func:`align_with_fills` filled in one channel.
+
+    A gap is an interval between consecutive finite samples of the channel that either
+    holds NaN/inf samples or is longer than 1.5 times the channel's median stamp interval
+    (missing messages). Grid samples inside a gap that have no fresh value are *filled*:
+    with ``method='zoh'`` they hold the last finite value, with ``'linear'`` they are
+    interpolated. For a NaN/inf run these are the grid samples whose newest raw sample is
+    non-finite; for missing messages, those more than one median interval after the last
+    message. Gaps that fill no grid sample (e.g. outside the window) are not counted.
+
+    Attributes
+    ----------
+    gaps : int
+        Gaps that filled at least one grid sample.
+    nan_gaps : int
+        How many of them hold NaN/inf samples (the others are missing messages).
+    samples : int
+        Filled grid samples (at the ``ts`` passed to :func:`align_with_fills`).
+    longest_s : float
+        Longest counted gap (s), from the finite sample before it to the one after it: the
+        quantity compared with ``limit_s``; 0 without gaps.
+    longest_start_s : float or None
+        Time of the finite sample that starts the longest gap (s); None without gaps.
+    limit_s : float
+        Longest interval allowed between stamps (``max_gap_s`` or its default, s).
+    nan_limit_s : float
+        Longest allowed NaN/inf run, between finite samples (``max_nan_s`` or its default, s).
+    method : str
+        How filled samples got their values: 'zoh' (hold) or 'linear'.
+    """
+
+    gaps: int
+    nan_gaps: int
+    samples: int
+    longest_s: float
+    longest_start_s: float | None
+    limit_s: float
+    nan_limit_s: float
+    method: str
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready mapping (the attribute names)."""
+        return {'gaps': self.gaps, 'nan_gaps': self.nan_gaps, 'samples': self.samples,
+                'longest_s': self.longest_s, 'longest_start_s': self.longest_start_s,
+                'limit_s': self.limit_s, 'nan_limit_s': self.nan_limit_s,
+                'method': self.method}
+
+
+def _fills(t: np.ndarray, valid: np.ndarray, dt_med: float, grid: np.ndarray, ts: float,
+           gap: float, nan_lim: float, method: str) -> GapFill:
+    """Count the grid samples of one channel that fall into its gaps (see :class:`GapFill`)."""
+    vi = np.flatnonzero(valid)
+    t_a, t_b = t[vi[:-1]], t[vi[1:]]
+    has_nan = np.diff(vi) > 1
+    is_gap = has_nan | (t_b - t_a > 1.5 * dt_med)
+    # first time without a fresh value: the first non-finite stamp, or one interval on
+    first = np.where(has_nan, t[vi[:-1] + 1], t_a + dt_med)
+    # same tolerance as the zero-order hold in align: a stamp 1e-9 ts after a grid time
+    # still counts as at or before it
+    g = grid + 1e-9 * ts
+    n_fill = (np.searchsorted(g, t_b, side='left')
+              - np.searchsorted(g, first, side='left')).clip(min=0)
+    counted = is_gap & (n_fill > 0)
+    if not counted.any():
+        return GapFill(0, 0, 0, 0.0, None, float(gap), float(nan_lim), method)
+    span = np.where(counted, t_b - t_a, -np.inf)
+    k = int(np.argmax(span))
+    # rounded to 1 ns (the bag stamps' resolution), so 0.4 s does not print as 0.40000000009
+    return GapFill(int(counted.sum()), int((counted & has_nan).sum()),
+                   int(n_fill[counted].sum()), round(float(t_b[k] - t_a[k]), 9),
+                   round(float(t_a[k]), 9), float(gap), float(nan_lim), method)
+
+
 def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = None,
           t_end: float | None = None, method: str = 'zoh', max_gap_s: float | None = None,
           max_nan_s: float | None = None, min_samples: int = 10) -> IdData:
@@ -445,14 +522,28 @@ def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = No
         Largest allowed interval between consecutive stamps of a channel inside the window
         (default ``max(5 ts, 5 * median interval)``).
     max_nan_s : float, optional
-        Longest allowed NaN/inf run (s) of a channel; shorter runs are bridged from the
-        neighbouring valid samples (default: the gap limit).
+        Longest allowed NaN/inf run (s) of a channel, measured between the finite samples
+        either side; shorter runs are bridged from the neighbouring valid samples
+        (default: the gap limit).
     min_samples : int
         Fewer grid samples raise :class:`RecordTooShortError`.
 
     Raises
     ------
     GapError, NaNRunError, RecordTooShortError, DataError
+    """
+    return align_with_fills(series, ts, t_start=t_start, t_end=t_end, method=method,
+                            max_gap_s=max_gap_s, max_nan_s=max_nan_s,
+                            min_samples=min_samples)[0]
+
+
+def align_with_fills(series: Mapping[str, Series], ts: float, *, t_start: float | None = None,
+                     t_end: float | None = None, method: str = 'zoh',
+                     max_gap_s: float | None = None, max_nan_s: float | None = None,
+                     min_samples: int = 10) -> tuple[IdData, dict[str, GapFill]]:
+    """:func:`align`, also returning per channel what was filled (:class:`GapFill`).
+
+    Same parameters and errors as :func:`align`.
     """
     if not (math.isfinite(ts) and ts > 0.0):
         raise DataError(f'ts must be a positive finite number of seconds, got {ts!r}')
@@ -461,6 +552,7 @@ def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = No
     if not series:
         raise DataError('no channels to align')
     clean: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    raw: dict[str, tuple[np.ndarray, float, float]] = {}   # valid mask, median dt, NaN limit
     for name, s in series.items():
         if s.n < 2:
             raise RecordTooShortError(f'channel {name!r} has {s.n} samples')
@@ -473,8 +565,10 @@ def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = No
             t_b = s.t[j] if j < s.n else s.t[-1]
             if t_b - t_a > nan_lim or i == 0 and j == s.n:
                 raise NaNRunError(f'channel {name!r}: {j - i} non-finite samples from '
-                                  f'{s.t[i]:.6g} s to {s.t[j - 1]:.6g} s (limit {nan_lim:g} s)')
+                                  f'{s.t[i]:.6g} s to {s.t[j - 1]:.6g} s, {t_b - t_a:.6g} s '
+                                  f'between finite samples (limit {nan_lim:g} s)')
         clean[name] = (s.t[valid], s.values[valid], gap)
+        raw[name] = (valid, dt_med, nan_lim)
     lo = max(c[0][0] for c in clean.values())
     hi = min(c[0][-1] for c in clean.values())
     t_start = lo if t_start is None else float(t_start)
@@ -488,6 +582,7 @@ def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = No
                                   f'{t_end:.6g}] s; need at least {min_samples}')
     grid = t_start + np.arange(n) * ts
     out = {}
+    fills = {}
     for name, (t, v, gap) in clean.items():
         inside = (t >= t_start - gap) & (t <= t_end + gap)
         ti = t[inside]
@@ -502,4 +597,6 @@ def align(series: Mapping[str, Series], ts: float, *, t_start: float | None = No
             out[name] = v[np.clip(idx, 0, v.size - 1)]
         else:
             out[name] = np.interp(grid, t, v)
-    return IdData(ts, out, t0=float(t_start))
+        valid, dt_med, nan_lim = raw[name]
+        fills[name] = _fills(series[name].t, valid, dt_med, grid, ts, gap, nan_lim, method)
+    return IdData(ts, out, t0=float(t_start)), fills
