@@ -30,6 +30,7 @@ setup(
         'tse.commands': [
             'up = tse_bringup.cli_graph:register_up',
             'graphs = tse_bringup.cli_graph:register_graphs',
+            'graph-diagram = tse_bringup.cli_graph:register_graph_diagram',
             'record = tse_bringup.cli_bag:register_record',
             'export = tse_bringup.cli_bag:register_export',
             'recover = tse_bringup.cli_bag:register_recover',

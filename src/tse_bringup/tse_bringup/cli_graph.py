@@ -18,8 +18,8 @@ from tse_bringup.launcher import (
     ClockConflict, GraphLauncher, GraphNotReady, NodeDied, StopRequested)
 from tse_bringup.middleware import MiddlewareConfigError
 
-__all__ = ['register_up', 'register_graphs', 'parse_overrides', 'start_graph', 'ready_line',
-           'controller_lines']
+__all__ = ['register_up', 'register_graphs', 'register_graph_diagram', 'parse_overrides',
+           'start_graph', 'ready_line', 'controller_lines', 'graph_topic_tables']
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
@@ -157,6 +157,108 @@ def _run_graphs(args: argparse.Namespace) -> int:
             for n in g.nodes:
                 mode = f', starts in {n.start_mode.upper()}' if n.start_mode else ''
                 print(f'    {n.name} ({n.module}{mode})')
+    return 0
+
+
+def register_graph_diagram(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``tse graph-diagram``."""
+    p = subparsers.add_parser(
+        'graph-diagram', help='start a graph and print it as a Mermaid flowchart',
+        description='Start GRAPH, read what every node publishes and subscribes from the '
+        'running ROS graph, stop it, and print a Mermaid flowchart (node -> node, labelled '
+        'with the topics). Paste it into Markdown between ```mermaid fences.')
+    p.add_argument('graph', help='shipped graph name (see `tse graphs`) or a YAML file')
+    p.add_argument('--without', action='append', default=[], metavar='NODE',
+                   help='leave a node out, repeatable')
+    p.add_argument('--collapse-over', type=int, default=8, metavar='N',
+                   help='a node subscribing to more than N topics gets one dashed edge per '
+                   'publisher with the count (default 8: the recorder)')
+    p.add_argument('--settle', type=float, default=1.0, metavar='S',
+                   help='the tables must stay unchanged this long (s, default 1)')
+    p.add_argument('--output', '-o', type=Path, help='write the chart here too')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one)')
+    p.set_defaults(func=_run_graph_diagram)
+
+
+def graph_topic_tables(launcher: GraphLauncher, settle_s: float = 1.0, timeout_s: float = 15.0
+                       ) -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """(node -> published topics, node -> subscribed topics) of the running graph.
+
+    Polled until two readings ``settle_s`` apart agree (discovery takes 0.02-3 s).
+    """
+    from tse_bringup.graph_probe import GraphProbe
+
+    probe = GraphProbe(launcher.domain_id, node_name='tse_graph_diagram')
+    try:
+        def read():
+            pubs, subs = {}, {}
+            for n in launcher.graph.nodes:
+                ns = n.namespace or launcher.graph.namespace
+                ns = '/' + ns.strip('/')
+                try:
+                    pubs[n.name] = {t for t, _ in probe.node.get_publisher_names_and_types_by_node(
+                        n.name, ns)}
+                    subs[n.name] = {t for t, _ in
+                                    probe.node.get_subscriber_names_and_types_by_node(n.name, ns)}
+                except Exception:       # noqa: BLE001 - node not discovered yet (NodeNameNonExistentError)
+                    pubs[n.name], subs[n.name] = set(), set()
+            return pubs, subs
+
+        deadline = time.monotonic() + timeout_s
+        last = read()
+        stable_since = time.monotonic()
+        while time.monotonic() < deadline:
+            probe.spin(0.1)
+            now = read()
+            # every rclpy node publishes /rosout: no publisher yet means not discovered yet
+            if now != last or not all(now[0].values()):
+                last, stable_since = now, time.monotonic()
+            elif time.monotonic() - stable_since >= settle_s:
+                break
+        return last
+    finally:
+        probe.close()
+
+
+def _run_graph_diagram(args: argparse.Namespace) -> int:
+    from tse_bringup.graph_diagram import mermaid_flowchart
+    from tse_bringup.testing.ros_processes import claim_domain_id
+
+    import tempfile
+
+    scratch = tempfile.TemporaryDirectory(prefix='tse_graph_diagram_')
+    try:
+        graph = GraphDescription.load(args.graph)
+        # a recorder of the graph records into scratch space, removed afterwards
+        recorders = {n.name: {'output_dir': scratch.name} for n in graph.nodes
+                     if n.module == 'tse_bringup.recorder_node'}
+        graph = graph.with_overrides(recorders, without=tuple(args.without))
+    except GraphError as exc:
+        print(f'tse graph-diagram: {exc}', file=sys.stderr)
+        scratch.cleanup()
+        return 2
+    lease = claim_domain_id(1, 101) if args.domain_id is None else None
+    domain = args.domain_id if lease is None else lease.domain_id
+    launcher = GraphLauncher(graph, domain_id=domain, use_sim_time=True,
+                             log_sink=lambda line: None)
+    try:
+        launcher.start()
+        launcher.wait_ready(60.0)
+        pubs, subs = graph_topic_tables(launcher, settle_s=args.settle)
+    except (GraphNotReady, NodeDied, ClockConflict, MiddlewareConfigError) as exc:
+        print(f'tse graph-diagram: {exc}', file=sys.stderr)
+        return 1
+    finally:
+        launcher.stop()
+        launcher.close()
+        if lease is not None:
+            lease.release()
+        scratch.cleanup()
+    chart = mermaid_flowchart(pubs, subs, namespace=graph.namespace,
+                              collapse_over=args.collapse_over)
+    if args.output:
+        args.output.write_text(chart, encoding='utf-8')
+    print(chart, end='')
     return 0
 
 
