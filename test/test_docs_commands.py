@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import importlib.util
 import io
 import re
@@ -88,11 +89,13 @@ def _parse_with(parser: argparse.ArgumentParser, args: list[str]) -> str | None:
     return None
 
 
+@functools.lru_cache(maxsize=1)
 def _tse_parser() -> argparse.ArgumentParser:
     from tse_bringup.cli import build_parser
     return build_parser()
 
 
+@functools.lru_cache(maxsize=1)
 def _tse_ident_parser() -> argparse.ArgumentParser:
     from tse_ident.cli import build_parser
     return build_parser()
