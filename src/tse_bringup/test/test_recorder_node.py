@@ -255,3 +255,180 @@ def test_tse_record_runs_the_recorder_until_ctrl_c(domain, tmp_path):
     assert proc.returncode == 0, out
     assert {t.name: t.count for t in bag_info(tmp_path / 'cli_bag').topics} == {
         '/tse/die/melt_pressure': 20}
+
+
+# -- ~/start and ~/stop ---------------------------------------------------------------------
+
+class _Paced:
+    """Publishes 0, 1, 2, ... on ``pub`` at ``rate_hz`` from a thread until closed."""
+
+    def __init__(self, pub, rate_hz: float = 20.0) -> None:
+        import threading
+        self.pub, self.period, self.sent = pub, 1.0 / rate_hz, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        from std_msgs.msg import Float64
+        t0 = time.monotonic()
+        while not self._stop.wait(max(0.0, t0 + self.sent * self.period - time.monotonic())):
+            self.pub.publish(Float64(data=float(self.sent)))
+            self.sent += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+
+def trigger(test: TestNode, verb: str) -> tuple[bool, str]:
+    from std_srvs.srv import Trigger
+    res = test.call(Trigger, f'{RECORDER}/{verb}', Trigger.Request(), timeout_s=20.0)
+    return bool(res.success), res.message
+
+
+def wait_status(test: TestNode, diags: list, pred, what: str, timeout_s: float = 10.0) -> dict:
+    """The first recorder status published after now that satisfies ``pred``."""
+    n0 = len(diags)
+    test.wait_until(lambda: (st := recorder_status(diags[n0:])) is not None and pred(st),
+                    timeout_s, what=what)
+    return recorder_status(diags[n0:])
+
+
+def recorded(bag, topic: str = '/tse/x') -> int:
+    return count_mcap_messages(bag / f'{bag.name}.mcap').get(topic, 0)
+
+
+def check_two_bags(first, second, summary_first: str, summary_second: str) -> None:
+    """Both closed and readable, without holes, the second one after the first."""
+    series = []
+    for bag, summary in ((first, summary_first), (second, summary_second)):
+        assert not (bag / RECORDING_MARKER).exists() and (bag / 'metadata.yaml').exists()
+        counts = {t.name: t.count for t in bag_info(bag).topics}
+        assert summary.startswith(f'closed bag {bag} (mcap): {sum(counts.values())} messages, '
+                                  f'{len(counts)} topics, ')
+        t, v = read_bag_series(bag, ['/tse/x'])['/tse/x']
+        assert len(v) >= 10 and np.all(np.diff(v) == 1.0) and np.all(np.diff(t) >= 0)
+        series.append((t, v))
+    (t1, v1), (t2, v2) = series
+    assert t2[0] > t1[-1] and v2[0] > v1[-1]
+
+
+def test_start_stop_services_autostart_false_default_names(domain, tmp_path):
+    """Idle until ~/start, start -> stop -> start -> stop: two new bags, answers, diagnostics."""
+    import re
+    from datetime import datetime, timedelta
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+
+    from tse_bringup.bag_writer import default_bag_name
+    out = tmp_path / 'bags'
+    out.mkdir()
+    # the default names of the coming two minutes are taken: a start in the same second as
+    # another bag must append a suffix instead of failing or reusing the directory
+    now = datetime.now()
+    taken = {out / default_bag_name(now + timedelta(seconds=i)) for i in range(-1, 120)}
+    for d in taken:
+        d.mkdir()
+    with TestNode(domain) as test, start_recorder(      # "''": the empty string in YAML
+            domain, out, bag_name="''", autostart=False) as rec:
+        diags = test.subscribe(DiagnosticArray, '/diagnostics')
+        pub = test.node.create_publisher(Float64, '/tse/x', reliable())
+        paced = _Paced(pub)
+        try:
+            st = wait_status(test, diags, lambda s: True, 'first diagnostics', 20.0)
+            assert st['_message'] == 'idle: waiting for ~/start' and st['_level'] == 0
+            assert st['recording'] == 'false' and st['bag'] == ''
+            d_auto, = test.describe_parameters(RECORDER, ['autostart'])
+            assert d_auto.read_only and '~/start' in d_auto.description
+            assert trigger(test, 'stop') == (False, 'not recording')
+            assert set(out.iterdir()) == taken and pub.get_subscription_count() == 0
+
+            ok, msg = trigger(test, 'start')
+            assert ok and msg.startswith(f'recording to {out}/'), msg
+            first = out / msg.rsplit('/', 1)[1]
+            assert re.fullmatch(r'tse_\d{8}_\d{6}_2', first.name) and first.is_dir()
+            assert trigger(test, 'start') == (False, f'already recording to {first}')
+            test.wait_until(lambda: pub.get_subscription_count() == 1, 10.0,
+                            what='recorder subscribed')
+            wait_until(lambda: recorded(first) >= 10, 10.0, what='first bag flushed')
+            st = wait_status(test, diags, lambda s: s['recording'] == 'true', 'recording')
+            assert st['bag'] == str(first) and st['_message'].startswith('recording ')
+
+            ok, summary_first = trigger(test, 'stop')
+            assert ok, summary_first
+            assert trigger(test, 'stop') == (False, 'not recording')
+            st = wait_status(test, diags, lambda s: s['recording'] == 'false', 'stopped')
+            assert st['_message'] == f'stopped; last bag {first}' and st['_level'] == 0
+            assert st['bag'] == str(first)
+            test.wait_until(lambda: pub.get_subscription_count() == 0, 10.0,
+                            what='subscription destroyed')
+
+            ok, msg = trigger(test, 'start')
+            assert ok and msg.startswith(f'recording to {out}/'), msg
+            second = out / msg.rsplit('/', 1)[1]
+            assert second != first and re.fullmatch(r'tse_\d{8}_\d{6}_\d+', second.name)
+            test.wait_until(lambda: pub.get_subscription_count() == 1, 10.0,
+                            what='recorder subscribed again')
+            wait_until(lambda: recorded(second) >= 10, 10.0, what='second bag flushed')
+            st = wait_status(test, diags, lambda s: s['bag'] == str(second), 'second bag')
+            assert st['recording'] == 'true'
+            ok, summary_second = trigger(test, 'stop')
+            assert ok, summary_second
+        finally:
+            paced.close()
+        rec.signal(signal.SIGTERM)
+        assert rec.wait(15.0) == 0, rec.output()
+    assert set(out.iterdir()) == taken | {first, second}
+    check_two_bags(first, second, summary_first, summary_second)
+    assert f'closed bag {first}' in rec.output() and f'closed bag {second}' in rec.output()
+
+
+def test_restart_with_bag_name_suffix_and_unusable_output_dir(domain, tmp_path):
+    """autostart: ~/stop, a failing ~/start (node keeps running), ~/start -> bag_2, SIGTERM."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+    out = tmp_path / 'out'
+    with TestNode(domain) as test, start_recorder(domain, out) as rec:
+        diags = test.subscribe(DiagnosticArray, '/diagnostics')
+        pub = test.node.create_publisher(Float64, '/tse/x', reliable())
+        paced = _Paced(pub)
+        try:
+            first = out / 'bag'
+            test.wait_until(lambda: pub.get_subscription_count() == 1, 20.0,
+                            what='recorder subscribed')
+            wait_until(lambda: recorded(first) >= 10, 10.0, what='first bag flushed')
+            st = wait_status(test, diags, lambda s: s['recording'] == 'true', 'recording')
+            assert st['bag'] == str(first)
+            ok, summary_first = trigger(test, 'stop')
+            assert ok, summary_first
+
+            (tmp_path / 'moved').mkdir()
+            out.rename(tmp_path / 'moved' / 'out')
+            out.write_text('a file where the bags should go')
+            ok, msg = trigger(test, 'start')
+            assert not ok and msg.startswith(f'cannot start recording: cannot create bag {out}/'
+                                             'bag: '), msg
+            st = wait_status(test, diags, lambda s: s['_level'] == 2, 'start failure')
+            assert st['_message'].startswith(f'stopped; last bag {first}: start failed: ')
+            assert st['recording'] == 'false' and rec.popen.poll() is None
+
+            out.unlink()
+            (tmp_path / 'moved' / 'out').rename(out)
+            assert trigger(test, 'start') == (True, f'recording to {out}/bag_2')
+            second = out / 'bag_2'
+            test.wait_until(lambda: pub.get_subscription_count() == 1, 10.0,
+                            what='recorder subscribed again')
+            wait_until(lambda: recorded(second) >= 10, 10.0, what='second bag flushed')
+            st = wait_status(test, diags, lambda s: s['bag'] == str(second), 'second bag')
+            assert st['recording'] == 'true' and st['_level'] == 0
+        finally:
+            paced.close()
+        rec.signal(signal.SIGTERM)             # closes the second bag like ~/stop
+        assert rec.wait(15.0) == 0, rec.output()
+    assert sorted(p.name for p in out.iterdir()) == ['bag', 'bag_2']
+    summary_second = next(line for line in rec.output().splitlines()
+                          if f'closed bag {second} ' in line)
+    check_two_bags(first, second, summary_first,
+                   summary_second[summary_second.index('closed bag'):])

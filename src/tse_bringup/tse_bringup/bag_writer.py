@@ -45,10 +45,10 @@ from rosbags.typesys.store import Typestore
 
 __all__ = [
     'STORAGES', 'STORAGE_SUFFIX', 'RECORDING_MARKER', 'BAG_VERSION', 'BagWriteError',
-    'UnknownMessageType', 'default_bag_name', 'validate_bag_name', 'BagWriter', 'BagSummary',
-    'TopicCounters', 'BagRecorder', 'RecorderStats', 'default_typestore', 'TopicSelection',
-    'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS', 'decode_clock', 'SimClockMap',
-    'PublishTimeStamper',
+    'BagExistsError', 'UnknownMessageType', 'default_bag_name', 'validate_bag_name',
+    'BagWriter', 'BagSummary', 'TopicCounters', 'BagRecorder', 'RecorderStats',
+    'default_typestore', 'TopicSelection', 'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS',
+    'decode_clock', 'SimClockMap', 'PublishTimeStamper',
 ]
 
 STORAGES = ('mcap', 'sqlite3')
@@ -65,6 +65,10 @@ _BAG_NAME_RE = re.compile(r'^[A-Za-z0-9_][A-Za-z0-9_.\-]*$')
 
 class BagWriteError(RuntimeError):
     """The bag cannot be created or written (exists already, disk full, closed)."""
+
+
+class BagExistsError(BagWriteError):
+    """The bag directory exists already (it is never overwritten)."""
 
 
 class UnknownMessageType(ValueError):
@@ -211,11 +215,15 @@ class BagWriter:
         return self._writer is not None
 
     def open(self) -> BagWriter:
-        """Create the bag directory, the storage file and the recording marker."""
+        """Create the bag directory, the storage file and the recording marker.
+
+        Raises :class:`BagExistsError` when the directory exists (also when another process
+        creates it meanwhile), :class:`BagWriteError` when it cannot be created.
+        """
         if self._writer is not None or self.closed:
             raise BagWriteError(f'bag {self.path} was opened already')
         if self.path.exists():
-            raise BagWriteError(f'bag {self.path} exists already; choose another bag_name')
+            raise BagExistsError(f'bag {self.path} exists already; choose another bag_name')
         writer = _FlushingWriter(self.path, version=BAG_VERSION,
                                  storage_plugin=_PLUGIN[self.storage])
         for key, value in self.custom_data.items():
@@ -223,7 +231,11 @@ class BagWriter:
         try:
             writer.open()
         except (WriterError, OSError) as exc:
-            raise BagWriteError(f'cannot create bag {self.path}: {exc}') from exc
+            # rosbags 0.11.9 turns the FileExistsError of its mkdir into this WriterError:
+            # another process created the directory since the check above
+            cls = (BagExistsError if isinstance(exc, WriterError)
+                   and 'exists already' in str(exc) else BagWriteError)
+            raise cls(f'cannot create bag {self.path}: {exc}') from exc
         self._writer = writer
         marker = {'pid': os.getpid(), 'storage': self.storage,
                   'file': self.storage_file.name, 'opened': datetime.now().isoformat(),

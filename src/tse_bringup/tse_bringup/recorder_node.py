@@ -10,6 +10,15 @@ that matches every publisher, and flushes every ``flush_period_s`` so that ``kil
 at most that much (``tse recover`` rebuilds the bag). SIGINT/SIGTERM close the bag properly
 and log messages per topic.
 
+Start and stop (``std_srvs/Trigger``, what the operator station calls): ``~/stop`` closes the
+bag exactly like a shutdown (takes what DDS delivered, releases the messages waiting for their
+clock, closes, logs the summary) and drops the recording subscriptions; ``~/start`` opens a new
+bag in ``output_dir`` and records again with fresh discovery and subscriptions. A new bag never
+reuses a directory: ``bag_name`` (or the time-stamped default name) gets ``_2``, ``_3``, ...
+while taken (only the first bag of an ``autostart`` with an explicit ``bag_name`` insists on
+that name: a configuration error, as before). ``autostart`` false starts the node idle, waiting
+for ``~/start``. The diagnostics carry ``recording`` (true/false) and ``bag`` (current or last).
+
 Time stamps (parameter ``stamp``) are in ROS time. ``publish`` (default): the message's DDS
 source time stamp, i.e. when it was published; under ``use_sim_time`` mapped onto sim time
 through the ``/clock`` messages (:class:`~tse_bringup.bag_writer.PublishTimeStamper`), so every
@@ -43,11 +52,12 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from std_srvs.srv import Trigger
 
-from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagRecorder,
-                                    BagWriter, PublishTimeStamper,
-                                    TopicSelection, decode_clock, default_bag_name,
-                                    subscription_qos, validate_bag_name)
+from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagExistsError,
+                                    BagRecorder, BagWriteError, BagWriter, PublishTimeStamper,
+                                    RecorderStats, TopicSelection, decode_clock,
+                                    default_bag_name, subscription_qos, validate_bag_name)
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
 
@@ -58,6 +68,10 @@ _MAX_BATCH = 500            # messages taken from one subscription before lookin
 _MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
 _COALESCE_S = 0.01          # shortest time between two rounds of takes (CPU per message)
 CLOCK_WAIT_S = 2.0          # longest wait of a message for the clock to cover it (sim time)
+_STOP_TIMEOUT_S = 30.0      # longest wait for the recording thread to close its bag
+_MAX_SUFFIX = 1000          # bag_name, bag_name_2, ... bag_name_1000: then give up
+_NO_STATS = RecorderStats(messages=0, bytes=0, lost=0, held=0, superseded=0, flushes=0,
+                          seconds_since_flush=0.0)
 _STAMP_TEXT = {'sim_publish': 'publication time in sim time (mapped onto /clock)',
                'publish': 'publication time in system time',
                'receive': 'reception time in ROS time'}
@@ -90,6 +104,9 @@ PARAM_SPECS = (
               read_only=True),
     ParamSpec('qos_depth', 5000, 'subscription queue depth (bursts at 50-100x real time)',
               '', 10, 100_000, read_only=True),
+    ParamSpec('autostart', True, 'start recording into a new bag when the node starts; false: '
+              'the node starts idle and records only after ~/start (~/start and ~/stop open '
+              'and close bags at any time)', read_only=True),
 )
 
 
@@ -176,44 +193,167 @@ class RecorderNode(TseNode):
         self._rate_ref = (time.monotonic(), 0, 0)
         self._rates = (0.0, 0.0)
         self.stamper: PublishTimeStamper | None = None
-        bag_dir = Path(p['output_dir']).expanduser() / (p['bag_name'] or default_bag_name())
-        writer = BagWriter(bag_dir, storage=p['storage'], fsync=p['fsync'],
-                           typestore=self._typestore, custom_data={
-                               'tse.recorder': self.get_fully_qualified_name(),
-                               'tse.stamps': _STAMP_TEXT[self._mode]})
-        self.bag_path = bag_dir
-        # the writer lives in the recording thread (sqlite3 objects are bound to their thread)
+        self.recorder: BagRecorder | None = None     # of the current or last bag
+        self.bag_path: Path | None = None            # current or last bag
+        # start, stop and shutdown one at a time (services on the executor thread, shutdown
+        # on the main thread); the recording thread never takes it
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
         self._opened = threading.Event()
         self._open_error: str | None = None
-        self._thread = threading.Thread(target=self._run, args=(writer,), name='recorder',
-                                        daemon=True)
-        self._thread.start()
-        self._opened.wait()
-        if self._open_error is not None:
-            self._thread.join()
-            raise ValueError(self._open_error)    # a configuration error: exit code 2
-        self.get_logger().info(
-            f'recording to {bag_dir} ({p["storage"]}), topics {list(p["topics"])}, '
-            f'flush every {p["flush_period_s"]} s, stamps: {_STAMP_TEXT[self._mode]}')
+        if p['autostart']:
+            with self._lock:
+                reason = self._start_locked(exact=bool(p['bag_name']))
+            if reason is not None:
+                raise ValueError(reason)    # a configuration error: exit code 2
+        else:
+            self.get_logger().info(f'idle: waiting for ~/start (bags go to '
+                                   f'{Path(p["output_dir"]).expanduser()})')
+        self._start_srv = self.create_service(Trigger, '~/start', self._on_start)
+        self._stop_srv = self.create_service(Trigger, '~/stop', self._on_stop)
 
     # -- parameters ---------------------------------------------------------------------------
     def _make_selection(self, p: dict[str, Any]) -> TopicSelection:
         return TopicSelection(tuple(p['topics']), self.get_namespace(), p['record_clock'])
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
-        if 'flush_period_s' in changed:
+        if 'flush_period_s' in changed and self.recorder is not None:
             self.recorder.flush_period_s = changed['flush_period_s']
         if 'topics' in changed or 'record_clock' in changed:
             self._selection = self._make_selection(self.params)
 
+    # -- start and stop -----------------------------------------------------------------------
+    def is_recording(self) -> bool:
+        """True while a recording thread runs and was not asked to stop."""
+        thread = self._thread
+        return thread is not None and thread.is_alive() and not self._stop.is_set()
+
+    def _start_locked(self, exact: bool = False) -> str | None:
+        """Open a new bag and start its recording thread; return why not, or None.
+
+        Called with ``self._lock`` held and no recording thread (nor its subscriptions) left.
+        """
+        self._entries, self._entry_list, self._wait_set = {}, [], None
+        self._bag_handles, self._skipped = {}, {}
+        self._error = None
+        self._summary_text, self._summary_logged = '', False
+        self._rate_ref, self._rates = (time.monotonic(), 0, 0), (0.0, 0.0)
+        self._stop = threading.Event()
+        self._opened = threading.Event()
+        self._open_error = None
+        # the writer lives in the recording thread (sqlite3 objects are bound to their thread)
+        thread = threading.Thread(target=self._run, args=(exact,), name='recorder',
+                                  daemon=True)
+        thread.start()
+        self._opened.wait()
+        if self._open_error is not None:
+            thread.join()
+            return self._open_error
+        self._thread = thread
+        p = self.params
+        self.get_logger().info(
+            f'recording to {self.bag_path} ({p["storage"]}), topics {list(p["topics"])}, '
+            f'flush every {p["flush_period_s"]} s, stamps: {_STAMP_TEXT[self._mode]}')
+        return None
+
+    def _stop_locked(self, timeout_s: float = _STOP_TIMEOUT_S) -> bool:
+        """Stop the recording thread (it closes the bag) and destroy its subscriptions.
+
+        Called with ``self._lock`` held; False when the thread did not end within
+        ``timeout_s`` (it keeps its subscriptions then: no new recording may start).
+        """
+        thread = self._thread
+        if thread is None:
+            return True
+        self._stop.set()
+        thread.join(timeout_s)
+        if thread.is_alive():
+            return False
+        self._thread = None
+        entries = list(self._entries.values())
+        self._entries, self._entry_list, self._wait_set = {}, [], None
+        for e in entries:
+            try:
+                self.destroy_subscription(e.subscription)
+            except Exception:  # the context may be shut down already: destroy_node cleans up
+                pass
+        return True
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        with self._lock:
+            if self.is_recording():
+                response.success = False
+                response.message = f'already recording to {self.bag_path}'
+                return response
+            if not self._stop_locked():        # a thread that ended by itself: joined at once
+                response.success = False
+                response.message = (f'the recording thread of {self.bag_path} did not stop '
+                                    f'within {_STOP_TIMEOUT_S:g} s')
+                return response
+            reason = self._start_locked()
+            if reason is not None:
+                self._error = f'start failed: {reason}'
+                self.get_logger().error(f'~/start: cannot start recording: {reason}')
+                response.success, response.message = False, f'cannot start recording: {reason}'
+            else:
+                response.success, response.message = True, f'recording to {self.bag_path}'
+        return response
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        with self._lock:
+            thread = self._thread
+            if thread is None:
+                response.success, response.message = False, 'not recording'
+                return response
+            ended = None if thread.is_alive() or self._stop.is_set() else (
+                self._error or 'the recording thread had ended')
+            if not self._stop_locked():
+                response.success = False
+                response.message = (f'the recording thread of {self.bag_path} did not stop '
+                                    f'within {_STOP_TIMEOUT_S:g} s')
+            elif ended is not None:
+                response.success = False
+                response.message = f'not recording: {ended} (last bag {self.bag_path})'
+            elif self._error:
+                response.success = False
+                response.message = f'{self._error}; run `tse recover {self.bag_path}`'
+            else:
+                response.success = True
+                response.message = (self._summary_text or f'closed {self.bag_path}'
+                                    ).splitlines()[0]
+        return response
+
     # -- recording thread ---------------------------------------------------------------------
-    def _run(self, writer: BagWriter) -> None:
+    def _open_bag(self, exact: bool) -> BagWriter:
+        """Open a new bag in ``output_dir``: ``bag_name`` or the time-stamped default name,
+        with ``_2``, ``_3``, ... appended while taken (``exact``: that name or an error)."""
+        p = self.params
+        out = Path(p['output_dir']).expanduser()
+        base = p['bag_name'] or default_bag_name()
+        custom = {'tse.recorder': self.get_fully_qualified_name(),
+                  'tse.stamps': _STAMP_TEXT[self._mode]}
+        for k in range(1, _MAX_SUFFIX + 1):
+            path = out / (base if k == 1 else f'{base}_{k}')
+            writer = BagWriter(path, storage=p['storage'], fsync=p['fsync'],
+                               typestore=self._typestore, custom_data=custom)
+            try:
+                return writer.open()
+            except BagExistsError:
+                if exact:
+                    raise
+            except OSError as exc:       # e.g. exists() on a directory one may not search
+                raise BagWriteError(f'cannot create bag {path}: {exc}') from exc
+        raise BagWriteError(f'no free bag directory in {out}: {base} to '
+                            f'{base}_{_MAX_SUFFIX} exist')
+
+    def _run(self, exact: bool) -> None:
         try:
-            writer.open()
-            self.recorder = BagRecorder(writer, flush_period_s=self.params['flush_period_s'])
-            if self._mode == 'sim_publish':
-                self.stamper = PublishTimeStamper(self.recorder, max_wait_s=CLOCK_WAIT_S)
-        except Exception as exc:  # whatever keeps the bag from being created: config error
+            writer = self._open_bag(exact)
+            recorder = BagRecorder(writer, flush_period_s=self.params['flush_period_s'])
+            self.stamper = (PublishTimeStamper(recorder, max_wait_s=CLOCK_WAIT_S)
+                            if self._mode == 'sim_publish' else None)
+            self.recorder, self.bag_path = recorder, writer.path
+        except Exception as exc:  # whatever keeps the bag from being created
             self._open_error = str(exc)
             return
         finally:
@@ -439,37 +579,48 @@ class RecorderNode(TseNode):
 
     # -- diagnostics and shutdown -------------------------------------------------------------
     def diagnostics(self) -> list:
-        st = self.recorder.stats()
+        rec = self.recorder                  # of the current or the last bag
+        recording = self.is_recording()
+        st = rec.stats() if rec is not None else _NO_STATS
         now = time.monotonic()
         t_ref, n_ref, b_ref = self._rate_ref
-        if now - t_ref >= 0.5:
+        if not recording:
+            self._rates = (0.0, 0.0)
+        elif now - t_ref >= 0.5:
             self._rates = ((st.messages - n_ref) / (now - t_ref), (st.bytes - b_ref) /
                            (now - t_ref))
             self._rate_ref = (now, st.messages, st.bytes)
         msg_rate, byte_rate = self._rates
         level, problems = DiagLevel.OK, []
-        if st.lost:
-            level = DiagLevel.WARN
-            problems.append(f'{st.lost} messages lost before reception (sequence gaps)')
-        if self._skipped:
-            level = DiagLevel.WARN
-            problems.append(f'{len(self._skipped)} topics not recordable')
-        if self.stamper is not None and self.stamper.uncovered:
-            level = DiagLevel.WARN
-            problems.append(f'{self.stamper.uncovered} messages stamped without their clock '
-                            '(recorder or clock late)')
-        if self._sim_time and st.held:
-            level = DiagLevel.WARN
-            problems.append('use_sim_time is set but the clock has not started')
+        if recording:           # stopped: only an error is a problem
+            if st.lost:
+                level = DiagLevel.WARN
+                problems.append(f'{st.lost} messages lost before reception (sequence gaps)')
+            if self._skipped:
+                level = DiagLevel.WARN
+                problems.append(f'{len(self._skipped)} topics not recordable')
+            if self.stamper is not None and self.stamper.uncovered:
+                level = DiagLevel.WARN
+                problems.append(f'{self.stamper.uncovered} messages stamped without their '
+                                'clock (recorder or clock late)')
+            if self._sim_time and st.held:
+                level = DiagLevel.WARN
+                problems.append('use_sim_time is set but the clock has not started')
         if self._error:
             level = DiagLevel.ERROR
             problems.insert(0, self._error)
         recorded = sum(1 for e in self._entry_list if e.handle is not None)
-        message = f'recording {recorded} topics to {self.bag_path}, {msg_rate:.0f} msg/s'
+        if recording:
+            message = f'recording {recorded} topics to {self.bag_path}, {msg_rate:.0f} msg/s'
+        elif self.bag_path is None:
+            message = 'idle: waiting for ~/start'
+        else:
+            message = f'stopped; last bag {self.bag_path}'
         if problems:
             message += ': ' + '; '.join(problems)
         values = {
-            'bag': self.bag_path, 'storage': self.params['storage'],
+            'recording': 'true' if recording else 'false',
+            'bag': self.bag_path or '', 'storage': self.params['storage'],
             'stamps': _STAMP_TEXT[self._mode],
             'topics': recorded, 'messages': st.messages, 'bytes': st.bytes,
             'write_rate_msg_per_s': msg_rate, 'write_rate_bytes_per_s': byte_rate,
@@ -478,7 +629,8 @@ class RecorderNode(TseNode):
             'waiting_for_clock': self.stamper.pending if self.stamper is not None else 0,
             'stamped_without_clock': self.stamper.uncovered if self.stamper is not None else 0,
             'flushes': st.flushes, 'seconds_since_flush': st.seconds_since_flush,
-            'flush_period_s': self.recorder.flush_period_s,
+            'flush_period_s': (rec.flush_period_s if rec is not None
+                               else self.params['flush_period_s']),
         }
         values.update({f'skipped {t}': r for t, r in sorted(self._skipped.items())})
         per_topic: dict[str, Any] = {t: c.messages for t, c in sorted(st.per_topic.items())}
@@ -490,11 +642,10 @@ class RecorderNode(TseNode):
                 self.make_status(DiagLevel.OK, f'{st.messages} messages on '
                                  f'{len(st.per_topic)} topics', per_topic, component='topics')]
 
-    def stop_recording(self, timeout_s: float = 30.0) -> str:
-        """Stop the recording thread and close the bag; return the summary text."""
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout_s)
+    def stop_recording(self, timeout_s: float = _STOP_TIMEOUT_S) -> str:
+        """Stop the recording thread and close the bag; return the last summary text."""
+        with self._lock:
+            self._stop_locked(timeout_s)
         return self._summary_text
 
     def on_shutdown(self) -> None:
