@@ -399,8 +399,12 @@ def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
     path.write_text(seq.to_json())
     ns = '/line3/tse'
     tm = ready_line.test.node.create_publisher(Float64, ns + '/die/melt_temperature', 10)
+    # the drive of line 3: the excitation starts only once its command topic has a receiver
+    drive = ready_line.test.node.create_subscription(
+        Float64, ns + '/drive/screw_speed/command', lambda _m: None, 10)
     exc = NodeSubprocess('tse_ident.excitation_node', ready_line.domain, namespace=ns,
                          params={'sequence_files': [str(path)], 'period_s': 0.1})
+    rec = None
     try:
         deadline = time.monotonic() + 30.0
         while ns not in op.get_json('/api/lines')[1]['lines']:
@@ -422,6 +426,21 @@ def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
         assert exc.wait(30.0) == 3
         status, body = op.action({'action': 'record', 'line': ns, 'start': True})
         assert status == 409 and 'no ~/start service' in body['message']
+        rec = NodeSubprocess('tse_bringup.recorder_node', ready_line.domain, namespace=ns,
+                             params={'autostart': False, 'output_dir': str(tmp_path / 'bags')})
+        ready_line.test.wait_until(
+            lambda: ready_line.test.node.count_services(ns + '/recorder/start') > 0, 30.0,
+            what='recorder start service')
+        status, body = op.action({'action': 'record', 'line': ns, 'start': True})
+        assert status == 200 and body['message'].startswith('recording to '), body
+        status, body = op.action({'action': 'record', 'line': ns, 'start': True})
+        assert status == 409 and 'already recording' in body['message'], body
+        status, body = op.action({'action': 'record', 'line': ns, 'start': False})
+        assert status == 200 and body['message'].startswith('closed bag '), body
+        assert len(list((tmp_path / 'bags').iterdir())) == 1
     finally:
         exc.stop()
+        if rec is not None:
+            rec.stop()
+        ready_line.test.node.destroy_subscription(drive)
         ready_line.test.node.destroy_publisher(tm)
