@@ -8,8 +8,11 @@ step, full noise and disturbances, F held at 6 kg/h) on the T_m staircase of
 :func:`tse_mpc.speed_range.speed_range_staircase`; the scheduler's weights come from the
 measured screw speed (triangular memberships unless ``--shape``). Prints the metrics table
 and writes ``metrics.json`` and one PNG per controller (T_m, set-point, noise band, N, h_i)
-plus ``overview.png`` to ``--out``. As the controller nodes do, the command sent to the
-drive every 0.1 s moves towards the controller's latest command within the rate limit.
+plus ``overview.png`` to ``--out``. The loop is the nodes' own code
+(:func:`tse_mpc.closed_loop.run_closed_loop` on :class:`tse_mpc.multimodel_loop.MultimodelLoop`
+and :mod:`tse_mpc.loop_controllers`): AUTO from t = 0, a controller sample every t_s, the
+command sent to the drive every 0.1 s moved towards the controller's latest command within
+the rate limit.
 
 Usage::
 
@@ -31,39 +34,78 @@ import numpy as np
 import yaml
 
 from tse_bringup.graph_description import GraphDescription
+from tse_mpc.closed_loop import ClosedLoop, run_closed_loop
+from tse_mpc.control_move import Level
 from tse_mpc.estimator import EstimatorSettings
 from tse_mpc.limits import InputLimits
+from tse_mpc.loop_controllers import (
+    LoopController, NmpcLoopController, NpiLoopController, SampleResult)
 from tse_mpc.measurement_guard import GuardSettings
 from tse_mpc.memberships import RegimeMemberships
 from tse_mpc.model_file import model_from_dict
 from tse_mpc.mpc_core import MpcController, MpcSettings
 from tse_mpc.multimodel import local_tse_model, thesis_ch7_spec
+from tse_mpc.multimodel_loop import MultimodelLoop
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
     ClosedLoopRecord, noise_band_c, plot_speed_range, speed_range_metrics,
     speed_range_staircase)
-from tse_sim.plant import Commands, ExtruderPlant
+from tse_sim.plant import ExtruderPlant
 from tse_sim.profile import load_profile
 
 CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130', 'nmpc_global')
 GLOBAL_GRAPH = 'closed_loop_nmpc_global'
 STEP_TIMES: dict[str, list[float]] = {}     # controller -> compute time of each n-MPC step (s)
 DT = 0.1
-FEED = 6.0
 
 
-def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
-    """Return ``(step(t, y, n_meas, r, h) -> u, initialise(y, u))`` for ``name``."""
+class LinearMpcLoopController:
+    """``mpc_130``: the project's linear MPC core behind the loop's per-sample verbs.
+
+    It takes the scheduler's weights and ignores them (one model). It starts in AUTO from
+    its initialisation (a MANUAL sample at t = 0, then AUTO), so it cannot track.
+    """
+
+    def __init__(self, core: MpcController, names: tuple[str, ...]) -> None:
+        self.core = core
+        self.names = names
+
+    def initialise(self, y: float | None, u: float) -> None:
+        self.core.step(np.array([y]), 0.0, np.array([u]))
+        ok, why = self.core.set_auto(True, np.array([u]))
+        if not ok:
+            raise SystemExit(f'mpc_130: cannot switch to auto: {why}')
+
+    def track(self, now_s, y, u, h, r, speed_rpm) -> None:
+        raise NotImplementedError('mpc_130 runs in AUTO from the start')
+
+    def step(self, now_s: float, y: float, r: float, h, speed_rpm: float,
+             weights_reason: str = '') -> SampleResult:
+        self.core.set_setpoint(np.array([r]))
+        move = self.core.step(np.array([y]), now_s)
+        return SampleResult(float(move.commands[0]), move.level, move.status, move.message,
+                            step_time_s=move.step_time_s)
+
+    def set_limits(self, limits: SpeedLimits) -> None:
+        raise NotImplementedError('mpc_130: limits are fixed for a run')
+
+    def reset(self) -> None:
+        self.core.reset()
+
+
+def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits
+                    ) -> LoopController:
+    """The controller ``name`` behind the loop's per-sample verbs."""
     spec = thesis_ch7_spec()
     mpc_settings = dict(ts_s=args.ts, limits=limits, move_weight=args.move_weight,
                         input_weight=args.input_weight, output_weight=1.0,
                         horizon=args.horizon, control_horizon=args.control_horizon,
                         disturbance_noise_ratio=args.dist_ratio)
     if name == 'npi':
-        c = npi_from_spec(spec, limits=limits, ts_s=args.ts,
-                          setpoint_weight=args.setpoint_weight)
-        return (lambda t, y, n, r, h: c.step(r, y, h)), (lambda y, u: c.initialise(u))
+        return NpiLoopController(npi_from_spec(spec, limits=limits, ts_s=args.ts,
+                                               setpoint_weight=args.setpoint_weight),
+                                 spec.names)
     if name == 'mpc_130':
         # the project's linear MPC core on the 130 rpm local model (no input weight w_u)
         core = MpcController(
@@ -75,35 +117,13 @@ def make_controller(name: str, args: argparse.Namespace, limits: SpeedLimits):
                         reference_time_constant_s=(0.0,),
                         estimator=EstimatorSettings(disturbance_noise_ratio=args.dist_ratio),
                         guard=GuardSettings((100.0,), (350.0,), 10.0)))
-
-        def core_init(y, u):
-            core.step(np.array([y]), 0.0, np.array([u]))
-            ok, why = core.set_auto(True, np.array([u]))
-            if not ok:
-                raise SystemExit(f'mpc_130: cannot switch to auto: {why}')
-
-        def core_step(t, y, n, r, h):
-            core.set_setpoint(np.array([r]))
-            move = core.step(np.array([y]), t)
-            if move.level.value >= 2:
-                print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
-            return float(move.commands[0])
-
-        return core_step, core_init
+        return LinearMpcLoopController(core, spec.names)
     if name not in ('nmpc_fused', 'nmpc_blended', 'nmpc_global'):
         raise SystemExit(f'unknown controller {name!r}; choose from {CONTROLLERS}')
     if name == 'nmpc_global':
         mpc_settings.update(global_settings(args))
-    c = MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings))
-
-    def step(t, y, n, r, h):
-        move = c.step(y, r, h, t, n)
-        STEP_TIMES.setdefault(name, []).append(move.step_time_s)
-        if move.level.value >= 2:
-            print(f'[{name}] t={t:.0f} s {move.status}: {move.message}', file=sys.stderr)
-        return float(move.commands[0])
-
-    return step, (lambda y, u: c.initialise(y, u))
+    return NmpcLoopController(
+        MultimodelMpc(spec, NmpcSettings(variant=name.split('_')[1], **mpc_settings)))
 
 
 def _key_values(items: list[str]) -> dict:
@@ -140,30 +160,18 @@ def run(name: str, args: argparse.Namespace) -> tuple[ClosedLoopRecord, float]:
     stair = speed_range_staircase(hold_s=args.hold, settle_s=args.settle)
     plant = ExtruderPlant(load_profile('thesis_ch7', overrides=_overrides(args)), seed=args.seed,
                           dt_s=DT)
-    m = plant.reset()
-    u = plant.held_commands.screw_speed_rpm
-    out = u          # sent to the drive: ramped towards u at the rate limit, as the nodes do
-    step, init = make_controller(name, args, limits)
-    init(m.die_melt_temperature_c, u)
-    n_steps = int(round(stair.duration_s / DT))
-    every = int(round(args.ts / DT))
-    rec = {k: np.empty(n_steps) for k in ('t', 'y', 'r', 'n', 'u')}
-    w = np.empty((n_steps, mem.n_regimes))
-    h = mem.weights(m.screw_speed_rpm)
+    loop = ClosedLoop(MultimodelLoop(make_controller(name, args, limits), limits), mem,
+                      ts_s=args.ts, dt_s=DT)
+
+    def on_sample(t: float, res: SampleResult) -> None:
+        if name.startswith('nmpc'):
+            STEP_TIMES.setdefault(name, []).append(res.step_time_s)
+        if res.level >= Level.ERROR:
+            print(f'[{name}] t={t:.0f} s {res.status}: {res.message}', file=sys.stderr)
+
     t0 = time.perf_counter()
-    for k in range(n_steps):
-        t = k * DT
-        r = stair.setpoint_at(t)
-        h = mem.weights(m.screw_speed_rpm)
-        if k % every == 0:
-            u = step(t, m.die_melt_temperature_c, m.screw_speed_rpm, r, h)
-        out, _ = limits.apply(out, u, DT)
-        rec['t'][k], rec['y'][k], rec['r'][k] = t, m.die_melt_temperature_c, r
-        rec['n'][k], rec['u'][k] = m.screw_speed_rpm, out
-        w[k] = h
-        m = plant.step(Commands(out, FEED))
-    wall = time.perf_counter() - t0
-    return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w), wall
+    rec = run_closed_loop(plant, loop, stair.setpoint_at, stair.duration_s, on_sample)
+    return rec, time.perf_counter() - t0
 
 
 def overview(recs: dict[str, ClosedLoopRecord], band: float, path: Path) -> None:

@@ -39,21 +39,27 @@ def test_scenario_loads_for_each_controller(name):
 
 
 def _controller_modules_in_tse_mpc() -> set[str]:
-    """Node modules of tse_mpc that declare ``start_auto`` (the controllers)."""
+    """Node modules of tse_mpc that declare ``start_auto`` (the controllers).
+
+    A module counts when it declares ``start_auto`` or builds on a module that does (a base
+    class), and has a ``main`` (a node one can run: ``multimodel_node`` holds only a base).
+    """
     root = Path(importlib.util.find_spec('tse_mpc').origin).parent
-    own = {p.stem for p in root.glob('*_node.py') if "'start_auto'" in p.read_text()}
-    users = set()
-    for p in root.glob('*_node.py'):    # nodes built on a controller base class
-        text = p.read_text()
-        if any(f'from tse_mpc.{m} import' in text for m in own):
-            users.add(p.stem)
-    return {f'tse_mpc.{m}' for m in own | users}
+    texts = {p.stem: p.read_text() for p in root.glob('*_node.py')}
+    own = {m for m, text in texts.items() if "'start_auto'" in text}
+    # nodes built on a controller base class
+    users = {m for m, text in texts.items() if any(f'from tse_mpc.{o} import' in text
+                                                   for o in own)}
+    return {f'tse_mpc.{m}' for m in own | users if 'def main(' in texts[m]}
 
 
 def test_controller_modules_are_the_ones_with_start_auto_default_false():
-    from tse_mpc import mpc_node, npi_node
-    assert _controller_modules_in_tse_mpc() <= CONTROLLER_MODULES
-    for specs in (mpc_node.common_specs(), npi_node.common_specs()):
+    from tse_mpc import mpc_node, multimodel_node
+    found = _controller_modules_in_tse_mpc()
+    assert {'tse_mpc.mpc_node', 'tse_mpc.pi_node', 'tse_mpc.npi_node',
+            'tse_mpc.nmpc_node'} <= found
+    assert found <= CONTROLLER_MODULES
+    for specs in (mpc_node.common_specs(), multimodel_node.common_specs()):
         (start_auto,) = [s for s in specs if s.name == 'start_auto']
         assert start_auto.default is False and start_auto.read_only
 

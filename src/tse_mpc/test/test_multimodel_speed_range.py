@@ -4,8 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tse_mpc.closed_loop import ClosedLoop, run_closed_loop
+from tse_mpc.loop_controllers import NmpcLoopController, NpiLoopController
 from tse_mpc.memberships import thesis_ch7_memberships
+from tse_mpc.model_plant import ModelPlant
 from tse_mpc.multimodel import GlobalModel, thesis_ch7_spec
+from tse_mpc.multimodel_loop import MultimodelLoop
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
@@ -95,29 +99,14 @@ def test_moving_average_and_noise_band() -> None:
 
 def _closed_loop(kind: str, stair: Staircase) -> ClosedLoopRecord:
     """Noise-free loop on the eq. 7.3 plant at 0.1 s (the structure of ``thesis_ch7``)."""
-    dt, every = 0.1, 40
-    plant = GlobalModel(SPEC, dt_s=dt)
-    y = plant.reset(140.0)
-    u = out = 140.0
     if kind == 'npi':
-        c = npi_from_spec(SPEC, limits=LIM)
-        c.initialise(u)
+        controller = NpiLoopController(npi_from_spec(SPEC, limits=LIM), SPEC.names)
     else:
-        c = MultimodelMpc(SPEC, NmpcSettings(variant=kind, limits=LIM))
-        c.initialise(y, u)
-    steps = int(round(stair.duration_s / dt))
-    rec = np.empty((steps, 4))
-    for k in range(steps):
-        t = k * dt
-        r = stair.setpoint_at(t)
-        if k % every == 0:
-            h = MEM.weights(out)
-            u = c.step(r, y, h) if kind == 'npi' else float(c.step(y, r, h, t).commands[0])
-        out, _ = LIM.apply(out, u, dt)
-        rec[k] = (t, y, r, out)
-        y = plant.step(out)
-    return ClosedLoopRecord(rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 3],
-                            MEM.weights(rec[:, 3]))
+        controller = NmpcLoopController(
+            MultimodelMpc(SPEC, NmpcSettings(variant=kind, limits=LIM)))
+    loop = ClosedLoop(MultimodelLoop(controller, LIM), MEM, ts_s=4.0, dt_s=0.1)
+    return run_closed_loop(ModelPlant(SPEC, 140.0, dt_s=0.1), loop, stair.setpoint_at,
+                           stair.duration_s)
 
 
 def test_nmpc_is_smoother_than_npi_across_regimes() -> None:

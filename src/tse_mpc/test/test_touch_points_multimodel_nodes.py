@@ -2,7 +2,7 @@
 
 The test side plays plant, drive (read-back set-point) and scheduler at 10 Hz of wall time
 (:class:`FakePlant` of the node tests); each case was reproduced on the MPC before the fix and
-the n-PI / n-MPC share the path (:class:`tse_mpc.npi_node.MultimodelControllerNode`).
+the n-PI / n-MPC share the path (:class:`tse_mpc.multimodel_node.MultimodelControllerNode`).
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ its own, and, in MANUAL, to know the operator's command) and the actuator's read
 set-point (``drive/screw_speed/setpoint``, ``feeder/feed_rate/setpoint``: published by the
 simulator and the PLC / feeder bridges), and declares the parameters of the envelope and of
 the following check. Shared by :class:`tse_mpc.mpc_node.ControllerNodeBase` (N and F) and
-:class:`tse_mpc.npi_node.MultimodelControllerNode` (N).
+:class:`tse_mpc.multimodel_node.MultimodelControllerNode` (N).
 """
 from __future__ import annotations
 

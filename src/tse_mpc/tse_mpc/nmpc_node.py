@@ -1,14 +1,16 @@
 """ROS 2 node ``nmpc_controller``: the fuzzy multimodel MPC of thesis section 7.5.3 (T_m by N).
 
 The plumbing (topics, ``~/enable``, stale-data hold, ramped command publication, bounds and
-rate limits, diagnostics) is :class:`tse_mpc.npi_node.MultimodelControllerNode`; the
-controller is :class:`tse_mpc.nmpc_control.MultimodelMpc`.
+rate limits, diagnostics) is :class:`tse_mpc.multimodel_node.MultimodelControllerNode`; the
+per-sample controller is :class:`tse_mpc.loop_controllers.NmpcLoopController` around
+:class:`tse_mpc.nmpc_control.MultimodelMpc`.
 
-Parameters (besides the common ones of :func:`tse_mpc.npi_node.common_specs`)
+Parameters (besides the common ones of :func:`tse_mpc.multimodel_node.common_specs`)
     ``variant`` (read-only): ``fused`` (the thesis: local MPC moves fused with the weights;
     default, see the README for the comparison), ``blended`` (one MPC on the blended local
     models) or ``global`` (nonlinear MPC on the global model eq. 7.3; ``control_horizon`` is
-    then the number of move blocks, graph ``closed_loop_nmpc_global``); ``regimes`` (read-only, string array; empty = every regime of the model file, one
+    then the number of move blocks, graph ``closed_loop_nmpc_global``); ``regimes``
+    (read-only, string array; empty = every regime of the model file, one
     name = a single linear MPC on that local model, e.g. ``[regime2]`` = the 130 rpm design,
     which then needs no scheduler); ``horizon``, ``control_horizon`` (read-only; thesis 10,
     1); ``output_weight``, ``move_weight``, ``input_weight`` (read-only; MATLAB-style weights,
@@ -18,20 +20,17 @@ Parameters (besides the common ones of :func:`tse_mpc.npi_node.common_specs`)
 """
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 
-import numpy as np
-
-from tse_bringup.base_node import DiagLevel, ParamSpec
+from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
-from tse_mpc.control_move import Level
+from tse_mpc.loop_controllers import NmpcLoopController
 from tse_mpc.memberships import SHAPES
 from tse_mpc.multimodel import MultimodelSpec
+from tse_mpc.multimodel_node import MultimodelControllerNode
 from tse_mpc.nmpc_control import VARIANTS, MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits
-from tse_mpc.npi_node import MultimodelControllerNode
 from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
 __all__ = ['NmpcNode', 'main']
@@ -63,6 +62,18 @@ class NmpcNode(MultimodelControllerNode):
                       choices=SHAPES, read_only=True),
         ], **kwargs)
         p = self.params
+        slowest = max(m.time_constant_s for m in self.spec.models)
+        if p['variant'] == 'global' and p['horizon'] * p['ts_s'] < 3.0 * slowest:
+            self.get_logger().warn(
+                f'horizon {p["horizon"]} x {p["ts_s"]} s is shorter than 3 local time constants '
+                f'({3.0 * slowest:.0f} s): between the centres a move first turns T_m the '
+                'wrong way, and a short plan may not move at all')
+        self.get_logger().info(
+            f'n-MPC {p["variant"]} over {list(self.spec.names)}, P {p["horizon"]}, '
+            f'M {p["control_horizon"]}, t_s {p["ts_s"]} s')
+
+    def make_controller(self, limits: SpeedLimits) -> NmpcLoopController:
+        p = self.params
         chosen = [r for r in p['regimes'] if r]
         if chosen:
             unknown = [r for r in chosen if r not in self.spec.names]
@@ -80,65 +91,21 @@ class NmpcNode(MultimodelControllerNode):
         settings = NmpcSettings(
             variant=p['variant'], ts_s=p['ts_s'], horizon=p['horizon'],
             control_horizon=p['control_horizon'], output_weight=p['output_weight'],
-            move_weight=p['move_weight'], input_weight=p['input_weight'], limits=self.limits,
+            move_weight=p['move_weight'], input_weight=p['input_weight'], limits=limits,
             disturbance_noise_ratio=p['disturbance_noise_ratio'],
             plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
             fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'],
             tm_checks=self.tm_checks())
-        self.mpc = MultimodelMpc(self.spec, settings)
-        slowest = max(m.time_constant_s for m in self.spec.models)
-        if p['variant'] == 'global' and p['horizon'] * p['ts_s'] < 3.0 * slowest:
-            self.get_logger().warn(
-                f'horizon {p["horizon"]} x {p["ts_s"]} s is shorter than 3 local time constants '
-                f'({3.0 * slowest:.0f} s): between the centres a move first turns T_m the '
-                'wrong way, and a short plan may not move at all')
-        self.get_logger().info(
-            f'n-MPC {p["variant"]} over {list(self.spec.names)}, P {p["horizon"]}, '
-            f'M {p["control_horizon"]}, t_s {p["ts_s"]} s')
-
-    def regime_names(self) -> tuple[str, ...]:
-        return self.spec.names
-
-    def apply_limits(self, limits: SpeedLimits) -> None:
-        self.mpc.set_limits(limits)
+        self.controller = NmpcLoopController(MultimodelMpc(self.spec, settings))
+        return self.controller
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         super().on_parameters_changed(changed)
         p = self.params
         if ({'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'}
                 | MELT_TEMPERATURE.keys()) & set(changed):
-            self.mpc.set_guard((p['tm_plausible_min'], p['tm_plausible_max']),
-                               p['fault_timeout_s'], self.tm_checks())
-
-    def controller_reset(self) -> None:
-        self.mpc.guard.reset()
-
-    def controller_initialise(self, y: float | None, u: float) -> None:
-        if y is not None:
-            self.mpc.initialise(y, u)
-
-    def controller_track(self, now: float, y: float, u: float, h: np.ndarray | None) -> None:
-        weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
-        self.mpc.track(y, u, weights, now, self.measured_speed())
-
-    def controller_step(self, now: float, y: float, r: float, h: np.ndarray | None
-                        ) -> tuple[float, int, str, str]:
-        if not self.mpc.initialised:
-            return (self.target if self.target is not None else math.nan, DiagLevel.WARN,
-                    'waiting', 'n-MPC not initialised: no valid T_m yet')
-        weights = h if h is not None else np.full(self.mpc.n_regimes, math.nan)
-        move = self.mpc.step(y, r, weights, now, self.measured_speed())
-        message = move.message
-        if h is None and move.status == 'hold_measurement' and math.isfinite(y):
-            message = 'holding: ' + self.weights_reason()
-        self.details = {'solver': move.solver_status, 'solve_time_ms': 1e3 * move.solve_time_s,
-                        'disturbance_c': float(move.disturbance[0]),
-                        'speed_offset_rpm': self.mpc.speed_offset_rpm,
-                        **{f'du.{n}': v for n, v in zip(self.spec.names,
-                                                        self.mpc.last_local_moves)}}
-        level = {Level.OK: DiagLevel.OK, Level.WARN: DiagLevel.WARN,
-                 Level.ERROR: DiagLevel.ERROR}[move.level]
-        return float(move.commands[0]), level, move.status, message
+            self.controller.set_guard((p['tm_plausible_min'], p['tm_plausible_max']),
+                                      p['fault_timeout_s'], self.tm_checks())
 
 
 def main(args: list[str] | None = None) -> int:
