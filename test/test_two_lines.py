@@ -106,25 +106,28 @@ def test_tse_up_gives_a_namespaced_line_its_own_clock(domain_id, test_node):
     assert codes == [0, 0]
 
 
-@pytest.mark.parametrize('second', [['sim'], ['sim', '--namespace', 'line2/tse',
-                                               '--shared-clock']],
-                         ids=['same_namespace', 'shared_clock'])
-def test_a_second_simulator_on_a_busy_clock_is_refused(domain_id, test_node, second):
+SECOND_SIMULATORS = {'same_namespace': ['sim'],
+                     'shared_clock': ['sim', '--namespace', 'line2/tse', '--shared-clock']}
+
+
+def test_a_second_simulator_on_a_busy_clock_is_refused(domain_id, test_node):
+    """Both ways onto a busy /clock, against one running line (one start instead of two)."""
     line1 = _tse_up(domain_id, 'sim')
     try:
         _ready_line(line1)
-        t0 = time.monotonic()
-        refused = subprocess.run(
-            [sys.executable, '-m', 'tse_bringup.cli', 'up', *second, '--duration', '20'],
-            env=middleware_env(domain_id=domain_id), capture_output=True, text=True,
-            timeout=120)
-        took = time.monotonic() - t0
-        assert refused.returncode == 2, refused.stdout + refused.stderr
-        assert ('refusing to start' in refused.stderr
-                and '/clock already has a publisher' in refused.stderr
-                and '/tse/extruder_sim' in refused.stderr), refused.stderr
-        assert took < 20.0, f'refused after {took:.1f} s'
-        assert _clock_publishers(test_node, '/clock') == {('/tse', 'extruder_sim')}
+        for case, second in SECOND_SIMULATORS.items():
+            t0 = time.monotonic()
+            refused = subprocess.run(
+                [sys.executable, '-m', 'tse_bringup.cli', 'up', *second, '--duration', '20'],
+                env=middleware_env(domain_id=domain_id), capture_output=True, text=True,
+                timeout=120)
+            took = time.monotonic() - t0
+            assert refused.returncode == 2, (case, refused.stdout + refused.stderr)
+            assert ('refusing to start' in refused.stderr
+                    and '/clock already has a publisher' in refused.stderr
+                    and '/tse/extruder_sim' in refused.stderr), (case, refused.stderr)
+            assert took < 20.0, f'{case}: refused after {took:.1f} s'
+            assert _clock_publishers(test_node, '/clock') == {('/tse', 'extruder_sim')}, case
     finally:
         assert _stop(line1) == 0
 
