@@ -20,9 +20,10 @@ from cryptography import x509
 from tse_bringup.testing.ros_processes import wait_until
 from tse_drivers.backoff import BackoffSettings
 from tse_drivers.certs import generate_certificate
+from tse_drivers.device_link import Sample
 from tse_drivers.interface import DriverConfigError
 from tse_drivers.opcua_security import SecuritySettings
-from tse_drivers.plc_link import PlcLink, PlcLinkSettings, Sample
+from tse_drivers.plc_link import PlcLink, PlcLinkSettings
 
 SPEED_CMD = 'drive/screw_speed/command'
 

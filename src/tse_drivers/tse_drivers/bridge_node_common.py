@@ -3,47 +3,60 @@
 The device links call ``on_sample`` / ``on_log`` in their own asyncio thread.
 :class:`Handoff` puts those events on a thread-safe queue and triggers a guard condition, so
 the executor thread drains the queue at once (no polling timer, no added period) and does all
-publishing and logging itself.
+publishing and logging itself.  :class:`BridgeNode` wires a link to its node: hand-off,
+publishing, command subscriptions, the stale check, ``command_mode`` and shutdown.
 """
 from __future__ import annotations
 
 import math
 import queue
-from collections.abc import Callable, Mapping
+import time
+from collections.abc import Callable, Iterable, Mapping
+from functools import partial
 from typing import Any
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from std_msgs.msg import Float64
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_drivers.backoff import BackoffSettings
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict
+from tse_drivers.device_link import DeviceLink, Sample
+from tse_drivers.setup_node import SetupNode
 
 __all__ = ['Handoff', 'RECONNECT_SPECS', 'COMMAND_MODE_SPEC', 'backoff_from', 'format_value',
            'connection_status', 'channels_status', 'command_status', 'counters_status',
-           'on_command', 'CounterDelta']
+           'on_command', 'CounterDelta', 'BridgeNode']
 
 COMMAND_MODE_SPEC = ParamSpec(
     'command_mode', 'remote', "'remote': commands are written through the guard; 'local': "
     'nothing is written and the guard tracks the device (bumpless return to remote)',
     choices=('remote', 'local'))
 
+#: ``reconnect.<field>`` parameter of each BackoffSettings field: description, unit, range.
+_RECONNECT_FIELDS = {
+    'initial_s': ('first reconnect delay', 's', 0.01, 60.0),
+    'factor': ('delay growth per failed attempt', '', 1.0, 10.0),
+    'max_s': ('longest reconnect delay', 's', 0.01, 300.0),
+    'jitter': ('relative random jitter of each delay', '', 0.0, 0.9),
+}
+
+_DEFAULT_BACKOFF = BackoffSettings()
+
+#: The reconnect schedule (defaults: :class:`BackoffSettings`) and the seed of its jitter.
 RECONNECT_SPECS = (
-    ParamSpec('reconnect.initial_s', 0.5, 'first reconnect delay', 's', 0.01, 60.0,
-              read_only=True),
-    ParamSpec('reconnect.factor', 2.0, 'delay growth per failed attempt', '', 1.0, 10.0,
-              read_only=True),
-    ParamSpec('reconnect.max_s', 2.0, 'longest reconnect delay', 's', 0.01, 300.0,
-              read_only=True),
-    ParamSpec('reconnect.jitter', 0.1, 'relative random jitter of each delay', '', 0.0, 0.9,
-              read_only=True),
+    *(ParamSpec(f'reconnect.{name}', getattr(_DEFAULT_BACKOFF, name), text, unit, low, high,
+                read_only=True)
+      for name, (text, unit, low, high) in _RECONNECT_FIELDS.items()),
     ParamSpec('seed', 0, 'seed of the reconnect jitter', '', 0, 2 ** 31 - 1, read_only=True),
 )
 
 
 def backoff_from(params: Mapping[str, Any]) -> BackoffSettings:
     """Backoff settings from the ``reconnect.*`` parameters."""
-    return BackoffSettings(initial_s=params['reconnect.initial_s'],
-                           factor=params['reconnect.factor'], max_s=params['reconnect.max_s'],
-                           jitter=params['reconnect.jitter'])
+    return BackoffSettings(**{name: params[f'reconnect.{name}'] for name in _RECONNECT_FIELDS})
 
 
 class Handoff:
@@ -231,8 +244,59 @@ def command_status(node: TseNode, topic: str, c: Mapping[str, Any], connected: b
     return node.make_status(DiagLevel.OK, state, values, component=comp)
 
 
-class BridgeNode(TseNode):
-    """Base of the bridge nodes: owns ``self.link`` and ``self._handoff``, stops them once."""
+class BridgeNode(SetupNode):
+    """Base of the bridge nodes: owns ``self.link`` and ``self._handoff``, stops them once.
+
+    A subclass's ``_setup`` creates ``self._pubs`` (topic -> ``Float64`` publisher, the
+    link's topics and set-point topics), then calls :meth:`_start_link`.
+    """
+
+    def _start_link(self, make_link: Callable[..., DeviceLink],
+                    command_topics: Iterable[str]) -> None:
+        """Hand-off, link, command subscriptions and the stale check; starts the link.
+
+        ``make_link(on_sample=, on_log=, rng=, on_setpoint=)`` builds the link; the jitter
+        is seeded with the ``seed`` parameter.
+        """
+        self._episodes_seen: dict[str, int] = {}
+        self.latency = LatencyWindow()
+        self._delta = CounterDelta()
+        self._handoff = Handoff(self, self._publish)
+        self.link = make_link(on_sample=self._handoff.put_sample, on_log=self._handoff.put_log,
+                              rng=np.random.default_rng(self.params['seed']),
+                              on_setpoint=self._handoff.put_sample)
+        for topic in command_topics:
+            self.create_subscription(Float64, topic, partial(self._on_command, topic), 10)
+        self._stale_timer = self.create_timer(
+            0.1, self._check_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.link.start()
+
+    def _publish(self, s: Sample) -> None:
+        self._pubs[s.topic].publish(Float64(data=s.value))
+        self.latency.add(time.time() - s.received_wall)
+
+    def _on_command(self, topic: str, msg: Float64) -> None:
+        on_command(self, topic, self.link.command(topic, msg.data))
+
+    def _stale_timeout_text(self) -> str:
+        """The stale timeout as the stale log line names it ("within ...")."""
+        raise NotImplementedError
+
+    def _check_stale(self) -> None:
+        went, back = self.link.stale_transitions()
+        if went:
+            self.get_logger().error(f'stale (no valid value within {self._stale_timeout_text()}'
+                                    f', not published): {", ".join(went)}')
+        if back:
+            self.get_logger().info(f'fresh again: {", ".join(back)}')
+
+    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
+        if 'command_mode' in changed:
+            self.link.set_remote(changed['command_mode'] == 'remote')
+            self.get_logger().info(f'command mode: {changed["command_mode"]}')
+
+    def _destroy_unfinished(self) -> None:
+        self.destroy_node()  # on_shutdown copes with a link never built or never started
 
     def on_shutdown(self) -> None:
         """Stop the link (closes its session or port); idempotent."""

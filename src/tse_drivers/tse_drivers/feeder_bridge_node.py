@@ -13,22 +13,18 @@ set-point is undone).
 from __future__ import annotations
 
 import sys
-import time
 from functools import partial
 from typing import Any
 
-import numpy as np
-from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
 from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from,
-    channels_status, command_status, connection_status, counters_status, on_command)
-from tse_drivers.bridge_stats import LatencyWindow
-from tse_drivers.feeder_link import FeederLink, FeederLinkSettings, FeederSample
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, backoff_from, channels_status,
+    command_status, connection_status, counters_status)
+from tse_drivers.feeder_link import FeederLink, FeederLinkSettings
 from tse_drivers.registers import load_register_map
 from tse_drivers.rtu_timing import SerialLine
 from tse_drivers.scaling import Reject
@@ -76,11 +72,6 @@ class FeederBridgeNode(BridgeNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('feeder_bridge', param_specs=_SPECS, **kwargs)
-        try:
-            self._setup()
-        except Exception:
-            super().destroy_node()
-            raise
 
     def _setup(self) -> None:
         p = self.params
@@ -100,20 +91,8 @@ class FeederBridgeNode(BridgeNode):
         if cmd is not None and cmd.setpoint_topic:
             self._pubs[cmd.setpoint_topic] = self.create_publisher(
                 Float64, cmd.setpoint_topic, MEASUREMENT_PUB_QOS)
-        self._episodes_seen: dict[str, int] = {}
-        self.latency = LatencyWindow()
-        self._delta = CounterDelta()
-        self._handoff = Handoff(self, self._publish)
-        self.link = FeederLink(self.rmap, settings, on_sample=self._handoff.put_sample,
-                               on_log=self._handoff.put_log,
-                               rng=np.random.default_rng(p['seed']),
-                               on_setpoint=self._handoff.put_sample)
-        if self.rmap.command is not None:
-            topic = self.rmap.command.topic
-            self.create_subscription(Float64, topic, partial(self._on_command, topic), 10)
-        self._stale_timer = self.create_timer(
-            0.1, self._check_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.link.start()
+        self._start_link(partial(FeederLink, self.rmap, settings),
+                         [] if cmd is None else [cmd.topic])
         where = (f'{settings.host}:{settings.port}' if settings.transport == 'tcp' else
                  f'{settings.serial_port} {settings.line.baudrate} baud '
                  f'8{settings.line.parity}{settings.line.stopbits}')
@@ -122,26 +101,8 @@ class FeederBridgeNode(BridgeNode):
             f'{self.rmap.device_id}, {len(self.link.blocks)} read block(s), '
             f'{p["command_mode"]} mode')
 
-    def _publish(self, s: FeederSample) -> None:
-        self._pubs[s.topic].publish(Float64(data=s.value))
-        self.latency.add(time.time() - s.received_wall)
-
-    def _on_command(self, topic: str, msg: Float64) -> None:
-        on_command(self, topic, self.link.command(topic, msg.data))
-
-    def _check_stale(self) -> None:
-        went, back = self.link.stale_transitions()
-        if went:
-            self.get_logger().error(f'stale (no valid value within '
-                                    f'{self.rmap.stale_timeout_s:g} s, not published): '
-                                    f'{", ".join(went)}')
-        if back:
-            self.get_logger().info(f'fresh again: {", ".join(back)}')
-
-    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
-        if 'command_mode' in changed:
-            self.link.set_remote(changed['command_mode'] == 'remote')
-            self.get_logger().info(f'command mode: {changed["command_mode"]}')
+    def _stale_timeout_text(self) -> str:
+        return f'{self.rmap.stale_timeout_s:g} s'
 
     def diagnostics(self) -> list:
         snap = self.link.snapshot()

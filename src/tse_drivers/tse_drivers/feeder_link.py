@@ -15,37 +15,31 @@ retried ``retries`` times.  Failures are counted by kind: ``timeouts``, ``crc_er
 complete RTU response with a wrong CRC, seen through pymodbus's packet trace),
 ``exception_<code>`` (Modbus exception responses; codes 1-3 are configuration errors and not
 retried), ``failed_transactions``.  After ``reconnect_after_failures`` failed transactions in a
-row, or when the transport drops, the connection is closed and re-opened after a backoff.
+row, or when the transport drops, the connection is closed and re-opened after a backoff
+(:class:`~tse_drivers.device_link.DeviceLink`).
 """
 from __future__ import annotations
 
 import asyncio
-import logging
 import math
-import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
-
-import numpy as np
+from typing import Any, Unpack
 
 from tse_drivers.backoff import Backoff, BackoffSettings
-from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
+from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict
+from tse_drivers.device_link import DeviceLink, LinkOptions, PeriodicSchedule, Sample
 from tse_drivers.interface import DeviceIOError, DriverConfigError
-from tse_drivers.loop_thread import LoopThread
 from tse_drivers.registers import RegisterMap
 from tse_drivers.rtu_timing import (
     SerialLine, read_request_bytes, read_response_bytes, rtu_frame_status, write_request_bytes,
     write_response_bytes)
 from tse_drivers.scaling import check_value
 from tse_drivers.setpoint_channel import LogLine, SetpointChannel
-from tse_drivers.staleness import RateMeter, StalenessTracker
 
-__all__ = ['FeederLinkSettings', 'FeederSample', 'FeederLink', 'PERMANENT_EXCEPTIONS']
-
-_logger = logging.getLogger(__name__)
+__all__ = ['FeederLinkSettings', 'FeederLink', 'PERMANENT_EXCEPTIONS']
 
 #: Modbus exception codes that retrying cannot cure (illegal function, address, value).
 PERMANENT_EXCEPTIONS = frozenset({1, 2, 3})
@@ -126,22 +120,11 @@ class FeederLinkSettings:
         return self.request_spacing_s
 
 
-@dataclass(frozen=True)
-class FeederSample:
-    """One accepted feeder value (times as in :class:`tse_drivers.plc_link.Sample`)."""
-
-    topic: str
-    value: float
-    source_time: float
-    received_wall: float
-    received_mono: float
-
-
 class _Failed(Exception):
     """One attempt failed (counted already)."""
 
 
-class FeederLink:
+class FeederLink(DeviceLink):
     """Device side of the feeder bridge (see the module docstring).
 
     Parameters
@@ -151,42 +134,33 @@ class FeederLink:
     settings : FeederLinkSettings
         Transport and timing.
     on_sample : callable
-        ``on_sample(FeederSample)`` in the I/O thread.
+        ``on_sample(Sample)`` in the I/O thread (source time = arrival time).
     on_log : callable, optional
         ``on_log(level, message)``.
     rng : numpy.random.Generator, optional
         Jitter of the reconnect backoff.
     on_setpoint : callable, optional
-        ``on_setpoint(FeederSample)`` in the I/O thread with the set-point register as read at
+        ``on_setpoint(Sample)`` in the I/O thread with the set-point register as read at
         every poll (topic: the command's ``setpoint_topic``; plausible values only).
     """
 
+    settings: FeederLinkSettings
+    library_logger = 'pymodbus'
+
     def __init__(self, rmap: RegisterMap, settings: FeederLinkSettings,
-                 on_sample: Callable[[FeederSample], None],
-                 on_log: Callable[[str, str], None] | None = None,
-                 rng: np.random.Generator | None = None,
-                 on_setpoint: Callable[[FeederSample], None] | None = None) -> None:
+                 on_sample: Callable[[Sample], None], **options: Unpack[LinkOptions]) -> None:
         self.rmap = rmap
-        self.settings = settings
-        self._on_sample = on_sample
-        self._on_setpoint = on_setpoint
-        self._on_log = on_log or (lambda level, msg: getattr(_logger, {
-            'warn': 'warning'}.get(level, level))('%s', msg))
-        self._rng = rng if rng is not None else np.random.default_rng(0)
         self.blocks = rmap.read_blocks()
         if settings.transport == 'rtu':
-            self._check_rtu_timeout()
-        self._lock = threading.Lock()
-        now = time.monotonic()
-        self.history = ConnectionHistory(now)
-        self.counters = Counters(('cycles', 'samples', 'transactions', 'retries', 'timeouts',
-                                  'crc_errors', 'failed_transactions', 'writes',
-                                  'readback_mismatches', 'reconnect_attempts'))
+            self._check_rtu_timeout(settings)
+        super().__init__(
+            settings, on_sample,
+            stale_timeouts={f.topic: rmap.stale_timeout_s for f in rmap.topic_fields},
+            counter_names=('cycles', 'samples', 'transactions', 'retries', 'timeouts',
+                           'crc_errors', 'failed_transactions', 'writes',
+                           'readback_mismatches', 'reconnect_attempts'),
+            thread_name='feeder_link', **options)
         self.cycle_latency = LatencyWindow()
-        topics = {f.topic: rmap.stale_timeout_s for f in rmap.topic_fields}
-        self._stale = StalenessTracker(topics, now)
-        self._rates = {t: RateMeter(2.0) for t in topics}
-        self._last_value: dict[str, float] = {}
         self._bits: dict[str, dict[str, bool]] = {}
         self._extra: dict[str, float] = {}
         cmd = rmap.command
@@ -199,13 +173,9 @@ class FeederLink:
         self._expect_len = 0
         self._crc_seen = False
         self._last_error = ''
-        self._thread = LoopThread('feeder_link')
-        self._task: Any = None
-        self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
-        self._stopped = False
 
-    def _check_rtu_timeout(self) -> None:
-        line, s = self.settings.line, self.settings
+    def _check_rtu_timeout(self, s: FeederLinkSettings) -> None:
+        line = s.line
         need = max(line.min_timeout_s(read_request_bytes(), read_response_bytes(b.count),
                                       s.turnaround_s) for b in self.blocks)
         if self.rmap.command is not None:
@@ -216,27 +186,6 @@ class FeederLink:
             raise DriverConfigError(
                 f'timeout_s {s.timeout_s} is shorter than the {need * 1e3:.1f} ms the frames '
                 f'need at {line.baudrate} baud (plus {s.turnaround_s * 1e3:.0f} ms turnaround)')
-
-    # -- life cycle ----------------------------------------------------------------------
-    def start(self) -> None:
-        logging.getLogger('pymodbus').setLevel(logging.CRITICAL)
-        self._thread.start()
-        self._task = self._thread.submit(self._main())
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Close the connection and stop the thread (idempotent)."""
-        if self._stopped:
-            return
-        self._stopped = True
-        if self._thread.alive:
-            self._thread.call_soon(self._stop_event.set)
-        if self._task is not None:
-            try:
-                self._task.result(timeout=timeout_s)
-            except Exception:
-                pass
-        self._thread.stop(timeout_s)
-        self.history.set_state('stopped', time.monotonic())
 
     # -- ROS-side API ----------------------------------------------------------------------
     def command(self, topic: str, value: float) -> CommandVerdict:
@@ -250,17 +199,10 @@ class FeederLink:
             if self._channel is not None:
                 self._channel.guard.set_remote(remote, time.monotonic())
 
-    def stale_transitions(self) -> tuple[list[str], list[str]]:
-        with self._lock:
-            return self._stale.transitions(time.monotonic())
-
     def snapshot(self) -> dict[str, Any]:
         now = time.monotonic()
         with self._lock:
-            channels = {t: {'age_s': self._stale.age(t, now),
-                            'stale': self._stale.is_stale(t, now),
-                            'rate_hz': self._rates[t].rate_hz(now),
-                            'value': self._last_value.get(t)} for t in self._rates}
+            channels = self._channels_snapshot(now)
             command = {} if self._channel is None else self._channel.snapshot(now)
             bits = {k: dict(v) for k, v in self._bits.items()}
             extra = dict(self._extra)
@@ -270,46 +212,16 @@ class FeederLink:
                 'cycle_p99_ms': self.cycle_latency.percentile_ms(99.0)}
 
     # -- I/O thread ------------------------------------------------------------------------
-    def _log(self, level: str, msg: str) -> None:
-        try:
-            self._on_log(level, msg)
-        except Exception:
-            _logger.exception('on_log failed')
-
     def _where(self) -> str:
         s = self.settings
         return (f'{s.host}:{s.port}' if s.transport == 'tcp'
                 else f'{s.serial_port} @ {s.line.baudrate} baud')
 
-    async def _main(self) -> None:
-        backoff = Backoff(self.settings.backoff, self._rng)
-        reported = False
-        while not self._stop_event.is_set():
-            self.history.set_state('connecting', time.monotonic())
-            self.counters.incr('reconnect_attempts')
-            try:
-                await self._session(backoff)
-                error = ''
-            except asyncio.CancelledError:
-                raise
-            except Exception as exc:
-                error = f'{type(exc).__name__}: {exc}'
-            if self._stop_event.is_set():
-                break
-            was_connected = self.history.state == 'connected'
-            self.history.set_state('backoff', time.monotonic(), error=error)
-            self._resync()
-            if was_connected:
-                self._log('error', f'feeder {self._where()}: connection lost ({error}); '
-                                   'reconnecting')
-                reported = True
-            elif not reported:
-                self._log('warn', f'feeder {self._where()}: cannot connect ({error}); retrying')
-                reported = True
-            try:
-                await asyncio.wait_for(self._stop_event.wait(), timeout=backoff.next_delay())
-            except asyncio.TimeoutError:
-                pass
+    def _label(self) -> str:
+        return f'feeder {self._where()}'
+
+    def _setpoint_channels(self) -> Iterable[SetpointChannel]:
+        return () if self._channel is None else (self._channel,)
 
     def _make_client(self) -> Any:
         from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
@@ -330,12 +242,10 @@ class FeederLink:
             if not ok:
                 raise ConnectionError(f'cannot open {self._where()}')
             client.set_max_no_responses(1_000_000)  # the link decides when to reconnect
-            with self._lock:
-                self._stale.restart(time.monotonic())
-            self._resync()
+            self._session_started()
             self._consecutive_failures = 0
             first = True
-            t_next = time.monotonic()
+            schedule = PeriodicSchedule(s.poll_period_s)
             while not self._stop_event.is_set():
                 t0 = time.monotonic()
                 await self._cycle(client)
@@ -343,18 +253,10 @@ class FeederLink:
                     # Connected means the device answered, not only that a socket opened.
                     self.history.set_state('connected', time.monotonic())
                     backoff.reset()
-                    self._log('info', f'feeder {self._where()}: connected')
+                    self._log('info', f'{self._label()}: connected')
                     first = False
                 self.cycle_latency.add(time.monotonic() - t0)
-                t_next += s.poll_period_s
-                delay = t_next - time.monotonic()
-                if delay < -s.poll_period_s:
-                    t_next = time.monotonic()
-                    delay = 0.0
-                try:
-                    await asyncio.wait_for(self._stop_event.wait(), timeout=max(delay, 0.0))
-                except asyncio.TimeoutError:
-                    pass
+                await self._wait_unless_stopped(schedule.next_delay())
         finally:
             client.close()
 
@@ -436,7 +338,7 @@ class FeederLink:
     def _log_once_error(self, msg: str) -> None:
         if msg != self._last_error:
             self._last_error = msg
-            self._log('warn', f'feeder {self._where()}: {msg}')
+            self._log('warn', f'{self._label()}: {msg}')
 
     def _ingest(self, values: dict[str, Any], wall: float, mono: float) -> None:
         for f in self.rmap.fields:
@@ -452,24 +354,10 @@ class FeederLink:
                 self.counters.incr(f'dropped_{reason}')
                 continue
             if f.topic:
-                with self._lock:
-                    self._last_value[f.topic] = value
-                    self._stale.mark(f.topic, mono)
-                    self._rates[f.topic].mark(mono)
-                self.counters.incr('samples')
-                self._on_sample(FeederSample(f.topic, value, wall, wall, mono))
+                self._accept(Sample(f.topic, value, wall, wall, mono))
             else:
                 with self._lock:
                     self._extra[f.name] = value
-
-    def _resync(self) -> None:
-        with self._lock:
-            if self._channel is not None:
-                self._channel.resync()
-
-    def _emit(self, logs: list[LogLine]) -> None:
-        for level, msg in logs:
-            self._log(level, msg)
 
     async def _service_command(self, client: Any, values: dict[str, Any]) -> None:
         """Read-back of this cycle's set-point register -> channel; write the guard's output."""
@@ -486,7 +374,7 @@ class FeederLink:
             if (self._on_setpoint is not None and ch.setpoint_topic
                     and check_value(sp, cmd.field.valid)[1] is None):
                 wall = time.time()
-                self._on_setpoint(FeederSample(ch.setpoint_topic, sp, wall, wall, now))
+                self._on_setpoint(Sample(ch.setpoint_topic, sp, wall, wall, now))
             with self._lock:
                 logs = ch.observe(sp, now)
                 if ch.mismatch:

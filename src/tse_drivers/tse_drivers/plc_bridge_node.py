@@ -15,23 +15,19 @@ Parameters are declared with units and ranges (``ros2 param describe``); ``comma
 from __future__ import annotations
 
 import sys
-import time
 from functools import partial
 from typing import Any
 
-import numpy as np
-from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
 from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, CounterDelta, Handoff, backoff_from,
-    channels_status, command_status, connection_status, counters_status, on_command)
-from tse_drivers.bridge_stats import LatencyWindow
+    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, backoff_from, channels_status,
+    command_status, connection_status, counters_status)
 from tse_drivers.opcua_security import MODES, POLICIES, SecuritySettings
-from tse_drivers.plc_link import PlcLink, PlcLinkSettings, Sample
+from tse_drivers.plc_link import PlcLink, PlcLinkSettings
 from tse_drivers.sample_screen import ScreenSettings
 from tse_drivers.scaling import Reject
 from tse_drivers.tag_table import load_tag_table
@@ -97,11 +93,6 @@ class PlcBridgeNode(BridgeNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('plc_bridge', param_specs=_SPECS, **kwargs)
-        try:
-            self._setup()
-        except Exception:
-            super().destroy_node()
-            raise
 
     def _setup(self) -> None:
         p = self.params
@@ -133,44 +124,16 @@ class PlcBridgeNode(BridgeNode):
         self._pubs.update({c.setpoint_topic: self.create_publisher(
             Float64, c.setpoint_topic, MEASUREMENT_PUB_QOS)
             for c in self.table.commands if c.setpoint_topic})
-        self._episodes_seen: dict[str, int] = {}
-        self.latency = LatencyWindow()
-        self._delta = CounterDelta()
-        self._handoff = Handoff(self, self._publish)
-        self.link = PlcLink(self.table, settings, on_sample=self._handoff.put_sample,
-                            on_log=self._handoff.put_log,
-                            rng=np.random.default_rng(p['seed']),
-                            on_setpoint=self._handoff.put_sample)
-        for cmd in self.table.commands:
-            self.create_subscription(Float64, cmd.topic, partial(self._on_command, cmd.topic), 10)
-        self._stale_timer = self.create_timer(
-            0.1, self._check_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.link.start()
+        self._start_link(partial(PlcLink, self.table, settings),
+                         [cmd.topic for cmd in self.table.commands])
         self.get_logger().info(
             f'PLC bridge: {settings.url}, {len(self.table.tags)} tags, '
             f'{len(self.table.commands)} command(s), {settings.acquisition}, '
             f'security {security.policy}/{security.mode}, '
             f'{"one-way" if settings.one_way else "two-way"}, {p["command_mode"]} mode')
 
-    def _publish(self, s: Sample) -> None:
-        self._pubs[s.topic].publish(Float64(data=s.value))
-        self.latency.add(time.time() - s.received_wall)
-
-    def _on_command(self, topic: str, msg: Float64) -> None:
-        on_command(self, topic, self.link.command(topic, msg.data))
-
-    def _check_stale(self) -> None:
-        went, back = self.link.stale_transitions()
-        if went:
-            self.get_logger().error(f'stale (no valid value within the tag timeout, not '
-                                    f'published): {", ".join(went)}')
-        if back:
-            self.get_logger().info(f'fresh again: {", ".join(back)}')
-
-    def on_parameters_changed(self, changed: dict[str, Any]) -> None:
-        if 'command_mode' in changed:
-            self.link.set_remote(changed['command_mode'] == 'remote')
-            self.get_logger().info(f'command mode: {changed["command_mode"]}')
+    def _stale_timeout_text(self) -> str:
+        return 'the tag timeout'
 
     def diagnostics(self) -> list:
         snap = self.link.snapshot()

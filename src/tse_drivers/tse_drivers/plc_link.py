@@ -20,7 +20,8 @@ and talks to the PLC through OPC UA:
 - the connection: on loss (socket closed, failed health probe, request error) the session is
   torn down and re-opened after an exponential backoff (:class:`~tse_drivers.backoff.Backoff`);
   the subscription is re-created on the new session and the guards re-synchronised to the
-  device's present set-point, so a reconnect never steps the actuator.
+  device's present set-point, so a reconnect never steps the actuator (the loop is
+  :class:`~tse_drivers.device_link.DeviceLink`'s).
 
 Accepted samples go to ``on_sample(sample)`` in the I/O thread; the ROS adapter hands them to
 its executor through a thread-safe queue.  Nothing here imports rclpy.
@@ -28,31 +29,24 @@ its executor through a thread-safe queue.  Nothing here imports rclpy.
 from __future__ import annotations
 
 import asyncio
-import logging
 import math
-import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from typing import Any
-
-import numpy as np
+from typing import Any, Unpack
 
 from tse_drivers.backoff import Backoff, BackoffSettings
-from tse_drivers.bridge_stats import ConnectionHistory, Counters, LatencyWindow
+from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict, GuardState
+from tse_drivers.device_link import DeviceLink, LinkOptions, Sample, run_periodic
 from tse_drivers.interface import DriverConfigError
-from tse_drivers.loop_thread import LoopThread
 from tse_drivers.opcua_security import SecuritySettings
 from tse_drivers.sample_screen import ScreenSettings, screen_value
-from tse_drivers.setpoint_channel import LogLine, SetpointChannel
-from tse_drivers.staleness import RateMeter, StalenessTracker
+from tse_drivers.setpoint_channel import SetpointChannel
 from tse_drivers.tag_table import CommandTag, TagTable
 
-__all__ = ['PlcLinkSettings', 'Sample', 'PlcLink', 'variant_type_name', 'posix_time']
-
-_logger = logging.getLogger(__name__)
+__all__ = ['PlcLinkSettings', 'PlcLink', 'variant_type_name', 'posix_time']
 
 
 @dataclass(frozen=True)
@@ -121,31 +115,6 @@ class PlcLinkSettings:
                 raise DriverConfigError(f'{name} must be > 0, got {v}')
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One accepted value.
-
-    Attributes
-    ----------
-    topic : str
-        Interface topic.
-    value : float
-        Engineering value.
-    source_time : float
-        Source timestamp, POSIX s (device clock).
-    received_wall : float
-        Arrival at the bridge, POSIX s.
-    received_mono : float
-        Arrival at the bridge, monotonic s.
-    """
-
-    topic: str
-    value: float
-    source_time: float
-    received_wall: float
-    received_mono: float
-
-
 def posix_time(ts: datetime | None) -> float | None:
     """POSIX seconds of an OPC UA timestamp (asyncua gives aware or naive-UTC datetimes)."""
     if ts is None:
@@ -173,7 +142,7 @@ class _CommandChannel(SetpointChannel):
         self.tag = tag
 
 
-class PlcLink:
+class PlcLink(DeviceLink):
     """Device side of the PLC bridge (see the module docstring).
 
     Parameters
@@ -193,61 +162,31 @@ class PlcLink:
         command cycle (one-way: the last value written), topic = its ``setpoint_topic``.
     """
 
+    settings: PlcLinkSettings
+    library_logger = 'asyncua'
+
     def __init__(self, table: TagTable, settings: PlcLinkSettings,
-                 on_sample: Callable[[Sample], None],
-                 on_log: Callable[[str, str], None] | None = None,
-                 rng: np.random.Generator | None = None,
-                 on_setpoint: Callable[[Sample], None] | None = None) -> None:
+                 on_sample: Callable[[Sample], None], **options: Unpack[LinkOptions]) -> None:
+        super().__init__(
+            settings, on_sample,
+            stale_timeouts={t.topic: t.stale_timeout_s for t in table.tags},
+            counter_names=('samples', 'reconnect_attempts', 'writes', 'write_errors',
+                           'readback_mismatches', 'readback_errors', 'subscription_fallbacks'),
+            thread_name='plc_link', **options)
         self.table = table
-        self.settings = settings
-        self._on_sample = on_sample
-        self._on_setpoint = on_setpoint
-        self._on_log = on_log or (lambda level, msg: getattr(_logger, {
-            'warn': 'warning'}.get(level, level))('%s', msg))
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._lock = threading.Lock()
-        now = time.monotonic()
-        self.history = ConnectionHistory(now)
-        self.counters = Counters(('samples', 'reconnect_attempts', 'writes', 'write_errors',
-                                  'readback_mismatches', 'readback_errors',
-                                  'subscription_fallbacks'))
         self.transport_latency = LatencyWindow()
-        self._stale = StalenessTracker({t.topic: t.stale_timeout_s for t in table.tags}, now)
-        self._rates = {t.topic: RateMeter(2.0) for t in table.tags}
         self._last_source: dict[str, float] = {}
-        self._last_value: dict[str, float] = {}
         self._commands = {c.topic: _CommandChannel(c, settings.remote, settings.one_way)
                           for c in table.commands}
         self._mode = 'none'
         self._handles: dict[int, str] = {}
-        self._thread = LoopThread('plc_link')
-        self._task: asyncio.Future | None = None
-        self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
-        self._stopped = False
 
     # -- life cycle ----------------------------------------------------------------------
     def start(self) -> None:
-        """Start the I/O thread and the connection loop."""
-        logging.getLogger('asyncua').setLevel(logging.CRITICAL)
+        """Log the security warnings, then start the I/O thread and the connection loop."""
         for w in self.settings.security.warnings():
             self._on_log('warn', w)
-        self._thread.start()
-        self._task = self._thread.submit(self._main())
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Close the session and stop the thread."""
-        if self._stopped:
-            return
-        self._stopped = True
-        if self._thread.alive:
-            self._thread.call_soon(self._stop_event.set)
-        if self._task is not None:
-            try:
-                self._task.result(timeout=timeout_s)
-            except Exception:  # cancelled, timed out or failed: the thread goes anyway
-                pass
-        self._thread.stop(timeout_s)
-        self.history.set_state('stopped', time.monotonic())
+        super().start()
 
     # -- ROS-side API (any thread) -------------------------------------------------------
     def command(self, topic: str, value: float) -> CommandVerdict:
@@ -266,21 +205,11 @@ class PlcLink:
                 if not remote:
                     ch.resync()
 
-    def stale_transitions(self) -> tuple[list[str], list[str]]:
-        """Topics that went stale / recovered since the previous call."""
-        with self._lock:
-            return self._stale.transitions(time.monotonic())
-
     def snapshot(self) -> dict[str, Any]:
         """State for the diagnostics: connection, channels, counters, commands."""
         now = time.monotonic()
         with self._lock:
-            channels = {
-                t.topic: {'age_s': self._stale.age(t.topic, now),
-                          'stale': self._stale.is_stale(t.topic, now),
-                          'rate_hz': self._rates[t.topic].rate_hz(now),
-                          'value': self._last_value.get(t.topic)}
-                for t in self.table.tags}
+            channels = self._channels_snapshot(now)
             commands = {topic: ch.snapshot(now) for topic, ch in self._commands.items()}
             mode = self._mode
         return {'connection': self.history.snapshot(now), 'acquisition': mode,
@@ -289,50 +218,20 @@ class PlcLink:
                 'transport_latency_p99_ms': self.transport_latency.percentile_ms(99.0)}
 
     # -- I/O thread ------------------------------------------------------------------------
-    def _log(self, level: str, msg: str) -> None:
-        try:
-            self._on_log(level, msg)
-        except Exception:  # a broken logger must not kill the link
-            _logger.exception('on_log failed')
+    def _label(self) -> str:
+        return f'PLC {self.settings.url}'
 
-    async def _main(self) -> None:
-        backoff = Backoff(self.settings.backoff, self._rng)
-        reported = False
-        while not self._stop_event.is_set():
-            self.history.set_state('connecting', time.monotonic())
-            self.counters.incr('reconnect_attempts')
-            try:
-                await self._session(backoff)
-                error = 'session ended'
-            except asyncio.CancelledError:
-                raise
-            except DriverConfigError as exc:
-                error = f'configuration mismatch: {exc}'
-                if error != self.history.last_error:
-                    self._log('error', f'PLC {self.settings.url}: {error}')
-                reported = True
-            except Exception as exc:  # every transport / protocol error ends the session
-                error = f'{type(exc).__name__}: {exc}'.strip(': ')
-            if self._stop_event.is_set():
-                break
-            was_connected = self.history.state == 'connected'
-            self.history.set_state('backoff', time.monotonic(), error=error)
-            with self._lock:
-                self._mode = 'none'
-                for ch in self._commands.values():
-                    ch.resync()
-            if was_connected:
-                self._log('error', f'PLC {self.settings.url}: connection lost ({error}); '
-                                   'reconnecting')
-                reported = True
-            elif not reported:
-                self._log('warn', f'PLC {self.settings.url}: cannot connect ({error}); retrying')
-                reported = True
-            delay = backoff.next_delay()
-            try:
-                await asyncio.wait_for(self._stop_event.wait(), timeout=delay)
-            except asyncio.TimeoutError:
-                pass
+    def _setpoint_channels(self) -> Iterable[SetpointChannel]:
+        return self._commands.values()
+
+    def _error_text(self, exc: Exception) -> str:
+        # asyncua raises some errors without a message: no dangling ': ' then.
+        return super()._error_text(exc).strip(': ')
+
+    def _session_ended(self) -> None:
+        with self._lock:
+            self._mode = 'none'
+        super()._session_ended()
 
     async def _session(self, backoff: Backoff) -> None:
         from asyncua import Client
@@ -354,11 +253,7 @@ class PlcLink:
             await asyncio.wait_for(client.connect(), timeout=s.connect_timeout_s)
             await self._check_namespace(client)
             nodes = {t.topic: client.get_node(str(t.node_id)) for t in self.table.tags}
-            now = time.monotonic()
-            with self._lock:
-                self._stale.restart(now)
-                for ch in self._commands.values():
-                    ch.resync()
+            self._session_started()
             acquire = await self._start_acquisition(client, nodes)
             tasks = [asyncio.create_task(acquire, name='plc_acquire'),
                      asyncio.create_task(self._command_loop(client), name='plc_commands'),
@@ -366,7 +261,7 @@ class PlcLink:
                      asyncio.create_task(self._stop_event.wait(), name='plc_stop')]
             self.history.set_state('connected', time.monotonic())
             backoff.reset()
-            self._log('info', f'PLC {s.url}: connected ({self._mode}, security '
+            self._log('info', f'{self._label()}: connected ({self._mode}, security '
                               f'{s.security.policy}/{s.security.mode})')
             done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
@@ -467,18 +362,13 @@ class PlcLink:
         topics = list(nodes)
         params.NodesToRead = [ua.ReadValueId(NodeId=nodes[t].nodeid,
                                              AttributeId=ua.AttributeIds.Value) for t in topics]
-        period = self.settings.poll_period_s
-        t_next = time.monotonic()
-        while True:
+
+        async def read_all() -> None:
             results = await client.uaclient.read(params)
             for topic, dv in zip(topics, results):
                 self._ingest(topic, dv)
-            t_next += period
-            delay = t_next - time.monotonic()
-            if delay < -period:  # fell behind (slow server): do not burst to catch up
-                t_next = time.monotonic()
-                delay = 0.0
-            await asyncio.sleep(max(delay, 0.0))
+
+        await run_periodic(self.settings.poll_period_s, read_all)
 
     def _ingest(self, topic: str, dv: Any) -> None:
         tag = self.table.tag(topic)
@@ -496,26 +386,16 @@ class PlcLink:
             return
         with self._lock:
             self._last_source[topic] = stamp
-            self._last_value[topic] = value
-            self._stale.mark(topic, mono)
-            self._rates[topic].mark(mono)
-        self.counters.incr('samples')
         self.transport_latency.add(wall - stamp)
-        self._on_sample(Sample(topic, value, stamp, wall, mono))
+        self._accept(Sample(topic, value, stamp, wall, mono))
 
     # -- commands ----------------------------------------------------------------------------
     async def _command_loop(self, client: Any) -> None:
-        period = self.settings.command_period_s
-        t_next = time.monotonic()
-        while True:
+        async def serve_all() -> None:
             for ch in self._commands.values():
                 await self._service_command(client, ch)
-            t_next += period
-            delay = t_next - time.monotonic()
-            if delay < -period:
-                t_next = time.monotonic()
-                delay = 0.0
-            await asyncio.sleep(max(delay, 0.0))
+
+        await run_periodic(self.settings.command_period_s, serve_all)
 
     async def _read_eng(self, client: Any, node_id: str, scale: Any
                         ) -> tuple[float, float | None] | None:
@@ -530,10 +410,6 @@ class PlcLink:
         if not math.isfinite(value):
             return None
         return value, posix_time(dv.SourceTimestamp)
-
-    def _emit(self, logs: list[LogLine]) -> None:
-        for level, msg in logs:
-            self._log(level, msg)
 
     def _publish_setpoint(self, ch: _CommandChannel, value: float,
                           source_time: float | None) -> None:

@@ -26,9 +26,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
 from tse_drivers.register_server import FAULT_MODES, RegisterServerSettings
+from tse_drivers.setup_node import SetupNode
 from tse_drivers.tag_server import TagServerSettings
 from tse_sim.virtual_devices import StepRecord, VirtualDevices, VirtualDevicesSettings
 from tse_sim.virtual_plc import OPCUA_FAULTS
@@ -107,16 +108,11 @@ _SPECS = (
 )
 
 
-class VirtualDevicesNode(TseNode):
+class VirtualDevicesNode(SetupNode):
     """Virtual PLC + virtual feeder around the plant core (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('virtual_devices', param_specs=_SPECS, **kwargs)
-        try:
-            self._setup()
-        except Exception:
-            super().destroy_node()
-            raise
 
     def _setup(self) -> None:
         p = self.params
