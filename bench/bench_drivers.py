@@ -18,7 +18,10 @@ bridge process's user+system time over the run, in % of one core.
 
 Targets (issue): added latency p99 < 20 ms at 10 Hz, CPU < 10 % of one core per bridge.
 
-Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20]``
+Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20] [--results-dir DIR]``
+
+With ``--results-dir docs/results`` it also writes ``drivers.md`` and ``drivers.json`` there
+(:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from tse_bringup.results_page import ResultsPage
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.register_server import RegisterServer, RegisterServerSettings
@@ -127,18 +131,39 @@ class Devices:
         self.loop.stop()
 
 
-def _stats(x: list[float]) -> str:
+def _pcts(x: list[float]) -> dict | None:
+    """n, p50, p99 and max of ``x`` (s) in ms; None without samples."""
     a = np.asarray(x) * 1e3
     if a.size == 0:
+        return None
+    return {'n': int(a.size), 'p50_ms': float(np.percentile(a, 50)),
+            'p99_ms': float(np.percentile(a, 99)), 'max_ms': float(a.max())}
+
+
+def _stats(x: list[float]) -> str:
+    s = _pcts(x)
+    if s is None:
         return 'no samples'
-    return (f'n={a.size} p50={np.percentile(a, 50):.2f} ms p99={np.percentile(a, 99):.2f} ms '
-            f'max={a.max():.2f} ms')
+    return (f'n={s["n"]} p50={s["p50_ms"]:.2f} ms p99={s["p99_ms"]:.2f} ms '
+            f'max={s["max_ms"]:.2f} ms')
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--seconds', type=float, default=20.0, help='measurement window, s')
+    ap.add_argument('--results-dir', default='',
+                    help="write drivers.md/.json here (e.g. docs/results; '' = do not)")
     a = ap.parse_args(argv)
+    page = ResultsPage(
+        'drivers', 'Field bridges: added latency and CPU at 10 Hz',
+        note=f'One run of {a.seconds:g} s: the bench process hosts an OPC UA server (tag table) '
+             'and a Modbus TCP server (register map) on 127.0.0.1, updated at 10 Hz; '
+             '`plc_bridge` and `feeder_bridge` run as their own processes. Added latency = ROS '
+             'subscriber arrival - device send (OPC UA publish response leaving the server; '
+             'Modbus read answered); end-to-end = device value change -> ROS arrival '
+             '(includes the OPC UA publishing interval and the feeder poll phase). CPU: '
+             'bridge process user+system time over the window, % of one core. Targets: added '
+             'latency p99 < 20 ms, CPU < 10 % of one core per bridge.')
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
@@ -213,17 +238,42 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f'bench_drivers: {a.seconds:.0f} s at 10 Hz on {os.cpu_count()} cores, '
           f'load average {os.getloadavg()[0]:.2f}')
+    lat_rows, cpu_rows, data = [], [], {'seconds': a.seconds, 'bridges': {}}
+
+    def cells(s: dict | None) -> list[str]:
+        if s is None:
+            return [str(0), '—', '—', '—']
+        return [str(s['n']), f'{s["p50_ms"]:.2f}', f'{s["p99_ms"]:.2f}', f'{s["max_ms"]:.2f}']
+
     for name, title in (('plc', 'plc_bridge (OPC UA subscription, 100 ms publishing)'),
                         ('feeder', 'feeder_bridge (Modbus TCP, 10 Hz poll)')):
         p99 = np.percentile(np.asarray(added[name]) * 1e3, 99) if added[name] else math.nan
+        lat_ok, cpu_ok = p99 < 20.0, cpu[name] < 10.0
+        inside = diag_value(name + '_bridge', 'bridge_latency_p99_ms')
         print(f'{title}')
         print(f'  added latency (device send -> ROS subscriber): {_stats(added[name])}'
-              f'  target p99 < 20 ms: {"MET" if p99 < 20.0 else "NOT MET"}')
+              f'  target p99 < 20 ms: {"MET" if lat_ok else "NOT MET"}')
         print(f'  end-to-end (device value change -> ROS subscriber): {_stats(e2e[name])}')
         print(f'  inside the bridge (arrival -> publish), from its diagnostics: '
-              f'p99={diag_value(name + "_bridge", "bridge_latency_p99_ms")} ms')
+              f'p99={inside} ms')
         print(f'  CPU: {cpu[name]:.1f} % of one core  target < 10 %: '
-              f'{"MET" if cpu[name] < 10.0 else "NOT MET"}')
+              f'{"MET" if cpu_ok else "NOT MET"}')
+        lat_rows.append([title, 'added (device send -> ROS subscriber)',
+                         *cells(_pcts(added[name])), 'MET' if lat_ok else 'NOT MET'])
+        lat_rows.append([title, 'end-to-end (device value change -> ROS subscriber)',
+                         *cells(_pcts(e2e[name])), '—'])
+        cpu_rows.append([title, inside, f'{cpu[name]:.1f}', 'MET' if cpu_ok else 'NOT MET'])
+        data['bridges'][f'{name}_bridge'] = {
+            'added_latency': _pcts(added[name]), 'end_to_end': _pcts(e2e[name]),
+            'inside_bridge_p99_ms': inside, 'cpu_percent_of_one_core': cpu[name],
+            'latency_target_met': bool(lat_ok), 'cpu_target_met': bool(cpu_ok)}
+    if a.results_dir:
+        page.table(['bridge', 'latency', 'n', 'p50 ms', 'p99 ms', 'max ms',
+                    'target p99 < 20 ms'], lat_rows, caption='Latency.')
+        page.table(['bridge', 'inside the bridge p99 ms (its diagnostics)',
+                    'CPU % of one core', 'target < 10 %'], cpu_rows,
+                   caption='Inside the bridge (arrival -> publish) and CPU.')
+        print(f'results: {page.write(a.results_dir, data)}')
     return 0
 
 

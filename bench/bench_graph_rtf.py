@@ -7,7 +7,10 @@ drain, stop it, and compare the measurement messages the simulator published (it
 with those in the bag. Prints the achieved factor, published vs recorded, loss, and the CPU of
 each node process (% of one core, from /proc/<pid>/stat).
 
-    .venv/bin/python bench/bench_graph_rtf.py --rtf 10 25 50 75 100 --wall 20
+    .venv/bin/python bench/bench_graph_rtf.py --rtf 10 25 50 75 100 --wall 20 [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``graph_rtf.md`` and ``graph_rtf.json``
+there (:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ from pathlib import Path
 from tse_bringup.bag_reader import read_bag_series
 from tse_bringup.graph_description import GraphDescription
 from tse_bringup.launcher import GraphLauncher
+from tse_bringup.results_page import ResultsPage
 from tse_bringup.testing.ros_processes import TestNode, claim_domain_id
 from tse_sim.sim_node import TOPICS
 
@@ -90,7 +94,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--rtf', type=float, nargs='+', default=[10, 25, 50, 75, 100])
     ap.add_argument('--wall', type=float, default=20.0, help='wall seconds per factor')
+    ap.add_argument('--results-dir', default='',
+                    help="write graph_rtf.md/.json here (e.g. docs/results; '' = do not)")
     args = ap.parse_args()
+    page = ResultsPage(
+        'graph_rtf', 'Simulated graph with the recorder: real-time factor kept up',
+        note=f'Graph `sim_recorded` (simulator and recorder, each its own process, loopback '
+             f'DDS), one run of {args.wall:g} wall seconds per target factor '
+             f'({", ".join(f"x{r:g}" for r in args.rtf)}); the simulator is stopped first and '
+             'the recorder drains before it is stopped. Published = the simulator\'s own count '
+             'of measurement messages, recorded = those in the bag (samples after t = 0). CPU: '
+             'user+system time of each node process over the run, % of one core. Verdict: the '
+             'highest factor with zero loss and an achieved factor >= 95 % of the target.')
     rows = []
     with tempfile.TemporaryDirectory(prefix='bench_rtf_') as tmp:
         for rtf in args.rtf:
@@ -99,15 +114,27 @@ def main() -> int:
             print(f"x{rtf:>5g}: achieved x{row['achieved']:6.1f}  published {row['published']}"
                   f"  recorded {row['recorded']}  lost {row['lost']}  CPU % " +
                   ', '.join(f'{n} {c:.0f}' for n, c in row['cpu'].items()), flush=True)
-    print('\n| target RTF | achieved RTF | published | recorded | lost | CPU sim (% core) |'
-          ' CPU recorder (% core) |')
+    header = ['target RTF', 'achieved RTF', 'published', 'recorded', 'lost',
+              'CPU sim (% core)', 'CPU recorder (% core)']
+    print('\n| ' + ' | '.join(header) + ' |')
     print('|---|---|---|---|---|---|---|')
+    cells = []
     for r in rows:
-        print(f"| {r['rtf']:g} | {r['achieved']:.1f} | {r['published']} | {r['recorded']} | "
-              f"{r['lost']} | {r['cpu']['extruder_sim']:.0f} | {r['cpu']['recorder']:.0f} |")
+        cells.append([f"{r['rtf']:g}", f"{r['achieved']:.1f}", str(r['published']),
+                      str(r['recorded']), str(r['lost']), f"{r['cpu']['extruder_sim']:.0f}",
+                      f"{r['cpu']['recorder']:.0f}"])
+        print('| ' + ' | '.join(cells[-1]) + ' |')
     ok = [r['rtf'] for r in rows if r['lost'] == 0 and r['achieved'] >= 0.95 * r['rtf']]
-    print(f'\nhighest factor with zero loss and keeping up: x{max(ok):g}' if ok else
-          '\nno factor met zero loss')
+    verdict = (f'highest factor with zero loss and keeping up: x{max(ok):g}' if ok else
+               'no factor met zero loss')
+    print(f'\n{verdict}')
+    if args.results_dir:
+        for c, r in zip(cells, rows):
+            c.append('yes' if r['rtf'] in ok else 'no')
+        page.table(header + ['zero loss, keeping up'], cells)
+        page.text(f'**{verdict}**')
+        data = {'wall_s': args.wall, 'runs': rows, 'highest_ok_rtf': max(ok) if ok else None}
+        print(f'results: {page.write(args.results_dir, data)}')
     return 0
 
 

@@ -13,7 +13,10 @@ Targets: latency p99 < 200 ms at 10 Hz with 3 clients; node CPU < 15 % of one co
 clients and 20 signals at 10 Hz; over ``--duration 3600`` the page's JS heap (after a forced
 GC, over the DevTools protocol) grows < 20 %.
 
-    .venv/bin/python bench/bench_hmi.py --duration 180
+    .venv/bin/python bench/bench_hmi.py --duration 180 [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``hmi.md`` and ``hmi.json`` there
+(:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -51,7 +54,22 @@ def main() -> int:
     ap.add_argument('--warmup', type=float, default=65.0,
                     help='seconds before measuring: the pages\' 1-min trend window fills, so '
                     'the JS heap baseline holds a full window')
+    ap.add_argument('--results-dir', default='',
+                    help="write hmi.md/.json here (e.g. docs/results; '' = do not)")
     args = ap.parse_args()
+    from tse_bringup.results_page import ResultsPage
+    rpage = ResultsPage(
+        'hmi', 'Operator station: sensor -> screen latency, HMI node CPU and memory',
+        note=f'One run: {args.signals} catalogue signals published at {args.rate:g} Hz by the '
+             f'bench (die/melt_temperature carries a sequence number), the HMI node in its own '
+             f'process, {args.clients} headless Chromium tabs (own contexts and WebSockets) on '
+             f'the Overview with a 1-min trend window; {args.warmup:g} s warm-up, then '
+             f'{args.duration:g} s measured. Latency = time the tab wrote the new T_m into the '
+             'table - publication time (same clock). CPU: HMI node user+system time over the '
+             'measured window, % of one core. JS heap of the first tab after a forced GC, at '
+             'the start and end of the measured window. Targets: latency p99 < 200 ms at 10 Hz '
+             'with 3 clients; node CPU < 15 % of one core with 3 clients and 20 signals at '
+             '10 Hz; JS heap growth < 20 % over `--duration 3600`.')
 
     os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
     from std_msgs.msg import Float64
@@ -185,6 +203,28 @@ def main() -> int:
               f'{result["hmi_rss_mib_start_end"][1]} MiB; page JS heap: '
               f'{result["js_heap_mib_start_end"][0]} -> {result["js_heap_mib_start_end"][1]} '
               f'MiB ({result["js_heap_growth_percent"]:+} %; target < 20 % over 1 h)')
+        if args.results_dir:
+            r = result
+            rpage.table(['quantity', 'value', 'target'], [
+                ['sensor -> screen latency p50 / p99 / max (ms)',
+                 f'{r["latency_ms_p50"]} / {r["latency_ms_p99"]} / {r["latency_ms_max"]}',
+                 'p99 < 200 ms at 10 Hz with 3 clients'],
+                ['latency samples seen / expected',
+                 f'{r["samples_seen"]} / {r["expected_samples"]}', ''],
+                ['HMI node CPU (% of one core)', f'{r["hmi_cpu_percent_of_one_core"]}',
+                 '< 15 % with 3 clients and 20 signals at 10 Hz'],
+                ['HMI node RSS start -> end (MiB)',
+                 f'{r["hmi_rss_mib_start_end"][0]} -> {r["hmi_rss_mib_start_end"][1]}', ''],
+                ['page JS heap start -> end (MiB, after GC)',
+                 f'{r["js_heap_mib_start_end"][0]} -> {r["js_heap_mib_start_end"][1]}', ''],
+                ['page JS heap growth (%)', f'{r["js_heap_growth_percent"]:+}',
+                 '< 20 % over 1 h'],
+                ['page JS heap max without GC (MiB)', f'{r["js_heap_mib_max_without_gc"]}', ''],
+                ['load average (1 min) at the end', f'{r["load_average_1min"]}', ''],
+            ], caption=f'{r["clients"]} clients, {r["signals"]} signals at {r["rate_hz"]:g} Hz, '
+                       f'{r["duration_s"]:g} s measured. The bench prints the targets and '
+                       'computes no verdict.')
+            print(f'results: {rpage.write(args.results_dir, result)}')
         return 0
     finally:
         if browser is not None:

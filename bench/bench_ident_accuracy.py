@@ -22,7 +22,10 @@ thesis did; the truth is then scored on the same detrended record.
 Usage::
 
     .venv/bin/python bench/bench_ident_accuracy.py [--seeds 400] [--cases eq4.13,eq5.4]
-        [--detrend linear]
+        [--detrend linear] [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``ident_accuracy.md`` and
+``ident_accuracy.json`` there (:mod:`tse_bringup.results_page`).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import time
 import numpy as np
 from scipy.signal import lfilter
 
+from tse_bringup.results_page import ResultsPage
 from tse_ident.errors import IdentificationError
 from tse_ident.pem import estimate, simulate
 from tse_ident.preprocess import detrend
@@ -95,8 +99,20 @@ def main(argv=None) -> int:
     ap.add_argument('--cases', default=','.join(CASES))
     ap.add_argument('--detrend', choices=('none', 'constant', 'linear'), default='none',
                     help='detrend u and y of the whole record first (thesis: linear)')
+    ap.add_argument('--results-dir', default='',
+                    help="write ident_accuracy.md/.json here (e.g. docs/results; '' = do not)")
     args = ap.parse_args(argv)
     names = [c.strip() for c in args.cases.split(',') if c.strip()]
+    page = ResultsPage(
+        'ident_accuracy', 'Identification: Monte Carlo accuracy of the PEM estimators',
+        note=f'Models {", ".join(names)}; {args.seeds} seeds per model (seeds 0..'
+             f'{args.seeds - 1}), detrend {args.detrend}. Each record follows the thesis '
+             'experiment (RBS of 60 s values, the model\'s input transform, sample time and '
+             'noise polynomials), with the innovation variance set so that the true model\'s '
+             'fit equals the thesis fit; the estimator gets the first half and is scored on '
+             'the whole record. Targets: estimates within 3 standard errors for >= 95 % of '
+             'seeds; the +-2 sigma interval covers the truth in 90-99 % of seeds; fit within '
+             '2 points of the true model\'s fit for >= 95 % of seeds.')
     print(f'# tse_ident accuracy bench: {args.seeds} seeds per model, detrend {args.detrend}, '
           f'load avg {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores\n')
     rows, detail = [], []
@@ -121,22 +137,54 @@ def main(argv=None) -> int:
            '| |dfit|<=2 | fit s | targets |')
     print(hdr)
     print('|' + '---|' * 18)
+    cells = []                      # the printed cells, for the results page
     for r in rows:
-        print(f'| {r[0]} | {r[1]} | {r[2]} | {r[3]:g} | {r[4]:.3g} | {r[5]} | {r[6]} | {r[7]} '
-              f'| {r[8]:.3f} | {r[9]:.3f} | {r[10]:.3f} | {r[11]:.3f} | {r[12]:.3f} '
-              f'| {r[13]:.2f} | {r[14]:.2f} | {r[15]:.3f} | {r[16]:.3f} '
-              f'| {"PASS" if r[17] else "FAIL"} |')
+        cells.append([r[0], r[1], str(r[2]), f'{r[3]:g}', f'{r[4]:.3g}', str(r[5]), str(r[6]),
+                      str(r[7]), f'{r[8]:.3f}', f'{r[9]:.3f}', f'{r[10]:.3f}', f'{r[11]:.3f}',
+                      f'{r[12]:.3f}', f'{r[13]:.2f}', f'{r[14]:.2f}', f'{r[15]:.3f}',
+                      f'{r[16]:.3f}', 'PASS' if r[17] else 'FAIL'])
+        print('| ' + ' | '.join(cells[-1]) + ' |')
     print('\n## Per parameter: +-2sd coverage, within 3sd, mean z (bias in sd units)\n')
     print('| model | parameter | truth | coverage 2sd | within 3sd | mean z | sd of z |')
     print('|---|---|---|---|---|---|---|')
+    par_cells, par_data = [], []
     for name, case, z, cover2, within3 in detail:
         truth, scale = case.identifiable
         for i, pname in enumerate(truth.parameter_names):
-            print(f'| {name} | {pname} | {truth.parameters[i]:.5g} | {cover2[i]:.3f} | '
-                  f'{within3[i]:.3f} | {np.mean(z[:, i]):+.3f} | {np.std(z[:, i]):.3f} |')
-    print('\nNotes: sigma_e is the innovation s.d. of the simulation (units of the output);'
-          ' eq4.14 is scored against its minimum-phase C (root 1.464 mirrored to 0.683).')
-    print(f'\nALL TARGETS {"MET" if all_ok else "NOT MET"}')
+            par_cells.append([name, pname, f'{truth.parameters[i]:.5g}', f'{cover2[i]:.3f}',
+                              f'{within3[i]:.3f}', f'{np.mean(z[:, i]):+.3f}',
+                              f'{np.std(z[:, i]):.3f}'])
+            print('| ' + ' | '.join(par_cells[-1]) + ' |')
+            par_data.append({'model': name, 'parameter': pname,
+                             'truth': float(truth.parameters[i]),
+                             'coverage_2sd': float(cover2[i]), 'within_3sd': float(within3[i]),
+                             'mean_z': float(np.mean(z[:, i])), 'sd_z': float(np.std(z[:, i]))})
+    notes = ('sigma_e is the innovation s.d. of the simulation (units of the output);'
+             ' eq4.14 is scored against its minimum-phase C (root 1.464 mirrored to 0.683).')
+    print(f'\nNotes: {notes}')
+    verdict = f'ALL TARGETS {"MET" if all_ok else "NOT MET"}'
+    print(f'\n{verdict}')
+    if args.results_dir:
+        keys = ('model', 'structure', 'N', 'ts_s', 'sigma_e', 'seeds', 'redraws', 'failures',
+                'within_3sd_min_par', 'all_within_3sd', 'cover_2sd_min', 'cover_2sd_max',
+                'cover_2sd_mean', 'abs_dfit_max', 'abs_dfit_95th_pct', 'abs_dfit_le_2',
+                'fit_s', 'targets_met')
+        data = {'seeds': args.seeds, 'detrend': args.detrend, 'cases': names,
+                'models': [{k: (v.item() if isinstance(v, np.generic) else v)
+                            for k, v in zip(keys, r)} for r in rows],
+                'parameters': par_data, 'all_targets_met': bool(all_ok)}
+        page.table(['model', 'structure', 'N', 'ts s', 'sigma_e', 'seeds', 'redraws', 'fail',
+                    'within 3sd (min par)', 'all within 3sd', '2sd cover min',
+                    '2sd cover max', '2sd cover mean', '|dfit| max', '|dfit| 95th pct',
+                    '|dfit|<=2', 'fit s', 'targets'], cells,
+                   caption='Per model (the PASS/FAIL column applies all three targets).')
+        page.table(['model', 'parameter', 'truth', 'coverage 2sd', 'within 3sd', 'mean z',
+                    'sd of z'], par_cells,
+                   caption='Per parameter: +-2sd coverage, within 3sd, mean z (bias in sd '
+                           'units).')
+        page.text(f'Notes: {notes}')
+        page.text(f'**{verdict}**')
+        print(f'results: {page.write(args.results_dir, data)}')
     return 0 if all_ok else 1
 
 

@@ -17,7 +17,10 @@ standard errors (``max |theta_hat - theta| / sd``) and as the relative error of 
 Usage::
 
     .venv/bin/python bench/bench_ident_speed.py [--repeats 5] [--install-sippy]
-        [--sippy-opt-72k]
+        [--sippy-opt-72k] [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``ident_speed.md`` and ``ident_speed.json``
+there (:mod:`tse_bringup.results_page`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tse_bringup.results_page import ResultsPage
 from tse_ident.pem import ModelOrders, estimate, simulate
 from tse_ident.thesis_models import CASES
 
@@ -136,7 +140,21 @@ def main(argv=None) -> int:
     ap.add_argument('--sippy-opt-72k', action='store_true',
                     help='also run SIPPY OPT on 72,000 samples (minutes)')
     ap.add_argument('--sippy-timeout', type=float, default=900.0)
+    ap.add_argument('--results-dir', default='',
+                    help="write ident_speed.md/.json here (e.g. docs/results; '' = do not)")
     args = ap.parse_args(argv)
+    page = ResultsPage(
+        'ident_speed', 'Identification: estimator speed (and SIPPY on the same records)',
+        note='Records of thesis eq. 4.13 (T_m vs u1 = N^1.8, ARMAX(2,2,2,1), t_s = 1 s) '
+             'simulated with its noise polynomial from an RBS of 60 s values: 7,200 samples '
+             '(120 values, seed 1) and 72,000 samples (1,200 values, seed 2). Wall clock, median '
+             f'and minimum of {args.repeats} runs after one warm-up. Targets: ARMAX(2,2,2,1) '
+             'under 0.5 s on 7,200 samples and under 5 s on 72,000 (the other structures have '
+             'none). SIPPY (`sippy-unipi`, its own venv) ARMAX `ILLS` and `OPT` get the same '
+             'records; parameter error in units of tse_ident\'s standard errors and relative '
+             'DC-gain error.')
+    speed_rows, sippy_rows, data = [], [], {'repeats': args.repeats, 'estimators': [],
+                                             'sippy': None}
     print(f'# tse_ident speed bench, load avg {os.getloadavg()[0]:.1f} on {os.cpu_count()} '
           f'cores, median of {args.repeats}\n')
     truth = CASES['eq4.13'].model
@@ -156,7 +174,11 @@ def main(argv=None) -> int:
             target = targets[n] if label.startswith('armax') else None
             res = '' if target is None else ('PASS' if med < target else 'FAIL')
             ok &= res != 'FAIL'
-            print(f'| {label} | {n} | {med:.4f} | {mn:.4f} | {target or "-"} | {res} |')
+            speed_rows.append([label, str(n), f'{med:.4f}', f'{mn:.4f}', f'{target or "-"}',
+                               res])
+            print('| ' + ' | '.join(speed_rows[-1]) + ' |')
+            data['estimators'].append({'structure': label, 'N': n, 'median_s': med,
+                                       'min_s': mn, 'target_s': target, 'result': res})
             if label.startswith('armax'):
                 models[n] = m
     print('\n## Against SIPPY (ARMAX(2,2,2,1), same records)\n')
@@ -166,12 +188,15 @@ def main(argv=None) -> int:
         note = install_sippy()
         py = sippy_python()
     if py is None:
-        print(f'SIPPY not available ({note or "no venv; run with --install-sippy"}): '
-              'comparison skipped.')
+        sippy_text = (f'SIPPY not available ({note or "no venv; run with --install-sippy"}): '
+                      'comparison skipped.')
+        print(sippy_text)
     else:
         ver = subprocess.run([str(py), '-c', 'import importlib.metadata as m; '
                               'print(m.version("sippy_unipi"))'], capture_output=True, text=True)
-        print(f'sippy_unipi {ver.stdout.strip() or "?"} from {py}\n')
+        sippy_text = f'sippy_unipi {ver.stdout.strip() or "?"} from {py}'
+        print(f'{sippy_text}\n')
+        data['sippy'] = {'version': ver.stdout.strip() or None, 'python': str(py), 'runs': []}
         print('| tool | N | time s | max abs err / sd | DC gain rel. err | note |')
         print('|---|---|---|---|---|---|')
         for n, (y, u) in recs.items():
@@ -179,7 +204,10 @@ def main(argv=None) -> int:
             sd = np.sqrt(np.diag(m.covariance))
             med, _, _ = timed(lambda: estimate(y, u, m.orders, 1.0), 1)
             z, g = errors(m.parameters, truth, sd)
+            sippy_rows.append(['tse_ident PEM', str(n), f'{med:.3f}', f'{z:.2f}', f'{g:.2e}', ''])
             print(f'| tse_ident PEM | {n} | {med:.3f} | {z:.2f} | {g:.2e} | |')
+            data['sippy']['runs'].append({'tool': 'tse_ident PEM', 'N': n, 'time_s': med,
+                                          'max_abs_err_sd': z, 'dc_gain_rel_err': g})
             methods = ['ILLS', 'OPT'] if (n == 7200 or args.sippy_opt_72k) else ['ILLS']
             res = run_sippy(py, y, u, methods, args.sippy_timeout)
             for meth in methods:
@@ -187,13 +215,37 @@ def main(argv=None) -> int:
                 if 'error' in r:
                     print(f'| SIPPY {meth} | {n} | {r.get("time_s", float("nan")):.3f} | - | - '
                           f'| {r["error"]} |')
+                    sippy_rows.append([f'SIPPY {meth}', str(n),
+                                       f'{r.get("time_s", float("nan")):.3f}', '-', '-',
+                                       r['error']])
+                    data['sippy']['runs'].append({'tool': f'SIPPY {meth}', 'N': n,
+                                                  'time_s': r.get('time_s'),
+                                                  'error': r['error']})
                     continue
                 th = np.r_[r['A'][1:3], r['B'][-2:], r['C'][1:3]]
                 z, g = errors(th, truth, sd)
                 print(f'| SIPPY {meth} | {n} | {r["time_s"]:.3f} | {z:.2f} | {g:.2e} | |')
+                sippy_rows.append([f'SIPPY {meth}', str(n), f'{r["time_s"]:.3f}', f'{z:.2f}',
+                                   f'{g:.2e}', ''])
+                data['sippy']['runs'].append({'tool': f'SIPPY {meth}', 'N': n,
+                                              'time_s': r['time_s'], 'max_abs_err_sd': z,
+                                              'dc_gain_rel_err': g})
             if not args.sippy_opt_72k and n == 72000:
                 print('| SIPPY OPT | 72000 | - | - | - | skipped (use --sippy-opt-72k) |')
-    print(f'\nSPEED TARGETS {"MET" if ok else "NOT MET"}')
+                sippy_rows.append(['SIPPY OPT', '72000', '-', '-', '-',
+                                   'skipped (use --sippy-opt-72k)'])
+    verdict = f'SPEED TARGETS {"MET" if ok else "NOT MET"}'
+    print(f'\n{verdict}')
+    if args.results_dir:
+        data['speed_targets_met'] = bool(ok)
+        page.table(['estimator', 'N', 'median s', 'min s', 'target s', 'result'], speed_rows,
+                   caption='Estimation time per structure and record length.')
+        page.text('Against SIPPY (ARMAX(2,2,2,1), same records): ' + sippy_text)
+        if sippy_rows:
+            page.table(['tool', 'N', 'time s', 'max abs err / sd', 'DC gain rel. err', 'note'],
+                       sippy_rows)
+        page.text(f'**{verdict}**')
+        print(f'results: {page.write(args.results_dir, data)}')
     return 0 if ok else 1
 
 

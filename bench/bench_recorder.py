@@ -14,6 +14,10 @@ sim time of their step, the publisher's achieved rate, and CPU (% of one core, f
 
     .venv/bin/python bench/bench_recorder.py                    # RTF 10 25 50 75 100
     .venv/bin/python bench/bench_recorder.py --rtf 50 --duration 20 --topics 24
+    .venv/bin/python bench/bench_recorder.py --results-dir DIR  # also write recorder.md/.json
+
+With ``--results-dir docs/results`` it also writes ``recorder.md`` and ``recorder.json`` there
+(:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -194,10 +198,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--domain-id', type=int, default=79)
     p.add_argument('--keep', type=Path, help='keep the bags in this directory')
     p.add_argument('--json', action='store_true', help='print one JSON line per run')
+    p.add_argument('--results-dir', default='',
+                   help="write recorder.md/.json here (e.g. docs/results; '' = do not)")
     p.add_argument('--publisher', action='store_true', help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.publisher:
         return run_publisher(args)
+    from tse_bringup.results_page import ResultsPage
+    page = ResultsPage(
+        'recorder', 'Recorder against an accelerated publisher: published vs recorded',
+        note=f'Per real-time factor ({", ".join(f"x{r:g}" for r in args.rtf)}) one run of '
+             f'{args.duration:g} wall seconds: a publisher process sends `/clock` and one '
+             f'`std_msgs/Float64` on each of {args.topics} topics per 0.1 s sim step (10 Hz x '
+             f'RTF per topic, publisher depth {args.pub_depth}); the recorder '
+             f'(`tse_bringup.recorder_node`, sim time, storage {args.storage}) records it, is '
+             'stopped (SIGINT) once it has flushed all it will, and the bag is read back. '
+             'bad_stamps: messages whose time stamp is not the sim time of their step. CPU: '
+             'user+system time over the publishing window, % of one core. The bench computes '
+             'no verdict: every published message should be recorded (lost 0, bad_stamps 0).')
+    header = ['RTF', 'offered/s', 'published', 'recorded', 'lost', 'bad_stamps',
+              'achieved_RTF', 'pub_CPU%', 'rec_CPU%', 'drain_s', 'rec_RSS_MiB']
+    cells, runs = [], []
     print(f'# {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; {args.topics} topics, '
           f'{args.duration:g} s per run, storage {args.storage}, publisher depth '
           f'{args.pub_depth}', flush=True)
@@ -216,6 +237,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['cpu_recorder_pct']:8.1f}  {r['drain_after_publisher_s']:7.1f}  "
                   f"{r['recorder_rss_mib']:11.0f}",
                   flush=True)
+            runs.append(r)
+            cells.append([f"{r['rtf']:g}", f"{r['msg_per_s_offered']:.0f}", str(r['published']),
+                          str(r['recorded']), str(r['lost']), str(r['bad_stamps']),
+                          f"{r['achieved_rtf']:.1f}", f"{r['cpu_publisher_pct']:.1f}",
+                          f"{r['cpu_recorder_pct']:.1f}", f"{r['drain_after_publisher_s']:.1f}",
+                          f"{r['recorder_rss_mib']:.0f}"])
+    if args.results_dir:
+        page.table(header, cells)
+        data = {'topics': args.topics, 'duration_s': args.duration, 'storage': args.storage,
+                'pub_depth': args.pub_depth, 'runs': runs}
+        print(f'results: {page.write(args.results_dir, data)}', flush=True)
     return 0
 
 
