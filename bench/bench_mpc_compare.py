@@ -15,7 +15,12 @@ posterior equals the prior that all three see).
 
 Usage::
 
-    .venv/bin/python bench/bench_mpc_compare.py [--horizon 1] [--points 4] [--ocp-points 3]
+    .venv/bin/python bench/bench_mpc_compare.py [--horizon 1] [--points 6] [--ocp-points 3]
+        [--seed 2] [--results-dir DIR]
+
+``--ocp-points 0`` leaves out python-control (about a minute per solve). With
+``--results-dir docs/results`` it also writes ``mpc_compare.md`` and ``mpc_compare.json``
+there (:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ import control as ct  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
+from tse_bringup.results_page import ResultsPage  # noqa: E402
 from tse_mpc.lti_model import discretise  # noqa: E402
 from tse_mpc.model_file import load_model_file  # noqa: E402
 from tse_mpc.mpc_core import MpcController, MpcSettings  # noqa: E402
@@ -151,7 +157,27 @@ def main() -> None:
     parser.add_argument('--points', type=int, default=6, help='states compared (max 8)')
     parser.add_argument('--ocp-points', type=int, default=3, help='of those, also solve_ocp')
     parser.add_argument('--seed', type=int, default=2)
+    parser.add_argument('--results-dir', default='',
+                        help="write mpc_compare.md/.json here (e.g. docs/results; '' = do not)")
     args = parser.parse_args()
+    page = ResultsPage(
+        'mpc_compare', f'Thesis MPC problem solved three ways (M = {args.horizon})',
+        note='The QP of the thesis MPC (eq. 6.12, hard input bounds and rate limits) at '
+             f'{min(args.points, 8)} states of a 601-step closed loop on the discretised '
+             f'`thesis_ch6` model (seed {args.seed}: random set-point steps at k = 10 and 300, '
+             'an output disturbance step at k = 150; states right after the set-point steps, '
+             'after the disturbance and settled), with control horizon '
+             f'M = {args.horizon}, solved by the project\'s `MpcController` (OSQP), by a dense '
+             'scipy formulation (SLSQP, exact gradient, same linear constraints) and '
+             + (f'(at the first {min(args.ocp_points, args.points, 8)} of the states) by '
+                'python-control\'s `control.optimal.solve_ocp` on the disturbance-augmented '
+                'model' if args.ocp_points > 0 else
+                'not by python-control (`--ocp-points 0`)') + '. Each solver '
+             'gets the controller\'s own estimator state (zero innovation). First moves dN '
+             '(rpm) and dF (kg/h); |diff| = largest difference to ours, relative to one rate '
+             'step (5 rpm, 0.1 kg/h); times in ms (t_qp = our OSQP solve, t_step = our whole '
+             'step). Criterion: first moves agree within 0.001 of a rate step (no time '
+             'target).')
     warnings.filterwarnings('ignore', message='unable to solve optimal control problem')
     warnings.filterwarnings('ignore', message='At least one constraint is unbounded')
     rng = np.random.default_rng(args.seed)
@@ -191,46 +217,76 @@ def main() -> None:
     def eng(prev, du):
         return SPEC.inputs_from_model(SPEC.inputs_to_model(prev) + du) - prev
 
-    print(f'P = {ctrl.settings.prediction_horizon}, M = {args.horizon}; first moves in rpm and '
-          'kg/h; times in ms')
+    head = (f'P = {ctrl.settings.prediction_horizon}, M = {args.horizon}; first moves in rpm '
+            'and kg/h; times in ms')
+    print(head)
     print(f'{"k":>4} {"ours dN":>9} {"ours dF":>9} | {"dense dN":>9} {"dense dF":>9} '
           f'{"|diff|":>9} | {"ocp dN":>9} {"ocp dF":>9} {"|diff|":>9} | {"t_qp":>7} '
           f'{"t_step":>7} {"t_dense":>8} {"t_ocp":>9}')
     worst_dense = worst_ocp = 0.0
+    table, data = [], []
     for r in rows:
         o, de = eng(r['prev'], r['ours']), eng(r['prev'], r['dense'])
         diff_d = np.abs(o - de) / np.array([5.0, 0.1])      # relative to one rate step
         worst_dense = max(worst_dense, float(diff_d.max()))
         line = (f'{r["k"]:>4} {o[0]:9.5f} {o[1]:9.6f} | {de[0]:9.5f} {de[1]:9.6f} '
                 f'{diff_d.max():9.2e} | ')
+        cells = [str(r['k']), f'{o[0]:.5f}', f'{o[1]:.6f}', f'{de[0]:.5f}', f'{de[1]:.6f}',
+                 f'{diff_d.max():.2e}']
+        entry = {'k': r['k'], 'ours': o.tolist(), 'dense': de.tolist(),
+                 'dense_diff': float(diff_d.max()), 't_qp_s': r['t_ours'],
+                 't_step_s': r['t_step'], 't_dense_s': r['t_dense']}
         if 'ocp' in r:
             oc = eng(r['prev'], r['ocp'])
             diff_o = np.abs(o - oc) / np.array([5.0, 0.1])
             worst_ocp = max(worst_ocp, float(diff_o.max()))
             line += f'{oc[0]:9.5f} {oc[1]:9.6f} {diff_o.max():9.2e} | '
             t_ocp = f'{r["t_ocp"] * 1e3:9.1f}'
+            cells += [f'{oc[0]:.5f}', f'{oc[1]:.6f}', f'{diff_o.max():.2e}']
+            entry.update(ocp=oc.tolist(), ocp_diff=float(diff_o.max()), t_ocp_s=r['t_ocp'],
+                         ocp_status=r['ocp_status'])
         else:
             line += f'{"-":>9} {"-":>9} {"-":>9} | '
             t_ocp = f'{"-":>9}'
+            cells += ['-', '-', '-']
         line += (f'{r["t_ours"] * 1e3:7.3f} {r["t_step"] * 1e3:7.3f} '
                  f'{r["t_dense"] * 1e3:8.2f} {t_ocp}')
         print(line)
+        table.append(cells + [f'{r["t_ours"] * 1e3:.3f}', f'{r["t_step"] * 1e3:.3f}',
+                              f'{r["t_dense"] * 1e3:.2f}', t_ocp.strip()])
+        data.append(entry)
     t_q = np.median([r['t_ours'] for r in rows])
     t_s = np.median([r['t_step'] for r in rows])
     t_d = np.median([r['t_dense'] for r in rows])
-    print(f'median times: our QP {t_q * 1e3:.3f} ms, our whole step {t_s * 1e3:.3f} ms, dense '
-          f'scipy {t_d * 1e3:.2f} ms (ratio dense/our step {t_d / t_s:.0f}x)')
+    summary = [f'median times: our QP {t_q * 1e3:.3f} ms, our whole step {t_s * 1e3:.3f} ms, '
+               f'dense scipy {t_d * 1e3:.2f} ms (ratio dense/our step {t_d / t_s:.0f}x)']
     for r in rows:
         if 'ocp_status' in r:
-            print(f'solve_ocp at k={r["k"]}: {r["ocp_status"]}')
+            summary.append(f'solve_ocp at k={r["k"]}: {r["ocp_status"]}')
     ocp = [r['t_ocp'] for r in rows if 't_ocp' in r]
     if ocp:
-        print(f'python-control solve_ocp median {np.median(ocp) * 1e3:.0f} ms (ratio to our '
-              f'step {np.median(ocp) / t_s:.0f}x)')
+        summary.append(f'python-control solve_ocp median {np.median(ocp) * 1e3:.0f} ms (ratio '
+                       f'to our step {np.median(ocp) / t_s:.0f}x)')
     tol = 1e-3
-    print(f'first moves agree within {tol:g} of a rate step: dense '
-          f'{"yes" if worst_dense < tol else "NO"} (worst {worst_dense:.2e}), solve_ocp '
-          f'{"yes" if ocp and worst_ocp < tol else "NO"} (worst {worst_ocp:.2e})')
+    verdict = (f'first moves agree within {tol:g} of a rate step: dense '
+               f'{"yes" if worst_dense < tol else "NO"} (worst {worst_dense:.2e}), solve_ocp '
+               f'{"yes" if ocp and worst_ocp < tol else "NO"} (worst {worst_ocp:.2e})')
+    for text in [*summary, verdict]:
+        print(text)
+    if args.results_dir:
+        page.table(['k', 'ours dN', 'ours dF', 'dense dN', 'dense dF', 'dense |diff|',
+                    'ocp dN', 'ocp dF', 'ocp |diff|', 't_qp ms', 't_step ms', 't_dense ms',
+                    't_ocp ms'], table, caption=head + '.')
+        page.text('\n'.join(f'- {t}' for t in summary))
+        page.text(f'**{verdict}**')
+        out = {'P': ctrl.settings.prediction_horizon, 'M': args.horizon, 'seed': args.seed,
+               'points': data, 'median_t_qp_s': float(t_q), 'median_t_step_s': float(t_s),
+               'median_t_dense_s': float(t_d),
+               'median_t_ocp_s': float(np.median(ocp)) if ocp else None,
+               'worst_dense_diff': worst_dense, 'worst_ocp_diff': worst_ocp if ocp else None,
+               'tolerance': tol, 'dense_agrees': worst_dense < tol,
+               'ocp_agrees': bool(ocp) and worst_ocp < tol}
+        print(f'results: {page.write(args.results_dir, out)}')
 
 
 if __name__ == '__main__':

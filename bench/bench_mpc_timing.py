@@ -9,7 +9,10 @@ machine is shared), plus the solver iterations.
 
 Usage::
 
-    .venv/bin/python bench/bench_mpc_timing.py [--steps 3000] [--seed 1]
+    .venv/bin/python bench/bench_mpc_timing.py [--steps 3000] [--seed 1] [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``mpc_timing.md`` and ``mpc_timing.json``
+there (:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -23,13 +26,14 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from tse_bringup.results_page import ResultsPage  # noqa: E402
 from tse_mpc.lti_model import discretise  # noqa: E402
 from tse_mpc.model_file import load_model_file  # noqa: E402
 from tse_mpc.mpc_core import MpcController, MpcSettings  # noqa: E402
 
 
 def run_case(label: str, settings: MpcSettings, steps: int, rng: np.random.Generator,
-             model_file: str = 'thesis_ch6') -> None:
+             model_file: str = 'thesis_ch6') -> dict:
     spec = load_model_file(model_file)
     model = discretise(spec)
     t0 = time.perf_counter()
@@ -68,12 +72,47 @@ def run_case(label: str, settings: MpcSettings, steps: int, rng: np.random.Gener
           f'cpu ms {pct(cpu_ms)} | iter p50 {int(np.median(iters))} max {max(iters)}')
     print(f'{"":<28} solver statuses {statuses}')
 
+    def stats(a):
+        return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+                'max': float(a.max())}
+
+    return {'case': label, 'model': model_file, 'build_ms': build_ms,
+            'wall_ms': stats(wall_ms), 'cpu_ms': stats(cpu_ms),
+            'iterations': {'p50': int(np.median(iters)), 'max': int(max(iters))},
+            'solver_statuses': statuses}
+
+
+def table_row(r: dict) -> list[str]:
+    """The figures ``run_case`` printed, with its rounding."""
+    w, c = r['wall_ms'], r['cpu_ms']
+    return [r['case'], f'{r["build_ms"]:.1f}', f'{w["p50"]:.3f}', f'{w["p99"]:.3f}',
+            f'{w["max"]:.3f}', f'{c["p50"]:.3f}', f'{c["p99"]:.3f}', f'{c["max"]:.3f}',
+            str(r['iterations']['p50']), str(r['iterations']['max']),
+            ', '.join(f'{k}: {v}' for k, v in r['solver_statuses'].items())]
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--steps', type=int, default=3000)
     parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--results-dir', default='',
+                        help="write mpc_timing.md/.json here (e.g. docs/results; '' = do not)")
     args = parser.parse_args()
+    page = ResultsPage(
+        'mpc_timing', 'Thesis MPC: compute time per controller step',
+        note=f'`MpcController.step` (estimator + QP + clamp) in a closed loop against the '
+             f'discretised thesis model (the controller\'s own, so the loop is deterministic): '
+             f'{args.steps} steps (the first 3 in MANUAL are not counted), seed {args.seed}, '
+             'a random set-point step every 600 steps (k = 100 mod 600; uniform within '
+             '±1.5 °C, ±25 psi of nominal), an output disturbance step every 600 (k = 400 '
+             'mod 600; ±0.5 °C, ±10 psi) and white measurement noise (σ 0.02 °C, 1 psi); '
+             f'`OPENBLAS_NUM_THREADS={os.environ.get("OPENBLAS_NUM_THREADS")}`. Wall time '
+             '(`time.perf_counter`) and thread CPU time (`time.thread_time`, which leaves out '
+             'the time the process waited for a core) per step, in ms; build = constructing '
+             'the controller. Cases: P = 70 with M = 1 (the thesis), 5 and 10; M = 1 with soft '
+             'P_m bounds 320–380 psi; the project tuning (Q = diag(3, 0.001), '
+             'R = diag(0.0001, 0.1)) on `thesis_ch6_coupled`. Target: p99 below 5 ms at '
+             'P = 70, M = 1.')
     print(f'load average before: {os.getloadavg()}, cores: {os.cpu_count()}')
     base = MpcSettings()
     cases = [('P=70 M=1 (thesis)', base),
@@ -81,13 +120,21 @@ def main() -> None:
              ('P=70 M=10', MpcSettings(control_horizon=10)),
              ('P=70 M=1 soft P_m bounds', MpcSettings(output_min=(-np.inf, 320.0),
                                                       output_max=(np.inf, 380.0)))]
+    results = []
     for label, settings in cases:
-        run_case(label, settings, args.steps, np.random.default_rng(args.seed))
+        results.append(run_case(label, settings, args.steps, np.random.default_rng(args.seed)))
     # the project tuning (config/mpc_node.tuned.params.yaml): 65 states with g21
-    run_case('P=70 M=1 project tuning', MpcSettings(output_weights=(3.0, 0.001),
-                                                     move_weights=(0.0001, 0.1)),
-             args.steps, np.random.default_rng(args.seed), model_file='thesis_ch6_coupled')
+    results.append(run_case('P=70 M=1 project tuning',
+                            MpcSettings(output_weights=(3.0, 0.001), move_weights=(0.0001, 0.1)),
+                            args.steps, np.random.default_rng(args.seed),
+                            model_file='thesis_ch6_coupled'))
     print(f'load average after: {os.getloadavg()}')
+    if args.results_dir:
+        page.table(['case', 'build ms', 'wall p50 ms', 'wall p99 ms', 'wall max ms',
+                    'cpu p50 ms', 'cpu p99 ms', 'cpu max ms', 'iter p50', 'iter max',
+                    'solver statuses (steps)'], [table_row(r) for r in results])
+        data = {'steps': args.steps, 'seed': args.seed, 'cases': results}
+        print(f'results: {page.write(args.results_dir, data)}')
 
 
 if __name__ == '__main__':

@@ -16,8 +16,14 @@ over the seeds and the spread (min..max), then the wins against the PI.
 
 Usage::
 
+    .venv/bin/python bench/bench_mpc_tuning.py [--seeds 0,1,2] [--scenarios a,b]
+        [--no-drift] [--results-dir DIR] TUNING [TUNING ...]
+
     .venv/bin/python bench/bench_mpc_tuning.py --seeds 0,1,2 \\
         thesis: fast:r_u1=0.002 pi
+
+With ``--results-dir docs/results`` it also writes ``mpc_tuning.md`` and ``mpc_tuning.json``
+there (:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 import numpy as np  # noqa: E402
 
+from tse_bringup.results_page import ResultsPage  # noqa: E402
 from tse_mpc.estimator import EstimatorSettings  # noqa: E402
 from tse_mpc.ewma import EwmaFilter  # noqa: E402
 from tse_mpc.limits import InputLimits  # noqa: E402
@@ -138,6 +145,25 @@ def parse_tuning(text: str) -> tuple[str, dict[str, str]]:
     return name or 'mpc', items
 
 
+def _scenario_text(name: str) -> str:
+    """``name`` with its duration and events, for the results page."""
+    if name not in SCENARIOS:
+        return f'`{name}`'
+    duration, t_event, changes = SCENARIOS[name]
+    parts = [f'{duration:.0f} s']
+    if t_event is not None:
+        parts.append(f'polypropylene at {t_event:.0f} s')
+    parts += [f'set-points T_m {tm:g} °C, P_m {pm:g} psi at {t:.0f} s' for t, tm, pm in changes]
+    return f'`{name}` ' + ', '.join(parts)
+
+
+def _cell(v: np.ndarray) -> str:
+    """A table cell with the rounding the bench prints; '—' where the metric is undefined."""
+    if np.all(np.isnan(v)):
+        return '—'
+    return f'{np.mean(v):.2f} ({np.min(v):.1f}..{np.max(v):.1f})'
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('tunings', nargs='+', help="'pi' or name:key=value,...")
@@ -145,12 +171,33 @@ def main() -> None:
     ap.add_argument('--scenarios', default=','.join(SCENARIOS))
     ap.add_argument('--no-drift', action='store_true',
                     help='switch off the hour-scale wander and the heat-loss drift')
+    ap.add_argument('--results-dir', default='',
+                    help="write mpc_tuning.md/.json here (e.g. docs/results; '' = do not)")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(',')]
     scenarios = args.scenarios.split(',')
+    page = ResultsPage(
+        'mpc_tuning', 'MPC tunings against the PI on the ch. 6 scenarios (pure Python)',
+        note='Closed loops on `ExtruderPlant` (`thesis_ch6`, 0.1 s step, all noise and '
+             'disturbances on' + (' except the hour-scale wander and the heat-loss drift'
+                                  if args.no_drift else '') + '), sensors at 10 Hz, P_m '
+             'through the EWMA filter (α 0.03), the controller at 1 s, enabled at 5 s. '
+             'Scenarios: ' + '; '.join(_scenario_text(sc) for sc in scenarios)
+             + f'. Seeds {args.seeds}. Tunings: '
+             + ', '.join(f'`{t}`' for t in args.tunings) + ' (`pi` = the PI baseline; an '
+             'empty key list = the thesis tuning on `thesis_ch6`). Metrics of the scenario '
+             'report (`tse_mpc.loop_metrics`): IAE on the raw measurement resampled at 1 s '
+             'from the enable time; settling on a 10 s moving average (bands 0.2 °C, 5 psi); '
+             'steady-state error over the last 60 s; dev = largest deviation of the 10 s '
+             'average; noise2s = 2σ of the measurement about its 10 s average before the '
+             'first event; max_dN = largest screw-speed move per second; tv_N = total '
+             'variation of N. Cells: mean over the seeds (min..max); — = not defined for the '
+             'scenario (the bench prints nan). Target: MPC IAE below the PI\'s on both CVs.')
     overrides = {'noise.wander.enabled': False, 'noise.drift.enabled': False} \
         if args.no_drift else {}
     results: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+    wall: dict[tuple[str, str], float] = {}
+    rows, win_rows = [], []
     keys = ('iae_T_m', 'iae_P_m', 'settle_T_m', 'settle_P_m', 'sse_T_m', 'dev_P_m', 'noise2s_P_m',
             'max_dN', 'tv_N')
     for text in args.tunings:
@@ -162,8 +209,10 @@ def main() -> None:
             results[(name, sc)] = agg
             cells = '  '.join(f'{k} {np.mean(v):8.2f} ({np.min(v):.1f}..{np.max(v):.1f})'
                               for k, v in agg.items())
-            print(f'{name:>10} {sc:>15}  {cells}  [{time.perf_counter() - t0:.1f} s]',
-                  flush=True)
+            wall[(name, sc)] = time.perf_counter() - t0
+            print(f'{name:>10} {sc:>15}  {cells}  [{wall[(name, sc)]:.1f} s]', flush=True)
+            rows.append([name, sc, *(_cell(v) for v in agg.values()),
+                         f'{wall[(name, sc)]:.1f}'])
     if any(n == 'pi' for n, _ in results):
         print('\nwins against the PI (mean IAE over the seeds; per seed in brackets):')
         for (name, sc), agg in results.items():
@@ -171,12 +220,31 @@ def main() -> None:
                 continue
             base = results[('pi', sc)]
             cells = []
+            win_row = [name, sc]
             for cv in ('T_m', 'P_m'):
                 k = f'iae_{cv}'
                 per_seed = int(np.sum(agg[k] < base[k]))
                 cells.append(f'{cv} {np.mean(agg[k]):.1f} vs {np.mean(base[k]):.1f} '
                              f'[{per_seed}/{len(seeds)}]')
+                win_row += [f'{np.mean(agg[k]):.1f}', f'{np.mean(base[k]):.1f}',
+                            f'{per_seed}/{len(seeds)}']
             print(f'{name:>10} {sc:>15}  ' + '  '.join(cells))
+            win_rows.append(win_row)
+    if args.results_dir:
+        page.table(['tuning', 'scenario', *keys, 'wall s'], rows,
+                   caption='Mean over the seeds (min..max); wall s = wall time of the seeds of '
+                           'that row.')
+        if win_rows:
+            page.table(['tuning', 'scenario', 'IAE T_m', 'PI IAE T_m', 'seeds better T_m',
+                        'IAE P_m', 'PI IAE P_m', 'seeds better P_m'], win_rows,
+                       caption='Wins against the PI: mean IAE over the seeds, and the seeds '
+                               'where the tuning\'s IAE is below the PI\'s.')
+        data = {'seeds': seeds, 'scenarios': scenarios, 'tunings': args.tunings,
+                'no_drift': args.no_drift,
+                'runs': [{'tuning': n, 'scenario': sc, 'wall_s': wall[(n, sc)],
+                          'per_seed': {k: v.tolist() for k, v in agg.items()}}
+                         for (n, sc), agg in results.items()]}
+        print(f'results: {page.write(args.results_dir, data)}')
 
 
 if __name__ == '__main__':

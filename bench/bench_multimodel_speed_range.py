@@ -19,12 +19,17 @@ Usage::
     .venv/bin/python bench/bench_multimodel_speed_range.py [--out runs/speed_range/]
         [--seed 3] [--controllers npi,nmpc_fused,nmpc_blended,mpc_130] [--shape triangular]
         [--move-weight 1.0] [--horizon 10] [--hold 900] [--no-drift] [--no-plots]
-        [--global-set KEY=VALUE] [--plant-set KEY=VALUE]
+        [--global-set KEY=VALUE] [--plant-set KEY=VALUE] [--results-dir DIR]
+
+With ``--results-dir docs/results`` it also writes ``multimodel_speed_range.md`` and
+``multimodel_speed_range.json`` there (:mod:`tse_bringup.results_page`), with copies of the
+PNGs next to them (``multimodel_speed_range_overview.png``, ``multimodel_speed_range_<name>.png``).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from dataclasses import asdict
@@ -34,6 +39,7 @@ import numpy as np
 import yaml
 
 from tse_bringup.graph_description import GraphDescription
+from tse_bringup.results_page import ResultsPage
 from tse_mpc.closed_loop import ClosedLoop, run_closed_loop
 from tse_mpc.control_move import Level
 from tse_mpc.estimator import EstimatorSettings
@@ -58,6 +64,7 @@ CONTROLLERS = ('npi', 'nmpc_fused', 'nmpc_blended', 'mpc_130', 'nmpc_global')
 GLOBAL_GRAPH = 'closed_loop_nmpc_global'
 STEP_TIMES: dict[str, list[float]] = {}     # controller -> compute time of each n-MPC step (s)
 DT = 0.1
+PAGE = 'multimodel_speed_range'
 
 
 class LinearMpcLoopController:
@@ -226,7 +233,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--no-drift', action='store_true',
                     help='switch off the slow wander and drift (white noise and surging stay) '
                          'to tell kicks from slow disturbances')
+    ap.add_argument('--results-dir', default='',
+                    help=f"write {PAGE}.md/.json and the PNGs here (e.g. docs/results; '' = "
+                         "do not)")
     args = ap.parse_args(argv)
+    page = ResultsPage(
+        PAGE, 'Multimodel control on `speed_range` (pure Python)',
+        command=None if argv is None else [Path(sys.argv[0]).as_posix(), *argv],
+        note=_page_note(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     prof = load_profile('thesis_ch7')
@@ -254,29 +268,83 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_plots:
         overview(recs, band, out / 'overview.png')
     cols = list(next(iter(results.values()))['metrics'])
-    print(f'speed_range on thesis_ch7, seed {args.seed}, shape {args.shape}, '
-          f'move weight {args.move_weight}, noise band +-{band:.3f} degC, '
-          f'{stair.duration_s:.0f} s{", no wander/drift" if args.no_drift else ""}')
+    headline = (f'speed_range on thesis_ch7, seed {args.seed}, shape {args.shape}, '
+                f'move weight {args.move_weight}, noise band +-{band:.3f} degC, '
+                f'{stair.duration_s:.0f} s{", no wander/drift" if args.no_drift else ""}')
+    print(headline)
     print(f'{"controller":<14}' + ''.join(f'{c:>18}' for c in cols) + f'{"wall s":>9}')
+    metric_rows, step_rows = [], []
     for name, res in results.items():
         print(f'{name:<14}' + ''.join(f'{res["metrics"][c]:>18.3f}' for c in cols)
               + f'{res["wall_s"]:>9.1f}')
+        metric_rows.append([name, *(f'{res["metrics"][c]:.3f}' for c in cols),
+                            f'{res["wall_s"]:.1f}'])
     for name, res in results.items():
         if 'step_ms' in res:
             t = res['step_ms']
             print(f'{name}: compute per step p50 {t["p50"]:.2f} ms, p99 {t["p99"]:.2f} ms, '
                   f'max {t["max"]:.2f} ms')
+            step_rows.append([name, f'{t["p50"]:.2f}', f'{t["p99"]:.2f}', f'{t["max"]:.2f}'])
     print('per tread: set-point degC: dip/overshoot degC [dominant regimes visited, '
           '* = crossing]')
     for name, res in results.items():
-        cells = [f'{s["setpoint_c"]:.2f}: {s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
-                 f'[{"".join(str(v + 1) for v in s["regimes_crossed"])}'
-                 f'{"*" if s["weight_change"] > 0.25 else ""}]'
-                 for s in res['steps'][1:]]
-        print(f'  {name:<12} ' + ' '.join(cells))
+        print(f'  {name:<12} ' + ' '.join(_tread_cell(s, True) for s in res['steps'][1:]))
     (out / 'metrics.json').write_text(json.dumps(
         {'args': vars(args), 'noise_band_c': band, 'results': results}, indent=2))
+    if args.results_dir:
+        rdir = Path(args.results_dir)
+        page.text(headline.replace('+-', '±').replace('degC', '°C') + '.')
+        page.table(['controller', *cols, 'wall s'], metric_rows)
+        if step_rows:
+            page.table(['controller', 'p50 ms', 'p99 ms', 'max ms'], step_rows,
+                       caption='Compute time per n-MPC step (wall time of the controller '
+                               'step, every t_s).')
+        treads = next(iter(results.values()))['steps'][1:]
+        page.table(['set-point °C', *results],
+                   [[f'{s["setpoint_c"]:.2f}', *(_tread_cell(res['steps'][1:][i], False)
+                                                  for res in results.values())]
+                    for i, s in enumerate(treads)],
+                   caption='Per tread: dip/overshoot °C [dominant regimes visited, * = '
+                           'crossing: a weight changes by more than 0.25].')
+        if not args.no_plots:
+            rdir.mkdir(parents=True, exist_ok=True)
+            for name in ['overview', *results]:
+                dst = rdir / f'{PAGE}_{name}.png'
+                shutil.copyfile(out / f'{name}.png', dst)
+                page.figure(dst, f'speed_range: {name}', rdir)
+        data = {'args': vars(args), 'noise_band_c': band, 'results': results}
+        print(f'results: {page.write(rdir, data)}')
     return 0
+
+
+def _tread_cell(s: dict, with_setpoint: bool) -> str:
+    """One tread as the bench prints it: ``set-point: dip/overshoot[regimes*]``."""
+    head = f'{s["setpoint_c"]:.2f}: ' if with_setpoint else ''
+    return (f'{head}{s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
+            f'[{"".join(str(v + 1) for v in s["regimes_crossed"])}'
+            f'{"*" if s["weight_change"] > 0.25 else ""}]')
+
+
+def _page_note(args: argparse.Namespace) -> str:
+    """What the results page measures, from the run's settings."""
+    return (
+        'Each controller against its own `tse_sim` `thesis_ch7` plant (seed '
+        f'{args.seed}, 0.1 s step, full noise and disturbances'
+        f'{" except the slow wander and drift" if args.no_drift else ""}, F held at 6 kg/h) on '
+        f'the T_m staircase of `speed_range_staircase` (first tread {args.settle:.0f} s, then '
+        f'seven treads of {args.hold:.0f} s across the three regimes and back); controllers '
+        f'{", ".join(f"`{c}`" for c in args.controllers.split(","))}; scheduler weights from '
+        f'the measured N ({args.shape} memberships); t_s {args.ts:g} s, horizon '
+        f'{args.horizon}, control horizon {args.control_horizon}, move weight '
+        f'{args.move_weight:g}, input weight {args.input_weight:g}, N within '
+        f'{args.n_min:g}–{args.n_max:g} rpm at {args.rate:g} rpm/s'
+        + (f'; plant changed: {", ".join(args.plant_set)}' if args.plant_set else '')
+        + (f'; nmpc_global changed: {", ".join(args.global_set)}' if args.global_set else '')
+        + '. Metrics: IAE of T_m; worst dip and overshoot at treads where a weight changes by '
+        'more than 0.25; TV(N) = total variation of the N command; bound and rate violations. '
+        'The bench prints no pass/fail; target: n-MPC below n-PI on IAE and TV, no kick '
+        'beyond the T_m noise band (2σ of the white noise and the surging; its value is in '
+        'the first line below).')
 
 
 if __name__ == '__main__':
