@@ -30,7 +30,7 @@ def _is_serial(path: Path) -> bool:
     fixtures = ''.join(c.read_text(encoding='utf-8') for c in conftests[:1])
     # a module using a fixture of its folder's conftest that starts processes is serial too
     return any(h in text for h in SERIAL_HINTS) or (
-        'def ' in fixtures and any(h in fixtures for h in SERIAL_HINTS)
+        any(h in fixtures for h in SERIAL_HINTS)
         and any(name in text for name in _fixture_names(fixtures)))
 
 

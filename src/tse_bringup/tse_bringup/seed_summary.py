@@ -76,14 +76,10 @@ def aggregate_metrics(per_seed: list[dict[str, Any]]) -> dict[str, dict[str, flo
 
 
 def _targets(outcomes: list[SeedOutcome]) -> dict[str, dict[str, int]]:
-    names: list[str] = []
-    for o in outcomes:
-        for k in (o.metrics or {}).get('targets_met', {}) if o.ok else {}:
-            if k not in names:
-                names.append(k)
-    return {k: {'met': sum(1 for o in outcomes
-                           if o.ok and bool(o.metrics.get('targets_met', {}).get(k))),
-                'of': len(outcomes)} for k in names}
+    """Target -> seeds that met it, of all seeds (a failed seed meets none)."""
+    met = [o.metrics.get('targets_met', {}) if o.ok else {} for o in outcomes]
+    names = dict.fromkeys(k for m in met for k in m)
+    return {k: {'met': sum(1 for m in met if m.get(k)), 'of': len(outcomes)} for k in names}
 
 
 def summarise(scenario: str, controller: str | None,
