@@ -5,33 +5,19 @@ import re
 from pathlib import Path
 
 import pytest
-from tse_bringup.cli_graph import graph_topic_tables
+from tse_bringup.cli_graph import running_graph_chart
 from tse_bringup.graph_description import GraphDescription
-from tse_bringup.graph_diagram import mermaid_flowchart
-from tse_bringup.launcher import GraphLauncher
 
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = 'closed_loop_mpc'
 
+pytestmark = pytest.mark.slow
 
-def test_readme_mermaid_block_is_the_running_closed_loop_mpc(domain_id, tmp_path):
+
+def test_readme_mermaid_block_is_the_running_closed_loop_mpc(domain_id):
     text = (ROOT / 'README.md').read_text(encoding='utf-8')
     m = re.search(r'```mermaid\n(.*?)```', text, re.S)
     assert m, 'README.md has no ```mermaid block'
-    graph = GraphDescription.load(GRAPH).with_overrides(
-        {'recorder': {'output_dir': str(tmp_path)}})
-    launcher = GraphLauncher(graph, domain_id=domain_id, use_sim_time=True,
-                             log_sink=lambda line: None)
-    try:
-        launcher.start()
-        launcher.wait_ready(60.0)
-        pubs, subs = graph_topic_tables(launcher)
-    finally:
-        launcher.stop()
-        launcher.close()
-    chart = mermaid_flowchart(pubs, subs, namespace=graph.namespace)
+    chart = running_graph_chart(GraphDescription.load(GRAPH), domain_id)
     assert m.group(1) == chart, (
         f'README.md graph is stale; regenerate with `tse graph-diagram {GRAPH}`:\n{chart}')
-
-
-pytestmark = pytest.mark.slow

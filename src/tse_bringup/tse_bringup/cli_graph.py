@@ -19,7 +19,8 @@ from tse_bringup.launcher import (
 from tse_bringup.middleware import MiddlewareConfigError
 
 __all__ = ['register_up', 'register_graphs', 'register_graph_diagram', 'parse_overrides',
-           'start_graph', 'ready_line', 'controller_lines', 'graph_topic_tables']
+           'start_graph', 'ready_line', 'controller_lines', 'graph_topic_tables',
+           'running_graph_chart']
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
@@ -220,42 +221,53 @@ def graph_topic_tables(launcher: GraphLauncher, settle_s: float = 1.0, timeout_s
         probe.close()
 
 
-def _run_graph_diagram(args: argparse.Namespace) -> int:
-    from tse_bringup.graph_diagram import mermaid_flowchart
-    from tse_bringup.testing.ros_processes import claim_domain_id
+def running_graph_chart(graph: GraphDescription, domain_id: int, collapse_over: int = 8,
+                        settle_s: float = 1.0) -> str:
+    """Start ``graph`` on ``domain_id``, read its topic tables, stop it; the Mermaid chart.
 
+    A recorder of the graph records into a scratch directory that is removed afterwards.
+    Raises what :class:`GraphLauncher` raises when the graph does not come up.
+    """
     import tempfile
 
-    scratch = tempfile.TemporaryDirectory(prefix='tse_graph_diagram_')
-    try:
-        graph = GraphDescription.load(args.graph)
-        # a recorder of the graph records into scratch space, removed afterwards
-        recorders = {n.name: {'output_dir': scratch.name} for n in graph.nodes
+    from tse_bringup.graph_diagram import mermaid_flowchart
+
+    with tempfile.TemporaryDirectory(prefix='tse_graph_diagram_') as scratch:
+        recorders = {n.name: {'output_dir': scratch} for n in graph.nodes
                      if n.module == 'tse_bringup.recorder_node'}
-        graph = graph.with_overrides(recorders, without=tuple(args.without))
+        running = graph.with_overrides(recorders)
+        launcher = GraphLauncher(running, domain_id=domain_id, use_sim_time=True,
+                                 log_sink=lambda line: None)
+        try:
+            launcher.start()
+            launcher.wait_ready(60.0)
+            pubs, subs = graph_topic_tables(launcher, settle_s=settle_s)
+        finally:
+            launcher.stop()
+            launcher.close()
+    return mermaid_flowchart(pubs, subs, namespace=graph.namespace,
+                             collapse_over=collapse_over)
+
+
+def _run_graph_diagram(args: argparse.Namespace) -> int:
+    from tse_bringup.testing.ros_processes import claim_domain_id
+
+    try:
+        graph = GraphDescription.load(args.graph).with_overrides(
+            without=tuple(args.without))
     except GraphError as exc:
         print(f'tse graph-diagram: {exc}', file=sys.stderr)
-        scratch.cleanup()
         return 2
     lease = claim_domain_id(1, 101) if args.domain_id is None else None
     domain = args.domain_id if lease is None else lease.domain_id
-    launcher = GraphLauncher(graph, domain_id=domain, use_sim_time=True,
-                             log_sink=lambda line: None)
     try:
-        launcher.start()
-        launcher.wait_ready(60.0)
-        pubs, subs = graph_topic_tables(launcher, settle_s=args.settle)
+        chart = running_graph_chart(graph, domain, args.collapse_over, args.settle)
     except (GraphNotReady, NodeDied, ClockConflict, MiddlewareConfigError) as exc:
         print(f'tse graph-diagram: {exc}', file=sys.stderr)
         return 1
     finally:
-        launcher.stop()
-        launcher.close()
         if lease is not None:
             lease.release()
-        scratch.cleanup()
-    chart = mermaid_flowchart(pubs, subs, namespace=graph.namespace,
-                              collapse_over=args.collapse_over)
     if args.output:
         args.output.write_text(chart, encoding='utf-8')
     print(chart, end='')
