@@ -37,12 +37,12 @@ import numpy as np  # noqa: E402
 
 from tse_bringup.results_page import ResultsPage  # noqa: E402
 from tse_mpc.estimator import EstimatorSettings  # noqa: E402
-from tse_mpc.ewma import EwmaFilter  # noqa: E402
 from tse_mpc.limits import InputLimits  # noqa: E402
 from tse_mpc.loop_metrics import (integral_errors, moving_average,  # noqa: E402
                                   settling_time, steady_state_error)
 from tse_mpc.model_file import load_model_file  # noqa: E402
 from tse_mpc.mpc_core import MpcController, MpcSettings  # noqa: E402
+from tse_mpc.mpc_loop import MpcLoop  # noqa: E402
 from tse_mpc.pi_control import PiController  # noqa: E402
 from tse_sim.events import PolypropyleneAddition  # noqa: E402
 from tse_sim.plant import Commands, ExtruderPlant  # noqa: E402
@@ -81,39 +81,38 @@ def run_once(tuning: dict[str, str], scenario: str, seed: int,
     duration, t_event, changes = SCENARIOS[scenario]
     plant = ExtruderPlant(load_profile('thesis_ch6', overrides=overrides or {}), seed=seed,
                           dt_s=0.1)
-    ctrl = make_controller(tuning)
-    pm_filter = EwmaFilter(0.03)
-    cmd = np.array([140.0, 6.0])
     plant.reset()
     sp = np.array([211.0, 350.0])
-    ctrl.set_setpoint(sp)
+    # the mpc node's loop (EWMA of P_m, a sample every 1 s, AUTO at T_ENABLE_S); this bench
+    # has always started AUTO from the measured inputs (its figures are kept so)
+    loop = MpcLoop(make_controller(tuning), [140.0, 6.0], ts_s=1.0, dt_s=0.1, pm_alpha=0.03,
+                   enable_at_s=T_ENABLE_S, start_from_commands=False)
+    loop.set_setpoint(*sp)
     rows = []
     event_done = False
     for i in range(int(duration * 10)):
+        cmd = loop.commands
         meas = plant.step(Commands(float(cmd[0]), float(cmd[1])))
-        pm_raw = meas.die_melt_pressure_psi
-        pm = pm_filter.step(pm_raw if pm_raw is not None else float('nan')).value
-        if i % 10:
-            continue
         t = meas.time_s
-        for (tc, tm_sp, pm_sp) in changes:
-            if t >= tc:
-                sp = np.array([tm_sp, pm_sp])
-        if t_event is not None and not event_done and t >= t_event:
-            plant.inject(PolypropyleneAddition(0.5, 20.0))
-            event_done = True
-        ctrl.set_setpoint(sp)
+        if i % 10 == 0:      # the set-point and event changes land on controller samples
+            for (tc, tm_sp, pm_sp) in changes:
+                if t >= tc:
+                    sp = np.array([tm_sp, pm_sp])
+            if t_event is not None and not event_done and t >= t_event:
+                plant.inject(PolypropyleneAddition(0.5, 20.0))
+                event_done = True
+            loop.set_setpoint(*sp)
+        pm_raw = meas.die_melt_pressure_psi
+        mv = loop.sample(t, meas.die_melt_temperature_c, pm_raw, meas.screw_speed_rpm,
+                         meas.feed_rate_kg_h)
+        if mv is None:
+            continue
+        if t >= T_ENABLE_S:
+            assert loop.auto, loop.enable_message
         tm = meas.die_melt_temperature_c
-        y = np.array([tm if tm is not None else np.nan, pm])
-        u_meas = np.array([meas.screw_speed_rpm or np.nan, meas.feed_rate_kg_h or np.nan])
-        if t >= T_ENABLE_S and ctrl.mode.value == 'manual':
-            ok, why = ctrl.set_auto(True, u_meas)
-            assert ok, why
-        mv = ctrl.step(y, t, u_meas)
-        if mv.send:
-            cmd = mv.commands
-        rows.append((t, y[0], pm_raw if pm_raw is not None else np.nan, sp[0], sp[1],
-                     cmd[0], cmd[1]))
+        cmd = loop.commands
+        rows.append((t, tm if tm is not None else np.nan,
+                     pm_raw if pm_raw is not None else np.nan, sp[0], sp[1], cmd[0], cmd[1]))
     a = np.array(rows)
     sel = a[:, 0] >= T_ENABLE_S
     a = a[sel]

@@ -214,7 +214,7 @@ def test_identify_record_writes_fits_reports_model_file_and_figure(tmp_path, fee
 
 
 def test_restamp_bursts_spreads_a_burst_over_its_gap_and_drops_the_held_sample():
-    from tse_ident.excitation_report import restamp_bursts
+    from tse_ident.records import restamp_bursts
 
     t = np.array([0.1, 0.1, 0.2, 0.3, 0.4, 0.4, 0.4, 0.7, 0.8])
     t_new, keep = restamp_bursts(t, 0.1)

@@ -64,6 +64,31 @@ def test_bags_written_by_rosbags_writer_directly_are_read(tmp_path):
         write_bag(tmp_path / 'x', {}, storage='rosbag1')
 
 
+def test_a_sim_time_bag_with_bursts_of_equal_stamps_is_read_and_says_what_it_re_timed(tmp_path):
+    """A recorder on sim time: the samples before the first /clock share the first stamp,
+    and after a clock stall a burst shares the last known one (gap after it)."""
+    t = list(5.0 + 0.1 * np.arange(10))          # 5.0 ... 5.9
+    stamps = [5.0, 5.0, 5.0] + t[1:5] + [5.5] * 3 + t[8:]   # held start; burst at 5.5
+    values = np.arange(len(stamps), dtype=float)
+    path = write_bag(tmp_path / 'sim', {'/tse/die/melt_temperature': (stamps, values)})
+    s = read_bag(path, ['die/melt_temperature'])['die/melt_temperature']
+    assert np.all(np.diff(s.t) > 0)
+    # the held start does not fit before 5.1: only its last sample is kept
+    assert s.dropped == 2
+    np.testing.assert_allclose(s.t[:5], [5.0, 5.1, 5.2, 5.3, 5.4])
+    # the burst at 5.5 fits into the gap before 5.8: spread at the 0.1 s median interval
+    np.testing.assert_allclose(s.t[5:8], [5.5, 5.6, 5.7])
+    assert s.retimed == 2
+    np.testing.assert_array_equal(s.values, values[2:])
+    # a clean bag reports nothing
+    clean = write_bag(tmp_path / 'clean', {'/tse/x': (t, np.zeros(10))})
+    c = read_bag(clean)['/tse/x']
+    assert (c.retimed, c.dropped) == (0, 0)
+    one = write_bag(tmp_path / 'one', {'/tse/x': ([1.0, 1.0], [0.0, 1.0])})
+    with pytest.raises(NonMonotonicTimeError, match='share one time stamp'):
+        read_bag(one)
+
+
 def test_bag_missing_topic_is_named(tmp_path):
     path = tmp_path / 'b'
     write_bag(path, {'/tse/die/melt_pressure': ([1.0, 2.0], [1.0, 2.0])})

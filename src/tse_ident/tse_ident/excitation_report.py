@@ -63,7 +63,7 @@ from .errors import ConversionError, DataError, IdentificationError
 from .model_export import ExportEntry, write_model_file
 from .pem import ModelOrders, PolyModel, estimate
 from .preprocess import Pipeline, Prepared, Transform
-from .records import IdData, Series, align, read_bag_strings
+from .records import IdData, Series, align, read_bag_strings, restamp_bursts
 from .thesis_models import CASES
 from .validation import compare
 
@@ -83,7 +83,6 @@ __all__ = [
     'identify_record',
     'load_experiment',
     'load_fits',
-    'restamp_bursts',
     'save_fit',
     'speed_excitation_fits',
     'speed_excitation_report',
@@ -274,49 +273,6 @@ class ExperimentRecord:
     metadata: Mapping[str, Any]
     bag: str
     gaps: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
-
-
-def restamp_bursts(t: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """Spread runs of equal time stamps over the gap after them; drop what does not fit.
-
-    The simulator publishes one sample per topic per ``period``. When the recorder cannot
-    map a publication time onto the sim clock in time, it stamps a burst of samples with
-    the last sim time it knows: ``k`` equal stamps followed by a gap of about ``k``
-    periods. Such a burst is re-timed ``t_b, t_b + period, ...``; a run that does not fit
-    into the gap after it (the held first sample, which shares the first real stamp) keeps
-    only its last sample.
-
-    Parameters
-    ----------
-    t : ndarray
-        Time stamps (s), non-decreasing.
-    period : float
-        Sample period of the publisher (s).
-
-    Returns
-    -------
-    t_new : ndarray
-        Strictly increasing stamps.
-    keep : ndarray of bool
-        Which input samples ``t_new`` belongs to.
-    """
-    t = np.asarray(t, dtype=float)
-    t_new = t.copy()
-    keep = np.ones(t.size, dtype=bool)
-    i = 0
-    while i < t.size:
-        j = i
-        while j + 1 < t.size and t[j + 1] == t[i]:
-            j += 1
-        if j > i:
-            k = j - i + 1
-            t_next = t[j + 1] if j + 1 < t.size else math.inf
-            if t[i] + (k - 1) * period < t_next - 0.5 * period:
-                t_new[i:j + 1] = t[i] + period * np.arange(k)
-            else:
-                keep[i:j] = False
-        i = j + 1
-    return t_new[keep], keep
 
 
 def _read_series(bag: Path, topics: Sequence[str]) -> dict[str, Series]:

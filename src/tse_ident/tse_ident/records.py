@@ -32,6 +32,7 @@ __all__ = [
     'read_bag_strings',
     'read_csv',
     'resolve_channel',
+    'restamp_bursts',
     'write_bag',
 ]
 
@@ -53,6 +54,10 @@ class Series:
     name: str
     t: np.ndarray
     values: np.ndarray
+    #: Samples of bursts of equal stamps that were re-timed on reading (:func:`restamp_bursts`).
+    retimed: int = 0
+    #: Samples dropped on reading: a burst that did not fit into the gap after it.
+    dropped: int = 0
 
     def __post_init__(self) -> None:
         t, v = _ro(self.t), _ro(self.values)
@@ -339,8 +344,71 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
         order = np.argsort(t_ns, kind='stable')
         t_ns = t_ns[order]
         v = np.asarray(vals[topic])[order]
-        out[name] = Series(name, t_ns * 1e-9, v)
+        out[name] = _series_from_stamps(name, t_ns * 1e-9, v)
     return out
+
+
+def _series_from_stamps(name: str, t: np.ndarray, v: np.ndarray) -> Series:
+    """A :class:`Series` from sorted receive stamps, bursts of equal stamps re-timed.
+
+    A recorder on sim time stamps every sample it receives before the first ``/clock`` with
+    the first clock value, and after a clock stall a burst of samples with the last one it
+    knows; :func:`restamp_bursts` spreads such a burst over the gap after it at the
+    channel's median stamp interval, or keeps only its last sample when it does not fit.
+    """
+    d = np.diff(t)
+    if t.size < 2 or np.all(d > 0.0):
+        return Series(name, t, v)
+    positive = d[d > 0.0]
+    if positive.size == 0:
+        raise NonMonotonicTimeError(f'{name}: all {t.size} messages share one time stamp')
+    t_new, keep = restamp_bursts(t, float(np.median(positive)))
+    dropped = int((~keep).sum())
+    retimed = int(np.count_nonzero(t_new != t[keep]))
+    return Series(name, t_new, v[keep], retimed=retimed, dropped=dropped)
+
+
+def restamp_bursts(t: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spread runs of equal time stamps over the gap after them; drop what does not fit.
+
+    The simulator publishes one sample per topic per ``period``. When the recorder cannot
+    map a publication time onto the sim clock in time, it stamps a burst of samples with
+    the last sim time it knows: ``k`` equal stamps followed by a gap of about ``k``
+    periods. Such a burst is re-timed ``t_b, t_b + period, ...``; a run that does not fit
+    into the gap after it (the held first sample, which shares the first real stamp) keeps
+    only its last sample.
+
+    Parameters
+    ----------
+    t : ndarray
+        Time stamps (s), non-decreasing.
+    period : float
+        Sample period of the publisher (s).
+
+    Returns
+    -------
+    t_new : ndarray
+        Strictly increasing stamps.
+    keep : ndarray of bool
+        Which input samples ``t_new`` belongs to.
+    """
+    t = np.asarray(t, dtype=float)
+    t_new = t.copy()
+    keep = np.ones(t.size, dtype=bool)
+    i = 0
+    while i < t.size:
+        j = i
+        while j + 1 < t.size and t[j + 1] == t[i]:
+            j += 1
+        if j > i:
+            k = j - i + 1
+            t_next = t[j + 1] if j + 1 < t.size else math.inf
+            if t[i] + (k - 1) * period < t_next - 0.5 * period:
+                t_new[i:j + 1] = t[i] + period * np.arange(k)
+            else:
+                keep[i:j] = False
+        i = j + 1
+    return t_new[keep], keep
 
 
 def read_bag_strings(path: str | Path, topic: str) -> list[tuple[float, str]]:
