@@ -31,7 +31,7 @@ from .errors import ConversionError, DataError, GapError, IdentificationError, N
 from .order_search import order_grid, order_search
 from .pem import STRUCTURES, ModelOrders, PolyModel, estimate
 from .preprocess import Pipeline, Prepared, parse_transform
-from .records import GapFill, IdData, align_with_fills, load_series
+from .records import GapFill, IdData, Series, align_with_fills, load_series
 from .validation import compare, residual_tests
 
 __all__ = ['build_parser', 'main', 'register']
@@ -155,11 +155,13 @@ def _add_data_args(p: argparse.ArgumentParser, with_names: bool = True) -> None:
                    'interval of the channel))')
 
 
-def _load_with_fills(args, pipe: Pipeline) -> tuple[Prepared, IdData, dict[str, GapFill]]:
+def _load_with_fills(args, pipe: Pipeline
+                     ) -> tuple[Prepared, IdData, dict[str, GapFill], dict[str, Series]]:
     """Read, align (zero-order hold) and preprocess the record.
 
-    Returns the prepared data, the aligned raw record (at ``raw_ts``) and what the alignment
-    filled per signal. A gap longer than the limit is an error that names the channel, where
+    Returns the prepared data, the aligned raw record (at ``raw_ts``), what the alignment
+    filled per signal and the raw series as read (with what reading re-timed). A gap longer
+    than the limit is an error that names the channel, where
     the gap starts and how long it is, and points at ``--max-gap``.
     """
     series = load_series(args.data, [pipe.input, pipe.output], time_column=args.time_column)
@@ -172,7 +174,7 @@ def _load_with_fills(args, pipe: Pipeline) -> tuple[Prepared, IdData, dict[str, 
                                        max_gap_s=args.max_gap)
     except (GapError, NaNRunError) as exc:
         raise type(exc)(f'{exc}; allow longer gaps with --max-gap SECONDS') from None
-    return pipe.run(data), data, fills
+    return pipe.run(data), data, fills, series
 
 
 def _load(args, pipe: Pipeline) -> Prepared:
@@ -281,7 +283,7 @@ def _samples_block(prep: Prepared, raw: IdData, fills: dict[str, GapFill], est: 
 
 def _fit(args) -> int:
     pipe = _pipeline(args)
-    prep, raw, fills = _load_with_fills(args, pipe)
+    prep, raw, fills, series = _load_with_fills(args, pipe)
     est, vstart = _split(prep, args)
     samples = _samples_block(prep, raw, fills, est, vstart, pipe.detrend)
     meta = {'pipeline': pipe.to_dict(), 'source': str(args.data),
@@ -308,6 +310,11 @@ def _fit(args) -> int:
     if args.model_file:
         _export(args, model, pipe, prep)
     # only now: an error before this point must stay the one line on stderr
+    for s in series.values():
+        if s.retimed or s.dropped:
+            print(f're-timed {s.name}: {s.retimed} samples of bursts of equal stamps spread at '
+                  f'the median stamp interval, {s.dropped} that did not fit dropped',
+                  file=sys.stderr)
     for name, f in fills.items():
         print(_fill_line(name, f, raw.ts), file=sys.stderr)
     n = samples['total']
@@ -426,6 +433,176 @@ def _excite(args) -> int:
     for item in args.param or []:
         ros_args += ['-p', item]
     return int(node_main(ros_args) or 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# correlate: lab results against process outputs (thesis sec. 4.4-4.6, Fig. 4.3/4.4)
+
+CORRELATE_DESCRIPTION = """\
+Correlate lab results (melt index, viscosity) with the process outputs and
+recommend controlled variables (thesis sec. 4.4-4.6, Fig. 4.3 and 4.4).
+
+  1. reads every lab result (std_msgs/Float64MultiArray on NS/quality/lab/result)
+     from the bags; bad messages are skipped and counted with the reason; lab
+     results in more than one namespace need --namespace;
+  2. per lab result: mean and standard deviation of each of --channels (read in
+     the same namespace) over its sample window [start, end] (bag stamps, i.e. the
+     line's ROS time), and the mean of --blend-channel to group the samples by
+     blend; windows with fewer than --min-samples samples or with NaN are dropped
+     and listed;
+  3. per output: ln(y) = a + b ln(MI) by least squares, and against ln(viscosity)
+     for the samples that have one: n, slope, its standard error, --confidence
+     interval (Student t), R^2, p-value; the within-window variability per blend;
+  4. an output is a controlled-variable candidate when its MI slope interval
+     excludes 0 and R^2 >= --r2-min; candidates are ranked by R^2 (ties by |t|).
+
+Writes into --out: correlation.json, correlation.md, fig_4_3_melt_index.png and
+fig_4_4_viscosity.png. stdout: the ranking and the recommendation line; stderr:
+what was read, skipped and dropped.
+Exit codes: 0 done, 1 the data cannot be analysed (one line on stderr), 2 usage.
+"""
+
+
+def _unit_interval(name: str, closed: bool):
+    """argparse type: a number in [0, 1] (``closed``) or (0, 1); ``name`` is what it is."""
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
+        if not (0.0 <= x <= 1.0 if closed else 0.0 < x < 1.0):
+            span = '[0, 1]' if closed else '(0, 1)'
+            raise argparse.ArgumentTypeError(f'{name} must be in {span}, got {text}')
+        return x
+    return parse
+
+
+def _min_samples_arg(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be an integer, got {text!r}') from None
+    if n < 2:
+        raise argparse.ArgumentTypeError(f'must be >= 2 (a standard deviation), got {n}')
+    return n
+
+
+def _blend_step_arg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
+    if not (math.isfinite(x) and 0.0 < x <= 1.0):
+        raise argparse.ArgumentTypeError(f'must be a mass fraction in (0, 1], got {text}')
+    return x
+
+
+class _UniqueList(argparse.Action):
+    """A list option whose items may not repeat."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        seen = [v for i, v in enumerate(values) if v in values[:i]]
+        if seen:
+            parser.error(f'{option_string}: {seen[0]!r} is given twice')
+        setattr(namespace, self.dest, list(values))
+
+
+def _correlate_row(rank: int, o) -> str:
+    f = o.mi_fit
+    verdict = 'yes' if o.candidate else 'no: ' + '; '.join(o.reasons)
+    if f is None:
+        return f'{rank:>4}  {o.channel:<26}{"-":>4}  {"-":<30}{"-":>7}{"-":>11}  {verdict}'
+    ci = f'{f.slope:.4g} [{f.slope_ci[0]:.4g}, {f.slope_ci[1]:.4g}]'
+    return (f'{rank:>4}  {o.channel:<26}{f.n:>4}  {ci:<30}{f.r2:>7.3f}{f.p_value:>11.3g}  '
+            f'{verdict}')
+
+
+def _correlate(args) -> int:
+    from .lab_records import read_lab_results, read_outputs
+    from .quality_correlation import correlate, window_samples
+    from .quality_figures import write_figures
+
+    bags = [str(Path(b)) for b in args.bags]
+    lab = read_lab_results(bags, namespace=args.namespace)
+    blend = args.blend_channel or None
+    sources = [read_outputs(b, args.channels, lab.namespace,
+                            optional=[blend] if blend else []) for b in bags]
+    home = [bags.index(r.bag) for r in lab.records]
+    table = window_samples(lab.results, sources, channels=args.channels, home=home,
+                           blend_channel=blend, min_samples=args.min_samples,
+                           blend_step=args.blend_step)
+    res = correlate(table, r2_min=args.r2_min, confidence=args.confidence)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = write_figures(res, out)
+    doc = res.to_dict()
+    doc['lab'] = {'namespace': lab.namespace, 'bags': bags, 'topics': dict(lab.topics),
+                  'n_results': len(lab.records), 'skipped_counts': lab.skip_counts,
+                  'skipped': [s.to_dict() for s in lab.skipped]}
+    doc['settings'] = {'channels': list(args.channels), 'blend_channel': blend,
+                       'r2_min': args.r2_min, 'confidence': args.confidence,
+                       'min_samples': args.min_samples, 'blend_step': args.blend_step}
+    doc['figures'] = {k: p.name for k, p in figures.items()}
+    (out / 'correlation.json').write_text(json.dumps(doc, indent=1, allow_nan=False) + '\n',
+                                          encoding='utf-8')
+    (out / 'correlation.md').write_text(res.to_markdown(), encoding='utf-8')
+    # only now: an error before this point must stay the one line on stderr
+    print(lab.describe(), file=sys.stderr)
+    if table.dropped:
+        print(f'dropped {len(table.dropped)} window(s) (listed in correlation.json), first: '
+              f'lab result {table.dropped[0].sample}, {table.dropped[0].channel}: '
+              f'{table.dropped[0].reason}', file=sys.stderr)
+    pct = f'{100 * args.confidence:g} %'
+    print(f'{"rank":>4}  {"output":<26}{"n":>4}  {"slope [" + pct + " CI]":<30}{"R^2":>7}'
+          f'{"p":>11}  candidate')
+    by = {o.channel: o for o in res.outputs}
+    for i, ch in enumerate(res.ranking, 1):
+        print(_correlate_row(i, by[ch]))
+    print(res.recommendation())
+    print(f'written: {out / "correlation.json"}, {out / "correlation.md"}, '
+          f'{", ".join(str(p) for p in figures.values())}', file=sys.stderr)
+    return 0
+
+
+def _correlate_safe(args) -> int:
+    """Run ``correlate``; data that cannot be analysed: one line on stderr, exit code 1."""
+    try:
+        return _correlate(args)
+    except (DataError, IdentificationError, ValueError, OSError) as exc:
+        print(f'tse-ident: error: {exc}', file=sys.stderr)
+        return 1
+
+
+def _add_correlate_parser(sub) -> None:
+    from .quality_correlation import (BLEND_CHANNEL, DEFAULT_BLEND_STEP, DEFAULT_CHANNELS,
+                                      DEFAULT_CONFIDENCE, DEFAULT_MIN_SAMPLES,
+                                      DEFAULT_R2_MIN)
+
+    c = sub.add_parser('correlate', help='correlate lab results with the process outputs '
+                       '(Fig. 4.3/4.4) and recommend controlled variables',
+                       description=CORRELATE_DESCRIPTION, formatter_class=_HelpFormatter)
+    c.add_argument('bags', nargs='+', metavar='BAG',
+                   help='rosbag2 bag(s) with lab results and process outputs (directory, '
+                   '.mcap or .db3)')
+    c.add_argument('--out', required=True, help='output directory (created if missing)')
+    c.add_argument('--channels', nargs='+', action=_UniqueList, default=list(DEFAULT_CHANNELS),
+                   metavar='CHANNEL', help='process outputs, resolved in the namespace of the '
+                   f'lab results (default: {" ".join(DEFAULT_CHANNELS)})')
+    c.add_argument('--r2-min', type=_unit_interval('R^2', closed=True),
+                   default=DEFAULT_R2_MIN, help='smallest R^2 against ln(MI) of a candidate')
+    c.add_argument('--confidence', type=_unit_interval('a confidence level', closed=False),
+                   default=DEFAULT_CONFIDENCE, help='level of the slope confidence intervals')
+    c.add_argument('--namespace', default=None,
+                   help='namespace of the line, e.g. /tse (default: the only namespace with '
+                   'lab results; required when the bags have several)')
+    c.add_argument('--min-samples', type=_min_samples_arg, default=DEFAULT_MIN_SAMPLES,
+                   help='fewest samples of an output in a sample window')
+    c.add_argument('--blend-channel', default=BLEND_CHANNEL,
+                   help="measured blend (mass fraction HDPE1) that groups the samples; '' "
+                   'for no grouping (absent from a bag: no groups)')
+    c.add_argument('--blend-step', type=_blend_step_arg, default=DEFAULT_BLEND_STEP,
+                   help='blend groups: mean blend rounded to this step')
+    c.set_defaults(func=_correlate_safe)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -580,6 +757,8 @@ def _fill(parser: argparse.ArgumentParser) -> None:
     r.add_argument('--out', required=True, help='output directory')
     r.add_argument('--title', default='', help='report title (default: none)')
     r.set_defaults(func=_safe(_report))
+
+    _add_correlate_parser(sub)
 
     from .end_to_end import add_parser as add_e2e_parser
     add_e2e_parser(sub)
