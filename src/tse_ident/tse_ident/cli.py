@@ -518,34 +518,14 @@ def _correlate_row(rank: int, o) -> str:
 
 
 def _correlate(args) -> int:
-    from .lab_records import read_lab_results, read_outputs
-    from .quality_correlation import correlate, window_samples
-    from .quality_figures import write_figures
+    from .blend_experiment_report import correlation_report
 
     bags = [str(Path(b)) for b in args.bags]
-    lab = read_lab_results(bags, namespace=args.namespace)
-    blend = args.blend_channel or None
-    sources = [read_outputs(b, args.channels, lab.namespace,
-                            optional=[blend] if blend else []) for b in bags]
-    home = [bags.index(r.bag) for r in lab.records]
-    table = window_samples(lab.results, sources, channels=args.channels, home=home,
-                           blend_channel=blend, min_samples=args.min_samples,
-                           blend_step=args.blend_step)
-    res = correlate(table, r2_min=args.r2_min, confidence=args.confidence)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(res, out)
-    doc = res.to_dict()
-    doc['lab'] = {'namespace': lab.namespace, 'bags': bags, 'topics': dict(lab.topics),
-                  'n_results': len(lab.records), 'skipped_counts': lab.skip_counts,
-                  'skipped': [s.to_dict() for s in lab.skipped]}
-    doc['settings'] = {'channels': list(args.channels), 'blend_channel': blend,
-                       'r2_min': args.r2_min, 'confidence': args.confidence,
-                       'min_samples': args.min_samples, 'blend_step': args.blend_step}
-    doc['figures'] = {k: p.name for k, p in figures.items()}
-    (out / 'correlation.json').write_text(json.dumps(doc, indent=1, allow_nan=False) + '\n',
-                                          encoding='utf-8')
-    (out / 'correlation.md').write_text(res.to_markdown(), encoding='utf-8')
+    rep = correlation_report(bags, Path(args.out), namespace=args.namespace,
+                             channels=args.channels, blend_channel=args.blend_channel or None,
+                             r2_min=args.r2_min, confidence=args.confidence,
+                             min_samples=args.min_samples, blend_step=args.blend_step)
+    res, lab, table, out = rep.result, rep.lab, rep.table, rep.out
     # only now: an error before this point must stay the one line on stderr
     print(lab.describe(), file=sys.stderr)
     if table.dropped:
@@ -560,7 +540,7 @@ def _correlate(args) -> int:
         print(_correlate_row(i, by[ch]))
     print(res.recommendation())
     print(f'written: {out / "correlation.json"}, {out / "correlation.md"}, '
-          f'{", ".join(str(p) for p in figures.values())}', file=sys.stderr)
+          f'{", ".join(str(p) for p in rep.figures.values())}', file=sys.stderr)
     return 0
 
 
