@@ -26,7 +26,8 @@ setup(
             'pi_node = tse_mpc.pi_node:main',
             'scheduler_node = tse_mpc.scheduler_node:main',
             'npi_node = tse_mpc.npi_node:main',
-            'nmpc_node = tse_mpc.nmpc_node:main'
+            'nmpc_node = tse_mpc.nmpc_node:main',
+            'soft_sensor_node = tse_mpc.soft_sensor_node:main'
         ],
         'tse.commands': [
         ],
