@@ -27,6 +27,7 @@ setup(
             'scheduler_node = tse_mpc.scheduler_node:main',
             'npi_node = tse_mpc.npi_node:main',
             'nmpc_node = tse_mpc.nmpc_node:main',
+            'quality_controller_node = tse_mpc.quality_controller_node:main',
             'soft_sensor_node = tse_mpc.soft_sensor_node:main'
         ],
         'tse.commands': [

@@ -1,0 +1,54 @@
+"""Quality-run figures: they must see a bad estimate, off-spec product and a jumping actuator."""
+import math
+
+import numpy as np
+import pytest
+
+from tse_mpc.quality_metrics import estimate_rmse, measured_off_spec, wire_checks
+
+
+def test_rmse_counts_every_sample_and_a_missing_estimate_spoils_it():
+    t = np.arange(10.0)
+    truth = np.full(10, 2.0)
+    est = truth + np.r_[np.zeros(5), np.full(5, 0.1)]
+    rmse, n = estimate_rmse(t, truth, est)
+    assert n == 10 and rmse == pytest.approx(math.sqrt(0.5 * 0.01))
+    assert estimate_rmse(t, truth, est, t_from_s=5.0)[0] == pytest.approx(0.1)
+    est[7] = math.nan
+    assert math.isnan(estimate_rmse(t, truth, est)[0])
+
+
+def test_off_spec_of_a_linear_transition_in_log_space():
+    # ln MI moves linearly from ln 1.83 to ln 3.21 in 100 s, starting 20 s after the change
+    t = np.arange(0.0, 400.0, 1.0)
+    a, b = math.log(1.83), math.log(3.21)
+    frac = np.clip((t - 20.0) / 100.0, 0.0, 1.0)
+    mi = np.exp(a + (b - a) * frac)
+    f = np.full(t.size, 6.0)
+    r = measured_off_spec(t, mi, f, 0.0, 400.0, 1.83, 3.21, 0.05)
+    band = (math.log1p(0.05) - math.log1p(-0.05)) / (b - a)        # band width, fraction
+    # leaves the old band after log1p(0.05)/(b-a) of the way, enters the new at 1 - ...
+    leave = 20.0 + 100.0 * math.log1p(0.05) / (b - a)
+    enter = 20.0 + 100.0 * (1.0 + math.log1p(-0.05) / (b - a))
+    assert r.settled and band > 0
+    assert r.off_spec_s == pytest.approx(enter - leave, abs=1.01)
+    assert r.off_spec_kg == pytest.approx(r.off_spec_s * 6.0 / 3600.0)
+    assert r.transition_s == pytest.approx(enter, abs=1.01)
+    # a run that ends before the MI arrives never settles
+    r2 = measured_off_spec(t, mi, f, 0.0, 90.0, 1.83, 3.21, 0.05)
+    assert not r2.settled and math.isinf(r2.transition_s)
+
+
+def test_wire_checks_count_bounds_nan_and_moves_faster_than_their_spacing_allows():
+    t = np.arange(0.0, 10.0, 0.1)
+    u = np.full(t.size, 0.3)
+    u[20:] = 0.34            # +0.04 at 2.0 s after 2 s at rest: 0.02/s allowed -> ok
+    ok = wire_checks(t, u, 0.0, 1.0, 0.02)
+    assert (ok.changes, ok.bound_violations, ok.rate_violations) == (1, 0, 0)
+    u[21:] = 0.38            # another +0.04 only 0.1 s later: a violation
+    bad = wire_checks(t, u, 0.0, 1.0, 0.02)
+    assert bad.rate_violations == 1 and bad.max_rate_used == pytest.approx(0.4)
+    u[50] = 1.2
+    u[60] = math.nan
+    worse = wire_checks(t, u, 0.0, 1.0, 0.02)
+    assert worse.bound_violations == 2
