@@ -25,7 +25,7 @@ def test_off_spec_of_a_linear_transition_in_log_space():
     frac = np.clip((t - 20.0) / 100.0, 0.0, 1.0)
     mi = np.exp(a + (b - a) * frac)
     f = np.full(t.size, 6.0)
-    r = measured_off_spec(t, mi, f, 0.0, 400.0, 1.83, 3.21, 0.05)
+    r = measured_off_spec(t, mi, f, 0.0, 400.0, 1.83, 3.21, 0.05, hold_s=100.0)
     band = (math.log1p(0.05) - math.log1p(-0.05)) / (b - a)        # band width, fraction
     # leaves the old band after log1p(0.05)/(b-a) of the way, enters the new at 1 - ...
     leave = 20.0 + 100.0 * math.log1p(0.05) / (b - a)
@@ -34,9 +34,22 @@ def test_off_spec_of_a_linear_transition_in_log_space():
     assert r.off_spec_s == pytest.approx(enter - leave, abs=1.01)
     assert r.off_spec_kg == pytest.approx(r.off_spec_s * 6.0 / 3600.0)
     assert r.transition_s == pytest.approx(enter, abs=1.01)
+    assert r.transition_kg == pytest.approx(math.ceil(enter) * 6.0 / 3600.0)
+    assert r.excursions == 0
     # a run that ends before the MI arrives never settles
     r2 = measured_off_spec(t, mi, f, 0.0, 90.0, 1.83, 3.21, 0.05)
     assert not r2.settled and math.isinf(r2.transition_s)
+    # a later excursion out of the new band counts as off-spec and as an excursion, and the
+    # transition is the first entry that held for hold_s
+    mi2 = mi.copy()
+    mi2[300:320] = 3.21 * 1.08
+    r3 = measured_off_spec(t, mi2, f, 0.0, 400.0, 1.83, 3.21, 0.05, hold_s=100.0)
+    assert r3.excursions == 1
+    assert r3.off_spec_s == pytest.approx(r.off_spec_s + 20.0)
+    assert r3.transition_s == pytest.approx(r.transition_s)
+    # 185 s in the band before the excursion, 80 s after it: never 200 s in a row
+    r4 = measured_off_spec(t, mi2, f, 0.0, 400.0, 1.83, 3.21, 0.05, hold_s=200.0)
+    assert not r4.settled and math.isinf(r4.transition_s)
 
 
 def test_wire_checks_count_bounds_nan_and_moves_faster_than_their_spacing_allows():
@@ -52,3 +65,11 @@ def test_wire_checks_count_bounds_nan_and_moves_faster_than_their_spacing_allows
     u[60] = math.nan
     worse = wire_checks(t, u, 0.0, 1.0, 0.02)
     assert worse.bound_violations == 2
+
+
+def test_a_window_start_does_not_make_a_move_look_fast():
+    t = np.arange(0.0, 10.0, 0.1)
+    u = np.full(t.size, 6.0)
+    u[51:] = 6.09              # 0.09 after 5.1 s at rest: fine at 0.1/s
+    assert wire_checks(t, u, 2.0, 10.0, 0.1, t_from_s=5.0).rate_violations == 0
+    assert wire_checks(t, u, 2.0, 10.0, 0.1, t_from_s=5.0).changes == 1

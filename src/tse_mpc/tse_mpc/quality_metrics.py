@@ -6,7 +6,7 @@ to them).  Three measures:
 - :func:`estimate_rmse`: root-mean-square error of a melt-index estimate against the true
   die MI (a simulated line has it), g/10 min;
 - :func:`measured_off_spec`: the off-spec interval of one grade change on the TRUE die MI,
-  with the same band rule as the planner (:func:`tse_mpc.grade_transition.score_off_spec`)
+  with the band rule of the planner (:func:`tse_mpc.grade_transition.score_off_spec`)
   and the off-spec mass from the delivered feed rate;
 - :func:`wire_checks`: bound and rate violations of a command as the actuator received it,
   at its true spacing: every change of the command is compared with the rate limit times the
@@ -20,7 +20,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tse_mpc.grade_transition import score_off_spec
 
 __all__ = ['OffSpecMeasured', 'WireChecks', 'estimate_rmse', 'measured_off_spec', 'wire_checks']
 
@@ -46,9 +45,11 @@ def estimate_rmse(t_s: np.ndarray, truth: np.ndarray, estimate: np.ndarray,
 class OffSpecMeasured:
     """Off-spec figures of one measured grade change (s from the change, kg).
 
-    ``transition_s`` is the literal figure: from the change until the die MI is in the new
-    grade's band for good; ``off_spec_s`` / ``off_spec_kg`` count the time in neither grade's
-    band (and the feed over it); ``inf`` when the run ends before the MI settles.
+    ``transition_s`` / ``transition_kg``: from the change until the die MI enters the new
+    grade's band and stays in it for ``hold_s`` (``inf`` when it never does before the end);
+    ``off_spec_s`` / ``off_spec_kg``: all the time in neither grade's band until the end of
+    the window (later excursions included) and the feed over it; ``excursions``: how often
+    the MI left the new band again after the transition.
     """
 
     transition_s: float
@@ -56,6 +57,7 @@ class OffSpecMeasured:
     off_spec_s: float
     off_spec_kg: float
     settled: bool
+    excursions: int
 
     def to_dict(self) -> dict[str, float | bool]:
         return asdict(self)
@@ -63,11 +65,12 @@ class OffSpecMeasured:
 
 def measured_off_spec(t_s: np.ndarray, mi: np.ndarray, feed_kg_h: np.ndarray,
                       t_change_s: float, t_end_s: float, mi_from: float, mi_to: float,
-                      band: float = 0.05) -> OffSpecMeasured:
+                      band: float = 0.05, hold_s: float = 600.0) -> OffSpecMeasured:
     """Off-spec figures of the change at ``t_change_s`` evaluated until ``t_end_s``.
 
     ``t_s`` must be uniformly sampled (the soft-sensor tick); each sample stands for the
-    interval after it.
+    interval after it. The band rule is the planner's
+    (:func:`tse_mpc.grade_transition.score_off_spec`).
     """
     t, y, f = (np.asarray(a, float) for a in (t_s, mi, feed_kg_h))
     sel = (t >= t_change_s - _TOL) & (t < t_end_s - _TOL)
@@ -75,22 +78,27 @@ def measured_off_spec(t_s: np.ndarray, mi: np.ndarray, feed_kg_h: np.ndarray,
         raise ValueError(f'no samples between {t_change_s:g} and {t_end_s:g} s')
     ts = float(np.median(np.diff(t[sel])))
     y, f = y[sel], f[sel]
-    s = score_off_spec(y, mi_from, mi_to, band, ts, 1.0)
     y_log = np.log(y)
 
-    def inside(mi_grade: float) -> np.ndarray:      # the planner's rule (score_off_spec)
+    def inside(mi_grade: float) -> np.ndarray:
         c = math.log(mi_grade)
         return (y_log >= c + math.log1p(-band)) & (y_log <= c + math.log1p(band))
 
     in_old, in_new = inside(mi_from), inside(mi_to)
     per_sample_kg = f * ts / 3600.0
     off = ~in_old & ~in_new
-    off_kg = float(per_sample_kg[off].sum())
-    settled = math.isfinite(s.literal_s)
-    n_lit = int(round(s.literal_s / ts)) if settled else y.size
-    lit_kg = float(per_sample_kg[:n_lit].sum())
-    return OffSpecMeasured(s.literal_s, lit_kg if settled else math.inf, s.duration_s,
-                           off_kg, settled)
+    need = max(1, int(round(hold_s / ts)))
+    run = np.convolve(in_new.astype(int), np.ones(need, int), 'valid')   # window sums
+    ok = np.flatnonzero(run == need)
+    if ok.size:
+        k = int(ok[0])
+        transition, kg = k * ts, float(per_sample_kg[:k].sum())
+        after = in_new[k:]
+        excursions = int(np.count_nonzero(after[:-1] & ~after[1:]))     # in -> out
+    else:
+        transition, kg, excursions = math.inf, math.inf, 0
+    return OffSpecMeasured(transition, kg, float(off.sum() * ts),
+                           float(per_sample_kg[off].sum()), bool(ok.size), excursions)
 
 
 @dataclass(frozen=True)
@@ -118,19 +126,22 @@ def wire_checks(t_s: np.ndarray, u: np.ndarray, low: float, high: float,
     ``max_rate_used`` is the largest ``|du| / dt`` seen, per s.
     """
     t, v = np.asarray(t_s, float), np.asarray(u, float)
-    sel = t >= t_from_s
-    t, v = t[sel], v[sel]
-    bound = int(np.sum(~np.isfinite(v) | (v < low - _TOL) | (v > high + _TOL)))
+    counted = t >= t_from_s
+    bound = int(np.sum(counted & (~np.isfinite(v) | (v < low - _TOL) | (v > high + _TOL))))
     if v.size < 2:
         return WireChecks(0, bound, 0, 0.0, low, high)
+    # the spacing of a change is measured from the change before it, also when that one
+    # lies before t_from_s (a window must not make a move look faster than it was)
     change = np.flatnonzero(np.diff(v) != 0.0) + 1
-    rate_bad, used = 0, 0.0
+    rate_bad, used, n_changes = 0, 0.0, 0
     t_prev, v_prev = t[0], v[0]
     for i in change:
-        dt = max(t[i] - t_prev, 1e-12)
-        du = abs(v[i] - v_prev)
-        used = max(used, du / dt)
-        if du > max_rate_per_s * dt + 1e-9:
-            rate_bad += 1
+        if counted[i]:
+            dt = max(t[i] - t_prev, 1e-12)
+            du = abs(v[i] - v_prev)
+            used = max(used, du / dt)
+            n_changes += 1
+            if du > max_rate_per_s * dt + 1e-9:
+                rate_bad += 1
         t_prev, v_prev = t[i], v[i]
-    return WireChecks(int(change.size), bound, rate_bad, float(used), low, high)
+    return WireChecks(n_changes, bound, rate_bad, float(used), low, high)
