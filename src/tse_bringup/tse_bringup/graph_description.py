@@ -48,7 +48,7 @@ START_MODES = ('manual', 'auto')
 # Nodes with a read-only ``start_auto`` parameter (default false) and a ``~/enable`` service
 # (std_srvs/SetBool); test_shipped_descriptions checks the list against the modules.
 CONTROLLER_MODULES = frozenset({'tse_mpc.mpc_node', 'tse_mpc.pi_node', 'tse_mpc.npi_node',
-                                'tse_mpc.nmpc_node'})
+                                'tse_mpc.nmpc_node', 'tse_mpc.quality_controller_node'})
 # Nodes that publish sim time on /clock.
 CLOCK_MODULES = frozenset({'tse_sim.sim_node', 'tse_sim.virtual_devices_node'})
 

@@ -553,6 +553,64 @@ def _correlate_safe(args) -> int:
         return 1
 
 
+SOFTSENSOR_DESCRIPTION = """\
+Identify the melt-index soft sensor from a recorded run with lab results.
+
+  1. reads the lab results (NS/quality/lab/result) and the die T_m and P_m,
+     the screw speed and the feed rate of the same namespace from BAG, and puts
+     the four channels on one --raw-ts time base (zero-order hold; gaps up to
+     --max-gap are held, longer ones are an error);
+  2. runs the process model (--process-model, the MPC's tse-model/1 file) on the
+     measured N and F at --ts and forms the residuals r_T, r_P of the measured
+     T_m, P_m (tse_mpc.soft_sensor, the code the node runs);
+  3. averages them over each lab sample window and fits ln MI = c0 + a_T r_T +
+     a_P r_P (and ln viscosity where measured) by least squares;
+  4. writes the tse-soft-sensor/1 file --save for the soft_sensor node.
+"""
+
+
+def _softsensor(args) -> int:
+    from .lab_records import read_lab_results
+    from .soft_sensor_fit import fit_soft_sensor_report, write_soft_sensor_file
+
+    lab = read_lab_results([args.bag], namespace=args.namespace)
+    prefix = f'{lab.namespace.rstrip("/")}/' if lab.namespace not in ('', '/') else '/'
+    names = ('die/melt_temperature', 'die/melt_pressure', 'drive/screw_speed',
+             'feeder/feed_rate')
+    series = load_series(args.bag, [prefix + n for n in names])
+    data, fills = align_with_fills(series, args.raw_ts, max_gap_s=args.max_gap)
+    fit = fit_soft_sensor_report(data.t, *(data[prefix + n] for n in names), lab.results,
+                                 args.process_model, ts_s=args.ts, name=args.name,
+                                 record=str(args.bag))
+    write_soft_sensor_file(fit.model, args.save)
+    # only now: an error before this point must stay the one line on stderr
+    print(lab.describe(), file=sys.stderr)
+    for name, f in fills.items():
+        print(_fill_line(name, f, data.ts), file=sys.stderr)
+    print(fit.summary())
+    print(f'soft-sensor file written: {args.save}', file=sys.stderr)
+    return 0
+
+
+def _add_softsensor_parser(sub) -> None:
+    p = sub.add_parser('softsensor', help='identify the melt-index soft sensor from a run with '
+                       'lab results', description=SOFTSENSOR_DESCRIPTION,
+                       formatter_class=_HelpFormatter)
+    p.add_argument('bag', help='rosbag2 bag (directory or .mcap/.db3) with lab results')
+    p.add_argument('--save', required=True, help='tse-soft-sensor/1 file to write (YAML)')
+    p.add_argument('--process-model', default='thesis_ch6',
+                   help='process model: a shipped name or a tse-model/1 file')
+    p.add_argument('--ts', type=float, default=1.0, help='soft-sensor sample time (s)')
+    p.add_argument('--raw-ts', type=float, default=0.1,
+                   help='time base the four channels are aligned on (s)')
+    p.add_argument('--max-gap', type=float, default=None,
+                   help='longest gap bridged (s; default: 5 raw intervals)')
+    p.add_argument('--namespace', default=None,
+                   help='namespace of the line when the bag holds several')
+    p.add_argument('--name', default='soft_sensor', help='name stored in the file')
+    p.set_defaults(func=_safe(_softsensor))
+
+
 def _add_correlate_parser(sub) -> None:
     from .quality_correlation import (BLEND_CHANNEL, DEFAULT_BLEND_STEP, DEFAULT_CHANNELS,
                                       DEFAULT_CONFIDENCE, DEFAULT_MIN_SAMPLES,
@@ -739,6 +797,7 @@ def _fill(parser: argparse.ArgumentParser) -> None:
     r.set_defaults(func=_safe(_report))
 
     _add_correlate_parser(sub)
+    _add_softsensor_parser(sub)
 
     from .end_to_end import add_parser as add_e2e_parser
     add_e2e_parser(sub)

@@ -32,7 +32,7 @@ Parameters
     [0.1, 100] or outside what the blend reaches with the model and the bounds),
     ``blend.min``, ``blend.max``, ``blend.rate_per_s``, ``tuning.*``, ``grade_change.*``,
     ``follow.*``, ``stale_timeout_s``, ``fault_timeout_s``.
-    Read-only: ``ts_s``, ``material.*`` (the controller's model), ``start_mode``,
+    Read-only: ``ts_s``, ``material.*`` (the controller's model), ``start_auto``,
     ``feed_rate_topic``.
 """
 from __future__ import annotations
@@ -113,9 +113,8 @@ def _specs() -> list[ParamSpec]:
                   'publishes at 1 Hz)', 's', 0.05, 600.0),
         ParamSpec('fault_timeout_s', 30.0, 'a hold of the feedback (invalid MI) longer than '
                   'this is an ERROR', 's', 0.0, 3600.0),
-        ParamSpec('start_mode', 'manual', "'manual' (AUTO on ~/enable) or 'auto' (AUTO as "
-                  'soon as a valid blend is measured)', read_only=True,
-                  choices=('manual', 'auto')),
+        ParamSpec('start_auto', False, 'go to AUTO as soon as a valid blend is measured '
+                  '(else MANUAL until ~/enable), as the other controllers', read_only=True),
         ParamSpec('feed_rate_topic', 'feeder/feed_rate', 'measured feed rate topic (kg/h)',
                   read_only=True),
     ]
@@ -172,7 +171,7 @@ class QualityControllerNode(TseNode):
                                      MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._want_auto = p['start_mode'] == 'auto'
+        self._want_auto = bool(p['start_auto'])
         self._plan_seen = None
         self.last_move: QualityMove | None = None
         self.steps = 0
@@ -181,7 +180,8 @@ class QualityControllerNode(TseNode):
             f'MI loop: FOPDT K={t.fopdt.gain:.4g} ln(MI)/fraction, theta={t.fopdt.theta_s:.1f} '
             f's, tau={t.fopdt.tau_s:.1f} s at {self.model.nominal_feed_kg_h:g} kg/h; SIMC '
             f'tau_c={t.tau_c_s:.1f} s -> Kc={t.kc:.4g}, tau_I={t.tau_i_s:.1f} s (x F0/F); '
-            f'set-point {self.controller.setpoint:g} g/10 min, {p["start_mode"]} start')
+            f'set-point {self.controller.setpoint:g} g/10 min, '
+            f'{"auto" if p["start_auto"] else "manual"} start')
         self._timer = self.create_timer(p['ts_s'], self._on_step)
 
     # -- parameters -------------------------------------------------------------------------
@@ -267,7 +267,7 @@ class QualityControllerNode(TseNode):
             done, message = self.controller.set_auto(True, blend)
             if done:
                 self._want_auto = False
-                self.get_logger().info(f'start_mode auto: {message}')
+                self.get_logger().info(f'start_auto: {message}')
         self.last_move = move
         self.steps += 1
         if move.send and math.isfinite(move.command):
