@@ -15,9 +15,11 @@ fitted file) and the MI controller in AUTO from 10 min. At 1 h the operator asks
   and the MPC set-points moved with the plan's predicted die material.
 
 Scored on the simulator's TRUE die MI (:func:`tse_mpc.quality_metrics.measured_off_spec`):
-off-spec time and mass (MI in neither grade's +-5 % band) from each change to the next one,
-the transition time (until 10 min in the new band), and the bound / rate violations of every
-command as the actuators received it, at its true spacing (:func:`wire_checks`). Target
+per change the transition time (until the MI has been 10 min in the new grade's +-5 % band),
+the off-spec time and mass of the transition (MI in neither grade's band), the time out of
+the band after it until the next change (the soft sensor's and the loop's steady errors,
+shown apart), and the bound / rate violations of every command as the actuators received
+it, at its true spacing (:func:`wire_checks`). Target
 (issue 12): the planned change cuts the off-spec mass by at least 30 % against the naive one,
 with zero violations, over 5 seeds. A seed that fails is reported, never dropped.
 
@@ -32,7 +34,6 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
@@ -133,6 +134,8 @@ def main() -> int:
                      f'{1000 * kg_n:.0f}', f'{1000 * kg_p:.0f}', f'{100 * cut:.1f} %',
                      fmt(f'{c["transition_s"]:.0f}' for c in naive['changes']),
                      fmt(f'{c["transition_s"]:.0f}' for c in plan['changes']),
+                     fmt(f'{c["after_s"]:.0f}' for c in naive['changes']),
+                     fmt(f'{c["after_s"]:.0f}' for c in plan['changes']),
                      f'{naive["violations"]} / {plan["violations"]}',
                      'yes' if ok else 'NO'])
         print(f'seed {s}: off-spec naive {kg_n * 1000:.0f} g, planned {kg_p * 1000:.0f} g '
@@ -143,14 +146,17 @@ def main() -> int:
     print(f'target met on {met} of {len(args.seeds)} seeds')
     if args.results_dir:
         page.text('Each seed: one naive and one planned run of 7 h (changes at 1 h and 4 h). '
-                  'Off-spec: true die MI in neither grade\'s +-5 % band, from each change to '
-                  'the next (later excursions included); transition: until 10 min in the '
-                  'new band. Violations: bound and rate checks of N, F and the blend as the '
-                  'actuators received them, naive / planned. Target: off-spec mass cut '
-                  f'>= 30 % with zero violations. Met on {met} of {len(args.seeds)} seeds.')
+                  'Transition: until the true die MI has been 10 min in the new grade\'s '
+                  '+-5 % band; off-spec: in neither grade\'s band during the transition; '
+                  'after: out of the new band after the transition until the next change '
+                  '(steady errors of the soft sensor and the loop). Violations: bound and '
+                  'rate checks of N, F and the blend as the actuators received them, naive / '
+                  'planned. Target: off-spec mass cut >= 30 % with zero violations. Met on '
+                  f'{met} of {len(args.seeds)} seeds.')
         page.table(['seed', 'off-spec naive (s, 30->70 / 70->30)', 'off-spec planned (s)',
                     'off-spec mass naive (g)', 'planned (g)', 'cut', 'transition naive (s)',
-                    'transition planned (s)', 'violations', 'target'], rows)
+                    'transition planned (s)', 'after naive (s)', 'after planned (s)',
+                    'violations', 'target'], rows)
         print(f'results: {page.write(args.results_dir, results)}')
     return 0 if met == len(args.seeds) else 1
 

@@ -39,17 +39,20 @@ def test_off_spec_of_a_linear_transition_in_log_space():
     # a run that ends before the MI arrives never settles
     r2 = measured_off_spec(t, mi, f, 0.0, 90.0, 1.83, 3.21, 0.05)
     assert not r2.settled and math.isinf(r2.transition_s)
-    # a later excursion out of the new band counts as off-spec and as an excursion, and the
+    assert (r.after_s, r.after_kg) == (0.0, 0.0)
+    # a later excursion out of the new band is counted after the transition, not in it; the
     # transition is the first entry that held for hold_s
     mi2 = mi.copy()
     mi2[300:320] = 3.21 * 1.08
     r3 = measured_off_spec(t, mi2, f, 0.0, 400.0, 1.83, 3.21, 0.05, hold_s=100.0)
     assert r3.excursions == 1
-    assert r3.off_spec_s == pytest.approx(r.off_spec_s + 20.0)
+    assert r3.off_spec_s == pytest.approx(r.off_spec_s)
+    assert r3.after_s == pytest.approx(20.0) and r3.after_kg == pytest.approx(20 * 6 / 3600)
     assert r3.transition_s == pytest.approx(r.transition_s)
     # 185 s in the band before the excursion, 80 s after it: never 200 s in a row
     r4 = measured_off_spec(t, mi2, f, 0.0, 400.0, 1.83, 3.21, 0.05, hold_s=200.0)
     assert not r4.settled and math.isinf(r4.transition_s)
+    assert r4.off_spec_s == pytest.approx(r.off_spec_s + 20.0)     # unsettled: all of it
 
 
 def test_wire_checks_count_bounds_nan_and_moves_faster_than_their_spacing_allows():

@@ -73,7 +73,7 @@ def _run(sensor, values_fn, ticks, t0=0.0):
 
 
 # -- the file ------------------------------------------------------------------------------
-def test_file_round_trip_and_the_shipped_placeholder(spec, tmp_path):
+def test_file_round_trip_and_the_shipped_fit(spec, tmp_path):
     model = _model()
     path = save_soft_sensor_file(model, tmp_path / 'ss.yaml', header='a header\nline two')
     text = path.read_text()
@@ -81,13 +81,14 @@ def test_file_round_trip_and_the_shipped_placeholder(spec, tmp_path):
     assert load_soft_sensor_file(path) == model
     shipped = load_soft_sensor_file(DEFAULT_SOFT_SENSOR_FILE)
     assert shipped.process_model_name == 'thesis_ch6' and shipped.ts == 1.0
-    assert 'PLACEHOLDER' in shipped.description
     assert load_process_model(shipped).name == 'thesis_ch6'
-    # the placeholder's coefficients are the synthetic law's within 2 standard errors
-    se = np.sqrt(np.diag(shipped.melt_index.covariance))
-    dev = (np.array(shipped.melt_index.coefficients) - [C0, A_T, 0.0]) / se
-    assert np.all(np.abs(dev) < 2.0), dev
-    print('placeholder deviations in standard errors:', np.round(dev, 2))
+    # fitted on a simulated training day (bench/bench_soft_sensor.py), not written by hand:
+    # the die pressure carries the material (a higher P_m than the model means a lower MI)
+    mi = shipped.melt_index
+    assert 'bench_soft_sensor' in shipped.description
+    se = np.sqrt(np.diag(mi.covariance))
+    assert mi.coefficients[2] < 0.0 and abs(mi.coefficients[2]) > 5 * se[2]
+    assert mi.r_squared > 0.9 and mi.samples >= 40
 
 
 def _bad(edit):

@@ -66,6 +66,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from tse_mpc.file_fields import FieldChecks
+
 __all__ = [
     'SCHEMA', 'ModelFileError', 'Transform', 'InputSpec', 'OutputSpec', 'ChannelSpec',
     'ModelSpec', 'load_model_file', 'save_model_file', 'model_from_dict', 'model_to_dict',
@@ -90,17 +92,9 @@ class ModelFileError(ValueError):
     """
 
 
-def _err(key: str, msg: str) -> ModelFileError:
-    return ModelFileError(f'{key}: {msg}')
-
-
-def _finite(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise _err(key, f'expected a number, got {value!r}')
-    out = float(value)
-    if not math.isfinite(out):
-        raise _err(key, f'must be finite, got {out!r}')
-    return out
+_CHECKS = FieldChecks(ModelFileError)
+_err = _CHECKS.err
+_finite = _CHECKS.number
 
 
 def _coeffs(key: str, value: Any) -> tuple[float, ...]:
@@ -112,10 +106,7 @@ def _coeffs(key: str, value: Any) -> tuple[float, ...]:
     return out
 
 
-def _name(key: str, value: Any) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise _err(key, f'expected a non-empty string, got {value!r}')
-    return value
+_name = _CHECKS.text
 
 
 @dataclass(frozen=True)
@@ -443,17 +434,7 @@ _CHANNEL_KEYS = ('output', 'input', 'form', 'num', 'den', 'delay_s', 'ts', 'nois
                  'fit_percent')
 
 
-def _mapping(key: str, value: Any, allowed: tuple[str, ...], required: tuple[str, ...]
-             ) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise _err(key, f'expected a mapping, got {type(value).__name__}')
-    unknown = set(value) - set(allowed)
-    if unknown:
-        raise _err(key, f'unknown key(s) {sorted(map(str, unknown))}; allowed {list(allowed)}')
-    for req in required:
-        if req not in value:
-            raise _err(f'{key}.{req}', 'missing')
-    return value
+_mapping = _CHECKS.mapping
 
 
 def _list(key: str, value: Any) -> list[Any]:

@@ -118,7 +118,7 @@ class QualityLoop:
         self._soft_every = int(round(ratio))
         q_ratio = (quality.settings.ts_s / dt_s) if quality is not None else 1.0
         if abs(q_ratio - round(q_ratio)) > 1e-9:
-            raise ValueError(f'the quality controller t_s must be a whole multiple of dt_s')
+            raise ValueError('the quality controller t_s must be a whole multiple of dt_s')
         self._q_every = int(round(q_ratio))
         self.n_cmd, self.f_cmd, self.blend_cmd = (float(c) for c in commands)
         self._tm, self._pm = TickAverager(), TickAverager()

@@ -47,9 +47,12 @@ class OffSpecMeasured:
 
     ``transition_s`` / ``transition_kg``: from the change until the die MI enters the new
     grade's band and stays in it for ``hold_s`` (``inf`` when it never does before the end);
-    ``off_spec_s`` / ``off_spec_kg``: all the time in neither grade's band until the end of
-    the window (later excursions included) and the feed over it; ``excursions``: how often
-    the MI left the new band again after the transition.
+    ``off_spec_s`` / ``off_spec_kg``: the time in neither grade's band during the transition
+    (until the end of the window when it never settles) and the feed over it, the figures of
+    the grade change; ``after_s`` / ``after_kg``: the time out of the new band after the
+    transition until the end of the window (a steady-state quality figure: the estimate's
+    and the loop's errors, not the change); ``excursions``: how often the MI left the new
+    band after the transition.
     """
 
     transition_s: float
@@ -57,6 +60,8 @@ class OffSpecMeasured:
     off_spec_s: float
     off_spec_kg: float
     settled: bool
+    after_s: float
+    after_kg: float
     excursions: int
 
     def to_dict(self) -> dict[str, float | bool]:
@@ -96,9 +101,13 @@ def measured_off_spec(t_s: np.ndarray, mi: np.ndarray, feed_kg_h: np.ndarray,
         after = in_new[k:]
         excursions = int(np.count_nonzero(after[:-1] & ~after[1:]))     # in -> out
     else:
+        k = y.size
         transition, kg, excursions = math.inf, math.inf, 0
-    return OffSpecMeasured(transition, kg, float(off.sum() * ts),
-                           float(per_sample_kg[off].sum()), bool(ok.size), excursions)
+    out_after = ~in_new[k:]
+    return OffSpecMeasured(transition, kg, float(off[:k].sum() * ts),
+                           float(per_sample_kg[:k][off[:k]].sum()), bool(ok.size),
+                           float(out_after.sum() * ts),
+                           float(per_sample_kg[k:][out_after].sum()), excursions)
 
 
 @dataclass(frozen=True)

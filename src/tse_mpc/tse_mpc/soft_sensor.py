@@ -124,6 +124,7 @@ import numpy as np
 import yaml
 
 from tse_bringup.lab_result import LabResult
+from .file_fields import FieldChecks
 from .lti_model import discretise
 from .model_file import load_model_file, ModelSpec, models_dir
 
@@ -158,23 +159,10 @@ class SoftSensorFileError(ValueError):
     key path (and the file)."""
 
 
-def _err(key: str, msg: str) -> SoftSensorFileError:
-    return SoftSensorFileError(f'{key}: {msg}')
-
-
-def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _err(key, f'expected a number, got {value!r}')
-    out = float(value)
-    if not math.isfinite(out):
-        raise _err(key, f'must be finite, got {out!r}')
-    return out
-
-
-def _text(key: str, value: Any, empty: bool = False) -> str:
-    if not isinstance(value, str) or (not empty and not value.strip()):
-        raise _err(key, f'expected a {"" if empty else "non-empty "}string, got {value!r}')
-    return value
+_CHECKS = FieldChecks(SoftSensorFileError)
+_err = _CHECKS.err
+_number = _CHECKS.number
+_text = _CHECKS.text
 
 
 # -- the file ------------------------------------------------------------------------------
@@ -317,17 +305,7 @@ _TOP_KEYS = ('schema', 'name', 'description', 'ts', 'process_model', 'regressors
 _REG_KEYS = ('coefficients', 'covariance', 'residual_sigma', 'r_squared', 'samples')
 
 
-def _mapping(key: str, value: Any, allowed: Sequence[str], required: Sequence[str]
-             ) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise _err(key, f'expected a mapping, got {type(value).__name__}')
-    unknown = set(map(str, value)) - set(allowed)
-    if unknown:
-        raise _err(key, f'unknown key(s) {sorted(unknown)}; allowed {list(allowed)}')
-    for req in required:
-        if req not in value:
-            raise _err(f'{key}.{req}' if key != '<root>' else req, 'missing')
-    return value
+_mapping = _CHECKS.mapping
 
 
 def _regression(key: str, raw: Any, extra: tuple[str, ...] = ()) -> Regression:

@@ -28,7 +28,7 @@ Diagnostics
 
 Parameters
     Read-only: ``soft_sensor_file`` (``tse-soft-sensor/1``, shipped name or path; default
-    the placeholder ``soft_sensor_thesis_ch6``), ``model_file`` (``tse-model/1`` process
+    the shipped fit ``soft_sensor_thesis_ch6``), ``model_file`` (``tse-model/1`` process
     model; empty = the one the soft-sensor file names; its name must match), ``ts_s``
     (1.0 s, must equal the file's), ``history_s`` and the topics. Live: ``bias_gain``,
     ``outlier_limit_ln``, ``stale_timeout_s``, ``hold_sigma_growth_per_min``,
@@ -78,8 +78,8 @@ def settings_from(p: dict[str, Any]) -> SoftSensorSettings:
 def _specs() -> list[ParamSpec]:
     specs = [
         ParamSpec('soft_sensor_file', DEFAULT_SOFT_SENSOR_FILE, 'tse-soft-sensor/1 file '
-                  '(shipped name or path); the shipped one is a placeholder fitted on '
-                  'synthetic data', read_only=True),
+                  '(shipped name or path); the shipped one was fitted on a simulated '
+                  'training day (bench/bench_soft_sensor.py)', read_only=True),
         ParamSpec('model_file', '', "tse-model/1 process model ('thesis_ch6' or a path); "
                   'empty = the one the soft-sensor file names', read_only=True),
         ParamSpec('ts_s', 1.0, 'soft-sensor tick (ROS time); must equal the file\'s', 's',

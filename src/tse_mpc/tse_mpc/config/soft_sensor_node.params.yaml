@@ -4,8 +4,9 @@
 # tse_bringup/lab_result.py.
 /**:
   ros__parameters:
-    # tse-soft-sensor/1 file (shipped name or path). The shipped soft_sensor_thesis_ch6 is a
-    # PLACEHOLDER fitted on synthetic data; replace it by a fit on a simulated training run.
+    # tse-soft-sensor/1 file (shipped name or path). The shipped soft_sensor_thesis_ch6 was
+    # fitted on a simulated training day by bench/bench_soft_sensor.py (tse-ident softsensor
+    # fits one from a recorded run).
     soft_sensor_file: soft_sensor_thesis_ch6
     model_file: ''                     # process model; '' = the one the soft-sensor file names
     ts_s: 1.0                          # s, tick (read-only; must equal the file's ts)
