@@ -68,7 +68,7 @@ def test_non_finite_commands_are_ignored_counted_and_logged_once(ch6, bad, count
         y = plant.step(Commands(bad, bad))  # type: ignore[arg-type]
         y_ref = ref.step(Commands(150.0, 7.0))
         assert y == y_ref                   # held: exactly the trajectory of the last command
-    assert plant.held_commands == Commands(150.0, 7.0)
+    assert plant.held_commands == Commands(150.0, 7.0, 1.0)   # blend: the profile's initial
     assert plant.counters[counter] == 60    # 30 steps x 2 fields
     logged = [r for r in plant.events_log if r.kind == 'bad_command']
     assert [r.detail['field'] for r in logged] == ['screw_speed_rpm', 'feed_rate_kg_h']
@@ -83,7 +83,7 @@ def test_out_of_range_commands_are_clamped_counted_and_logged_once(ch6):
     plant = ExtruderPlant(ch6, noise=False)
     for _ in range(10):
         plant.step(Commands(1000.0, -3.0))
-    assert plant.held_commands == Commands(300.0, 0.0)
+    assert plant.held_commands == Commands(300.0, 0.0, 1.0)
     assert plant.counters['clamped_commands'] == 20
     logged = [r.detail for r in plant.events_log if r.kind == 'bad_command']
     assert [(d['field'], d['reason']) for d in logged] == [
@@ -145,3 +145,39 @@ def test_drive_fault_trips_and_clears(ch6):
     assert plant.actual_speed_rpm == pytest.approx(139.0)   # one step at the rate limit
     plant.inject(DriveFault('clear'))
     assert not plant.step().drive_tripped
+
+
+@pytest.mark.parametrize('bad, counter', [(math.nan, 'rejected_commands_nan'),
+                                          (math.inf, 'rejected_commands_inf'),
+                                          (-math.inf, 'rejected_commands_inf'),
+                                          ('half', 'rejected_commands_invalid'),
+                                          (True, 'rejected_commands_invalid'),
+                                          ([0.5], 'rejected_commands_invalid')])
+def test_bad_blend_commands_are_ignored_counted_and_logged_once(ch6, bad, counter):
+    plant = ExtruderPlant(ch6, noise=False)
+    ref = ExtruderPlant(ch6, noise=False)
+    for _ in range(20):
+        plant.step(Commands(139.0, 6.0, 0.6))
+        ref.step(Commands(139.0, 6.0, 0.6))
+    for _ in range(30):
+        assert plant.step(Commands(139.0, 6.0, bad)) == ref.step()  # held 0.6
+    assert plant.held_commands.blend_fraction == 0.6
+    assert plant.counters[counter] == 30
+    logged = [r.detail for r in plant.events_log if r.kind == 'bad_command']
+    assert len(logged) == 1 and logged[0]['field'] == 'blend_fraction'
+    assert 'ignored' in logged[0]['action']
+    assert plant.step(Commands(139.0, 6.0, None)) == ref.step()       # None: keep the held
+
+
+@pytest.mark.parametrize('value, clamped', [(1.5, 1.0), (-0.2, 0.0), (1e9, 1.0)])
+def test_out_of_range_blend_commands_are_clamped(ch6, value, clamped):
+    plant = ExtruderPlant(ch6, noise=False)
+    for _ in range(5):
+        plant.step(Commands(139.0, 6.0, value))
+    assert plant.held_commands.blend_fraction == clamped
+    assert plant.counters['clamped_commands'] == 5
+    logged = [r.detail for r in plant.events_log if r.kind == 'bad_command']
+    assert [(d['field'], d['reason']) for d in logged] == [('blend_fraction', 'out_of_range')]
+    assert f'clamped to {clamped}' in logged[0]['action']
+    plant.reset()
+    assert plant.held_commands.blend_fraction == 1.0 and plant.counters['clamped_commands'] == 0

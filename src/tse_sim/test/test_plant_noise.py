@@ -165,3 +165,52 @@ def test_speed_spikes_and_streams_unit():
     n = NormalStream(np.random.default_rng(9), block=16)
     np.testing.assert_array_equal([n.next() for _ in range(40)],
                                   np.random.default_rng(9).standard_normal(48)[:40])
+
+
+_MATERIAL_FIELDS = ('blend_fraction', 'melt_index_g_10min', 'viscosity_pa_s')
+
+
+def _without_material_fields(ys) -> np.ndarray:
+    rows = []
+    for y in ys:
+        d = dataclasses.asdict(y)
+        zones = d.pop('barrel_zone_temperatures_c')
+        for k in _MATERIAL_FIELDS:
+            d.pop(k)
+        rows.append([float(v) for v in d.values()] + list(zones))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize('profile', ['thesis_ch6', 'thesis_ch7'])
+@pytest.mark.parametrize('noise', [True, False])
+def test_material_at_the_reference_blend_leaves_every_output_bit_identical(sim, profile, noise):
+    with_mat = load_profile(profile)
+    without = load_profile(profile, {'material': None})
+    assert with_mat.material.reference_blend_fraction == 1.0 and without.material is None
+    runs = []
+    for prof in (with_mat, without):
+        plant = ExtruderPlant(prof, seed=11, noise=noise)
+        ys = [plant.reset()]
+        ys += sim.run(plant, Commands(152.0, 7.5), 40.0)
+        plant.inject(DieBlockage(40.0, 5.0))
+        ys += sim.run(plant, Commands(128.0, 4.5), 40.0)
+        ys += sim.run(plant, Commands(139.0, 6.0, 1.0) if prof.material else HOLD, 30.0)
+        runs.append((ys, plant))
+    (a, pa), (b, pb) = runs
+    np.testing.assert_array_equal(_without_material_fields(a), _without_material_fields(b))
+    assert pa.counters == pb.counters
+    assert [r.kind for r in pa.events_log] == [r.kind for r in pb.events_log]
+    assert all(y.melt_index_g_10min == 4.9 and y.blend_fraction == 1.0 for y in a)
+    assert all(getattr(y, k) is None for y in b for k in _MATERIAL_FIELDS)
+
+
+def test_a_blend_does_not_change_the_other_noise_streams(sim):
+    # The blend's own stream (ratio noise) is spawned after the others: away from the die
+    # (which sees the blend 30 s later) the zone temperatures and the feed rate are the same.
+    prof = load_profile('thesis_ch6')
+    a = sim.run(ExtruderPlant(prof, seed=6), Commands(139.0, 6.0, 0.5), 20.0)
+    b = sim.run(ExtruderPlant(prof, seed=6), HOLD, 20.0)
+    for name in ('die_melt_pressure_psi', 'die_melt_temperature_c', 'feed_rate_kg_h',
+                 'torque_nm', 'screw_speed_rpm'):
+        np.testing.assert_array_equal(sim.series(a, name), sim.series(b, name))
+    assert np.any(sim.series(a, 'blend_fraction') != sim.series(b, 'blend_fraction'))

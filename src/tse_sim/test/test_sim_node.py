@@ -1,6 +1,7 @@
 """The extruder_sim node over loopback DDS: rates in sim time, commands, events, parameters,
-clean SIGINT shutdown.  One node process (noise off, x20 real time) serves the whole module,
-so the tests run in file order."""
+clean SIGINT shutdown.  One node process (noise off, x20 real time) serves most of the module,
+so the tests run in file order; a second one (x50, a short lab) serves the material and lab
+tests at the end."""
 from __future__ import annotations
 
 import json
@@ -9,9 +10,12 @@ import math
 import numpy as np
 import pytest
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_INDEX_TOPIC,
+                                    LAB_RESULT_LABEL, LAB_RESULT_TOPIC, TRUE_MELT_INDEX_TOPIC,
+                                    TRUE_VISCOSITY_TOPIC, LabResult)
 from tse_bringup.middleware import configure_middleware
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
 from tse_sim.profile import TOPICS
@@ -211,3 +215,182 @@ def test_sigint_stops_the_node_cleanly(graph):
     assert proc.stop(timeout_s=10.0) == 0
     out = proc.output()
     assert 'Traceback' not in out and 'stopping at sim time' in out
+
+
+# --------------------------------------------------------------------------- material and lab
+
+# No lab error here (the pure tests check it): the result is then the window's log mean.
+LAB = {'lab.interval_s': 0.0, 'lab.delay_s': 8.0, 'lab.container_s': 3.0,
+       'lab.repeatability_pct': 0.0, 'lab.viscosity_repeatability_pct': 0.0}
+
+
+def test_the_packaged_params_file_declares_only_known_keys(context):
+    import importlib.resources
+
+    from tse_sim.sim_node import SimNode
+    path = importlib.resources.files('tse_sim').joinpath('config/sim_node.params.yaml')
+    node = SimNode(context=context, cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        given = set(node._parameter_overrides)       # every key of the file, all declared
+        assert {'lab.interval_s', 'lab.delay_s', 'lab.container_s',
+                'lab.repeatability_pct'} <= given
+        assert given <= set(node.params)
+        assert node.params['lab.interval_s'] == 1800.0 and node.params['lab.delay_s'] == 1200.0
+        assert node.params['lab.container_s'] == 50.0
+        assert node.params['lab.repeatability_pct'] == 3.0
+        assert node.lab is not None and node.lab.sigma_melt_index == pytest.approx(0.015)
+    finally:
+        node.destroy_node()
+
+
+def test_without_a_material_section_there_is_no_blend_input_and_no_lab(context, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from tse_sim.sim_node import SimNode
+    path = tmp_path / 'pure.yaml'
+    path.write_text('extends: thesis_ch6\nname: pure\nmaterial: null\n')
+    node = SimNode(context=context, parameter_overrides=[Parameter('profile', value=str(path))])
+    try:
+        assert node.lab is None and node.plant.material is None
+        topics = {s.topic_name for s in node.subscriptions}
+        assert not any(t.endswith(BLEND_COMMAND_TOPIC) for t in topics)
+        assert not any(p.topic_name.endswith(TRUE_MELT_INDEX_TOPIC) for p in node.publishers)
+        assert 'blend_fraction' not in {kv.key for kv in node.diagnostics()[0].values}
+    finally:
+        node.destroy_node()
+
+
+def test_a_lab_interval_shorter_than_a_container_is_a_configuration_error(context):
+    from rclpy.parameter import Parameter
+
+    from tse_bringup.base_node import ParamFileError
+    from tse_sim.sim_node import SimNode
+    with pytest.raises(ParamFileError, match='lab.interval_s=10.0 must be 0'):
+        SimNode(context=context, parameter_overrides=[
+            Parameter('lab.interval_s', value=10.0), Parameter('lab.container_s', value=50.0)])
+
+
+@pytest.fixture(scope='module')
+def material_graph():
+    with claim_domain_id(40, 49) as lease:
+        proc = NodeSubprocess('tse_sim.sim_node', lease.domain_id, namespace=NS,
+                              params={'real_time_factor': 50.0, 'noise': False, 'seed': 3,
+                                      **LAB})
+        client = TestNode(lease.domain_id, name='sim_node_material_test')
+        try:
+            boxes = {t: client.subscribe(Float64, f'{NS}/{t}') for t in (
+                BLEND_TOPIC, TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LAB_MELT_INDEX_TOPIC,
+                'feeder/feed_rate')}
+            boxes['lab'] = client.subscribe(Float64MultiArray, f'{NS}/{LAB_RESULT_TOPIC}')
+            boxes['/clock'] = client.subscribe(Clock, '/clock')
+            boxes['events'] = client.subscribe(String, f'{NS}/events')
+            client.wait_until(lambda: len(boxes[TRUE_MELT_INDEX_TOPIC]) > 2, 30.0,
+                              what='true melt index samples')
+            yield proc, client, boxes
+        finally:
+            client.close()
+            proc.stop()
+
+
+def _snapshot(client, boxes) -> float:
+    """Pause the node and let every topic drain; return the sim time it paused at.
+
+    Topics arrive at the client with their own lags (one queue each), so times are only
+    compared on a paused node: then the k-th true-MI message from the end is at sim second
+    floor(t_pause) - k (published at each whole second, none while paused)."""
+    assert client.set_parameters(FQN, {'start_paused': True})[0].successful
+    client.spin(1.0)
+    return _clock_s(boxes['/clock'][-1])
+
+
+def _resume(client) -> None:
+    assert client.set_parameters(FQN, {'start_paused': False})[0].successful
+
+
+def _truth_times(t_pause: float, n: int) -> np.ndarray:
+    return math.floor(t_pause + 1e-6) - np.arange(n)[::-1]
+
+
+def test_a_blend_command_moves_the_fed_blend_then_the_true_melt_index(material_graph):
+    _, client, boxes = material_graph
+    t0 = _snapshot(client, boxes)
+    n0 = len(boxes[TRUE_MELT_INDEX_TOPIC])
+    assert boxes[BLEND_TOPIC][-1].data == 1.0
+    assert boxes[TRUE_MELT_INDEX_TOPIC][-1].data == pytest.approx(4.9)
+    assert boxes[TRUE_VISCOSITY_TOPIC][-1].data == pytest.approx(899.7, abs=0.1)
+    pub = client.node.create_publisher(Float64, f'{NS}/{BLEND_COMMAND_TOPIC}', 10)
+    client.wait_until(lambda: pub.get_subscription_count() > 0, 10.0, what='blend sub')
+    _resume(client)
+    pub.publish(Float64(data=0.3))
+    client.wait_until(lambda: boxes[BLEND_TOPIC][-1].data < 0.301, 30.0, what='fed blend 0.3')
+    client.wait_until(lambda: boxes[TRUE_MELT_INDEX_TOPIC][-1].data < 4.0, 60.0,
+                      what='true MI falling')
+    t1 = _snapshot(client, boxes)
+    mi = np.array([m.data for m in boxes[TRUE_MELT_INDEX_TOPIC]])
+    times = _truth_times(t1, len(mi))
+    # 1 Hz of sim time: one message per whole second between the two snapshots.
+    assert len(mi) - n0 == math.floor(t1 + 1e-6) - math.floor(t0 + 1e-6)
+    assert np.all(np.diff(mi[n0:]) <= 1e-12)
+    # The die sees the new blend after the transport delay (30 s at 6 kg/h).
+    assert times[np.argmax(mi < 4.9)] - t0 >= 30.0
+    assert boxes[TRUE_VISCOSITY_TOPIC][-1].data > 1000.0   # more HDPE2, more viscous
+    assert boxes['feeder/feed_rate'][-1].data == pytest.approx(6.0)
+    client.node.destroy_publisher(pub)
+    _resume(client)
+
+
+def test_a_lab_sample_on_demand_comes_back_with_its_window(material_graph):
+    from tse_bringup.qos import LATCHED_QOS
+    _, client, boxes = material_graph
+    n_lab = len(boxes['lab'])
+    res = client.call(Trigger, f'{FQN}/lab/sample', Trigger.Request())
+    assert res.success, res.message
+    sample = json.loads(res.message)
+    assert sample['sample_end_s'] - sample['sample_start_s'] == pytest.approx(3.0)
+    assert sample['ready_s'] - sample['sample_end_s'] == pytest.approx(8.0)
+    client.wait_until(lambda: len(boxes['lab']) > n_lab, 60.0, what='lab result')
+    client.wait_until(lambda: _clock_s(boxes['/clock'][-1]) > sample['ready_s'] + 1.5, 20.0,
+                      what='the truth after the ready time')
+    t_pause = _snapshot(client, boxes)
+    msg = boxes['lab'][n_lab]
+    assert msg.layout.dim[0].label == LAB_RESULT_LABEL and msg.layout.dim[0].size == 4
+    result = LabResult.from_array(msg.data)
+    assert result.sample_start_s == pytest.approx(sample['sample_start_s'], abs=1e-9)
+    assert result.sample_end_s == pytest.approx(sample['sample_end_s'], abs=1e-9)
+    # The window starts at the sim time of the call: a step time the node published.
+    assert any(abs(_clock_s(m) - result.sample_start_s) < 1e-6 for m in boxes['/clock'])
+    # Published at the ready time (the node's own event stamps), stamped with its window.
+    events = [json.loads(m.data) for m in boxes['events']]
+    done = [e for e in events if e['kind'] == 'lab_result'
+            and e['detail']['sample_start_s'] == result.sample_start_s]
+    assert len(done) == 1
+    assert sample['ready_s'] - 1e-6 <= done[0]['time_s'] <= sample['ready_s'] + 0.1 + 1e-6
+    assert any(e['kind'] == 'lab_sample' and e['detail']['on_demand'] for e in events)
+    # The die MI is still falling after the blend step: the result lies within the truth of
+    # its window (whole seconds around it), above the truth when it arrived.
+    mi = np.array([m.data for m in boxes[TRUE_MELT_INDEX_TOPIC]])
+    times = _truth_times(t_pause, len(mi))
+    around = mi[(times >= math.floor(result.sample_start_s))
+                & (times <= math.ceil(result.sample_end_s))]
+    assert len(around) >= 3 and around.max() - around.min() > 1e-3
+    assert around.min() <= result.melt_index_g_10min <= around.max()
+    assert mi[times >= sample['ready_s']][0] < around.min()
+    assert result.viscosity_pa_s > 900.0
+    assert boxes[LAB_MELT_INDEX_TOPIC][-1].data == result.melt_index_g_10min
+    # Latched: a late subscriber still gets the result.
+    late: list = []
+    client.node.create_subscription(Float64MultiArray, f'{NS}/{LAB_RESULT_TOPIC}', late.append,
+                                    LATCHED_QOS)
+    client.wait_until(lambda: late, 10.0, what='latched lab result')
+    assert list(late[-1].data) == list(msg.data)
+    _resume(client)
+
+
+def test_lab_parameters_are_declared_read_only(material_graph):
+    _, client, _ = material_graph
+    assert client.get_parameters(FQN, ['lab.delay_s', 'lab.interval_s']) == [8.0, 0.0]
+    refused = client.set_parameters(FQN, {'lab.delay_s': 100.0})[0]
+    assert not refused.successful and 'read-only' in refused.reason
+    desc = client.describe_parameters(FQN, ['lab.repeatability_pct'])[0]
+    assert desc.read_only and desc.floating_point_range[0].to_value == 50.0
+    assert '2-sigma' in desc.description

@@ -27,7 +27,15 @@ N -> P_m path g is kept although the MPC ignores it).  ``thesis_ch7`` replaces t
 - noise and disturbances (:mod:`tse_sim.disturbances`): P_m white noise (~ +-10 psi peak
   with ripple and surging), ripple at N/60 Hz, surging 1-15 cycles/min, hour-scale wander,
   T_m heat-loss drift (-0.5 degC/h), pressure spikes while N moves fast;
-- run-time events (:mod:`tse_sim.events`).
+- run-time events (:mod:`tse_sim.events`);
+- material (optional profile section ``material``, :mod:`tse_sim.material`): the blend
+  command (HDPE1 mass fraction) reaches the feed throat through the feeder's lag (plus a small
+  ratio noise), travels to the die through a residence-time distribution in mass coordinates,
+  and there sets the true melt index and viscosity (:class:`Measurements`) and offsets the die
+  T_m and P_m relative to the blend the model was identified on (pure HDPE1); location A
+  T_m follows the die T_m as before; location A/B P_m get no material offset but their noise
+  grows with the HDPE1 fraction; the torque sees no material effect by default.  Without the
+  section the plant behaves as before and the material fields are None.
 
 Bad commands never reach the actuators: a NaN, an infinity or a non-number is ignored (the
 previous command is held); a finite value outside the profile range is clamped.  Each is
@@ -36,7 +44,9 @@ in :attr:`ExtruderPlant.events_log` as kind ``'bad_command'``.
 
 Determinism: every random source has its own generator spawned from
 ``numpy.random.SeedSequence(seed)``; the same seed gives the same trajectory after every
-:meth:`ExtruderPlant.reset`.
+:meth:`ExtruderPlant.reset`.  The blend ratio noise is spawned after every older source, so
+the material section changes no other stream; at the reference blend every output is
+bit-identical to that of the same profile without the section.
 """
 from __future__ import annotations
 
@@ -51,6 +61,7 @@ from tse_sim.disturbances import BandNoise, Ripple, SpeedSpikes, Wander, WhiteNo
 from tse_sim.events import (BulkDensityChange, DieBlockage, DriveFault, EventRecord,
                             EventSchedule, FeederFault, PlantEvent, PolypropyleneAddition,
                             SensorFault, event_detail)
+from tse_sim.material import MassResidence, MaterialModel, MaterialOffsets
 from tse_sim.profile import N_ZONES, TOPICS, PlantProfile, TransformSpec
 from tse_sim.transfer import DeadTime, FirstOrderLag, LtiChannel, delay_samples
 
@@ -74,10 +85,14 @@ class Commands:
         profile's ``drive.speed_range_rpm``: clamped.
     feed_rate_kg_h : float
         Feed rate set-point F, kg/h.  Same rules with ``feeder.feed_range_kg_h``.
+    blend_fraction : float or None
+        Blend set-point: HDPE1 mass fraction of the feed, 0-1 (None: the held value is kept).
+        Same rules with [0, 1].  Ignored (and logged once) when the profile has no material.
     """
 
     screw_speed_rpm: float
     feed_rate_kg_h: float
+    blend_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -85,7 +100,10 @@ class Measurements:
     """All sensor values at ``time_s`` (units degC, psi, rpm, N*m, kg/h).
 
     A sensor fault makes a field NaN (``'nan'``), repeats its last value (``'stuck'``) or makes
-    it None (``'dropout'``: not published this sample).
+    it None (``'dropout'``: not published this sample).  The last three fields are None when
+    the profile has no material section: ``blend_fraction`` is the HDPE1 mass fraction fed at
+    the feed throat (as the feeders measure it); ``melt_index_g_10min`` (g/10 min) and
+    ``viscosity_pa_s`` (Pa*s at 48 s^-1) are the true, noise-free values at the die.
     """
 
     time_s: float
@@ -99,6 +117,9 @@ class Measurements:
     feed_rate_kg_h: float | None
     barrel_zone_temperatures_c: tuple[float | None, ...]
     drive_tripped: bool
+    blend_fraction: float | None = None
+    melt_index_g_10min: float | None = None
+    viscosity_pa_s: float | None = None
 
 
 def measurement_topics(m: Measurements) -> dict[str, float | None]:
@@ -289,6 +310,15 @@ class ExtruderPlant:
         self._pp_lag2 = FirstOrderLag(tau_pp, dt)
         self._blockage = FirstOrderLag(p.events.die_blockage.time_constant_s, dt)
         self._schedule = EventSchedule()
+        # Material.
+        ms = p.material
+        self._material: MaterialModel | None = None
+        if ms is not None:
+            self._material = MaterialModel(ms, self._pm0, self._a_t.gain)
+            self._rtd = MassResidence.from_times(ms.residence.transport_delay_s,
+                                                 ms.residence.mean_residence_s, self._f0, dt)
+            tf = fd.time_constant_s
+            self._w_alpha = 1.0 - math.exp(-dt / tf) if tf > 0.0 else 1.0
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -324,8 +354,10 @@ class ExtruderPlant:
 
     @property
     def held_commands(self) -> Commands:
-        """The commands the actuators currently follow (after rejection and clamping)."""
-        return Commands(self._n_cmd, self._f_cmd)
+        """The commands the actuators currently follow (after rejection and clamping);
+        ``blend_fraction`` is None without a material section."""
+        return Commands(self._n_cmd, self._f_cmd,
+                        self._w_cmd if self._material is not None else None)
 
     @property
     def actual_speed_rpm(self) -> float:
@@ -344,8 +376,48 @@ class ExtruderPlant:
 
     @property
     def steady_melt_temperature_c(self) -> float:
-        """Noise-free steady-state die T_m at the nominal point (211 degC for ch. 6)."""
+        """Noise-free steady-state die T_m at the nominal point (211 degC for ch. 6), at the
+        reference blend (add :meth:`material_offsets` for another blend)."""
         return self._tm_ref
+
+    @property
+    def material(self) -> MaterialModel | None:
+        """The static blend model (``melt_index_of(w)``, ``viscosity_of(w)``,
+        ``steady_offsets(w)``), or None without a material section; read only."""
+        return self._material
+
+    def material_offsets(self, w: float) -> MaterialOffsets:
+        """Steady offsets of blend ``w`` on the die signals (``plant.material.steady_offsets``).
+
+        Raises
+        ------
+        ValueError
+            Without a material section, or ``w`` outside [0, 1].
+        """
+        if self._material is None:
+            raise ValueError(f'profile {self.profile.name!r} has no material section')
+        return self._material.steady_offsets(w)
+
+    @property
+    def blend_at_feed(self) -> float | None:
+        """HDPE1 fraction fed at the feed throat (lagged command + ratio noise); None without
+        material."""
+        return self._w_feed if self._material is not None else None
+
+    @property
+    def blend_at_die(self) -> float | None:
+        """HDPE1 fraction of the melt at the die; None without material."""
+        return self._rtd.outlet if self._material is not None else None
+
+    @property
+    def true_melt_index(self) -> float | None:
+        """True melt index at the die, g/10 min; None without material."""
+        return self._mi if self._material is not None else None
+
+    @property
+    def true_viscosity_pa_s(self) -> float | None:
+        """True viscosity at the die at 48 s^-1, Pa*s; None without material."""
+        return self._eta if self._material is not None else None
 
     def reset(self) -> Measurements:
         """Start a new episode at steady state at the nominal point; return t = 0 measurements.
@@ -400,6 +472,7 @@ class ExtruderPlant:
         self._faults: dict[int, list[Any]] = {}
         self._last_pub: list[float | None] = [None] * len(TOPICS)
         self._build_noise()
+        self._reset_material()
         self._log.append(EventRecord(0.0, 'reset', {'seed': self.seed,
                                                     'profile': p.name,
                                                     'noise': self.noise_enabled}))
@@ -448,6 +521,8 @@ class ExtruderPlant:
             f_sp = self._f_cmd
         f_rep = self._feeder.step(f_sp)
         self._f_del = f_rep * self._bulk
+        if self._material is not None:
+            self._step_material()
         self._k += 1
         y = self._measure(self._process_values(n, dn / dt, f_rep), n)
         self._counters['steps'] += 1
@@ -516,6 +591,16 @@ class ExtruderPlant:
                             self._fmin, self._fmax)
         if f is not None:
             self._f_cmd = f
+        w = getattr(cmd, 'blend_fraction', None)
+        if w is not None:
+            if self._material is None:
+                self._counters['rejected_commands_invalid'] += 1
+                self._bad_once('blend_fraction', 'no_material', w,
+                               'ignored: the profile has no material section')
+            else:
+                w = self._check_cmd('blend_fraction', w, 0.0, 1.0)
+                if w is not None:
+                    self._w_cmd = w
 
     def _check_cmd(self, name: str, v: Any, lo: float, hi: float) -> float | None:
         kind = _number_kind(v)
@@ -604,6 +689,9 @@ class ExtruderPlant:
         dt = self.dt_s
         names = ([f'white:{t}' for t in TOPICS]
                  + ['ripple', 'surging', 'wander_t', 'wander_p', 'spikes'])
+        # The blend ratio noise's stream is spawned after every older one: those stay as they
+        # were before the material layer existed.
+        names.append('blend_ratio')
         rngs = dict(zip(names, (np.random.default_rng(s) for s in
                                 np.random.SeedSequence(self.seed).spawn(len(names)))))
         on = self.noise_enabled
@@ -636,6 +724,73 @@ class ExtruderPlant:
         self._spikes = SpeedSpikes(sk.gain_psi_per_rpm_s if on and sk.enabled else 0.0,
                                    sk.threshold_rpm_s, sk.time_constant_s, sk.jitter, dt,
                                    rngs['spikes'])
+        ms = self.profile.material
+        self._ratio_noise = WhiteNoise(ms.ratio_noise_std if on and ms is not None else 0.0,
+                                       rngs['blend_ratio'])
+        # Base amplitudes of the location A/B pressure noise, scaled by the blend.
+        self._ab_noise_base = (self._white[3].std, self._white[4].std,
+                               self._ripple[1].amplitude, self._ripple[2].amplitude)
+
+    def _reset_material(self) -> None:
+        """Fill the extruder with the initial blend (steady state); after the noise is built."""
+        mat = self._material
+        # Material offsets on the die signals (0 without material or at the reference blend).
+        self._mat_t = self._mat_p = self._mat_tq = 0.0
+        if mat is None:
+            return
+        w0 = self.profile.material.initial_blend_fraction  # type: ignore[union-attr]
+        self._w_cmd = self._w_lag = self._w_feed = w0
+        self._rtd.reset(w0)
+        self._w_die = math.nan     # forces the evaluation below
+        self._w_ab = math.nan
+        self._update_die_material(w0)
+        self._update_ab_noise(w0)
+        # Location A T_m follows the die T_m (with its material offset) through its lag.
+        self._lag_at.reset(self._mat_t)
+
+    def _step_material(self) -> None:
+        """Advance blend command -> feed throat -> die by one step (mass fed: delivered F)."""
+        wl = self._w_lag
+        wc = self._w_cmd
+        if wl != wc:
+            wl += self._w_alpha * (wc - wl)
+            if abs(wc - wl) < MassResidence.SNAP:
+                wl = wc
+            self._w_lag = wl
+        wf = wl
+        if self._ratio_noise.std and 0.0 < wl < 1.0:
+            # Two feeders with independent relative errors: dw = w (1 - w) (e1 - e2); the
+            # profile's std is the one at 50/50.  A single-resin feed has no ratio noise.
+            wf = wl + 4.0 * wl * (1.0 - wl) * self._ratio_noise.step()
+            wf = 0.0 if wf < 0.0 else (1.0 if wf > 1.0 else wf)
+        self._w_feed = wf
+        rtd = self._rtd
+        w_die = rtd.step(wf, self._f_del * self.dt_s / 3600.0)
+        if w_die != self._w_die:
+            self._update_die_material(w_die)
+        w_ab = rtd.middle
+        if w_ab != self._w_ab and (abs(w_ab - self._w_ab) > 1e-4 or w_ab == rtd.outlet):
+            # A change below 1e-4 (the ratio noise) moves the noise amplitude by < 1e-4
+            # relative: skipped until it adds up, or the blend has settled.
+            self._update_ab_noise(w_ab)
+
+    def _update_die_material(self, w_die: float) -> None:
+        mat = self._material
+        assert mat is not None
+        self._w_die = w_die
+        self._mi, self._eta, self._mat_t, self._mat_p, self._mat_tq = mat.die_state(w_die)
+
+    def _update_ab_noise(self, w_ab: float) -> None:
+        """Scale the location A/B pressure noise (white and ripple) for the blend there."""
+        mat = self._material
+        assert mat is not None
+        self._w_ab = w_ab
+        sc = mat.location_noise_scale(w_ab)
+        b = self._ab_noise_base
+        self._white[3].std = b[0] * sc
+        self._white[4].std = b[1] * sc
+        self._ripple[1].amplitude = b[2] * sc
+        self._ripple[2].amplitude = b[3] * sc
 
     def _process_values(self, n: float, dn_dt: float, f_rep: float) -> list[float]:
         """Advance the process one step (or evaluate at t = 0); return noise-free values.
@@ -701,13 +856,18 @@ class ExtruderPlant:
             d_p += self._spikes.step(dn_dt)
         tm = t_speed + t_feed + ppspec.melt_temperature_c * pp + coup + d_t
         pm = self._pm0 + p_speed + p_feed + ppspec.melt_pressure_psi * pp + block + d_p
+        # Deviations of the model without the material terms (location A/B pressure, torque).
         tm_dev = tm - self._tm_ref
         pm_dev = pm - self._pm0
+        # Material: the die signals move by the blend's offsets (exactly 0 at the reference
+        # blend or without material); location A T_m follows the die T_m, offset included.
+        tm = tm + self._mat_t
+        pm = pm + self._mat_p
         # ---- location A / B
         if first:
             ta_l, pa_l, pb_l = self._lag_at.y, self._lag_ap.y, self._lag_bp.y
         else:
-            ta_l = self._lag_at.step(tm_dev)
+            ta_l = self._lag_at.step(tm - self._tm_ref)
             pa_l = self._lag_ap.step(pm_dev)
             pb_l = self._lag_bp.step(pm_dev)
         ta = self._a_t.nominal + self._a_t.gain * ta_l
@@ -719,7 +879,7 @@ class ExtruderPlant:
         torque = (tq.nominal_nm * (tq.no_load_fraction + (1.0 - tq.no_load_fraction)
                                    * (fill / self._f0) * (ne / n0) ** tq.speed_exponent)
                   + tq.pressure_gain_nm_per_psi * pm_dev
-                  + tq.temperature_gain_nm_per_c * tm_dev + d_tq)
+                  + tq.temperature_gain_nm_per_c * tm_dev + d_tq + self._mat_tq)
         if n < self._nlo:
             # Below the model's speed range the screw is (nearly) at rest: no flow, no
             # torque; pressures fall to 0 and melt temperatures relax to the barrel's.
@@ -754,5 +914,10 @@ class ExtruderPlant:
                         f[2] = out[i]
                     out[i] = f[2]
         self._last_pub = out
+        if self._material is None:
+            return Measurements(round(self._k * self.dt_s, 9), out[0], out[1], out[2], out[3],
+                                out[4], out[5], out[6], out[7], tuple(out[8:8 + N_ZONES]),
+                                self._tripped)
         return Measurements(round(self._k * self.dt_s, 9), out[0], out[1], out[2], out[3], out[4],
-                            out[5], out[6], out[7], tuple(out[8:8 + N_ZONES]), self._tripped)
+                            out[5], out[6], out[7], tuple(out[8:8 + N_ZONES]), self._tripped,
+                            self._w_feed, self._mi, self._eta)

@@ -8,6 +8,10 @@ A profile (schema ``tse-plant/1``) is loaded with :func:`load_profile` from the 
 - ``thesis_ch7``: as ``thesis_ch6`` but T_m vs N from the three local models of Table 7.1
   blended by triangular memberships (eq. 7.3-7.5).
 
+Both carry the optional ``material`` section (:class:`MaterialSpec`: HDPE1/HDPE2 blends, melt
+index, viscosity, residence time; logic in :mod:`tse_sim.material`).  A profile without it
+(``material: null``) simulates the pure resin of the model with no blend input.
+
 A profile may start with ``extends: <name or relative path>``; it is then deep-merged over that
 profile.  Overrides (``load_profile(name, overrides={'drive.speed_offset_rpm': 0.0})`` or
 :meth:`PlantProfile.with_overrides`) are merged the same way, with dotted keys.  Every error
@@ -29,12 +33,15 @@ from typing import Any, Mapping
 
 import yaml
 
+from tse_sim.material import MIXING_RULES, blend_melt_index, fit_viscosity_law
+
 __all__ = [
     'BarrelSpec', 'ChannelSpec', 'DieBlockageSpec', 'DriftSpec', 'DriveSpec', 'EventsSpec',
-    'FeederSpec', 'LagSignalSpec', 'LocationSpec', 'MeltPressureSpec', 'MeltTemperatureSpec',
-    'MultimodelSpec', 'NoiseSpec', 'NominalSpec', 'PlantProfile', 'PolypropyleneSpec',
-    'ProfileError', 'RippleSpec', 'SCHEMA', 'SpeedSpikesSpec', 'SurgingSpec', 'TOPICS',
-    'TorqueSpec', 'TransformSpec', 'WanderSpec', 'available_profiles', 'load_profile',
+    'FeederSpec', 'LagSignalSpec', 'LocationSpec', 'MaterialEffectsSpec', 'MaterialSpec',
+    'MeltPressureSpec', 'MeltTemperatureSpec', 'MultimodelSpec', 'NoiseSpec', 'NominalSpec',
+    'PlantProfile', 'PolypropyleneSpec', 'ProfileError', 'ResidenceSpec', 'RippleSpec', 'SCHEMA',
+    'SpeedSpikesSpec', 'SurgingSpec', 'TOPICS', 'TorqueSpec', 'TransformSpec',
+    'ViscosityPointsSpec', 'WanderSpec', 'available_profiles', 'load_profile',
 ]
 
 SCHEMA = 'tse-plant/1'
@@ -540,6 +547,150 @@ class EventsSpec:
     die_blockage: DieBlockageSpec
 
 
+def _fraction_field(name: str, v: float) -> None:
+    if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+        raise FieldError(name, f'must be a mass fraction in [0, 1], got {v!r}')
+
+
+@dataclass(frozen=True)
+class ViscosityPointsSpec:
+    """Measured blend viscosities at the extruder's shear rate (thesis ch. 4: 48 s^-1).
+
+    Attributes
+    ----------
+    blend_fraction : tuple of float
+        HDPE1 mass fraction of each point, in [0, 1], strictly increasing.
+    viscosity_pa_s : tuple of float
+        Steady shear viscosity of each point, Pa*s, > 0.
+    """
+
+    blend_fraction: tuple[float, ...]
+    viscosity_pa_s: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.blend_fraction) < 2:
+            raise FieldError('blend_fraction', 'needs at least 2 points')
+        _len('viscosity_pa_s', self.viscosity_pa_s, len(self.blend_fraction))
+        for v in self.blend_fraction:
+            _fraction_field('blend_fraction', v)
+        if any(b <= a for a, b in zip(self.blend_fraction, self.blend_fraction[1:])):
+            raise FieldError('blend_fraction', f'must be strictly increasing, got '
+                                               f'{list(self.blend_fraction)!r}')
+        for v in self.viscosity_pa_s:
+            _pos('viscosity_pa_s', v)
+
+
+@dataclass(frozen=True)
+class ResidenceSpec:
+    """Residence-time distribution feed throat -> die at the nominal feed.
+
+    Run in mass coordinates (:class:`tse_sim.material.MassResidence`): a plug-flow hold-up
+    worth ``transport_delay_s`` at the nominal feed, then two equal well-mixed hold-ups sharing
+    the rest of ``mean_residence_s``.
+    """
+
+    transport_delay_s: float
+    mean_residence_s: float
+
+    def __post_init__(self) -> None:
+        _nonneg('transport_delay_s', self.transport_delay_s)
+        _pos('mean_residence_s', self.mean_residence_s)
+        if not self.transport_delay_s < self.mean_residence_s:
+            raise FieldError('transport_delay_s', 'must be < mean_residence_s')
+
+
+@dataclass(frozen=True)
+class MaterialEffectsSpec:
+    """How the blend moves the signals, relative to the reference blend.
+
+    With :math:`\\lambda = \\ln(\\eta/\\eta_{ref})`: die T_m += s_T lambda, die P_m +=
+    P_nominal (exp(beta lambda) - 1), torque += s_tau lambda; location A/B pressure noise
+    (white and ripple) x (1 + k_n w) / (1 + k_n w_ref).
+
+    Attributes
+    ----------
+    melt_temperature_c_per_ln_viscosity : float
+        s_T, degC per unit of ln(eta/eta_ref).
+    melt_pressure_viscosity_exponent : float
+        beta (die pressure ~ eta^beta at a fixed rate).
+    torque_nm_per_ln_viscosity : float
+        s_tau, N*m per unit of ln(eta/eta_ref).
+    location_noise_gain : float
+        k_n, > -1 (the noise scale must stay positive over [0, 1]).
+    """
+
+    melt_temperature_c_per_ln_viscosity: float
+    melt_pressure_viscosity_exponent: float
+    torque_nm_per_ln_viscosity: float = 0.0
+    location_noise_gain: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite('melt_temperature_c_per_ln_viscosity', self.melt_temperature_c_per_ln_viscosity)
+        _finite('melt_pressure_viscosity_exponent', self.melt_pressure_viscosity_exponent)
+        _finite('torque_nm_per_ln_viscosity', self.torque_nm_per_ln_viscosity)
+        if not (math.isfinite(self.location_noise_gain) and self.location_noise_gain > -1.0):
+            raise FieldError('location_noise_gain', f'must be > -1, got '
+                                                    f'{self.location_noise_gain!r}')
+
+
+@dataclass(frozen=True)
+class MaterialSpec:
+    """The material: a blend of HDPE1 (mass fraction w) in HDPE2 (:mod:`tse_sim.material`).
+
+    Attributes
+    ----------
+    hdpe1_melt_index_g_10min, hdpe2_melt_index_g_10min : float
+        Melt indices of the two resins (ASTM D1238, 190 degC, 2.16 kg), g/10 min; different.
+    viscosity : ViscosityPointsSpec
+        Blend viscosities the law eta = K MI^-k is fitted to (k must come out > 0).
+    residence : ResidenceSpec
+        Residence-time distribution.
+    effects : MaterialEffectsSpec
+        Effects on the signals.
+    mixing_rule : str
+        One of :data:`tse_sim.material.MIXING_RULES`.
+    reference_blend_fraction : float
+        The blend the dynamic model was identified on: every offset is 0 there.
+    initial_blend_fraction : float
+        Blend everywhere in the extruder at reset (and the held command).
+    ratio_noise_std : float
+        1-sigma of the fed fraction at a 50/50 blend; it scales with 4 w (1 - w) (two feeders
+        with independent relative errors: dw = w (1 - w) (e1 - e2)), so a single-resin feed has
+        none.  In [0, 0.1].
+    """
+
+    hdpe1_melt_index_g_10min: float
+    hdpe2_melt_index_g_10min: float
+    viscosity: ViscosityPointsSpec
+    residence: ResidenceSpec
+    effects: MaterialEffectsSpec
+    mixing_rule: str = 'log_additive'
+    reference_blend_fraction: float = 1.0
+    initial_blend_fraction: float = 1.0
+    ratio_noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        _pos('hdpe1_melt_index_g_10min', self.hdpe1_melt_index_g_10min)
+        _pos('hdpe2_melt_index_g_10min', self.hdpe2_melt_index_g_10min)
+        if self.hdpe1_melt_index_g_10min == self.hdpe2_melt_index_g_10min:
+            raise FieldError('hdpe2_melt_index_g_10min', 'must differ from HDPE1\'s (a blend '
+                                                         'of one resin has no blend input)')
+        if self.mixing_rule not in MIXING_RULES:
+            raise FieldError('mixing_rule', f'must be one of {list(MIXING_RULES)}, got '
+                                            f'{self.mixing_rule!r}')
+        _fraction_field('reference_blend_fraction', self.reference_blend_fraction)
+        _fraction_field('initial_blend_fraction', self.initial_blend_fraction)
+        if not (math.isfinite(self.ratio_noise_std) and 0.0 <= self.ratio_noise_std <= 0.1):
+            raise FieldError('ratio_noise_std', f'must be in [0, 0.1], got '
+                                                f'{self.ratio_noise_std!r}')
+        mi = [blend_melt_index(w, self.hdpe1_melt_index_g_10min, self.hdpe2_melt_index_g_10min,
+                               self.mixing_rule) for w in self.viscosity.blend_fraction]
+        _, k = fit_viscosity_law(mi, self.viscosity.viscosity_pa_s)
+        if not k > 0.0:
+            raise FieldError('viscosity', f'the fitted law eta = K MI^-k has k = {k:.4g}: the '
+                                          'viscosity must fall as the melt index rises')
+
+
 @dataclass(frozen=True)
 class PlantProfile:
     """A validated plant profile (schema ``tse-plant/1``).
@@ -562,6 +713,7 @@ class PlantProfile:
     barrel: BarrelSpec
     noise: NoiseSpec
     events: EventsSpec
+    material: MaterialSpec | None = None
     schema: str = SCHEMA
     source: str = field(default='<dict>', compare=False)
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)

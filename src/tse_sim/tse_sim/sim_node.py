@@ -29,12 +29,29 @@ Topics (relative, node run in namespace ``/tse``)
     held), an out-of-range one is clamped (profile ranges); both are counted, logged once per
     episode (until a good command arrives) and reported in the ``events`` topic.
 
+Material and lab (only when the profile has a ``material`` section; names from
+:mod:`tse_bringup.lab_result`)
+    Subscribed: ``feeder/blend/command`` (``std_msgs/Float64``, HDPE1 mass fraction 0-1,
+    ``COMMAND_QOS``; same rules as the other commands, range [0, 1]).  Published:
+    ``feeder/blend`` (fraction fed, with the 10 Hz measurements); ``quality/true_melt_index``
+    (g/10 min) and ``quality/true_viscosity`` (Pa*s) at 1 Hz of sim time (the simulator's
+    truth at the die, for scoring); ``quality/lab/result`` (``std_msgs/Float64MultiArray``,
+    ``layout.dim[0].label`` = ``LAB_RESULT_LABEL``, ``data`` = ``LabResult.to_array()``,
+    ``LATCHED_QOS``) and ``quality/lab/melt_index`` (``Float64``) when a lab result is ready:
+    the simulated lab (:mod:`tse_sim.lab_samples`) fills a container over ``lab.container_s``
+    every ``lab.interval_s`` and reports it ``lab.delay_s`` after the window.  Each container
+    and each result is also an ``events`` record (kinds ``lab_sample``, ``lab_result``).
+
 Services (``std_srvs/Trigger``)
     ``~/event/<kind>`` injects the event ``<kind>`` built from the current values of the
     parameters ``event.<kind>.<field>`` (table below); the response message is the event as
     JSON, or the reason it was refused.  ``~/event/clear`` ends every active event and fault.
     ``~/reset`` starts a new episode at the nominal point (time keeps running on ``/clock``:
-    the plant's own clock restarts, the published sim time continues).
+    the plant's own clock restarts, the published sim time continues; the blend goes back to
+    the profile's initial blend; containers in the lab keep their windows).
+    ``~/lab/sample`` (with a material section) starts a lab container now; the response
+    message is the sample as JSON (``sample_start_s``, ``sample_end_s``, ``ready_s``: the sim
+    time its result is published, ``on_demand``).
 
     ================  =====================================================================
     kind              parameters (defaults)
@@ -56,10 +73,14 @@ Parameters
     ``publish_rate_hz`` (read-only, 10 Hz = the plant step);
     ``real_time_factor`` (live, 1-200); ``start_paused`` (live); ``drive.speed_offset_rpm``
     (live, default from the profile's +1 rpm: the thesis's uncorrected one-way DAC offset);
-    the ``event.*`` parameters above (live).
+    the ``event.*`` parameters above (live); ``lab.interval_s`` (1800 s, 0 = on demand only),
+    ``lab.delay_s`` (1200 s), ``lab.container_s`` (50 s), ``lab.repeatability_pct`` (+-3 %,
+    a 2-sigma band), ``lab.viscosity_repeatability_pct`` (+-2 %), ``lab.seed`` (-1: derived
+    from ``seed``), all read-only (the lab is built once, with its windows in flight).
 
 Diagnostics (``/diagnostics``, 1 Hz wall): sim time, real-time factor set and achieved, late
-steps, drive trip state, active faults, and every plant counter.
+steps, drive trip state, active faults, every plant counter, and with material the blend
+(command and fed), the true melt index at the die and the lab samples pending.
 """
 from __future__ import annotations
 
@@ -69,18 +90,23 @@ import sys
 import time
 from typing import Any
 
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
-from tse_bringup.qos import COMMAND_QOS, MEASUREMENT_PUB_QOS
+from tse_bringup.qos import COMMAND_QOS, LATCHED_QOS, MEASUREMENT_PUB_QOS
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamFileError, ParamSpec, TseNode
+from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_INDEX_TOPIC,
+                                    LAB_RESULT_FIELDS, LAB_RESULT_LABEL, LAB_RESULT_TOPIC,
+                                    TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LabResult)
 from tse_bringup.node_main import run_node
 from tse_sim.events import EVENT_KINDS, SENSOR_FAULT_MODES, event_detail, event_from_dict
+from tse_sim.lab_samples import LabSample, LabSampler
 from tse_sim.plant import Commands, ExtruderPlant, Measurements, measurement_topics
 from tse_sim.profile import TOPICS, load_profile
 
@@ -90,6 +116,7 @@ NODE_NAME = 'extruder_sim'
 _MAX_BURST = 20          # plant steps per timer tick at most
 _MIN_TICK_S = 0.002      # shortest wall period of the pacing timer
 _PAUSED_REPUBLISH_S = 0.5
+_LAB_STREAM = 0x1AB      # mixed with the node seed into the lab's own seed (lab.seed = -1)
 
 #: ``event.<kind>.<field>`` parameters: (field, default, description, unit, min, max, choices).
 EVENT_PARAMS: dict[str, list[tuple[str, Any, str, str, float | None, float | None,
@@ -146,7 +173,29 @@ def _param_specs() -> list[ParamSpec]:
         for name, default, text, unit, lo, hi, choices in fields:
             specs.append(ParamSpec(f'event.{kind}.{name}', default, f'{kind} event: {text}',
                                    unit, lo, hi, choices=choices))
+    specs += [
+        ParamSpec('lab.interval_s', 1800.0, 'time between scheduled lab containers (0: on '
+                  'demand only, ~/lab/sample); with a material section only', 's', 0.0, 86400.0,
+                  read_only=True),
+        ParamSpec('lab.delay_s', 1200.0, 'time from the end of a container to its lab result',
+                  's', 0.0, 86400.0, read_only=True),
+        ParamSpec('lab.container_s', 50.0, 'time to fill one container at the die', 's',
+                  0.1, 3600.0, read_only=True),
+        ParamSpec('lab.repeatability_pct', 3.0, 'melt-index repeatability, +- as a 2-sigma '
+                  'band (sigma = half)', '%', 0.0, 50.0, read_only=True),
+        ParamSpec('lab.viscosity_repeatability_pct', 2.0, 'viscosity repeatability, +- as a '
+                  '2-sigma band (assumption)', '%', 0.0, 50.0, read_only=True),
+        ParamSpec('lab.seed', -1, "seed of the lab's errors (-1: derived from seed)", '',
+                  -1, 2**31 - 1, read_only=True),
+    ]
     return specs
+
+
+def _lab_reason(p: dict[str, Any]) -> str | None:
+    if 0.0 < p['lab.interval_s'] < p['lab.container_s']:
+        return (f"lab.interval_s={p['lab.interval_s']} must be 0 (on demand only) or >= "
+                f"lab.container_s={p['lab.container_s']}")
+    return None
 
 
 class SimNode(TseNode):
@@ -155,6 +204,9 @@ class SimNode(TseNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, param_specs=_param_specs(), **kwargs)
         p = self.params
+        reason = _lab_reason(p)
+        if reason:
+            raise ParamFileError(reason)
         overrides = {f'noise.{k}.enabled': False for k in ('wander', 'drift')
                      if not p[f'noise.{k}']}
         profile = load_profile(p['profile'], overrides=overrides)
@@ -186,6 +238,7 @@ class SimNode(TseNode):
                                 lambda req, res, kind=kind: self._on_event(kind, res))
         self.create_service(Trigger, '~/event/clear', self._on_clear)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self._setup_material(p)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         self._spinning = False
@@ -211,6 +264,30 @@ class SimNode(TseNode):
         self.get_logger().info(
             f'profile {profile.name}, seed {p["seed"]}, noise {p["noise"]}, '
             f'x{p["real_time_factor"]:g} real time{" (paused)" if self._paused else ""}')
+
+    def _setup_material(self, p: dict[str, Any]) -> None:
+        """Blend command, blend/truth/lab publishers, the lab and its service (material only)."""
+        self._has_material = self.plant.material is not None
+        self._new_blend: float | None = None
+        self._last_truth_s = -math.inf     # sim second of the last truth publication
+        self._last_lab_t: float | None = None
+        self._lab_results = 0
+        self.lab: LabSampler | None = None
+        if not self._has_material:
+            return
+        self._blend_pub = self.create_publisher(Float64, BLEND_TOPIC, MEASUREMENT_PUB_QOS)
+        self._true_mi_pub = self.create_publisher(Float64, TRUE_MELT_INDEX_TOPIC,
+                                                  MEASUREMENT_PUB_QOS)
+        self._true_eta_pub = self.create_publisher(Float64, TRUE_VISCOSITY_TOPIC,
+                                                   MEASUREMENT_PUB_QOS)
+        self._lab_pub = self.create_publisher(Float64MultiArray, LAB_RESULT_TOPIC, LATCHED_QOS)
+        self._lab_mi_pub = self.create_publisher(Float64, LAB_MELT_INDEX_TOPIC, LATCHED_QOS)
+        self.create_subscription(Float64, BLEND_COMMAND_TOPIC, self._on_blend, COMMAND_QOS)
+        seed = p['lab.seed'] if p['lab.seed'] >= 0 else [p['seed'], _LAB_STREAM]
+        self.lab = LabSampler(p['lab.interval_s'], p['lab.delay_s'], p['lab.container_s'],
+                              p['lab.repeatability_pct'], p['lab.viscosity_repeatability_pct'],
+                              rng=np.random.default_rng(seed))
+        self.create_service(Trigger, '~/lab/sample', self._on_lab_sample)
 
     # -- time -------------------------------------------------------------------------------
     @property
@@ -252,11 +329,13 @@ class SimNode(TseNode):
 
     def _step(self) -> None:
         cmd = None
-        if self._new_speed is not None or self._new_feed is not None:
+        if (self._new_speed is not None or self._new_feed is not None
+                or self._new_blend is not None):
             held = self.plant.held_commands
             cmd = Commands(held.screw_speed_rpm if self._new_speed is None else self._new_speed,
-                           held.feed_rate_kg_h if self._new_feed is None else self._new_feed)
-            self._new_speed = self._new_feed = None
+                           held.feed_rate_kg_h if self._new_feed is None else self._new_feed,
+                           self._new_blend)       # None: the held blend is kept
+            self._new_speed = self._new_feed = self._new_blend = None
         self._publish_sample(self.plant.step(cmd))
 
     # -- publishing -------------------------------------------------------------------------
@@ -269,7 +348,48 @@ class SimNode(TseNode):
                 self._pubs[topic].publish(Float64(data=float(value)))
                 self._published += 1
         self._publish_setpoints()
+        if self._has_material:
+            self._publish_material(m)
         self._publish_events()
+
+    def _publish_material(self, m: Measurements) -> None:
+        """Blend (10 Hz), truth (1 Hz of sim time), and the lab: step it, publish results."""
+        t = self.sim_time_s
+        if m.blend_fraction is not None:
+            self._blend_pub.publish(Float64(data=float(m.blend_fraction)))
+        second = math.floor(t + 1e-6)
+        if second > self._last_truth_s and m.melt_index_g_10min is not None:
+            self._last_truth_s = second
+            self._true_mi_pub.publish(Float64(data=float(m.melt_index_g_10min)))
+            self._true_eta_pub.publish(Float64(data=float(m.viscosity_pa_s)))
+        lab = self.lab
+        assert lab is not None
+        if self._last_lab_t is None or t > self._last_lab_t + 1e-9:  # a reset repeats t
+            self._last_lab_t = t
+            for sample in lab.step(t, m.melt_index_g_10min, m.viscosity_pa_s):
+                self._node_event('lab_sample', sample.to_dict())
+        for result in lab.pop_ready(t):
+            self._publish_lab_result(result)
+
+    def _publish_lab_result(self, result: LabResult) -> None:
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=LAB_RESULT_LABEL,
+                                              size=len(LAB_RESULT_FIELDS),
+                                              stride=len(LAB_RESULT_FIELDS))]
+        msg.data = result.to_array()
+        self._lab_pub.publish(msg)
+        self._lab_mi_pub.publish(Float64(data=float(result.melt_index_g_10min)))
+        self._lab_results += 1
+        self._node_event('lab_result', dict(zip(LAB_RESULT_FIELDS, result.to_array())))
+        self.get_logger().info(
+            f'lab result: MI {result.melt_index_g_10min:.3f} g/10 min, viscosity '
+            f'{result.viscosity_pa_s:.0f} Pa*s, sample {result.sample_start_s:.1f}-'
+            f'{result.sample_end_s:.1f} s')
+
+    def _node_event(self, kind: str, detail: dict[str, Any]) -> None:
+        """Publish a record of the node itself (lab) on ``events``, like the plant's."""
+        d = {'time_s': round(self.sim_time_s, 9), 'kind': kind, 'detail': detail}
+        self._events_pub.publish(String(data=json.dumps(d, default=str)))
 
     def _publish_setpoints(self) -> None:
         held = self.plant.held_commands
@@ -282,6 +402,10 @@ class SimNode(TseNode):
             if value is not None:
                 self._pubs[topic].publish(Float64(data=float(value)))
         self._publish_setpoints()
+        if self._has_material:
+            w = self.plant.blend_at_feed
+            if w is not None:
+                self._blend_pub.publish(Float64(data=float(w)))
 
     def _publish_clock(self) -> None:
         ns = int(round(self.sim_time_s * 1e9))
@@ -311,6 +435,25 @@ class SimNode(TseNode):
         self._new_feed = msg.data
         self._check_command('feed rate', msg.data, self.plant.profile.feeder.feed_range_kg_h,
                             'kg/h')
+
+    def _on_blend(self, msg: Float64) -> None:
+        self._new_blend = msg.data
+        self._check_command('blend', msg.data, (0.0, 1.0), '(HDPE1 mass fraction)')
+
+    def _on_lab_sample(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        assert self.lab is not None
+        try:
+            sample: LabSample = self.lab.request(self.sim_time_s)
+        except (RuntimeError, ValueError) as exc:
+            res.success = False
+            res.message = str(exc)
+            return res
+        self._node_event('lab_sample', sample.to_dict())
+        res.success = True
+        res.message = json.dumps(sample.to_dict())
+        self.get_logger().info(f'lab sample {sample.start_s:.1f}-{sample.end_s:.1f} s, result '
+                               f'at {sample.ready_s:.1f} s')
+        return res
 
     def _check_command(self, what: str, value: float, limits: tuple[float, ...],
                        unit: str) -> None:
@@ -397,6 +540,15 @@ class SimNode(TseNode):
                   'drive_tripped': plant.drive_tripped,
                   'speed_command_rpm': plant.held_commands.screw_speed_rpm,
                   'feed_command_kg_h': plant.held_commands.feed_rate_kg_h}
+        if self.lab is not None:
+            values.update({'blend_command': plant.held_commands.blend_fraction,
+                           'blend_fraction': plant.blend_at_feed,
+                           'blend_at_die': plant.blend_at_die,
+                           'true_melt_index_g_10min': plant.true_melt_index,
+                           'true_viscosity_pa_s': plant.true_viscosity_pa_s,
+                           'lab_samples_pending': self.lab.pending,
+                           'lab_samples_taken': self.lab.samples_taken,
+                           'lab_results_published': self._lab_results})
         values.update(plant.counters)
         return [self.make_status(level, message, values)]
 

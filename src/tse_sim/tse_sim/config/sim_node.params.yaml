@@ -8,3 +8,8 @@
     event:
       die_blockage:
         pressure_jump_psi: 100.0   # die blockage event size
+    lab:                         # simulated MI lab (profiles with a material section)
+      interval_s: 1800.0         # a container every 30 min (0: on demand only, ~/lab/sample)
+      delay_s: 1200.0            # result 20 min after the container is full
+      container_s: 50.0          # 50 s containers, as in the thesis's blend runs
+      repeatability_pct: 3.0     # +-3 % as a 2-sigma band

@@ -143,3 +143,28 @@ events:
     melt_pressure_psi: 250.0      # P_m rises [thesis]
   die_blockage:
     time_constant_s: 1.0
+
+# The material (tse_sim.material): a blend of HDPE1 (mass fraction w, topic feeder/blend) in
+# HDPE2.  The dynamic model above was identified on pure HDPE1 [thesis], so that is the
+# reference blend: there every material offset is exactly 0.
+material:
+  hdpe1_melt_index_g_10min: 4.9   # [thesis] SCLAIR 2907
+  hdpe2_melt_index_g_10min: 1.2   # [thesis] SCLAIR 19G
+  # ln MI = w ln MI1 + (1 - w) ln MI2, the usual rule for miscible PE blends (assumption; the
+  # thesis gives no blend MI): 1.83 g/10 min at 30 %, 2.42 at 50 %, 3.21 at 70 % HDPE1.
+  mixing_rule: log_additive
+  viscosity:                      # [thesis] at the extruder's 48 s^-1; eta = K MI^-k is fitted
+    blend_fraction: [0.3, 0.5, 0.7]        # to these on the logs and extrapolated outside
+    viscosity_pa_s: [1570.0, 1270.0, 1155.0]
+  reference_blend_fraction: 1.0   # [thesis] the ch. 6 model's resin: pure HDPE1
+  initial_blend_fraction: 1.0
+  ratio_noise_std: 0.002          # assumption: 1 sigma of w at 50/50, x 4 w (1 - w)
+  residence:                      # in mass coordinates: scales with 1/throughput
+    transport_delay_s: 30.0       # [thesis] as events.polypropylene, at the nominal 6 kg/h
+    mean_residence_s: 98.0        # [thesis]
+  effects:
+    melt_temperature_c_per_ln_viscosity: 8.0   # assumption: die T_m += 8 ln(eta/eta_ref)
+    melt_pressure_viscosity_exponent: 1.0      # assumption: die P_m ~ eta at a fixed rate
+    torque_nm_per_ln_viscosity: 0.0            # [thesis] no usable torque-MI correlation
+    location_noise_gain: 1.0      # assumption: P_m noise at A/B x (1 + w)/(1 + w_ref) [thesis:
+                                  # it grows with HDPE1]
