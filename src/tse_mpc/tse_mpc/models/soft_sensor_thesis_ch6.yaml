@@ -25,5 +25,5 @@ viscosity:
   samples: 47
   per_ln_melt_index: -0.5409255247705731
 provenance: {record: 'bench_soft_sensor.py training day, seed 100, 24 h', samples: 47, r_squared: 0.9741417065456345,
-  date: '2026-12-22T03:52:41Z', lab_results: 47, skipped: 0, fitted_by: tse_ident.soft_sensor_fit,
+  date: '2026-12-22T04:04:58Z', lab_results: 47, skipped: 0, fitted_by: tse_ident.soft_sensor_fit,
   process_model: thesis_ch6}
