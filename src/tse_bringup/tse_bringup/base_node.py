@@ -303,6 +303,15 @@ class TseNode(Node):
             logger.warn(message)
         return True
 
+    def log_answer(self, what: str, res: Any) -> Any:
+        """Log a service answer (``success``, ``message``): info when done, warn when refused."""
+        # one call site per severity: rclpy refuses a severity change at one call site
+        if res.success:
+            self.get_logger().info(f'{what}: {res.message}')
+        else:
+            self.get_logger().warn(f'{what} refused: {res.message}')
+        return res
+
     def end_episode(self, key: str, message: str | None = None) -> None:
         """Close the episode of ``key`` (log the recovery if one was logged)."""
         if key in self._once.active:

@@ -264,11 +264,7 @@ class MultimodelControllerNode(TseNode):
         else:
             res.success, res.message = True, 'already ' + ('AUTO' if self.loop.auto
                                                            else 'MANUAL')
-        if res.success:     # one call site per severity (rclpy's logger insists)
-            self.get_logger().info(res.message)
-        else:
-            self.get_logger().warn(f'enable refused: {res.message}')
-        return res
+        return self.log_answer(f'enable={req.data}', res)
 
     # -- helpers ----------------------------------------------------------------------------
     def fresh(self, value: float | None, t: float | None, timeout: float) -> float | None:

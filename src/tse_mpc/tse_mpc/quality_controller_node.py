@@ -246,11 +246,7 @@ class QualityControllerNode(TseNode):
                            f'{self.params["stale_timeout_s"]:g} s ({why}): staying in MANUAL')
         else:
             res.success, res.message = self.controller.set_auto(True, blend)
-        if res.success:     # one call site per severity (rclpy's logger insists)
-            self.get_logger().info(f'enable={req.data}: {res.message}')
-        else:
-            self.get_logger().warn(f'enable={req.data} refused: {res.message}')
-        return res
+        return self.log_answer(f'enable={req.data}', res)
 
     def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         self.controller.reset()
