@@ -16,7 +16,8 @@ from typing import TextIO
 
 import numpy as np
 
-from tse_bringup.bag_reader import FLOAT64, BagReadError, bag_info, read_bag_series
+from tse_bringup.bag_reader import (FLOAT64, BagReadError, bag_info, describe_reversals,
+                                    read_bag_series, stamp_reversals)
 
 __all__ = ['ExportError', 'time_base', 'zoh_align', 'align_series', 'ExportReport',
            'export_csv', 'MAX_ROWS']
@@ -119,6 +120,7 @@ class ExportReport:
     rate_hz: float
     start_ns: int
     skipped: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     def describe(self) -> str:
         """Human summary."""
@@ -126,6 +128,7 @@ class ExportReport:
         lines = [f'wrote {self.rows} rows x {len(self.columns)} topics at {self.rate_hz:g} Hz '
                  f'to {where}']
         lines += [f'  skipped {t}: {why}' for t, why in sorted(self.skipped.items())]
+        lines += self.warnings
         return '\n'.join(lines)
 
 
@@ -155,6 +158,10 @@ def export_csv(bag_path: str | Path, out: str | Path | TextIO, *, rate_hz: float
     -----
     Columns: ``time_s`` (s from the first tick), ``stamp_ns`` (absolute ROS time of the tick,
     ns), then one column per topic named as in the bag.
+
+    An exported topic whose stamps go backwards in the bag (two episodes interleaved, e.g. a
+    restarted simulator clock; :func:`~tse_bringup.bag_reader.stamp_reversals`) is still
+    exported in time order, and :attr:`ExportReport.warnings` says so.
     """
     skipped: dict[str, str] = {}
     if topics is None:
@@ -174,8 +181,10 @@ def export_csv(bag_path: str | Path, out: str | Path | TextIO, *, rate_hz: float
     ticks, table = align_series(series, rate_hz, start_ns=start_ns, end_ns=end_ns,
                                 max_rows=max_rows)
     columns = list(series)
+    warnings = describe_reversals(stamp_reversals(bag_path, columns))
     report = ExportReport(None if not isinstance(out, (str, Path)) else Path(out),
-                          int(ticks.size), columns, float(rate_hz), int(ticks[0]), skipped)
+                          int(ticks.size), columns, float(rate_hz), int(ticks[0]), skipped,
+                          warnings)
     if isinstance(out, (str, Path)):
         with open(out, 'w', encoding='utf-8', newline='') as fh:
             _write(fh, ticks, table, columns, na_rep)

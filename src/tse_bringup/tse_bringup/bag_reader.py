@@ -3,6 +3,11 @@
 Works on any rosbag2 bag ``rosbags`` reads (MCAP or sqlite3 storage, ours or ``ros2 bag``'s).
 A bag the recorder did not close (``kill -9``) has no ``metadata.yaml``: reading it raises
 :class:`BagIncompleteError` naming ``tse recover``. No ROS import.
+
+The series come back in time-stamp order (``rosbags`` merges by stamp), which hides a bag in
+which two episodes interleave (a restarted simulator starts sim time at 0 again):
+:func:`stamp_reversals` reads the stamps in the order they were written and reports every
+topic whose stamps go backwards; ``tse export`` and ``tse bag-info`` print it as a warning.
 """
 from __future__ import annotations
 
@@ -19,7 +24,8 @@ from tse_bringup.bag_writer import RECORDING_MARKER, default_typestore
 
 __all__ = ['FLOAT64', 'STRING', 'BagReadError', 'BagIncompleteError', 'TopicInfo', 'BagInfo',
            'bag_info', 'read_bag_series', 'read_bag_strings', 'resolve_topic',
-           'decode_float64']
+           'decode_float64', 'StampReversal', 'stamp_reversals', 'describe_reversals',
+           'read_bag_diagnostics', 'REVERSAL_TOLERANCE_S']
 
 FLOAT64 = 'std_msgs/msg/Float64'
 STRING = 'std_msgs/msg/String'
@@ -243,5 +249,151 @@ def read_bag_strings(bag_path: str | Path, topics: Sequence[str] | None = None, 
                 texts.append(str(msg.data))
         return {name: (np.asarray(t, dtype=np.int64), texts)
                 for name, (t, texts) in out.items()}
+    finally:
+        reader.close()
+
+
+REVERSAL_TOLERANCE_S = 1.0
+"""Default backward step (s) :func:`stamp_reversals` ignores. Under sim time the recorder
+stamps each message with its publication time mapped onto ``/clock``; the messages of two
+publishers of one topic (``/diagnostics``, ``/rosout``) can arrive some ms of wall time out of
+order, which at 50-100x real time is up to about a second of sim time. A restarted episode
+goes back by its whole length."""
+
+
+@dataclass(frozen=True)
+class StampReversal:
+    """Where one topic's stamps go backwards in write order.
+
+    Attributes
+    ----------
+    topic : str
+    count : int
+        Backward steps (from one message to the next) larger than the tolerance.
+    largest_back_s : float
+        The largest one (s).
+    first_index : int
+        Index (in write order, from 0) of the first message that went back.
+    first_from_ns, first_to_ns : int
+        Stamps before and after that first step (ns).
+    """
+
+    topic: str
+    count: int
+    largest_back_s: float
+    first_index: int
+    first_from_ns: int
+    first_to_ns: int
+
+    def describe(self) -> str:
+        """One line of warning."""
+        return (f'{self.topic}: stamps go back {self.count} time(s), the first at message '
+                f'{self.first_index} from {self.first_from_ns * 1e-9:.3f} s to '
+                f'{self.first_to_ns * 1e-9:.3f} s, the largest by {self.largest_back_s:.3f} s '
+                '(two recordings interleave, e.g. a restarted simulator clock)')
+
+
+def _stamps_in_write_order(bag_path: Path):
+    """Yield ``(topic, stamp_ns)`` of every message of the bag's storage files, as written."""
+    import sqlite3
+
+    from tse_bringup.bag_recover import PartialMcap
+    files = sorted(p for p in bag_path.iterdir() if p.suffix in ('.mcap', '.db3'))
+    for f in files:
+        if f.suffix == '.mcap':
+            topics: dict[int, str] = {}
+            for kind, item in PartialMcap(f).records():
+                if kind == 'channel':
+                    topics[item.id] = item.topic
+                elif kind == 'message' and item[0] in topics:
+                    yield topics[item[0]], int(item[1])
+        else:
+            conn = sqlite3.connect(f'file:{f}?mode=ro', uri=True)
+            try:
+                names = dict(conn.execute('SELECT id, name FROM topics'))
+                for tid, stamp in conn.execute(
+                        'SELECT topic_id, timestamp FROM messages ORDER BY id'):
+                    yield names.get(tid, str(tid)), int(stamp)
+            finally:
+                conn.close()
+
+
+def stamp_reversals(bag_path: str | Path, topics: Sequence[str] | None = None, *,
+                    tolerance_s: float = REVERSAL_TOLERANCE_S) -> dict[str, StampReversal]:
+    """Topics whose stamps go backwards (by more than ``tolerance_s``) in write order.
+
+    Parameters
+    ----------
+    bag_path : str or Path
+        Bag directory (MCAP or sqlite3 storage).
+    topics : sequence of str, optional
+        Topics to look at (names resolved as in :func:`read_bag_series`); default every one.
+    tolerance_s : float
+        Backward steps up to this many seconds are ignored (see :data:`REVERSAL_TOLERANCE_S`).
+
+    Returns
+    -------
+    dict[str, StampReversal]
+        Only the topics that go back; keyed like ``topics`` (or by bag topic name).
+    """
+    path = Path(bag_path)
+    if not path.is_dir():
+        raise BagReadError(f'bag {path} is not a bag directory')
+    if tolerance_s < 0 or not np.isfinite(tolerance_s):
+        raise ValueError(f'tolerance_s={tolerance_s} must be finite and >= 0')
+    tol = int(round(tolerance_s * 1e9))
+    last: dict[str, int] = {}
+    index: dict[str, int] = {}
+    found: dict[str, list] = {}
+    for topic, stamp in _stamps_in_write_order(path):
+        i = index.get(topic, 0)
+        index[topic] = i + 1
+        prev = last.get(topic)
+        if prev is not None and stamp < prev - tol:
+            back = (prev - stamp) * 1e-9
+            r = found.get(topic)
+            if r is None:
+                found[topic] = [1, back, i, prev, stamp]
+            else:
+                r[0] += 1
+                r[1] = max(r[1], back)
+        last[topic] = stamp
+    keys: dict[str, str] = {t: t for t in found}
+    if topics is not None:
+        keys = {}
+        for name in ([topics] if isinstance(topics, str) else topics):
+            hit = resolve_topic(name, index)
+            if hit is not None and hit in found:
+                keys[hit] = name
+    return {keys[t]: StampReversal(t, *found[t]) for t in found if t in keys}
+
+
+def describe_reversals(reversals: dict[str, StampReversal]) -> list[str]:
+    """Warning lines for :func:`stamp_reversals` (empty when nothing goes back)."""
+    return [f'warning: {r.describe()}' for _, r in sorted(reversals.items())]
+
+
+def read_bag_diagnostics(bag_path: str | Path, name: str, topic: str = '/diagnostics'
+                         ) -> list[tuple[int, str, dict[str, str]]]:
+    """Statuses named ``name`` (exactly, e.g. ``'/tse/extruder_sim'``) from the diagnostics.
+
+    Returns
+    -------
+    list of (stamp_ns, message, values)
+        In time order; ``values`` maps each key to its text.
+    """
+    reader = _open(bag_path)
+    try:
+        conns = [c for c in reader.connections
+                 if c.topic == topic and c.msgtype == 'diagnostic_msgs/msg/DiagnosticArray']
+        out = []
+        if conns:
+            for conn, t_ns, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                for st in msg.status:
+                    if st.name == name:
+                        out.append((int(t_ns), str(st.message),
+                                    {kv.key: kv.value for kv in st.values}))
+        return out
     finally:
         reader.close()

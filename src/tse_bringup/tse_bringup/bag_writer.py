@@ -48,7 +48,7 @@ __all__ = [
     'BagExistsError', 'UnknownMessageType', 'default_bag_name', 'validate_bag_name',
     'BagWriter', 'BagSummary', 'TopicCounters', 'BagRecorder', 'RecorderStats',
     'default_typestore', 'TopicSelection', 'subscription_qos', 'CLOCK_TYPE', 'DEFAULT_TOPICS',
-    'decode_clock', 'SimClockMap', 'PublishTimeStamper',
+    'decode_clock', 'SimClockMap', 'PublishTimeStamper', 'SequenceTracker', 'encode_string',
 ]
 
 STORAGES = ('mcap', 'sqlite3')
@@ -372,8 +372,9 @@ class TopicCounters:
     messages, bytes : int
         Written so far (bytes of CDR payload).
     lost : int
-        Messages missing between consecutive publication sequence numbers (single publisher
-        only; a DDS-level loss before the recorder saw them).
+        Messages missing between consecutive publication sequence numbers of one publisher
+        (a DDS-level loss before the recorder saw them); see :class:`SequenceTracker` for how
+        the messages of several publishers on one topic are told apart.
     superseded : int
         Messages received before the clock started that a later one replaced.
     """
@@ -386,6 +387,83 @@ class TopicCounters:
     superseded: int = 0
     last_seq: int | None = None
     check_gaps: bool = True
+
+
+class SequenceTracker:
+    """Messages lost per publisher from publication sequence numbers, without publisher ids.
+
+    Each DDS writer numbers its samples 1, 2, 3, ... and a reader receives one writer's
+    samples in that order, so a topic's arrivals are an interleaving of one increasing run per
+    publisher. rclpy Jazzy's message info (``take_message(..., raw=True)`` and the
+    ``(msg, info)`` callback) carries ``source_timestamp``, ``received_timestamp``,
+    ``publication_sequence_number`` and ``reception_sequence_number`` but not the publisher
+    GID, so the runs are told apart here: a sequence number continues the run whose last
+    number is the largest one below it; none below it opens a new run (a publisher that
+    joined or restarted: no loss). A jump ``a -> b`` is counted as lost at once but kept
+    tentative until the run's next number confirms it: a number between ``a`` and ``b``
+    arriving first shows that ``b`` was a second publisher's, and the count is taken back.
+
+    With one publisher this is exactly "a jump of k counts k - 1 lost". A second publisher on
+    the topic (an operator's, a test's) no longer looks like loss (the recorder once reported
+    71,303 lost messages on a bag that held every simulator sample). Two publishers whose
+    numbers overlap can make a real loss look smaller, never larger than the gaps seen.
+
+    Parameters
+    ----------
+    max_runs : int
+        Runs kept (the least recently continued one is dropped beyond).
+    """
+
+    def __init__(self, max_runs: int = 8) -> None:
+        if max_runs < 1:
+            raise ValueError(f'max_runs={max_runs} must be >= 1')
+        self.max_runs = max_runs
+        # per run: [last seq, seq before a tentative jump or None, tentative loss, last use]
+        self._runs: list[list[Any]] = []
+        self._uses = 0
+        self.lost = 0
+
+    @property
+    def runs(self) -> int:
+        """Publishers (runs of sequence numbers) seen and kept."""
+        return len(self._runs)
+
+    def reset(self) -> None:
+        """Forget the runs (the publishers changed); the count of lost messages stays."""
+        self._runs = []
+
+    def observe(self, seq: int) -> int:
+        """Take sequence number ``seq``; return the change of :attr:`lost` (may be < 0)."""
+        self._uses += 1
+        best, best_key, shadow = None, -1, False
+        for run in self._runs:
+            if run[0] < seq and run[0] > best_key:
+                best, best_key, shadow = run, run[0], False
+            if run[1] is not None and run[1] < seq < run[0] and run[1] > best_key:
+                best, best_key, shadow = run, run[1], True
+        before = self.lost
+        if best is None:
+            self._add_run([seq, None, 0, self._uses])
+        elif shadow:
+            # ``best[0]`` was another publisher's first number: split the run, undo the loss
+            self.lost -= best[2]
+            foreign = [best[0], None, 0, best[3]]
+            best[:] = [seq, None, 0, self._uses]
+            self._add_run(foreign)
+            self.lost += seq - best_key - 1
+            if seq - best_key - 1 > 0:
+                best[1], best[2] = best_key, seq - best_key - 1
+        else:
+            gap = seq - best[0] - 1
+            best[1], best[2] = (best[0], gap) if gap > 0 else (None, 0)
+            best[0], best[3] = seq, self._uses
+            self.lost += gap
+        return self.lost - before
+
+    def _add_run(self, run: list[Any]) -> None:
+        self._runs.append(run)
+        if len(self._runs) > self.max_runs:
+            self._runs.remove(min(self._runs, key=lambda r: r[3]))
 
 
 @dataclass(frozen=True)
@@ -430,6 +508,7 @@ class BagRecorder:
         self._monotonic = monotonic
         self.flush_period_s = flush_period_s
         self.counters: list[TopicCounters] = []
+        self._sequences: list[SequenceTracker] = []
         self._held: dict[int, bytes | memoryview] = {}
         self.flushes = 0
         self._last_flush = monotonic()
@@ -452,28 +531,34 @@ class BagRecorder:
         handle = self.writer.add_topic(topic, msgtype, offered_qos=offered_qos, msgdef=msgdef,
                                        rihs01=rihs01)
         self.counters.append(TopicCounters(topic, msgtype, check_gaps=publishers == 1))
+        self._sequences.append(SequenceTracker())
         return handle
 
     def set_publisher_count(self, handle: int, publishers: int) -> None:
-        """Sequence gaps are meaningful only with exactly one publisher on the topic."""
+        """The topic's publishers changed between one and several: start the runs afresh.
+
+        Loss is counted per publisher (:class:`SequenceTracker`) whatever their number; a
+        change of the count forgets the runs so that a publisher that left does not pair up
+        with one that came.
+        """
         c = self.counters[handle]
         check = publishers == 1
         if check != c.check_gaps:
             c.check_gaps = check
             c.last_seq = None
+            self._sequences[handle].reset()
 
     def record(self, handle: int, data: bytes | memoryview, stamp_ns: int,
                seq: int | None = None) -> None:
         """Record one message received at ``stamp_ns`` (ns, ROS time).
 
         ``seq`` is the publisher's sequence number, when the middleware provides it: a jump
-        counts the skipped messages as lost.
+        within one publisher's numbers counts the skipped messages as lost
+        (:class:`SequenceTracker`).
         """
         c = self.counters[handle]
-        if seq is not None and c.check_gaps:
-            last = c.last_seq
-            if last is not None and seq > last + 1:
-                c.lost += seq - last - 1
+        if seq is not None:
+            c.lost += self._sequences[handle].observe(seq)
             c.last_seq = seq
         if stamp_ns <= 0:
             if handle in self._held:
@@ -633,6 +718,12 @@ def subscription_qos(offered: Sequence[Qos]) -> tuple[QosReliability, QosDurabil
 
 _CLOCK_LE = struct.Struct('<iI')
 _CLOCK_BE = struct.Struct('>iI')
+
+
+def encode_string(text: str) -> bytes:
+    """CDR (little endian) of a ``std_msgs/msg/String`` holding ``text``."""
+    raw = text.encode('utf-8') + b'\x00'
+    return b'\x00\x01\x00\x00' + struct.pack('<I', len(raw)) + raw
 
 
 def decode_clock(data: bytes | memoryview) -> int:

@@ -86,7 +86,8 @@ def register_export(subparsers: argparse._SubParsersAction) -> None:
         description='One row per tick of a RATE Hz time base from the first sample, one '
         'column per Float64 topic holding its latest value at the tick (zero-order hold; NaN '
         'before its first sample), like the 10 Hz spreadsheets of the thesis. Columns: '
-        'time_s, stamp_ns, then the topics.')
+        'time_s, stamp_ns, then the topics. Warns (stderr) about a topic whose stamps go '
+        'backwards in the bag (two episodes interleaved, e.g. a restarted sim clock).')
     p.add_argument('bag', type=Path, help='bag directory')
     p.add_argument('-o', '--output', default='-', help="CSV file ('-' = stdout, default)")
     p.add_argument('--rate', type=float, default=10.0, help='time base rate in Hz (default 10)')
@@ -152,14 +153,16 @@ def register_bag_info(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         'bag-info', help='topics, message counts and duration of a bag',
         description='Summary of a bag. For a bag left by an interrupted recording, shows what '
-        'is on disk and exits 1 (run `tse recover`).')
+        'is on disk and exits 1 (run `tse recover`). Warns about topics whose stamps go '
+        'backwards in write order (two episodes interleaved, e.g. a restarted sim clock).')
     p.add_argument('bag', type=Path, help='bag directory')
     p.add_argument('--json', action='store_true', help='machine-readable output')
     p.set_defaults(func=_run_bag_info)
 
 
 def _run_bag_info(args: argparse.Namespace) -> int:
-    from tse_bringup.bag_reader import BagIncompleteError, BagReadError, bag_info
+    from tse_bringup.bag_reader import (BagIncompleteError, BagReadError, bag_info,
+                                        describe_reversals, stamp_reversals)
     from tse_bringup.bag_recover import BagRecoveryError, bag_status, count_mcap_messages
     try:
         info = bag_info(args.bag)
@@ -185,12 +188,20 @@ def _run_bag_info(args: argparse.Namespace) -> int:
     except BagReadError as exc:
         print(f'tse bag-info: {exc}', file=sys.stderr)
         return 2
+    reversals = stamp_reversals(args.bag)
     if args.json:
         print(json.dumps({'path': str(info.path), 'state': 'complete', 'storage': info.storage,
                           'start_ns': info.start_ns, 'end_ns': info.end_ns,
                           'duration_s': info.duration_s, 'message_count': info.message_count,
                           'topics': [{'name': t.name, 'type': t.msgtype, 'count': t.count}
-                                     for t in info.topics]}, indent=1))
+                                     for t in info.topics],
+                          'stamps_go_back': {t: {'count': r.count,
+                                                 'largest_back_s': r.largest_back_s,
+                                                 'first_index': r.first_index}
+                                             for t, r in sorted(reversals.items())}},
+                         indent=1))
     else:
         print(info.describe())
+    for line in describe_reversals(reversals):
+        print(line, file=sys.stderr)
     return 0

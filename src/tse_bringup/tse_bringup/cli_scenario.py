@@ -12,7 +12,16 @@ from pathlib import Path
 from tse_bringup.scenario import Scenario, ScenarioError, shipped_scenarios
 from tse_bringup.seed_summary import SeedOutcome, results_page, summarise
 
-__all__ = ['register', 'default_run_root']
+__all__ = ['register', 'default_run_root', 'EXIT_FAILED', 'EXIT_INVALID']
+
+EXIT_FAILED = 1     # a seed failed (a node died, the report raised)
+EXIT_INVALID = 3    # every seed ran, but one failed its run checks
+_EPILOG = ('Every run checks itself (controller steps against sim time, every measurement '
+           'in time, recorded against published counts, the bag reaching the end of the '
+           "run, stamps in order); metrics.json holds 'run_checks' and 'valid'. An invalid "
+           'seed counts as not meeting any target and is left out of the mean and range. '
+           'Exit codes: 0 every seed ran and is valid; 1 a seed failed; 2 bad arguments or '
+           'scenario; 3 no seed failed but one is invalid.')
 
 
 def default_run_root() -> Path:
@@ -26,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'scenario', help='run a named scenario on the full node graph, print metrics JSON',
         description='Run a scenario (see --list) with every node as its own process in '
         'accelerated sim time; writes the bag, figures and metrics.json under --out and prints '
-        'the metrics as JSON.')
+        'the metrics as JSON.', epilog=_EPILOG)
     p.add_argument('name', nargs='?', help='scenario name or YAML file')
     p.add_argument('--list', action='store_true', help='list shipped scenarios')
     p.add_argument('--controller', help='controller variant (e.g. mpc or pi)')
@@ -107,7 +116,14 @@ def _run(args: argparse.Namespace) -> int:
             outcomes.append(SeedOutcome(seed, run.metrics, run_dir=str(run.run_dir),
                                         bag=str(run.bag_path),
                                         figures=[str(f) for f in run.figures],
-                                        wall_time_s=run.wall_time_s))
+                                        wall_time_s=run.wall_time_s, valid=run.valid,
+                                        failed_checks=run.failed_checks))
+            if not run.valid:
+                print(f'[tse] seed {seed} INVALID: run checks failed:', file=sys.stderr)
+                from tse_bringup.run_validity import Check
+                for c in run.failed_checks:
+                    print('  ' + Check(c['name'], c['passed'], c['figures'],
+                                       c['threshold']).describe(), file=sys.stderr)
             print(f'[tse] bag: {run.bag_path}', file=sys.stderr)
             for f in run.figures:
                 print(f'[tse] figure: {f}', file=sys.stderr)
@@ -120,7 +136,8 @@ def _run(args: argparse.Namespace) -> int:
     print(json.dumps(out, indent=2, default=float))
     if args.results_dir:
         page = results_page(out, command=page_command)
-        first = next((o for o in outcomes if o.ok and o.figures), None)
+        first = next((o for o in outcomes if o.counted and o.figures), None) or next(
+            (o for o in outcomes if o.ok and o.figures), None)
         if first is not None:
             src = Path(first.figures[0])
             args.results_dir.mkdir(parents=True, exist_ok=True)
@@ -128,7 +145,12 @@ def _run(args: argparse.Namespace) -> int:
             shutil.copyfile(src, dst)
             page.figure(dst, f'{scenario.name}, seed {first.seed}', args.results_dir)
         print(f'[tse] results: {page.write(args.results_dir, out)}', file=sys.stderr)
+    if out['invalid_seeds']:
+        print(f"[tse] invalid seeds (run checks failed): {out['invalid_seeds']} of "
+              f"{out['seeds']}", file=sys.stderr)
     if out['failed_seeds']:
         print(f"[tse] failed seeds: {out['failed_seeds']} of {out['seeds']}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
+    if out['invalid_seeds']:
+        return EXIT_INVALID
     return 0

@@ -34,6 +34,22 @@ wait set and drains each ready subscription with ``take_message`` (about 15 us p
 The executor thread keeps timers, parameters, diagnostics and the node clock. rclpy's
 ``EventsExecutor`` was measured as unusable here: on rclpy 7.1.6 it holds the GIL while
 spinning and fired no timer.
+
+Lost messages are counted per publisher from the publication sequence numbers
+(:class:`~tse_bringup.bag_writer.SequenceTracker`): rclpy Jazzy's message info has no
+publisher GID, so a second publisher on a topic is told apart by its own numbering.
+
+A clock that goes back (a restarted simulator starts sim time at 0 again; more than
+:data:`CLOCK_BACK_TOLERANCE_S`) is a discontinuity: the recorder keeps the bag and writes an
+event record, ``std_msgs/String`` on ``~/clock_discontinuity`` (in the bag only, stamped with
+the new sim time, text ``clock went back from <old> s to <new> s``), counts it in the
+diagnostics (``clock_jumps_back``, a WARN) and logs it. Why not a new bag: a scenario run, the
+operator station and ``tse recover`` all name one bag per recording, and a second bag opened
+by a restart in the middle of a run would silently split it; a record inside the bag keeps the
+run whole, tells every reader where the second episode starts, and ``tse export`` /
+``tse bag-info`` warn about the stamps going backwards (:func:`tse_bringup.bag_reader.
+stamp_reversals`). The check needs the clock followed: under ``use_sim_time`` with
+``stamp: publish`` (the default) or with ``record_clock``.
 """
 from __future__ import annotations
 
@@ -57,17 +73,24 @@ from std_srvs.srv import Trigger
 from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagExistsError,
                                     BagRecorder, BagWriteError, BagWriter, PublishTimeStamper,
                                     RecorderStats, TopicSelection, decode_clock,
-                                    default_bag_name, subscription_qos, validate_bag_name)
+                                    default_bag_name, encode_string, subscription_qos,
+                                    validate_bag_name)
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
 from tse_bringup.node_main import run_node
 
-__all__ = ['RecorderNode', 'main', 'PARAM_SPECS', 'CLOCK_WAIT_S']
+__all__ = ['RecorderNode', 'main', 'PARAM_SPECS', 'CLOCK_WAIT_S', 'CLOCK_BACK_TOLERANCE_S',
+           'DISCONTINUITY_TOPIC']
 
 _SEQ_UNSUPPORTED = 2**64 - 1
 _MAX_BATCH = 500            # messages taken from one subscription before looking at others
 _MAX_WAIT_S = 0.1           # the recording thread looks at its stop flag this often
 _COALESCE_S = 0.01          # shortest time between two rounds of takes (CPU per message)
 CLOCK_WAIT_S = 2.0          # longest wait of a message for the clock to cover it (sim time)
+# A clock going back by more than this is a discontinuity. The simulator's clock never goes
+# back (a plant reset keeps the published time going, a pause repeats it); half a simulator
+# step (0.1 s) tolerates nothing real and ignores rounding of the stamps.
+CLOCK_BACK_TOLERANCE_S = 0.05
+DISCONTINUITY_TOPIC = '~/clock_discontinuity'
 _STOP_TIMEOUT_S = 30.0      # longest wait for the recording thread to close its bag
 _MAX_SUFFIX = 1000          # bag_name, bag_name_2, ... bag_name_1000: then give up
 _NO_STATS = RecorderStats(messages=0, bytes=0, lost=0, held=0, superseded=0, flushes=0,
@@ -187,6 +210,9 @@ class RecorderNode(TseNode):
         self._bag_handles: dict[str, int] = {}
         self._skipped: dict[str, str] = {}
         self._error: str | None = None
+        self._last_clock_ns: int | None = None
+        self.clock_jumps_back = 0
+        self._jump_handle: int | None = None
         self._summary_text = ''
         self._summary_logged = False
         self._stop = threading.Event()
@@ -236,6 +262,7 @@ class RecorderNode(TseNode):
         self._entries, self._entry_list, self._wait_set = {}, [], None
         self._bag_handles, self._skipped = {}, {}
         self._error = None
+        self._last_clock_ns, self.clock_jumps_back, self._jump_handle = None, 0, None
         self._summary_text, self._summary_logged = '', False
         self._rate_ref, self._rates = (time.monotonic(), 0, 0), (0.0, 0.0)
         self._stop = threading.Event()
@@ -453,12 +480,27 @@ class RecorderNode(TseNode):
             data, info = got
             n += 1
             sim_ns = decode_clock(data)
+            last = self._last_clock_ns
+            if last is not None and sim_ns < last - int(CLOCK_BACK_TOLERANCE_S * 1e9):
+                self._clock_went_back(last, sim_ns)
+            self._last_clock_ns = sim_ns
             if stamper is not None:
                 stamper.clock(info.get('source_timestamp') or time.time_ns(), sim_ns)
             if handle is not None:
                 seq = info.get('publication_sequence_number')
                 self.recorder.record(handle, data, sim_ns,
                                      None if seq in (0, _SEQ_UNSUPPORTED) else seq)
+
+    def _clock_went_back(self, old_ns: int, new_ns: int) -> None:
+        """Mark a clock discontinuity in the bag and the diagnostics (module docstring)."""
+        self.clock_jumps_back += 1
+        text = f'clock went back from {old_ns * 1e-9:.3f} s to {new_ns * 1e-9:.3f} s'
+        self.get_logger().warn(f'{text}: another episode starts in {self.bag_path} '
+                               f'(discontinuity {self.clock_jumps_back})')
+        if self._jump_handle is None:
+            topic = self.resolve_topic_name(DISCONTINUITY_TOPIC)
+            self._jump_handle = self.recorder.add_topic(topic, 'std_msgs/msg/String')
+        self.recorder.record(self._jump_handle, encode_string(text), max(new_ns, 1))
 
     def _finish(self) -> None:
         try:
@@ -603,6 +645,10 @@ class RecorderNode(TseNode):
                 level = DiagLevel.WARN
                 problems.append(f'{self.stamper.uncovered} messages stamped without their '
                                 'clock (recorder or clock late)')
+            if self.clock_jumps_back:
+                level = DiagLevel.WARN
+                problems.append(f'the clock went back {self.clock_jumps_back} times '
+                                f'(episodes interleave in the bag; see {DISCONTINUITY_TOPIC})')
             if self._sim_time and st.held:
                 level = DiagLevel.WARN
                 problems.append('use_sim_time is set but the clock has not started')
@@ -625,6 +671,7 @@ class RecorderNode(TseNode):
             'topics': recorded, 'messages': st.messages, 'bytes': st.bytes,
             'write_rate_msg_per_s': msg_rate, 'write_rate_bytes_per_s': byte_rate,
             'lost': st.lost, 'held_before_clock': st.held,
+            'clock_jumps_back': self.clock_jumps_back,
             'superseded_before_clock': st.superseded,
             'waiting_for_clock': self.stamper.pending if self.stamper is not None else 0,
             'stamped_without_clock': self.stamper.uncovered if self.stamper is not None else 0,

@@ -4,6 +4,11 @@ Sequence: start the graph with the simulator paused, wait until every node is di
 every sim topic has delivered and the recorder subscribes to it, un-pause the simulator, play
 the timed actions in sim time (showing progress), stop the graph (the recorder closes its
 bag), then call the scenario's report function on the bag and write ``metrics.json``.
+
+The run then checks itself (:mod:`tse_bringup.run_validity`): controller steps against sim
+time, every measurement in time, recorded against published counts, the recorder's end against
+the run's and the simulator's, stamps in order. ``metrics.json`` carries ``run_checks`` and
+``valid``; a run that fails a check is invalid and is never reported as a result.
 """
 from __future__ import annotations
 
@@ -40,6 +45,15 @@ class ScenarioRun:
     actions_done: list[dict[str, Any]] = field(default_factory=list)
     metrics: dict[str, Any] = field(default_factory=dict)
     figures: list[Path] = field(default_factory=list)
+    sim_start_s: float | None = None     # absolute sim time of the run's start and end
+    sim_end_s: float | None = None
+    run_checks: dict[str, Any] = field(default_factory=dict)
+    valid: bool = True
+
+    @property
+    def failed_checks(self) -> list[dict[str, Any]]:
+        """The run checks that failed (empty for a valid run)."""
+        return [c for c in self.run_checks.values() if c.get('passed') is False]
 
     def topic(self, relative: str) -> str:
         """Absolute topic name in the run's namespace."""
@@ -61,9 +75,13 @@ class _Operator:
     def sim_time_s(self) -> float:
         return self.client.node.get_clock().now().nanoseconds * 1e-9
 
-    def recorder_subscribed(self, topics: tuple[str, ...]) -> bool:
+    def recorder_subscribed(self, topics: tuple[str, ...],
+                            published: tuple[str, ...] = ()) -> bool:
+        """The recorder subscribes to every one of ``topics`` and of ``published`` that has
+        a publisher (a measurement the simulator's profile publishes)."""
         node = self.client.node
-        for t in topics:
+        extra = tuple(t for t in published if node.count_publishers(self.abs(t)) > 0)
+        for t in dict.fromkeys((*topics, *extra)):
             infos = node.get_subscriptions_info_by_topic(self.abs(t))
             if not any(i.node_name == RECORDER_NODE for i in infos):
                 return False
@@ -118,6 +136,30 @@ def _progress(done_s: float, total_s: float, wall_s: float, stream=sys.stderr) -
     stream.flush()
 
 
+def _controller_period(launch: Any) -> float | None:
+    """The controller's ``ts_s`` from its params files and inline parameters, if stated."""
+    from tse_bringup.graph_description import _params_file_values
+    value = None
+    for f in launch.params_files:
+        value = _params_file_values(f, launch.name).get('ts_s', value)
+    value = launch.parameters.get('ts_s', value)
+    return None if value is None else float(value)
+
+
+def _run_checks(run: ScenarioRun, graph: GraphDescription, names: set[str], log_path: Path):
+    """The run checks of a finished run (:func:`tse_bringup.run_validity.check_run_bag`)."""
+    from tse_bringup.run_validity import check_run_bag, sim_final_from_log
+    controllers = graph.controllers
+    ctrl = controllers[0] if controllers else None
+    return check_run_bag(
+        run.bag_path, graph.namespace, run_start_s=run.sim_start_s, run_end_s=run.sim_end_s,
+        controller=ctrl.name if ctrl is not None else None,
+        controller_period_s=_controller_period(ctrl) if ctrl is not None else None,
+        has_simulator=SIM_NODE in names, sim_node=SIM_NODE,
+        sim_final=sim_final_from_log(log_path, SIM_NODE),
+        real_time_factor=float(run.scenario.real_time_factor))
+
+
 def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int = 0,
                  namespace: str | None = None, progress: bool = True,
                  extra_overrides: dict[str, dict[str, Any]] | None = None,
@@ -154,7 +196,11 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
         operator = _Operator(domain_id, graph.namespace)
         client = operator.client
         if RECORDER_NODE in names:
-            client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS),
+            # every measurement, not only the four the reports need: a topic the recorder
+            # subscribes to after the start misses its first seconds (the run checks fail)
+            from tse_bringup.run_validity import MEASUREMENT_TOPICS
+            published = MEASUREMENT_TOPICS if SIM_NODE in names else ()
+            client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS, published),
                               scenario.ready_timeout_s, what='recorder subscribed')
         operator.prepare(scenario.actions, scenario.ready_timeout_s)
         if SIM_NODE in names:
@@ -190,6 +236,7 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
             if elapsed >= scenario.duration_s:
                 break
         run.sim_time_s = elapsed
+        run.sim_start_s, run.sim_end_s = t_sim0, t_sim0 + elapsed
         run.wall_time_s = time.monotonic() - t_wall0
         if progress:
             _progress(elapsed, scenario.duration_s, run.wall_time_s)
@@ -202,9 +249,14 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
     report = scenario.report_function()
     if report is not None:
         run.metrics = dict(report(run) or {})
+    if RECORDER_NODE in names:
+        checks = _run_checks(run, graph, names, log_path)
+        run.run_checks, run.valid = checks.as_dict(), checks.valid
     summary = {'scenario': scenario.name, 'controller': scenario.controller, 'seed': seed,
                'sim_time_s': round(run.sim_time_s, 1), 'wall_time_s': round(run.wall_time_s, 1),
                'bag': str(run.bag_path), 'figures': [str(f) for f in run.figures],
-               'actions': run.actions_done, 'metrics': run.metrics}
+               'actions': run.actions_done, 'valid': run.valid,
+               'failed_checks': [c['name'] for c in run.failed_checks],
+               'run_checks': run.run_checks, 'metrics': run.metrics}
     (run_dir / 'metrics.json').write_text(json.dumps(summary, indent=2, default=float))
     return run
