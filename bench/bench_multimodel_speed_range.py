@@ -6,7 +6,9 @@ the 130 rpm local model with the same horizons and weights (it has no input weig
 controller runs against its own ``tse_sim`` ``thesis_ch7`` plant (same seed, 0.1 s
 step, full noise and disturbances, F held at 6 kg/h) on the T_m staircase of
 :func:`tse_mpc.speed_range.speed_range_staircase`; the scheduler's weights come from the
-measured screw speed (triangular memberships unless ``--shape``). Prints the metrics table
+measured screw speed (triangular memberships unless ``--shape``). Violations are counted on
+what the plant applied and measured (:func:`tse_mpc.speed_range.speed_range_metrics` on the
+record's ``applied_rpm``), not on the limiter's output. Prints the metrics table
 and writes ``metrics.json`` and one PNG per controller (T_m, set-point, noise band, N, h_i)
 plus ``overview.png`` to ``--out``. The loop is the nodes' own code
 (:func:`tse_mpc.closed_loop.run_closed_loop` on :class:`tse_mpc.multimodel_loop.MultimodelLoop`
@@ -341,7 +343,10 @@ def _page_note(args: argparse.Namespace) -> str:
         + (f'; plant changed: {", ".join(args.plant_set)}' if args.plant_set else '')
         + (f'; nmpc_global changed: {", ".join(args.global_set)}' if args.global_set else '')
         + '. Metrics: IAE of T_m; worst dip and overshoot at treads where a weight changes by '
-        'more than 0.25; TV(N) = total variation of the N command; bound and rate violations. '
+        'more than 0.25; TV(N) = total variation of the N command; violations = bound and '
+        'rate violations of the N the plant applied (its held command at every 0.1 s step, '
+        'the rate at that spacing) plus samples of the measured N outside the bounds by more '
+        'than 1.5 rpm (drive offset and sensor noise). '
         'The bench prints no pass/fail; target: n-MPC below n-PI on IAE and TV, no kick '
         'beyond the T_m noise band (2σ of the white noise and the surging; its value is in '
         'the first line below).')

@@ -177,14 +177,16 @@ def run_closed_loop(plant: Plant, loop: ClosedLoop, reference: Callable[[float],
     -------
     ClosedLoopRecord
         At every step t: the measurements at t, the set-point, the command sent at t (held
-        over the step) and the scheduler's weights.
+        over the step), the screw-speed command the plant applied over the step (its
+        ``held_commands`` after the step: what bound and rate violations are counted on) and
+        the scheduler's weights.
     """
     dt = loop.dt_s
     plant_dt = getattr(plant, 'dt_s', dt)
     if abs(plant_dt - dt) > 1e-12:
         raise ValueError(f'plant step {plant_dt} s differs from the loop step {dt} s')
     n_steps = int(round(duration_s / dt))
-    rec = {k: np.empty(n_steps) for k in ('t', 'y', 'r', 'n', 'u')}
+    rec = {k: np.empty(n_steps) for k in ('t', 'y', 'r', 'n', 'u', 'a')}
     m = plant.reset()
     held = plant.held_commands
     loop.start(0.0, m, held, float(reference(0.0)))
@@ -202,4 +204,6 @@ def run_closed_loop(plant: Plant, loop: ClosedLoop, reference: Callable[[float],
         rec['n'][k], rec['u'][k] = _value(m.screw_speed_rpm), out
         w[k] = loop.weights if loop.weights is not None else np.nan
         m = plant.step(cmd)
-    return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w)
+        rec['a'][k] = float(plant.held_commands.screw_speed_rpm)
+    return ClosedLoopRecord(rec['t'], rec['y'], rec['r'], rec['n'], rec['u'], w,
+                            applied_rpm=rec['a'])

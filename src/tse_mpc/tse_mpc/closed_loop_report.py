@@ -6,7 +6,11 @@ Targets checked (issue: EWMA filter and 2×2 MIMO MPC):
   its noise band.
 - ``pm_step``: P_m within ±5 psi of 370 psi in under 3 min.
 - ``pp_disturbance``: T_m and P_m back within those bands in under 5 min.
-- every run: zero bound and rate violations of both commands.
+- every run: zero bound and rate violations of both inputs, counted on what the actuators
+  received and did (:func:`tse_mpc.loop_metrics.actuator_checks`): the recorded command
+  stream at its true sim-time spacing, the held set-points ``drive/screw_speed/setpoint`` and
+  ``feeder/feed_rate/setpoint`` and the measured N and F (a stream the bag lacks is listed in
+  ``inputs.<name>.missing``).
 """
 from __future__ import annotations
 
@@ -18,8 +22,9 @@ import numpy as np
 from tse_bringup.run_figures import plot_extruder_run
 from tse_bringup.run_series import load_run_series
 from tse_mpc.loop_metrics import (
-    CommandLimits, command_checks, integral_errors, moving_average, overshoot_percent,
-    percentiles_ms, piecewise_reference, resample, settling_time, steady_state_error)
+    MEASURED_TOL, STAMP_QUANTUM_S, CommandLimits, actuator_checks, integral_errors,
+    moving_average, overshoot_percent, percentiles_ms, piecewise_reference, resample,
+    settling_time, steady_state_error)
 
 __all__ = ['closed_loop_report', 'TARGETS', 'NOMINAL', 'LIMITS']
 
@@ -34,6 +39,8 @@ TARGETS = {  # scenario -> CV -> (target value, band, max settling/recovery seco
 _CV_TOPIC = {'T_m': 'die/melt_temperature', 'P_m': 'die/melt_pressure'}
 _SP_PARAM = {'T_m': 'setpoint.melt_temperature', 'P_m': 'setpoint.melt_pressure'}
 _CMD_TOPIC = {'N': 'drive/screw_speed/command', 'F': 'feeder/feed_rate/command'}
+_HELD_TOPIC = {'N': 'drive/screw_speed/setpoint', 'F': 'feeder/feed_rate/setpoint'}
+_MEAS_TOPIC = {'N': 'drive/screw_speed', 'F': 'feeder/feed_rate'}
 SMOOTH_S = 10.0
 FINAL_WINDOW_S = 60.0
 
@@ -59,7 +66,8 @@ def _first_time(actions: list[dict[str, Any]], needle: str) -> float | None:
 def closed_loop_report(run: Any) -> dict[str, Any]:
     """Metrics per CV and input, compute-time statistics, target checks; writes the figure."""
     ctrl = run.scenario.controller
-    topics = (*_CV_TOPIC.values(), *_CMD_TOPIC.values(), 'drive/screw_speed', 'feeder/feed_rate',
+    topics = (*_CV_TOPIC.values(), *_CMD_TOPIC.values(), *_MEAS_TOPIC.values(),
+              *_HELD_TOPIC.values(),
               'die/melt_pressure/filtered', 'die/melt_temperature/filtered',
               f'{ctrl}/solve_time', 'mpc/solve_time')
     s = load_run_series(run, topics)
@@ -102,9 +110,13 @@ def closed_loop_report(run: Any) -> dict[str, Any]:
         m['max_deviation_smoothed_from_setpoint'] = float(np.nanmax(np.abs(ys - r)))
         metrics['cv'][cv] = m
     for name, topic in _CMD_TOPIC.items():
-        t, u = s[topic]
-        sel = t >= t_enable - 1.0
-        metrics['inputs'][name] = command_checks(t[sel], u[sel], LIMITS[name])
+        held, meas = s.get(_HELD_TOPIC[name]), s.get(_MEAS_TOPIC[name])
+        metrics['inputs'][name] = actuator_checks(
+            s[topic], LIMITS[name], setpoint=held, measured=meas,
+            measured_tol=MEASURED_TOL[name], quantum_s=STAMP_QUANTUM_S, t_from_s=t_enable,
+            command_from_s=t_enable - 1.0)
+        metrics['inputs'][name]['missing'] = [
+            t for t, v in ((_HELD_TOPIC[name], held), (_MEAS_TOPIC[name], meas)) if v is None]
     for key in (f'{ctrl}/solve_time', 'mpc/solve_time'):
         if key in s:
             metrics['compute'] = percentiles_ms(s[key][1], deadline_ms=1000.0)

@@ -11,8 +11,17 @@ Definitions (documented in the README's scenario table):
 - Overshoot is the largest excursion of the smoothed signal beyond the new set-point, in % of
   the step size (0 when it never crosses).
 - Steady-state error is the mean of r − y over the last ``final_window_s`` of the run (raw).
-- Input checks count commands outside their bounds and moves beyond their rate limits, with a
-  tolerance of 1e-6 of the unit for float round-off.
+- Input checks (:func:`actuator_checks`) are counted on what the actuator received and did,
+  never on a limiter's output alone: the command stream as recorded (every message, with its
+  sim stamp), the set-point the actuator holds (``drive/screw_speed/setpoint``,
+  ``feeder/feed_rate/setpoint``, or a model plant's applied input) and the measured value.
+  Bounds: a sample outside ``[low, high]`` (1e-6 of the unit for float round-off; a measured
+  value gets its own tolerance, see :data:`MEASURED_TOL`). Rate, at the true spacing: a
+  command arriving ``dt`` sim seconds after the previous one may move at most
+  ``max_rate * (dt + quantum)`` (:func:`command_checks`); a held set-point may change at most
+  ``max_rate * (time since it was last commanded otherwise + quantum)`` (:func:`held_checks`).
+  ``quantum`` is the resolution of the stamps (:data:`STAMP_QUANTUM_S`, the simulator step, for
+  a recorded run; 0 for a pure-Python loop, whose plant steps are exact).
 """
 from __future__ import annotations
 
@@ -23,9 +32,22 @@ import numpy as np
 
 __all__ = ['piecewise_reference', 'resample', 'moving_average', 'integral_errors',
            'settling_time', 'overshoot_percent', 'steady_state_error', 'CommandLimits',
-           'command_checks', 'percentiles_ms']
+           'command_checks', 'held_checks', 'measured_bound_checks', 'actuator_checks',
+           'STAMP_QUANTUM_S', 'MEASURED_TOL', 'percentiles_ms']
 
 TOL = 1e-6
+
+#: Resolution of the sim-time stamps of a recorded run (s): the simulator's step. The recorder
+#: stamps a message with the ``/clock`` value published last before it (floor onto the 0.1 s
+#: step) and the simulator applies a command at its first step after it arrived, so two stamps
+#: ``dt`` apart can belong to commands up to ``dt + 0.1`` s apart, never more.
+STAMP_QUANTUM_S = 0.1
+
+#: Tolerance of a measured actuator value against the envelope (engineering units): what the
+#: sensor and the actuator add without any command outside the envelope. N: the drive's
+#: +1 rpm offset (actual = command + 1 rpm, thesis ch. 3) plus 5 sigma of the 0.1 rpm speed
+#: noise; F: 5 sigma of the 0.02 kg/h feed-rate noise.
+MEASURED_TOL = {'N': 1.5, 'F': 0.1}
 
 
 def piecewise_reference(t_s: np.ndarray, initial: float,
@@ -117,10 +139,11 @@ class CommandLimits:
     low, high : float
         Bounds in engineering units.
     max_rate : float
-        Largest allowed change per ``rate_period_s`` (e.g. 5 rpm per 1 s, 0.1 kg/h per sample).
+        Largest allowed change per ``rate_period_s`` (e.g. 5 rpm per 1 s).
     rate_period_s : float
-        Period the rate applies to; changes between samples ``dt`` apart are compared with
-        ``max_rate * max(dt, rate_period_s) / rate_period_s``.
+        Period ``max_rate`` is given for: the rate is ``max_rate / rate_period_s`` per second
+        and applies at any spacing (a move 0.1 s after the previous one may be a tenth of a
+        1 s move).
     """
 
     low: float
@@ -128,24 +151,226 @@ class CommandLimits:
     max_rate: float
     rate_period_s: float = 1.0
 
+    def __post_init__(self) -> None:
+        if not (self.low <= self.high and self.max_rate >= 0.0 and self.rate_period_s > 0.0):
+            raise ValueError(f'CommandLimits: need low <= high, max_rate >= 0 and '
+                             f'rate_period_s > 0, got {self}')
 
-def command_checks(t_s: np.ndarray, u: np.ndarray, limits: CommandLimits) -> dict[str, float]:
-    """Max move per rate period, number of bound and rate violations of a command series."""
+    @property
+    def rate_per_s(self) -> float:
+        """The rate limit per second of sim time."""
+        return self.max_rate / self.rate_period_s
+
+
+def _finite(t_s: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     t_s = np.asarray(t_s, float)
     u = np.asarray(u, float)
-    ok = np.isfinite(u)
-    t_s, u = t_s[ok], u[ok]
-    out = {'samples': int(u.size), 'bound_violations': int(np.sum(
-        (u < limits.low - TOL) | (u > limits.high + TOL))), 'rate_violations': 0,
-        'max_move_per_period': 0.0, 'min': float(u.min()) if u.size else float('nan'),
-        'max': float(u.max()) if u.size else float('nan')}
+    if t_s.shape != u.shape or t_s.ndim != 1:
+        raise ValueError(f't_s and u must be 1-D of the same length, got {t_s.shape}, '
+                         f'{u.shape}')
+    ok = np.isfinite(u) & np.isfinite(t_s)
+    return t_s[ok], u[ok], int(np.sum(~ok))
+
+
+def _out_of_bounds(u: np.ndarray, low: float, high: float, tol: float) -> int:
+    return int(np.sum((u < low - tol) | (u > high + tol)))
+
+
+def _rate_count(du: np.ndarray, spacing: np.ndarray, limits: CommandLimits,
+                quantum_s: float) -> tuple[int, float]:
+    """(moves beyond ``rate * (spacing + quantum)``, largest move per rate period at the
+    stamps' spacing, the spacing taken as at least one quantum)."""
+    if du.size == 0:
+        return 0, 0.0
+    bad = int(np.sum(du > limits.rate_per_s * (spacing + quantum_s) + TOL))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        per = np.where(du > 0.0, du / np.maximum(spacing, quantum_s), 0.0)
+    return bad, float(np.max(per) * limits.rate_period_s)
+
+
+def command_checks(t_s: np.ndarray, u: np.ndarray, limits: CommandLimits,
+                   quantum_s: float = 0.0, t_from_s: float = -np.inf) -> dict[str, float]:
+    """Bound and rate violations of a command stream, every message at its true spacing.
+
+    Parameters
+    ----------
+    t_s, u : ndarray, shape (n,)
+        Every command the actuator was sent, in order, and its sim stamp (s). Non-finite
+        values are dropped (the plant ignores them and holds the previous command) and
+        counted in ``non_finite``.
+    limits : CommandLimits
+    quantum_s : float
+        Resolution of the stamps (s), :data:`STAMP_QUANTUM_S` for a recorded run.
+    t_from_s : float
+        Count from this time on; a move just after it is still measured from the command
+        before it.
+
+    Returns
+    -------
+    dict
+        ``samples``, ``bound_violations``, ``rate_violations``, ``max_move_per_period``
+        (largest ``|du| / max(dt, quantum)`` times ``rate_period_s``), ``min``, ``max``,
+        ``non_finite``.
+
+    Notes
+    -----
+    Message ``i`` violates the rate when
+
+    .. math:: |u_i - u_{i-1}| > r_{max} (t_i - t_{i-1} + q) + 10^{-6}
+
+    which is what a drive that ramps every arriving command at its rate limit can follow:
+    a command 0.1 s after the previous one may move ``r_max * 0.1``, two in the same step
+    (``dt = 0``) ``r_max * q`` together.
+    """
+    t_s, u, bad = _finite(t_s, u)
+    counted = t_s >= t_from_s
+    uc = u[counted]
+    out = {'samples': int(uc.size), 'bound_violations': _out_of_bounds(
+        uc, limits.low, limits.high, TOL), 'rate_violations': 0, 'max_move_per_period': 0.0,
+        'min': float(uc.min()) if uc.size else float('nan'),
+        'max': float(uc.max()) if uc.size else float('nan'), 'non_finite': bad}
     if u.size >= 2:
-        du = np.abs(np.diff(u))
-        dt = np.maximum(np.diff(t_s), 1e-9)
-        periods = np.maximum(dt, limits.rate_period_s) / limits.rate_period_s
-        out['rate_violations'] = int(np.sum(du > limits.max_rate * periods + TOL))
-        out['max_move_per_period'] = float(np.max(du / periods))
+        keep = counted[1:]
+        du = np.abs(np.diff(u))[keep]
+        dt = np.maximum(np.diff(t_s), 0.0)[keep]
+        out['rate_violations'], out['max_move_per_period'] = _rate_count(du, dt, limits,
+                                                                         quantum_s)
     return out
+
+
+def held_checks(t_s: np.ndarray, u: np.ndarray, limits: CommandLimits,
+                quantum_s: float = 0.0, t_from_s: float = -np.inf,
+                command_t_s: np.ndarray | None = None) -> dict[str, float]:
+    """Bound and rate violations of the value an actuator holds, sampled periodically.
+
+    Parameters
+    ----------
+    t_s, u : ndarray, shape (n,)
+        The held set-point as the actuator reports it (the simulator's ``.../setpoint``
+        topics every step, or a model plant's applied input).
+    limits : CommandLimits
+    quantum_s : float
+        Resolution of the stamps (s).
+    t_from_s : float
+        Bounds count on the samples from here on, the rate on the changes from here on.
+    command_t_s : ndarray, optional
+        Stamps of the commands sent to the actuator (the recorded command stream).
+
+    Returns
+    -------
+    dict
+        The keys of :func:`command_checks` plus ``changes``.
+
+    Notes
+    -----
+    A change at :math:`t_i` is a violation when
+
+    .. math:: |u_i - u_{i-1}| > r_{max} (t_i - \\max(t_{prev}, c_{i}) + q) + 10^{-6}
+
+    with :math:`t_{prev}` the time of the previous change (the old value was held since) and
+    :math:`c_i` the stamp of the command before the one that made the change: that one is the
+    last stamped at or before :math:`t_i - q` (a command sent during a step is applied at the
+    next one), the old value was commanded no later than the last stamp before it (commands
+    that share its step were overwritten before the actuator applied them). Without
+    ``command_t_s`` only :math:`t_{prev}`: a change too fast by that rule was too fast
+    whatever the commands' timing, but a step after a long hold is not seen, which the
+    command stamps catch (a held value that jumps with no command behind it, too).
+    """
+    t_s, u, bad = _finite(t_s, u)
+    counted = t_s >= t_from_s
+    uc = u[counted]
+    out = {'samples': int(uc.size), 'changes': 0, 'bound_violations': _out_of_bounds(
+        uc, limits.low, limits.high, TOL), 'rate_violations': 0, 'max_move_per_period': 0.0,
+        'min': float(uc.min()) if uc.size else float('nan'),
+        'max': float(uc.max()) if uc.size else float('nan'), 'non_finite': bad}
+    if u.size >= 2:
+        change = np.flatnonzero(np.diff(u) != 0.0) + 1
+        prev = np.r_[0, change[:-1]]        # index of the previous change (or the first sample)
+        since = t_s[prev]
+        if command_t_s is not None:
+            c = np.asarray(command_t_s, float)
+            c = np.sort(c[np.isfinite(c)])
+            # the command that made the change: the last one stamped a step or more before it;
+            # the old value's: the last one stamped before that step (same-step commands were
+            # overwritten before the actuator applied them)
+            cause = np.searchsorted(c, t_s[change] - quantum_s + 1e-9, side='right') - 1
+            before = np.searchsorted(c, c[np.clip(cause, 0, None)] - 1e-9, side='right') - 1 \
+                if c.size else cause
+            if c.size:
+                since = np.where(before >= 0, np.maximum(since, c[np.clip(before, 0, None)]),
+                                 since)
+        keep = counted[change]
+        du = np.abs(u[change] - u[prev])[keep]
+        dt = (t_s[change] - since)[keep]
+        out['changes'] = int(du.size)
+        out['rate_violations'], out['max_move_per_period'] = _rate_count(du, dt, limits,
+                                                                         quantum_s)
+    return out
+
+
+def measured_bound_checks(t_s: np.ndarray, y: np.ndarray, limits: CommandLimits, tol: float,
+                          t_from_s: float = -np.inf) -> dict[str, float]:
+    """Samples of a measured actuator value outside ``[low - tol, high + tol]``.
+
+    No rate check: the measurement carries sensor noise and the actuator's own dynamics.
+    """
+    t_s, y, bad = _finite(t_s, y)
+    y = y[t_s >= t_from_s]
+    return {'samples': int(y.size), 'bound_violations': _out_of_bounds(
+        y, limits.low, limits.high, tol), 'tolerance': float(tol),
+        'min': float(y.min()) if y.size else float('nan'),
+        'max': float(y.max()) if y.size else float('nan'), 'non_finite': bad}
+
+
+Series = tuple[np.ndarray, np.ndarray]
+
+
+def actuator_checks(command: Series, limits: CommandLimits, *, setpoint: Series | None = None,
+                    measured: Series | None = None, measured_tol: float = 0.0,
+                    quantum_s: float = STAMP_QUANTUM_S, t_from_s: float = -np.inf,
+                    command_from_s: float | None = None) -> dict:
+    """Bound and rate violations of one actuator, on what it received and did.
+
+    Parameters
+    ----------
+    command : (t_s, u)
+        The recorded command stream (:func:`command_checks`).
+    limits : CommandLimits
+        The envelope.
+    setpoint : (t_s, u), optional
+        The set-point the actuator holds (:func:`held_checks`, with the command stamps).
+    measured : (t_s, y), optional
+        The measured actuator value (:func:`measured_bound_checks` with ``measured_tol``).
+    quantum_s : float
+        Stamp resolution (s).
+    t_from_s : float
+        Count from here on (the controller's AUTO); ``command_from_s`` (default ``t_from_s``)
+        for the command stream.
+
+    Returns
+    -------
+    dict
+        ``bound_violations`` and ``rate_violations``: the sums over the streams given (a
+        violation seen on several streams counts on each; zero means none showed anywhere);
+        ``samples``, ``min``, ``max``, ``max_move_per_period`` of the command stream (as
+        before); ``command``, ``setpoint``, ``measured``: each stream's own figures (None when
+        not recorded); ``rule``: the rate rule in words.
+    """
+    c_from = t_from_s if command_from_s is None else command_from_s
+    cmd = command_checks(*command, limits, quantum_s, c_from)
+    held = None if setpoint is None else held_checks(*setpoint, limits, quantum_s, t_from_s,
+                                                     command_t_s=command[0])
+    meas = None if measured is None else measured_bound_checks(*measured, limits,
+                                                               measured_tol, t_from_s)
+    streams = [x for x in (cmd, held, meas) if x is not None]
+    return {'samples': cmd['samples'], 'min': cmd['min'], 'max': cmd['max'],
+            'max_move_per_period': cmd['max_move_per_period'],
+            'bound_violations': int(sum(x['bound_violations'] for x in streams)),
+            'rate_violations': int(cmd['rate_violations'] +
+                                   (held['rate_violations'] if held else 0)),
+            'command': cmd, 'setpoint': held, 'measured': meas,
+            'rule': (f'|du| <= {limits.rate_per_s:g}/s x (spacing + {quantum_s:g} s); bounds '
+                     f'[{limits.low:g}, {limits.high:g}], measured +-{measured_tol:g}')}
 
 
 def percentiles_ms(values_ms: np.ndarray, deadline_ms: float) -> dict[str, float]:

@@ -11,8 +11,10 @@ than the local gains predict).
 IAE, the worst inverse-response dip and overshoot at set-point steps that cross regimes (some
 weight h_i changes by more than ``crossing_threshold``, default 0.25, during the tread: N
 passes a regime centre or boundary), total variation
-of N, the largest |dN| over one controller sample, and constraint violations. No ROS and no
-plant import here: the runner hands in arrays.
+of N, the largest |dN| over one controller sample, and constraint violations, counted on what
+the plant received (its applied N when the record has it, and the measured N against the
+bounds widened by :data:`tse_mpc.loop_metrics.MEASURED_TOL`), not on the limiter's output.
+No ROS and no plant import here: the runner hands in arrays.
 
 For the full node graph, :func:`scenario_actions` turns the staircase into scenario-runner
 actions and :func:`speed_range_report` is the runner's report function (reads the bag).
@@ -25,6 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tse_mpc.loop_metrics import (
+    MEASURED_TOL, CommandLimits, command_checks, measured_bound_checks)
 from tse_mpc.memberships import RegimeMemberships
 from tse_mpc.npi_control import SpeedLimits
 
@@ -165,6 +169,10 @@ class ClosedLoopRecord:
         to the drive (rpm).
     weights : ndarray, shape (n, M)
         Scheduler weights h_i.
+    applied_rpm : ndarray or None
+        The screw-speed command the plant applied over each step (after its own rejection and
+        clamping; :func:`tse_mpc.closed_loop.run_closed_loop` records it); None: not known,
+        violations are then counted on ``command_rpm``.
     """
 
     time_s: NDArray[np.float64]
@@ -173,11 +181,14 @@ class ClosedLoopRecord:
     screw_speed_rpm: NDArray[np.float64]
     command_rpm: NDArray[np.float64]
     weights: NDArray[np.float64]
+    applied_rpm: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         n = np.asarray(self.time_s).size
         for f in ('time_s', 'melt_temperature_c', 'setpoint_c', 'screw_speed_rpm',
-                  'command_rpm'):
+                  'command_rpm', 'applied_rpm'):
+            if f == 'applied_rpm' and self.applied_rpm is None:
+                continue
             arr = np.asarray(getattr(self, f), dtype=float)
             if arr.shape != (n,):
                 raise ValueError(f'{f}: expected shape ({n},), got {arr.shape}')
@@ -213,10 +224,11 @@ class ScenarioMetrics:
     total_variation_rpm: float
     max_abs_dn_rpm: float            # largest command change over one controller sample
     max_rate_rpm_s: float            # largest |dN/dt| of the command between two records
-    bound_violations: int
-    rate_violations: int
+    bound_violations: int            # of the applied N (the command when not recorded)
+    rate_violations: int             # of the applied N, at the true spacing
     noise_band_c: float
     steps: tuple[StepMetrics, ...] = field(default=())
+    measured_bound_violations: int = 0   # measured N outside the bounds +- its tolerance
 
     def row(self) -> dict[str, float]:
         """The table row (name -> value)."""
@@ -224,14 +236,15 @@ class ScenarioMetrics:
                 'worst overshoot degC': self.worst_crossing_overshoot_c,
                 'TV(N) rpm': self.total_variation_rpm, 'max|dN| rpm': self.max_abs_dn_rpm,
                 'max|dN/dt| rpm/s': self.max_rate_rpm_s,
-                'violations': self.bound_violations + self.rate_violations}
+                'violations': self.bound_violations + self.rate_violations
+                + self.measured_bound_violations}
 
 
 def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
                         memberships: RegimeMemberships, limits: SpeedLimits,
                         noise_band: float, controller_ts_s: float = 4.0,
-                        smooth_s: float = 10.0, crossing_threshold: float = 0.25
-                        ) -> ScenarioMetrics:
+                        smooth_s: float = 10.0, crossing_threshold: float = 0.25,
+                        measured_tol_rpm: float = MEASURED_TOL['N']) -> ScenarioMetrics:
     """Metrics of one run (see module docstring).
 
     Parameters
@@ -243,7 +256,11 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     memberships : RegimeMemberships
         To name the dominant regimes each tread visits (from the measured N).
     limits : SpeedLimits
-        Bounds and rate limit to count violations (tolerance 1e-6 rpm).
+        Bounds and rate limit to count violations on the plant's applied N
+        (``rec.applied_rpm``, else the command): a bound beyond 1e-6 rpm, a move beyond
+        ``rate * dt`` between two steps ``dt`` apart (the plant steps are exact: no stamp
+        tolerance). The measured N counts against the bounds widened by
+        ``measured_tol_rpm``.
     noise_band : float
         Reported with the metrics (degC), see :func:`noise_band_c`.
     controller_ts_s : float
@@ -254,6 +271,9 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
         (s), so white sensor noise does not count as a kick.
     crossing_threshold : float
         A tread crosses regimes when a weight of ``rec.weights`` changes by more than this.
+    measured_tol_rpm : float
+        Tolerance of the measured N against the bounds (rpm): the drive offset and sensor
+        noise (:data:`tse_mpc.loop_metrics.MEASURED_TOL`).
 
     Returns
     -------
@@ -292,9 +312,10 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     crossing = [s for s in steps if s.direction != 0 and s.weight_change > crossing_threshold]
     u = rec.command_rpm
     du = np.diff(u)
-    tol = 1e-6
-    bound_v = int(np.sum((u < limits.u_min_rpm - tol) | (u > limits.u_max_rpm + tol)))
-    rate_v = int(np.sum(np.abs(du) > limits.rate_rpm_s * np.diff(t) + tol))
+    env = CommandLimits(limits.u_min_rpm, limits.u_max_rpm, limits.rate_rpm_s, 1.0)
+    applied = command_checks(t, rec.command_rpm if rec.applied_rpm is None
+                             else rec.applied_rpm, env)
+    measured = measured_bound_checks(t, rec.screw_speed_rpm, env, measured_tol_rpm)
     n_ts = max(1, int(round(controller_ts_s / dt)))
     du_ts = u[n_ts:] - u[:-n_ts] if u.size > n_ts else du
     return ScenarioMetrics(
@@ -304,8 +325,9 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
         total_variation_rpm=float(np.sum(np.abs(du))),
         max_abs_dn_rpm=float(np.max(np.abs(du_ts))) if du_ts.size else 0.0,
         max_rate_rpm_s=float(np.max(np.abs(du) / np.diff(t))) if du.size else 0.0,
-        bound_violations=bound_v, rate_violations=rate_v, noise_band_c=float(noise_band),
-        steps=tuple(steps))
+        bound_violations=applied['bound_violations'],
+        rate_violations=applied['rate_violations'], noise_band_c=float(noise_band),
+        steps=tuple(steps), measured_bound_violations=measured['bound_violations'])
 
 
 def plot_speed_range(rec: ClosedLoopRecord, band: float, path, names: tuple[str, ...],
@@ -358,18 +380,21 @@ def speed_range_report(run) -> dict:
 
     Needs ``die/melt_temperature``, ``drive/screw_speed``, ``drive/screw_speed/command`` and
     ``scheduler/weight/<regime>`` (regime1..3) in the bag; the set-point staircase is read
-    from the actions done. The noise band is 2 sigma of T_m around its 10 s moving average
+    from the actions done. Violations are counted on what the drive received and did
+    (:func:`tse_mpc.loop_metrics.actuator_checks`): the command messages at their sim
+    stamps, the held ``drive/screw_speed/setpoint`` when recorded and the measured N.
+    The noise band is 2 sigma of T_m around its 10 s moving average
     before the first set-point change. Writes ``speed_range_<controller>.png``.
     """
     import re
 
     from tse_bringup.run_series import load_run_series
-    from tse_mpc.loop_metrics import CommandLimits, command_checks
+    from tse_mpc.loop_metrics import STAMP_QUANTUM_S, actuator_checks
     from tse_mpc.memberships import thesis_ch7_memberships
 
     names = ('regime1', 'regime2', 'regime3')
     topics = ('die/melt_temperature', 'drive/screw_speed', 'drive/screw_speed/command',
-              *(f'scheduler/weight/{n}' for n in names))
+              *(f'scheduler/weight/{n}' for n in names), 'drive/screw_speed/setpoint')
     s = load_run_series(run, topics)
     need = topics[:3]
     missing = [t for t in need if t not in s]
@@ -407,20 +432,25 @@ def speed_range_report(run) -> dict:
     band = float(2.0 * np.nanstd(resid[100:])) if pre.sum() > 200 else float('nan')
     limits = SpeedLimits()
     met = speed_range_metrics(rec, stair, mem, limits, band)
-    # bounds and rate on the messages as sent (a resampled series would show the gaps of a
-    # loaded recorder as jumps)
-    t_u, u_raw = s['drive/screw_speed/command']
-    sent = t_u >= t_enable - 1.0
-    checks = command_checks(t_u[sent], u_raw[sent], CommandLimits(
-        limits.u_min_rpm, limits.u_max_rpm, limits.rate_rpm_s * 0.1, rate_period_s=0.1))
+    # bounds and rate on the messages as sent, at their stamps (a resampled series would show
+    # the gaps of a loaded recorder as jumps), on the held set-point and the measured N
+    checks = actuator_checks(
+        s['drive/screw_speed/command'],
+        CommandLimits(limits.u_min_rpm, limits.u_max_rpm, limits.rate_rpm_s, 1.0),
+        setpoint=s.get('drive/screw_speed/setpoint'), measured=s['drive/screw_speed'],
+        measured_tol=MEASURED_TOL['N'], quantum_s=STAMP_QUANTUM_S, t_from_s=t_enable,
+        command_from_s=t_enable - 1.0)
+    checks['missing'] = [] if 'drive/screw_speed/setpoint' in s \
+        else ['drive/screw_speed/setpoint']
     row = met.row()
     row['violations'] = checks['bound_violations'] + checks['rate_violations']
-    row['max|dN/dt| rpm/s'] = checks['max_move_per_period'] / 0.1
+    row['max|dN/dt| rpm/s'] = checks['max_move_per_period']
     ctrl = run.scenario.controller
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
-    return {'controller': ctrl, 'noise_band_c': band, **row, 'command_checks': checks,
+    return {'controller': ctrl, 'noise_band_c': band, **row,
+            'command_checks': checks['command'], 'actuator_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
                        'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
                        'weight_change': st.weight_change}
