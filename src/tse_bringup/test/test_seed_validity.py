@@ -99,3 +99,16 @@ def test_help_names_the_exit_codes(capsys):
         cli.main(['scenario', '--help'])
     text = ' '.join(capsys.readouterr().out.split())
     assert '3 no seed failed but one is invalid' in text and "'valid'" in text
+
+
+def test_metrics_json_of_an_invalid_run_meets_no_target(tmp_path):
+    from tse_bringup.scenario_runner import run_summary
+    scenario = Scenario.from_dict({'scenario': 'fake', 'graph': 'sim_recorded',
+                                   'duration_s': 1.0})
+    run = _fake_run(False)(scenario, tmp_path, seed=4)
+    d = run_summary(run)
+    assert d['valid'] is False and d['failed_checks'] == ['controller_steps']
+    assert d['targets_met'] == {'fast': False}                 # the report said True
+    assert d['metrics']['targets_met'] == {'fast': True}       # kept as the report gave it
+    assert d['run_checks']['controller_steps']['figures']['largest_gap_s'] == 18.3
+    assert run_summary(_fake_run(True)(scenario, tmp_path))['targets_met'] == {'fast': True}

@@ -23,7 +23,7 @@ from tse_bringup.graph_description import GraphDescription
 from tse_bringup.launcher import GraphLauncher
 from tse_bringup.scenario import Action, Scenario
 
-__all__ = ['ScenarioRun', 'run_scenario', 'SIM_NODE', 'RECORDER_NODE', 'SIM_TOPICS']
+__all__ = ['ScenarioRun', 'run_scenario', 'run_summary', 'SIM_NODE', 'RECORDER_NODE', 'SIM_TOPICS']
 
 SIM_NODE = 'extruder_sim'
 RECORDER_NODE = 'recorder'
@@ -134,6 +134,20 @@ def _progress(done_s: float, total_s: float, wall_s: float, stream=sys.stderr) -
     stream.write(f'\r  [{bar:<30}] {frac * 100:5.1f} %  sim {done_s:7.1f}/{total_s:.0f} s  '
                  f'x{rtf:5.1f}')
     stream.flush()
+
+
+def run_summary(run: ScenarioRun) -> dict[str, Any]:
+    """The ``metrics.json`` of a finished run: metrics, run checks and the counted verdict."""
+    return {'scenario': run.scenario.name, 'controller': run.scenario.controller,
+            'seed': run.seed, 'sim_time_s': round(run.sim_time_s, 1),
+            'wall_time_s': round(run.wall_time_s, 1), 'bag': str(run.bag_path),
+            'figures': [str(f) for f in run.figures], 'actions': run.actions_done,
+            'valid': run.valid,
+            # the verdict that counts: an invalid run meets no target, whatever its report
+            'targets_met': {k: bool(v) and run.valid
+                            for k, v in run.metrics.get('targets_met', {}).items()},
+            'failed_checks': [c['name'] for c in run.failed_checks],
+            'run_checks': run.run_checks, 'metrics': run.metrics}
 
 
 def _controller_period(launch: Any) -> float | None:
@@ -252,11 +266,6 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
     if RECORDER_NODE in names:
         checks = _run_checks(run, graph, names, log_path)
         run.run_checks, run.valid = checks.as_dict(), checks.valid
-    summary = {'scenario': scenario.name, 'controller': scenario.controller, 'seed': seed,
-               'sim_time_s': round(run.sim_time_s, 1), 'wall_time_s': round(run.wall_time_s, 1),
-               'bag': str(run.bag_path), 'figures': [str(f) for f in run.figures],
-               'actions': run.actions_done, 'valid': run.valid,
-               'failed_checks': [c['name'] for c in run.failed_checks],
-               'run_checks': run.run_checks, 'metrics': run.metrics}
+    summary = run_summary(run)
     (run_dir / 'metrics.json').write_text(json.dumps(summary, indent=2, default=float))
     return run
