@@ -33,7 +33,8 @@ import argparse
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
@@ -49,8 +50,48 @@ from tse_sim.plant import Commands, ExtruderPlant  # noqa: E402
 from tse_sim.profile import load_profile  # noqa: E402
 
 T_ENABLE_S = 600.0
+#: the controller's grades, from its blend model: the MI set-points the operator types
+MI_30, MI_70 = 1.8301458283305128, 3.212858729057578
 CHANGES_S = (3600.0, 4 * 3600.0)
 DURATION_S = 7 * 3600.0
+SERIES_EVERY = 20            # ticks of 0.1 s: the figure's 2 s spacing
+WINDOW_S = (-300.0, 2400.0)  # the figure's window around each change
+BAND = 0.05                  # a grade's +-5 % MI band (quality_metrics)
+
+
+def plot(naive: dict, planned: dict, mi_from: float, mi_to: float, path: Path) -> Path:
+    """True die MI (naive and planned) and the blend at the die around each change."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex='col',
+                             gridspec_kw={'height_ratios': [2, 1]})
+    for col, (tc, grades) in enumerate(((CHANGES_S[0], (mi_from, mi_to)),
+                                        (CHANGES_S[1], (mi_to, mi_from)))):
+        ax, axb = axes[0, col], axes[1, col]
+        for mi in grades:
+            ax.axhspan(mi * (1 - BAND), mi * (1 + BAND), color='0.85', lw=0)
+        for r, colour, label in ((naive, 'tab:red', 'naive step'),
+                                 (planned, 'tab:blue', 'optimised plan')):
+            s = {k: np.asarray(v) for k, v in r['series'].items()}
+            sel = (s['t'] >= tc + WINDOW_S[0]) & (s['t'] <= tc + WINDOW_S[1])
+            x = (s['t'][sel] - tc) / 60.0
+            ax.plot(x, s['mi_true'][sel], color=colour, label=f'{label}: true MI')
+            ax.plot(x, s['mi_soft'][sel], color=colour, lw=0.7, ls=':',
+                    label=f'{label}: soft sensor')
+            axb.plot(x, 100 * s['blend_die'][sel], color=colour, label=label)
+        ax.set_title(f'{grades[0]:.2f} -> {grades[1]:.2f} g/10 min at {tc / 3600:g} h')
+        ax.set_ylabel('melt index (g/10 min)')
+        axb.set_ylabel('HDPE1 at the die (%)')
+        axb.set_xlabel('time from the grade change (min)')
+        for a in (ax, axb):
+            a.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc='center right')
+    fig.suptitle(f'Grade change, seed {naive["seed"]}: grey bands are the grades\' +-5 % MI')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _overrides(mismatch: bool) -> dict:
@@ -60,8 +101,9 @@ def _overrides(mismatch: bool) -> dict:
     return o
 
 
-def run(seed: int, planned: bool, mismatch: bool) -> dict:
-    """One 7-h run; per change the off-spec figures, and the wire checks of the run."""
+def run(seed: int, planned: bool, mismatch: bool, keep_series: bool = False) -> dict:
+    """One 7-h run; per change the off-spec figures, the wire checks, and (``keep_series``)
+    the true MI, soft-sensed MI and blend every 2 s for the figure."""
     plant = ExtruderPlant(load_profile('thesis_ch6', overrides=_overrides(mismatch)), seed=seed)
 
     def grade(w):
@@ -72,7 +114,7 @@ def run(seed: int, planned: bool, mismatch: bool) -> dict:
     g30, g70 = grade(0.3), grade(0.7)
     # the controller's grades are its model's (MI 1.83 / 3.21): the MI set-points the
     # operator types; the recipe T_m / P_m are what the line showed on those grades
-    mi30, mi70 = 1.8301458283305128, 3.212858729057578
+    mi30, mi70 = MI_30, MI_70
     target30 = grade_of(0.3, mi30, g30.tm_c - 211.0, g30.pm_psi - 350.0)
     target70 = grade_of(0.7, mi70, g70.tm_c - 211.0, g70.pm_psi - 350.0)
     settings = QualitySettings(planned=planned)
@@ -95,8 +137,11 @@ def run(seed: int, planned: bool, mismatch: bool) -> dict:
             ('F', 'f_cmd', MPC_LIMITS.minimum[1], MPC_LIMITS.maximum[1], MPC_LIMITS.max_rate[1]),
             ('blend', 'blend_cmd', settings.blend_min, settings.blend_max, settings.rate_per_s)):
         checks[name] = wire_checks(wire['t'], wire[col], lo, hi, rate, T_ENABLE_S).to_dict()
+    series = ({k: tick[k][::SERIES_EVERY].tolist()
+               for k in ('t', 'mi_true', 'mi_soft', 'blend_die', 'mi_sp')}
+              if keep_series else None)
     return {'seed': seed, 'planned': planned, 'mismatch': mismatch, 'wall_s': wall,
-            'changes': changes, 'wire': checks,
+            'changes': changes, 'wire': checks, 'series': series,
             'violations': int(sum(c['bound_violations'] + c['rate_violations']
                                   for c in checks.values())),
             'clamped_by_plant': int(plant.counters['clamped_commands'])}
@@ -115,9 +160,18 @@ def main() -> int:
                        + (' (HDPE1 MI 5.5 on the line, 4.9 in the model)' if args.mismatch
                           else ''))
     jobs = [(s, p) for s in args.seeds for p in (False, True)]
+    results = []
+    print(f'{len(jobs)} runs of {DURATION_S / 3600:g} h sim time, {args.jobs} in parallel',
+          flush=True)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        results = list(pool.map(run, [j[0] for j in jobs], [j[1] for j in jobs],
-                                [args.mismatch] * len(jobs)))
+        futures = [pool.submit(run, s, p, args.mismatch, s == args.seeds[0]) for s, p in jobs]
+        for fut in as_completed(futures):
+            r = fut.result()
+            results.append(r)
+            kg = sum(c['off_spec_kg'] for c in r['changes'])
+            print(f'  [{len(results)}/{len(jobs)}] seed {r["seed"]} '
+                  f'{"planned" if r["planned"] else "naive"}: off-spec {1000 * kg:.0f} g, '
+                  f'violations {r["violations"]}, {r["wall_s"]:.0f} s wall', flush=True)
     by = {(r['seed'], r['planned']): r for r in results}
     rows, met = [], 0
     for s in args.seeds:
@@ -157,6 +211,13 @@ def main() -> int:
                     'off-spec mass naive (g)', 'planned (g)', 'cut', 'transition naive (s)',
                     'transition planned (s)', 'after naive (s)', 'after planned (s)',
                     'violations', 'target'], rows)
+        fig_dir = Path(args.results_dir) / 'figures'
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        s0 = args.seeds[0]
+        fig = plot(by[(s0, False)], by[(s0, True)], MI_30, MI_70, fig_dir / f'{name}.png')
+        page.figure(fig, f'grade change, seed {s0}: true MI, naive and planned', args.results_dir)
+        for r in results:
+            r.pop('series')
         print(f'results: {page.write(args.results_dir, results)}')
     return 0 if met == len(args.seeds) else 1
 
