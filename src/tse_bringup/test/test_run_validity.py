@@ -27,14 +27,14 @@ def f64(v: float) -> bytes:
     return b'\x00\x01\x00\x00' + struct.pack('<d', v)
 
 
-def diag(published: int, sim_s: float) -> bytes:
+def diag(published: int, sim_s: float, name: str = '/tse/extruder_sim',
+         values: dict[str, str] | None = None) -> bytes:
     ts = default_typestore()
     T = ts.types
-    kv = [T['diagnostic_msgs/msg/KeyValue'](key='published_measurements', value=str(published)),
-          T['diagnostic_msgs/msg/KeyValue'](key='sim_time_s', value=f'{sim_s:.1f}')]
-    st = T['diagnostic_msgs/msg/DiagnosticStatus'](level=0, name='/tse/extruder_sim',
-                                                    message='running', hardware_id='/tse',
-                                                    values=kv)
+    values = values or {'published_measurements': str(published), 'sim_time_s': f'{sim_s:.1f}'}
+    kv = [T['diagnostic_msgs/msg/KeyValue'](key=k, value=v) for k, v in values.items()]
+    st = T['diagnostic_msgs/msg/DiagnosticStatus'](level=0, name=name, message='running',
+                                                    hardware_id='/tse', values=kv)
     hdr = T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
                                    frame_id='')
     msg = T['diagnostic_msgs/msg/DiagnosticArray'](header=hdr, status=[st])
@@ -43,13 +43,14 @@ def diag(published: int, sim_s: float) -> bytes:
 
 def write_run(path, *, end_s=100.0, bag_end_s=None, drop_every=0, burst_from_s=None,
               step_times=None, counter_extra=0, restart_at_s=None, topics=MEASUREMENT_TOPICS,
-              storage='mcap'):
+              storage='mcap', recorder_lost=None):
     """A scenario bag: 10 Hz measurements from 0.1 s to ``bag_end_s``, 1 Hz MPC status.
 
     ``drop_every``: leave every n-th sample out (the counter still counts it);
     ``burst_from_s``: every sample after it carries that stamp; ``step_times``: the MPC's
     steps; ``counter_extra``: published beyond what the bag holds; ``restart_at_s``: a second
-    episode from sim time 0.1 s written after the first (a restarted simulator).
+    episode from sim time 0.1 s written after the first (a restarted simulator);
+    ``recorder_lost``: the recorder's lost counter of T_m in its diagnostics (None: none).
     """
     bag_end_s = end_s if bag_end_s is None else bag_end_s
     w = BagWriter(path, storage=storage, fsync=False).open()
@@ -73,6 +74,10 @@ def write_run(path, *, end_s=100.0, bag_end_s=None, drop_every=0, burst_from_s=N
             w.write(status, round(s * S), encode_string('ok'))
         if k % 10 == 0:
             w.write(diags, stamp, diag(published + counter_extra, t))
+            if recorder_lost is not None:
+                w.write(diags, stamp, diag(0, t, '/tse/recorder: topics', {
+                    f'{NS}/die/melt_temperature': str(k),
+                    f'lost {NS}/die/melt_temperature': str(recorder_lost)}))
     if restart_at_s is not None:
         for k in range(1, int(restart_at_s * 10) + 1):
             for h in handles.values():
@@ -103,6 +108,15 @@ def test_a_whole_run_is_valid(tmp_path, storage):
     assert d[f'sampling {NS}/die/melt_temperature']['figures']['samples'] == 1000
     assert d['published_vs_recorded']['figures']['missing'] == 0
     assert d['recorder_end']['passed'] and d['stamp_order']['passed']
+    assert d['recorder_lost']['passed'] is None          # no recorder counters in this bag
+
+
+def test_recorder_counted_loss_fails_the_run(tmp_path):
+    assert checks_of(write_run(tmp_path / 'ok', recorder_lost=0)).valid
+    checks = checks_of(write_run(tmp_path / 'lost', recorder_lost=12))
+    assert [c.name for c in checks.failed()] == ['recorder_lost']
+    assert checks.as_dict()['recorder_lost']['figures'] == {
+        'lost': 12, 'topics': {f'{NS}/die/melt_temperature': 12}}
 
 
 def test_the_loaded_run_of_issue_15_is_invalid_on_every_count(tmp_path):

@@ -17,6 +17,9 @@ simulator and the runner report) and say pass or fail with their figures:
 ``published_vs_recorded``
     The simulator's ``published_measurements`` counter (its diagnostics in the bag) against
     the measurement messages the bag holds up to that diagnostic's stamp.
+``recorder_lost``
+    The recorder's own count of messages lost before reception on the measurement topics
+    (sequence gaps per publisher, its diagnostics in the bag).
 ``recorder_end``
     The bag's last measurement against the runner's end of the run (the graph is stopped only
     after the sim clock passed it) and against the simulator's final sim time.
@@ -43,8 +46,8 @@ __all__ = ['Check', 'RunChecks', 'MEASUREMENT_TOPICS', 'STEP_COUNT_TOLERANCE',
            'STEP_GAP_PERIODS', 'SAMPLE_RATE_HZ', 'SAMPLE_COUNT_TOLERANCE', 'SAMPLE_GAP_S',
            'REPEATED_STAMP_RUN', 'RECORDED_LOSS_TOLERANCE', 'END_TOLERANCE_S',
            'SHUTDOWN_WALL_S', 'controller_steps_check', 'sampling_check',
-           'published_vs_recorded_check', 'recorder_end_check', 'stamp_order_check',
-           'sim_final_from_log', 'check_run_bag']
+           'published_vs_recorded_check', 'recorder_lost_check', 'recorder_end_check',
+           'stamp_order_check', 'sim_final_from_log', 'check_run_bag']
 
 # The simulator's measurement topics (tse_sim.plant.measurement_topics, relative), 10 Hz each.
 MEASUREMENT_TOPICS = (
@@ -221,6 +224,19 @@ def published_vs_recorded_check(published: int | None, recorded: int, n_topics: 
                   else 0.0, 'at_sim_s': None if at_s is None else _round(at_s)}, thr, why)
 
 
+def recorder_lost_check(lost: Mapping[str, int] | None) -> Check:
+    """The recorder's lost counters (topic -> messages) of the measurement topics."""
+    thr = 'no message lost before reception on a measurement topic'
+    if lost is None:
+        return Check('recorder_lost', None, {'lost': None}, thr,
+                     'the recorder reported no counters in the bag')
+    total = int(sum(lost.values()))
+    return Check('recorder_lost', total == 0,
+                 {'lost': total, 'topics': {t: int(n) for t, n in sorted(lost.items()) if n}},
+                 thr, "a gap in one publisher's sequence numbers is a sample that never "
+                 'arrived (reliable DDS over loopback repairs every loss it can)')
+
+
 def recorder_end_check(bag_end_s: float | None, run_end_s: float,
                        sim_final_s: float | None = None,
                        real_time_factor: float = 1.0) -> Check:
@@ -283,7 +299,8 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
                   controller_period_s: float | None = None, has_simulator: bool = True,
                   sim_node: str = 'extruder_sim', sim_final: tuple[float, int] | None = None,
                   real_time_factor: float = 1.0,
-                  topics: Sequence[str] = MEASUREMENT_TOPICS) -> RunChecks:
+                  topics: Sequence[str] = MEASUREMENT_TOPICS,
+                  recorder: str = 'recorder') -> RunChecks:
     """Every check of a run's bag (see module docstring).
 
     Parameters
@@ -307,6 +324,8 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
     real_time_factor : float
     topics : sequence of str
         Measurement topics (relative), 10 Hz each.
+    recorder : str
+        The recorder's node name (its diagnostics and its clock discontinuity records).
     """
     out = RunChecks()
     want = [_abs(namespace, t) for t in topics]
@@ -359,11 +378,17 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
     if published is None:
         recorded = int(sum(len(s[0]) for s in present.values()))
     out.checks.append(published_vs_recorded_check(published, recorded, len(want), at_s))
+    counters = read_bag_diagnostics(bag_path, _abs(namespace, f'{recorder}: topics'))
+    lost = None
+    if counters:
+        values = counters[-1][2]
+        lost = {t: int(values.get(f'lost {t}', 0)) for t in present}
+    out.checks.append(recorder_lost_check(lost))
     bag_end = min(lasts)
     out.checks.append(recorder_end_check(bag_end, end, sim_final[0] if sim_final else None,
                                          real_time_factor))
     reversals = stamp_reversals(bag_path, want, tolerance_s=0.0)
-    jumps = read_bag_strings(bag_path, [_abs(namespace, 'recorder/clock_discontinuity')])
+    jumps = read_bag_strings(bag_path, [_abs(namespace, f'{recorder}/clock_discontinuity')])
     n_jumps = sum(len(v[0]) for v in jumps.values())
     out.checks.append(stamp_order_check(reversals, n_jumps))
     return out

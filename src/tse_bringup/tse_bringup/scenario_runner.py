@@ -171,7 +171,7 @@ def _run_checks(run: ScenarioRun, graph: GraphDescription, names: set[str], log_
         controller_period_s=_controller_period(ctrl) if ctrl is not None else None,
         has_simulator=SIM_NODE in names, sim_node=SIM_NODE,
         sim_final=sim_final_from_log(log_path, SIM_NODE),
-        real_time_factor=float(run.scenario.real_time_factor))
+        real_time_factor=float(run.scenario.real_time_factor), recorder=RECORDER_NODE)
 
 
 def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int = 0,
