@@ -18,10 +18,11 @@ T_END = 420.0
 ENABLE = 5.0
 
 
-def _series(scenario: str, seed: int = 0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _series(scenario: str, seed: int = 0, t_end: float = T_END
+            ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """A run that meets every target of ``scenario``."""
     rng = np.random.default_rng(seed)
-    t = np.round(np.arange(0.0, T_END, DT), 1)
+    t = np.round(np.arange(0.0, t_end, DT), 1)
     tm = np.full_like(t, 211.0)
     pm = np.full_like(t, 350.0)
     after = t >= 120.0
@@ -34,7 +35,7 @@ def _series(scenario: str, seed: int = 0) -> dict[str, tuple[np.ndarray, np.ndar
         pm[after] += 20.0 * np.exp(-(t[after] - 120.0) / 25.0)
     tm += rng.normal(0.0, 0.03, t.size)
     pm += rng.normal(0.0, 3.0, t.size)
-    t_cmd = np.arange(ENABLE, T_END, 1.0)            # one command per 1 s sample
+    t_cmd = np.arange(ENABLE, t_end, 1.0)            # one command per 1 s sample
     n_cmd = 139.0 + np.minimum(0.5 * (t_cmd >= 120.0) * (t_cmd - 119.0), 4.0)
     f_cmd = np.full_like(t_cmd, 6.0)
     idx = np.clip(np.searchsorted(t_cmd, t, side='right') - 1, 0, None)
@@ -101,13 +102,12 @@ def test_tm_step_settling_not_reached(monkeypatch, tmp_path):
 
 
 def test_tm_step_settling_too_late(monkeypatch, tmp_path):
-    s = _series('tm_step')
+    s = _series('tm_step', t_end=600.0)
     t, tm = s['die/melt_temperature']
-    late = (t >= 120.0) & (t < 440.0)
-    s['die/melt_temperature'] = (t, np.where(late & (t < 430.0), tm - 0.5, tm))
-    s = {k: (v[0], v[1]) for k, v in s.items()}
+    s['die/melt_temperature'] = (t, np.where((t >= 120.0) & (t < 430.0), tm - 0.5, tm))
     m = _report(monkeypatch, tmp_path, 'tm_step', s)
-    assert 'T_m_within_0.2_in_300s' in _only_failed(m)
+    assert _only_failed(m) == ['T_m_within_0.2_in_300s']
+    assert 300.0 < m['cv']['T_m']['settling_time_s'] < 330.0      # settled, but too late
 
 
 def test_tm_step_pm_moving_more_than_its_noise(monkeypatch, tmp_path):
