@@ -47,6 +47,7 @@ class ScenarioRun:
     figures: list[Path] = field(default_factory=list)
     sim_start_s: float | None = None     # absolute sim time of the run's start and end
     sim_end_s: float | None = None
+    controller_period_s: float | None = None     # the controller's ts_s, asked while it ran
     run_checks: dict[str, Any] = field(default_factory=dict)
     valid: bool = True
 
@@ -86,6 +87,14 @@ class _Operator:
             if not any(i.node_name == RECORDER_NODE for i in infos):
                 return False
         return True
+
+    def get_param(self, node: str, param: str) -> Any:
+        """A parameter of a running node, or None when it has none or does not answer."""
+        try:
+            values = self.client.get_parameters(self.abs(node), [param], timeout_s=5.0)
+        except Exception:     # noqa: BLE001 - no such node or service: the caller falls back
+            return None
+        return values[0] if values else None
 
     def set_param(self, node: str, param: str, value: Any) -> tuple[bool, str]:
         res = self.client.set_parameters(self.abs(node), {param: value})[0]
@@ -168,7 +177,8 @@ def _run_checks(run: ScenarioRun, graph: GraphDescription, names: set[str], log_
     return check_run_bag(
         run.bag_path, graph.namespace, run_start_s=run.sim_start_s, run_end_s=run.sim_end_s,
         controller=ctrl.name if ctrl is not None else None,
-        controller_period_s=_controller_period(ctrl) if ctrl is not None else None,
+        controller_period_s=(run.controller_period_s or _controller_period(ctrl))
+        if ctrl is not None else None,
         has_simulator=SIM_NODE in names, sim_node=SIM_NODE,
         sim_final=sim_final_from_log(log_path, SIM_NODE),
         real_time_factor=float(run.scenario.real_time_factor), recorder=RECORDER_NODE)
@@ -217,6 +227,10 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
             client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS, published),
                               scenario.ready_timeout_s, what='recorder subscribed')
         operator.prepare(scenario.actions, scenario.ready_timeout_s)
+        if graph.controllers:
+            ts = operator.get_param(graph.controllers[0].name, 'ts_s')
+            if isinstance(ts, (int, float)) and not isinstance(ts, bool) and ts > 0:
+                run.controller_period_s = float(ts)
         if SIM_NODE in names:
             ok, reason = operator.set_param(SIM_NODE, 'start_paused', False)
             if not ok:
