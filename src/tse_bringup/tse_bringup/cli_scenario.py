@@ -21,7 +21,14 @@ _EPILOG = ('Every run checks itself (controller steps against sim time, every me
            "run, stamps in order); metrics.json holds 'run_checks' and 'valid'. An invalid "
            'seed counts as not meeting any target and is left out of the mean and range. '
            'Exit codes: 0 every seed ran and is valid; 1 a seed failed; 2 bad arguments or '
-           'scenario; 3 no seed failed but one is invalid.')
+           'scenario; 3 no seed failed but one is invalid. --robustness has its own (see '
+           'its group).')
+EXIT_ROBUSTNESS = ('With --robustness the exit code says whether the Monte Carlo ran and '
+                   'reported, not whether every draw met its targets (the fractions are the '
+                   'result): 0 every draw was run or rejected as unstable (counted) and the '
+                   'report written; 1 a drawn plant\'s run raised (reported, counted as '
+                   'meeting no target); 2 bad arguments, scenario or model; 4 the fraction of '
+                   'run draws meeting all targets is below --require-fraction.')
 
 
 def default_run_root() -> Path:
@@ -54,6 +61,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help='also write scenario_<name>_<controller>.md/.json (metrics of every '
                    'seed, mean, range, targets met k of n) and the first seed\'s figure '
                    'into DIR, e.g. docs/results')
+    g = p.add_argument_group(
+        'robustness (Monte Carlo, no ROS)',
+        'With --robustness N the scenario is not run on the node graph: N plants are drawn '
+        'from the identified parameter covariance, each run in the pure-Python ch. 6 loop '
+        '(tse_mpc.robustness) with the controller on its nominal model; prints a line per '
+        'draw and the fraction of draws meeting each target, writes robustness.json under '
+        '--out and, with --results-dir, robustness_<name>_<controller>.md/.json. --seed '
+        'seeds the draws, --duration shortens the runs, --controller picks mpc or pi. '
+        + EXIT_ROBUSTNESS)
+    g.add_argument('--robustness', type=int, metavar='N',
+                   help='run N Monte-Carlo draws instead of the graph')
+    g.add_argument('--model', action='append', metavar='FIT',
+                   help='uncertain channels, repeatable: a tse-ident fit --save JSON (its '
+                   'covariance) or a tse-model/1 file with std (diagonal); default the thesis '
+                   'tables\' standard errors (thesis_ch6_tables_std)')
+    g.add_argument('--nominal-model', default='thesis_ch6', metavar='MODEL',
+                   help="the controller's model and the plant's channels not drawn "
+                   '(default thesis_ch6)')
+    g.add_argument('--scale', type=float, default=1.0,
+                   help='multiply the standard errors (default 1)')
+    g.add_argument('--no-noise', action='store_true', help='no sensor noise on T_m and P_m')
+    g.add_argument('--require-fraction', type=float, metavar='F',
+                   help='exit 4 when the fraction of run draws meeting all targets is below F')
     p.set_defaults(func=_run)
 
 
@@ -77,6 +107,12 @@ def _run(args: argparse.Namespace) -> int:
         scenario = replace(scenario, real_time_factor=args.rtf)
     if args.duration:
         scenario = replace(scenario, duration_s=args.duration)
+    if getattr(args, 'robustness', None) is not None:
+        from tse_bringup import robustness_run
+
+        root = (args.out or default_run_root()) / scenario.name / (
+            f"robustness-{scenario.controller or 'run'}-{time.strftime('%Y%m%d-%H%M%S')}")
+        return robustness_run.run(args, scenario, root)
     from tse_bringup.cli_graph import parse_overrides
     from tse_bringup.graph_description import GraphError
     from tse_bringup.scenario_runner import run_scenario
