@@ -1,0 +1,439 @@
+#!/usr/bin/env python3
+"""Every controller on every plant of the model-mismatch set (pure Python, the nodes' loops).
+
+The shipped simulator plants are the controllers' own models (``thesis_ch6`` runs the ch. 6
+MPC's coefficients, ``thesis_ch7`` is eq. 7.3 with the scheduler's memberships). This bench
+runs the controllers on the plants of :mod:`tse_sim.mismatch_set` instead:
+
+- ch. 6: ``mpc`` (thesis tuning, model ``thesis_ch6``), ``mpc_tuned`` (the project tuning of
+  graph ``closed_loop_mpc_tuned``, model ``thesis_ch6_coupled``) and ``pi`` (SIMC on
+  ``thesis_ch6``), built by ``bench_mpc_tuning.make_controller``, on the scenarios
+  ``tm_step``, ``pm_step`` and ``pp_disturbance`` of ``bench_mpc_tuning.SCENARIOS``, in
+  :class:`tse_mpc.mpc_loop.MpcLoop` (EWMA of P_m, a sample every 1 s, AUTO at 5 s bumpless
+  from the held commands, as the node). Targets of the scenario report
+  (:data:`tse_mpc.closed_loop_report.TARGETS`): tm_step T_m within ±0.2 °C of 212 in
+  300 s and P_m moving less than its noise; pm_step P_m within ±5 psi of 370 in 180 s;
+  pp_disturbance both back in 300 s; zero violations, counted on what the plant received
+  (:func:`tse_mpc.loop_metrics.actuator_checks` on the command stream, the plant's held
+  commands at every step and the measured N and F).
+- ch. 7: ``npi``, ``nmpc`` (fused, thesis tuning), ``nmpc_blended``, ``nmpc_tuned`` (fused,
+  move weight 0.5), ``mpc130`` and ``nmpc_global`` (graph ``closed_loop_nmpc_global``'s
+  settings), built by ``bench_multimodel_speed_range.make_controller``, on ``speed_range``
+  through :func:`tse_mpc.closed_loop.run_closed_loop`. On a Hammerstein plant the staircase
+  takes N to the same speeds (its set-points are the Hammerstein static map at the speeds
+  where eq. 7.3 gives the shipped set-points). Metrics of
+  :func:`tse_mpc.speed_range.speed_range_metrics`.
+
+Verdicts per plant (issue 15): the shipped n-MPC (``nmpc_global``) reaches an IAE within
+10 % of the n-PI's or better at no more than a third of its TV(N); the ch. 6 controllers meet
+the tm_step / pm_step / PP targets. The bench tunes nothing.
+
+Usage::
+
+    .venv/bin/python bench/bench_mismatch.py [--seed 0] [--quick] [--chapters 6,7]
+        [--ch6-plants a,b] [--ch7-plants a,b] [--ch6-controllers ...] [--ch7-controllers ...]
+        [--hold 900] [--results-dir docs/results]
+
+``--quick``: the nominal and one mismatched plant per chapter, treads of 300 s, the shipped
+controllers only (a smoke run). With ``--results-dir`` it writes ``mismatch.md`` and
+``mismatch.json`` (:mod:`tse_bringup.results_page`).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+import bench_mpc_tuning as ch6_bench  # noqa: E402
+import bench_multimodel_speed_range as ch7_bench  # noqa: E402
+from tse_bringup.results_page import ResultsPage  # noqa: E402
+from tse_mpc.closed_loop import ClosedLoop, run_closed_loop  # noqa: E402
+from tse_mpc.closed_loop_report import BANDS, LIMITS, NOMINAL, SMOOTH_S, TARGETS  # noqa: E402
+from tse_mpc.loop_metrics import (MEASURED_TOL, actuator_checks, integral_errors,  # noqa: E402
+                                  moving_average, piecewise_reference, settling_time)
+from tse_mpc.memberships import RegimeMemberships  # noqa: E402
+from tse_mpc.mpc_loop import MpcLoop  # noqa: E402
+from tse_mpc.multimodel import GlobalModel, thesis_ch7_spec  # noqa: E402
+from tse_mpc.multimodel_loop import MultimodelLoop  # noqa: E402
+from tse_mpc.npi_control import SpeedLimits  # noqa: E402
+from tse_mpc.speed_range import (Staircase, noise_band_c, speed_range_metrics,  # noqa: E402
+                                 speed_range_staircase)
+from tse_sim.events import PolypropyleneAddition  # noqa: E402
+from tse_sim.mismatch_set import CH6_SET, CH7_SET, PlantVariant, variant  # noqa: E402
+from tse_sim.plant import Commands  # noqa: E402
+from tse_sim.profile import load_profile  # noqa: E402
+
+PAGE = 'mismatch'
+DT = 0.1
+T_ENABLE_S = ch6_bench.T_ENABLE_S
+CH6_SCENARIOS = ('tm_step', 'pm_step', 'pp_disturbance')
+#: ch. 6 controllers: name -> tuning of ``bench_mpc_tuning.make_controller``
+CH6_CONTROLLERS = {
+    'mpc': {},
+    'mpc_tuned': {'model': 'thesis_ch6_coupled', 'q_tm': '3.0', 'q_pm': '0.001',
+                  'r_u1': '0.0001', 'r_f': '0.1'},
+    'pi': {'kind': 'pi'},
+}
+#: ch. 7 controllers: name -> (builder name in bench_multimodel_speed_range, move weight)
+CH7_CONTROLLERS = {
+    'npi': ('npi', 1.0), 'nmpc': ('nmpc_fused', 1.0), 'nmpc_blended': ('nmpc_blended', 1.0),
+    'nmpc_tuned': ('nmpc_fused', 0.5), 'mpc130': ('mpc_130', 1.0),
+    'nmpc_global': ('nmpc_global', 1.0),
+}
+SHIPPED_NMPC = 'nmpc_global'
+NPI = 'npi'
+IAE_MARGIN = 1.10            # the n-MPC's IAE at most 10 % above the n-PI's
+TV_FRACTION = 1.0 / 3.0      # at no more than a third of its TV(N)
+CH7_LIMITS = SpeedLimits(95.0, 165.0, 5.0)
+
+
+# --------------------------------------------------------------------------- ch. 6
+
+def run_ch6(controller: str, plant_variant: PlantVariant, scenario: str, seed: int = 0,
+            extra_overrides: dict | None = None) -> dict:
+    """One ch. 6 closed loop; the scenario report's metrics and target checks."""
+    duration, t_event, changes = ch6_bench.SCENARIOS[scenario]
+    plant = plant_variant.build(seed, DT, extra_overrides)
+    plant.reset()
+    held0 = plant.held_commands
+    loop = MpcLoop(ch6_bench.make_controller(CH6_CONTROLLERS[controller]),
+                   [held0.screw_speed_rpm, held0.feed_rate_kg_h], ts_s=1.0, dt_s=DT,
+                   pm_alpha=0.03, enable_at_s=T_ENABLE_S, start_from_commands=True)
+    sp = np.array([NOMINAL['T_m'], NOMINAL['P_m']])
+    loop.set_setpoint(*sp)
+    n = int(round(duration / DT))
+    rec = {k: np.empty(n) for k in ('t', 'tm', 'pm', 'n_meas', 'f_meas', 'n_held', 'f_held')}
+    cmd_t, cmd_n, cmd_f = [], [], []
+    event_done = False
+    for i in range(n):
+        cmd = loop.commands
+        meas = plant.step(Commands(float(cmd[0]), float(cmd[1])))
+        t = meas.time_s
+        if i % 10 == 0:
+            for (tc, tm_sp, pm_sp) in changes:
+                if t >= tc - 1e-9:
+                    sp = np.array([tm_sp, pm_sp])
+            if t_event is not None and not event_done and t >= t_event:
+                plant.inject(PolypropyleneAddition(0.5, 20.0))
+                event_done = True
+            loop.set_setpoint(*sp)
+        held = plant.held_commands
+        rec['t'][i] = t
+        rec['tm'][i] = np.nan if meas.die_melt_temperature_c is None \
+            else meas.die_melt_temperature_c
+        rec['pm'][i] = np.nan if meas.die_melt_pressure_psi is None \
+            else meas.die_melt_pressure_psi
+        rec['n_meas'][i] = np.nan if meas.screw_speed_rpm is None else meas.screw_speed_rpm
+        rec['f_meas'][i] = np.nan if meas.feed_rate_kg_h is None else meas.feed_rate_kg_h
+        rec['n_held'][i], rec['f_held'][i] = held.screw_speed_rpm, held.feed_rate_kg_h
+        move = loop.sample(t, meas.die_melt_temperature_c, meas.die_melt_pressure_psi,
+                           meas.screw_speed_rpm, meas.feed_rate_kg_h)
+        if move is not None and loop.auto:
+            c = loop.commands          # the node publishes its commands every sample
+            cmd_t.append(t)
+            cmd_n.append(float(c[0]))
+            cmd_f.append(float(c[1]))
+    return ch6_metrics(rec, (np.array(cmd_t), np.array(cmd_n), np.array(cmd_f)), scenario)
+
+
+def ch6_metrics(rec: dict, commands: tuple, scenario: str) -> dict:
+    """IAE, settling/recovery, violations and targets as :func:`closed_loop_report`."""
+    duration, t_event, changes = ch6_bench.SCENARIOS[scenario]
+    t = rec['t']
+    grid = np.arange(math.ceil(T_ENABLE_S), math.floor(t[-1]) + 1.0, 1.0)
+    out: dict = {'cv': {}, 'inputs': {}}
+    for j, cv in enumerate(('T_m', 'P_m')):
+        y = rec['tm' if cv == 'T_m' else 'pm']
+        ok = np.isfinite(y)
+        y1 = np.interp(grid, t[ok], y[ok])
+        cv_changes = [(tc, (tm, pm)[j]) for tc, tm, pm in changes
+                      if (tm, pm)[j] != NOMINAL[cv]]
+        r = piecewise_reference(grid, NOMINAL[cv], cv_changes)
+        ys = moving_average(y1, int(SMOOTH_S))
+        m = {'iae': integral_errors(grid, r, y1)[0]}
+        first = cv_changes[0][0] if cv_changes else (t_event or grid[-1])
+        pre = (grid >= T_ENABLE_S) & (grid < first)
+        m['noise_2sigma_raw'] = float(2 * np.nanstd(y1[pre] - ys[pre])) if pre.sum() > 20 \
+            else float('nan')
+        if cv_changes:
+            m['settling_time_s'] = settling_time(grid, ys, cv_changes[-1][1], BANDS[cv],
+                                                 cv_changes[-1][0])
+        elif t_event is not None:
+            m['recovery_time_s'] = settling_time(grid, ys, NOMINAL[cv], BANDS[cv], t_event)
+        m['max_deviation_smoothed_from_setpoint'] = float(np.nanmax(np.abs(ys - r)))
+        out['cv'][cv] = m
+    ct, cn, cf = commands
+    for name, cmd, held, meas in (('N', cn, rec['n_held'], rec['n_meas']),
+                                  ('F', cf, rec['f_held'], rec['f_meas'])):
+        out['inputs'][name] = actuator_checks(
+            (ct, cmd), LIMITS[name], setpoint=(t, held), measured=(t, meas),
+            measured_tol=MEASURED_TOL[name], quantum_s=0.0, t_from_s=T_ENABLE_S + 1.0,
+            command_from_s=T_ENABLE_S)
+    out['violations'] = int(sum(v['bound_violations'] + v['rate_violations']
+                                for v in out['inputs'].values()))
+    checks = {}
+    for cv, (value, band, max_s) in TARGETS[scenario].items():
+        m = out['cv'][cv]
+        took = m.get('settling_time_s', m.get('recovery_time_s', float('inf')))
+        checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
+    if scenario == 'tm_step':
+        pm = out['cv']['P_m']
+        checks['P_m_moves_less_than_noise'] = bool(
+            pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
+    checks['zero_violations'] = out['violations'] == 0
+    out['targets_met'] = checks
+    out['all_met'] = all(checks.values())
+    return out
+
+
+def _time_cell(m: dict) -> float:
+    return m.get('settling_time_s', m.get('recovery_time_s', float('nan')))
+
+
+def ch6_row(controller: str, plant: str, scenario: str, res: dict) -> list:
+    """One row of the ch. 6 table."""
+    tm, pm = res['cv']['T_m'], res['cv']['P_m']
+    failed = [k for k, v in res['targets_met'].items() if not v]
+    return [controller, plant, scenario, f'{tm["iae"]:.1f}', f'{pm["iae"]:.0f}',
+            _fmt_s(_time_cell(tm)), _fmt_s(_time_cell(pm)),
+            f'{pm["max_deviation_smoothed_from_setpoint"]:.1f}/{pm["noise_2sigma_raw"]:.1f}'
+            if scenario == 'tm_step' else '—',
+            str(res['violations']), 'yes' if res['all_met'] else 'no: ' + ', '.join(failed)]
+
+
+def _fmt_s(v: float) -> str:
+    if v is None or not math.isfinite(v):
+        return '—' if v is None or math.isnan(v) else 'never'
+    return f'{v:.0f}'
+
+
+CH6_HEADER = ['controller', 'plant', 'scenario', 'IAE T_m °C·s', 'IAE P_m psi·s',
+              'settle/recover T_m s', 'settle/recover P_m s', 'P_m dev/noise psi',
+              'violations', 'targets met']
+
+
+# --------------------------------------------------------------------------- ch. 7
+
+def _ch7_args(move_weight: float) -> argparse.Namespace:
+    """The settings ``bench_multimodel_speed_range.make_controller`` reads (its defaults)."""
+    return argparse.Namespace(ts=4.0, move_weight=move_weight, input_weight=0.01,
+                              horizon=10, control_horizon=1, dist_ratio=1.0,
+                              setpoint_weight=1.0, global_set=[])
+
+
+def staircase_for(plant_variant: PlantVariant, plant, hold_s: float, settle_s: float
+                  ) -> Staircase:
+    """The ``speed_range`` staircase for this plant: the shipped one on an eq. 7.3 plant; on a
+    Hammerstein plant the same treads at the same speeds (its static map there)."""
+    stair = speed_range_staircase(hold_s=hold_s, settle_s=settle_s)
+    if plant_variant.kind != 'hammerstein':
+        return stair
+    gm = GlobalModel(thesis_ch7_spec())
+    steps = []
+    for s in stair.steps:
+        n = gm.inverse_steady_state(s.setpoint_c, 90.0, 170.0)
+        steps.append(type(s)(s.start_s, round(plant.static_map(n), 3), f'{s.label} ({n:.0f} '
+                                                                        f'rpm)'))
+    return Staircase(tuple(steps), stair.duration_s)
+
+
+def run_ch7(controller: str, plant_variant: PlantVariant, seed: int = 0,
+            hold_s: float = 900.0, settle_s: float = 600.0,
+            extra_overrides: dict | None = None) -> dict:
+    """One ``speed_range`` run; :func:`speed_range_metrics` as a dict (and the wall time)."""
+    builder, mw = CH7_CONTROLLERS[controller]
+    spec = thesis_ch7_spec()
+    mem = RegimeMemberships(spec.membership_settings('triangular'))
+    plant = plant_variant.build(seed, DT, extra_overrides)
+    stair = staircase_for(plant_variant, plant, hold_s, settle_s)
+    loop = ClosedLoop(MultimodelLoop(ch7_bench.make_controller(builder, _ch7_args(mw),
+                                                               CH7_LIMITS), CH7_LIMITS),
+                      mem, ts_s=4.0, dt_s=DT)
+    t0 = time.perf_counter()
+    rec = run_closed_loop(plant, loop, stair.setpoint_at, stair.duration_s)
+    wall = time.perf_counter() - t0
+    prof = load_profile('thesis_ch7')
+    band = noise_band_c(prof.noise.white_std['die/melt_temperature'],
+                        prof.noise.surging.melt_temperature_std_c)
+    met = speed_range_metrics(rec, stair, mem, CH7_LIMITS, band, controller_ts_s=4.0)
+    return {'iae': met.iae_c_s, 'tv_n': met.total_variation_rpm,
+            'worst_dip': met.worst_crossing_dip_c,
+            'worst_overshoot': met.worst_crossing_overshoot_c,
+            'violations': met.bound_violations + met.rate_violations
+            + met.measured_bound_violations,
+            'setpoints_c': [s.setpoint_c for s in stair.steps], 'wall_s': wall}
+
+
+CH7_HEADER = ['controller', 'plant', 'IAE °C·s', 'TV(N) rpm', 'worst dip °C',
+              'worst kick (overshoot) °C', 'violations']
+
+
+def ch7_row(controller: str, plant: str, r: dict) -> list:
+    return [controller, plant, f'{r["iae"]:.1f}', f'{r["tv_n"]:.1f}', f'{r["worst_dip"]:.3f}',
+            f'{r["worst_overshoot"]:.3f}', str(r['violations'])]
+
+
+def ch7_verdict(results: dict, plant: str) -> tuple[bool | None, str]:
+    """Issue 15's ch. 7 target on one plant: (met, the figures in words); None if a
+    controller is missing."""
+    g, p = results.get((SHIPPED_NMPC, plant)), results.get((NPI, plant))
+    if g is None or p is None:
+        return None, 'not run'
+    iae_ok = g['iae'] <= IAE_MARGIN * p['iae']
+    tv_ok = g['tv_n'] <= TV_FRACTION * p['tv_n']
+    viol_ok = g['violations'] == 0
+    text = (f'IAE {g["iae"]:.1f} vs n-PI {p["iae"]:.1f} ({g["iae"] / p["iae"]:.2f}×, '
+            f'{"ok" if iae_ok else "over 1.10"}); TV(N) {g["tv_n"]:.1f} vs {p["tv_n"]:.1f} '
+            f'({g["tv_n"] / p["tv_n"]:.2f}×, {"ok" if tv_ok else "over 1/3"}); violations '
+            f'{g["violations"]}')
+    return iae_ok and tv_ok and viol_ok, text
+
+
+# --------------------------------------------------------------------------- main
+
+def _select(names: str, pool: tuple[PlantVariant, ...]) -> list[PlantVariant]:
+    if not names:
+        return list(pool)
+    return [variant(n) for n in names.split(',')]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--chapters', default='6,7')
+    ap.add_argument('--ch6-plants', default='', help='comma list (default: all of CH6_SET)')
+    ap.add_argument('--ch7-plants', default='', help='comma list (default: all of CH7_SET)')
+    ap.add_argument('--ch6-controllers', default=','.join(CH6_CONTROLLERS))
+    ap.add_argument('--ch7-controllers', default=','.join(CH7_CONTROLLERS))
+    ap.add_argument('--ch6-scenarios', default=','.join(CH6_SCENARIOS))
+    ap.add_argument('--hold', type=float, default=900.0, help='speed_range tread (s)')
+    ap.add_argument('--settle', type=float, default=600.0, help='speed_range first tread (s)')
+    ap.add_argument('--quick', action='store_true',
+                    help='nominal + one mismatched plant per chapter, 300 s treads, shipped '
+                         'controllers only')
+    ap.add_argument('--results-dir', default='',
+                    help=f"write {PAGE}.md/.json here (e.g. docs/results; '' = do not)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.ch6_plants = args.ch6_plants or 'nominal,gain_x1.3'
+        args.ch7_plants = args.ch7_plants or 'eq73,hammerstein'
+        args.ch6_controllers = 'mpc_tuned' if args.ch6_controllers == ','.join(
+            CH6_CONTROLLERS) else args.ch6_controllers
+        args.ch7_controllers = f'{NPI},{SHIPPED_NMPC}' if args.ch7_controllers == ','.join(
+            CH7_CONTROLLERS) else args.ch7_controllers
+        args.hold, args.settle = 300.0, 300.0
+    chapters = {int(c) for c in args.chapters.split(',') if c}
+    out = run_bench(args, chapters)
+    if args.results_dir:
+        page = write_page(args, out)
+        print(f'results: {page.write(args.results_dir, out)}')
+    return 0
+
+
+def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
+    """Run the selected chapters; the data of the page (rows, verdicts, per-run figures)."""
+    out: dict = {'seed': args.seed, 'ch6': {}, 'ch7': {}}
+    if 6 in chapters:
+        plants = _select(args.ch6_plants, CH6_SET)
+        ctrls = args.ch6_controllers.split(',')
+        scen = args.ch6_scenarios.split(',')
+        total, k = len(plants) * len(ctrls) * len(scen), 0
+        rows, runs = [], []
+        for pv in plants:
+            for c in ctrls:
+                for sc in scen:
+                    k += 1
+                    t0 = time.perf_counter()
+                    res = run_ch6(c, pv, sc, args.seed)
+                    row = ch6_row(c, pv.name, sc, res)
+                    print(f'[ch6 {k}/{total}] ' + ' | '.join(row)
+                          + f'  [{time.perf_counter() - t0:.1f} s]', flush=True)
+                    rows.append(row)
+                    runs.append({'controller': c, 'plant': pv.name, 'scenario': sc, **res})
+        verdicts = []
+        for c in ctrls:
+            for pv in plants:
+                mine = [r for r in runs if r['controller'] == c and r['plant'] == pv.name]
+                failed = [f'{r["scenario"]}: {k}' for r in mine
+                          for k, v in r['targets_met'].items() if not v]
+                verdicts.append([c, pv.name, 'met' if not failed else 'NOT met',
+                                 '; '.join(failed) or '—'])
+        out['ch6'] = {'plants': {pv.name: pv.description for pv in plants}, 'rows': rows,
+                      'verdicts': verdicts, 'runs': runs}
+    if 7 in chapters:
+        plants = _select(args.ch7_plants, CH7_SET)
+        ctrls = args.ch7_controllers.split(',')
+        total, k = len(plants) * len(ctrls), 0
+        results, rows = {}, []
+        for pv in plants:
+            for c in ctrls:
+                k += 1
+                r = run_ch7(c, pv, args.seed, args.hold, args.settle)
+                results[(c, pv.name)] = r
+                row = ch7_row(c, pv.name, r)
+                rows.append(row)
+                print(f'[ch7 {k}/{total}] ' + ' | '.join(row) + f'  [{r["wall_s"]:.1f} s]',
+                      flush=True)
+        verdicts = []
+        for pv in plants:
+            ok, text = ch7_verdict(results, pv.name)
+            verdicts.append([pv.name, '—' if ok is None else ('met' if ok else 'NOT met'),
+                             text])
+            print(f'[ch7 verdict] {pv.name}: {verdicts[-1][1]}: {text}', flush=True)
+        out['ch7'] = {'plants': {pv.name: pv.description for pv in plants}, 'rows': rows,
+                      'verdicts': verdicts,
+                      'runs': [{'controller': c, 'plant': p, **r}
+                               for (c, p), r in results.items()]}
+    return out
+
+
+def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
+    """The results page of a run."""
+    page = ResultsPage(
+        PAGE, 'Every controller on every plant of the model-mismatch set (pure Python)',
+        command=None,
+        note=(f'Seed {args.seed}, one run per cell (no spread). Plants: `tse_sim.mismatch_set`'
+              f'. ch. 6: `bench_mpc_tuning` scenarios in `MpcLoop` (EWMA α 0.03, 1 s samples, '
+              f'AUTO at 5 s from the held commands), targets of `closed_loop_report.TARGETS`, '
+              f'violations counted on the command stream, the held commands at every 0.1 s '
+              f'plant step and the measured N, F (`actuator_checks`). ch. 7: `speed_range` '
+              f'(first tread {args.settle:.0f} s, treads {args.hold:.0f} s) through '
+              f'`run_closed_loop`; on a Hammerstein plant the treads go to the same speeds '
+              f'(set-points from its own static map). Targets (issue 15): shipped n-MPC '
+              f'(`{SHIPPED_NMPC}`) IAE ≤ 1.10 × n-PI IAE and TV(N) ≤ n-PI TV(N) / 3 on every '
+              f'plant; the ch. 6 controller meets the tm_step / pm_step / pp_disturbance '
+              f'targets on every plant. Nothing was tuned for this page.'))
+    if out['ch6']:
+        page.table(['plant', 'what it changes'], list(out['ch6']['plants'].items()),
+                   caption='ch. 6 plants (profile `thesis_ch6`).')
+        page.table(CH6_HEADER, out['ch6']['rows'],
+                   caption='ch. 6: controller × plant × scenario. settle/recover: settling '
+                           'time after the set-point step, recovery time after the '
+                           'polypropylene (10 s moving average; bands 0.2 °C, 5 psi; never = '
+                           'not inside the band at the end). P_m dev/noise: largest 10 s-mean '
+                           'P_m deviation vs 2σ of the raw noise (tm_step).')
+        page.table(['controller', 'plant', 'verdict', 'targets failed'], out['ch6']['verdicts'],
+                   caption='ch. 6 per controller and plant: all the targets of the three '
+                           'scenarios.')
+    if out['ch7']:
+        page.table(['plant', 'what it changes'], list(out['ch7']['plants'].items()),
+                   caption='ch. 7 plants.')
+        page.table(CH7_HEADER, out['ch7']['rows'],
+                   caption='ch. 7: controller × plant on speed_range. worst dip / kick: '
+                           'largest inverse-response dip and overshoot at treads where a '
+                           'weight changes by more than 0.25.')
+        page.table(['plant', 'verdict', 'figures'], out['ch7']['verdicts'],
+                   caption=f'ch. 7 per plant: `{SHIPPED_NMPC}` against `{NPI}`.')
+    return page
+
+
+if __name__ == '__main__':
+    sys.exit(main())
