@@ -92,6 +92,9 @@ class UncertainChannel:
         Dead time beyond the leading zeros of ``num``, s (a whole number of samples).
     source : str
         Where the covariance came from (printed in reports).
+    input_transform : mapping, optional
+        The input transform the fit used (``{'kind': 'power', 'exponent': 1.8}``), checked
+        against the nominal model's by :func:`load_uncertainty`; None: not known.
     """
 
     output: str
@@ -104,6 +107,7 @@ class UncertainChannel:
     covariance: np.ndarray
     delay_s: float = 0.0
     source: str = ''
+    input_transform: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         num = tuple(float(v) for v in self.num)
@@ -224,11 +228,9 @@ def channels_from_fit(data: Mapping[str, Any] | str | Path) -> list[UncertainCha
     ch = UncertainChannel(output=_short(data.get('output', 'y')),
                           input=_short(data.get('input', 'u')), ts=ts, num=tuple(B),
                           den=tuple(den_poly), free=tuple(free), names=tuple(pnames),
-                          covariance=sub, source=src)
+                          covariance=sub, source=src, input_transform=transform)
     if nk and np.any(np.array(ch.num[:nk]) != 0.0):
         raise ValueError(f'{ch.label}: B has non-zero leading coefficients before nk={nk}')
-    if transform is not None:
-        object.__setattr__(ch, '_transform', transform)
     return [ch]
 
 
@@ -307,7 +309,7 @@ def load_uncertainty(paths: Sequence[str | Path] | None, nominal: ModelSpec
                 raise ValueError(f'{p}: channel {ch.label} names a signal the nominal model '
                                  f'{nominal.name} lacks (inputs {nominal.input_names}, '
                                  f'outputs {nominal.output_names})')
-            tr = getattr(ch, '_transform', None)
+            tr = ch.input_transform
             if tr is not None:
                 want = nominal.inputs[nominal.input_names.index(ch.input)].transform
                 kind = tr.get('kind', 'identity')
