@@ -149,7 +149,8 @@ def test_candidates_and_the_expected_ranking(analysed, record):
     assert lines[7] == doc['recommendation']
     assert lines[7] == ('recommendation: controlled-variable candidates die/melt_pressure, '
                         'die/melt_temperature, zone_a/melt_temperature (slope 95 % CI '
-                        'excludes 0 and R^2 >= 0.5; ranked by R^2 against melt index)')
+                        'excludes 0, R^2 >= 0.5 and change/noise >= 1; ranked by R^2 '
+                        'against melt index)')
 
 
 def test_lab_messages_groups_and_variability(analysed):
@@ -165,14 +166,14 @@ def test_lab_messages_groups_and_variability(analysed):
     cv = [g['within_cv'] for g in pa['variability']]
     np.testing.assert_allclose(cv, [PA_CV[w] for w in (0.3, 0.5, 0.7)], rtol=0.1)
     assert doc['settings'] == {'channels': list(TRUTH), 'blend_channel': 'feeder/blend',
-                               'r2_min': 0.5, 'confidence': 0.95, 'min_samples': 10,
-                               'blend_step': 0.05}
+                               'r2_min': 0.5, 'confidence': 0.95, 'snr_min': 1.0,
+                               'min_samples': 10, 'blend_step': 0.05}
 
 
 def test_markdown_table_written_by_the_tool(analysed):
     out, _, _, doc = analysed
     md = (out / 'correlation.md').read_text(encoding='utf-8')
-    assert '| output | n | slope [95 % CI] | R^2 | p | candidate |' in md
+    assert '| output | n | slope [95 % CI] | R^2 | p | change/noise | candidate |' in md
     rows = [ln for ln in md.split('## Against viscosity')[0].splitlines()
             if ln.startswith('| ') and not ln.startswith('| output')]
     assert [r.split('|')[1].strip() for r in rows] == doc['ranking']

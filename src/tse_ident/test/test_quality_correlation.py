@@ -268,6 +268,32 @@ def test_known_slopes_are_recovered_and_the_noise_channel_is_no_candidate():
     assert (res.n_melt_index, res.n_viscosity) == (20, 8)
 
 
+def test_window_means_that_line_up_below_the_noise_are_no_candidate():
+    # a level that follows ln MI (R^2 above r2_min) but moves by less than the 1 %
+    # sample noise over the MI range: the thesis's "too noisy" outputs
+    tab, mi = _synthetic_table(slopes={'p': -0.8, 'quiet': 0.015},
+                               sigma={'p': 0.01, 'quiet': 0.0002})
+    res = correlate(tab)
+    quiet = res['quiet']
+    # a candidate by R^2 and the slope interval alone
+    assert quiet.mi_fit.r2 >= 0.5 and quiet.mi_fit.excludes_zero
+    assert quiet.change_to_noise < 1.0
+    assert not quiet.candidate
+    assert any('change/noise' in r and '< snr_min = 1' in r for r in quiet.reasons)
+    assert res['p'].candidate and res['p'].change_to_noise > 10.0
+    assert res.candidates == ('p',)
+    # the ratio is the fitted change over the sampled MI range per within-window sigma
+    f = quiet.mi_fit
+    lo, hi = f.predict(np.array([mi.min(), mi.max()]))
+    assert quiet.change_to_noise == pytest.approx(abs(hi - lo) / 1.0, rel=0.1)
+    off = correlate(tab, snr_min=0.0)
+    assert off['quiet'].candidate and off.candidates[0] == 'p'
+    assert correlate(tab, snr_min=0.5 * quiet.change_to_noise)['quiet'].candidate
+    for bad in (-1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match='snr_min'):
+            correlate(tab, snr_min=bad)
+
+
 def test_r2_min_decides_between_candidates():
     tab, _ = _synthetic_table()
     r2 = correlate(tab)['t'].mi_fit.r2
@@ -371,7 +397,7 @@ def test_json_and_markdown_of_the_result():
     assert out['noise']['candidate'] is False and out['noise']['reasons']
     assert out['p']['melt_index_fit']['slope'] == pytest.approx(res['p'].mi_fit.slope)
     md = res.to_markdown()
-    assert '| output | n | slope [95 % CI] | R^2 | p | candidate |' in md
+    assert '| output | n | slope [95 % CI] | R^2 | p | change/noise | candidate |' in md
     rows = [ln for ln in md.splitlines() if ln.startswith('| p |')]
     assert rows[0].endswith('| yes |')
     assert any(ln.startswith('| noise | 20 |') and '| no: ' in ln for ln in md.splitlines())

@@ -19,7 +19,7 @@ from typing import Any
 from .lab_records import LabRecords, read_lab_results, read_outputs
 from .quality_correlation import (BLEND_CHANNEL, DEFAULT_BLEND_STEP, DEFAULT_CHANNELS,
                                   DEFAULT_CONFIDENCE, DEFAULT_MIN_SAMPLES, DEFAULT_R2_MIN,
-                                  CorrelationResult, SampleTable, correlate, window_samples)
+                                  DEFAULT_SNR_MIN, CorrelationResult, SampleTable, correlate, window_samples)
 from .quality_figures import write_figures
 
 __all__ = ['CorrelationReport', 'THESIS_SELECTION', 'THESIS_REJECTED', 'blend_experiment_report',
@@ -46,6 +46,7 @@ def correlation_report(bags: Sequence[str | Path], out: Path, *, namespace: str 
                        channels: Sequence[str] = DEFAULT_CHANNELS,
                        blend_channel: str | None = BLEND_CHANNEL,
                        r2_min: float = DEFAULT_R2_MIN, confidence: float = DEFAULT_CONFIDENCE,
+                       snr_min: float = DEFAULT_SNR_MIN,
                        min_samples: int = DEFAULT_MIN_SAMPLES,
                        blend_step: float = DEFAULT_BLEND_STEP) -> CorrelationReport:
     """Correlate the lab results of ``bags`` with ``channels``; write the files into ``out``.
@@ -63,7 +64,7 @@ def correlation_report(bags: Sequence[str | Path], out: Path, *, namespace: str 
     table = window_samples(lab.results, sources, channels=channels, home=home,
                            blend_channel=blend_channel, min_samples=min_samples,
                            blend_step=blend_step)
-    res = correlate(table, r2_min=r2_min, confidence=confidence)
+    res = correlate(table, r2_min=r2_min, confidence=confidence, snr_min=snr_min)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(res, out)
@@ -72,7 +73,7 @@ def correlation_report(bags: Sequence[str | Path], out: Path, *, namespace: str 
                   'n_results': len(lab.records), 'skipped_counts': lab.skip_counts,
                   'skipped': [s.to_dict() for s in lab.skipped]}
     doc['settings'] = {'channels': list(channels), 'blend_channel': blend_channel,
-                       'r2_min': r2_min, 'confidence': confidence,
+                       'r2_min': r2_min, 'confidence': confidence, 'snr_min': snr_min,
                        'min_samples': min_samples, 'blend_step': blend_step}
     doc['figures'] = {k: p.name for k, p in figures.items()}
     (out / 'correlation.json').write_text(json.dumps(doc, indent=1, allow_nan=False) + '\n',

@@ -454,7 +454,9 @@ recommend controlled variables (thesis sec. 4.4-4.6, Fig. 4.3 and 4.4).
      for the samples that have one: n, slope, its standard error, --confidence
      interval (Student t), R^2, p-value; the within-window variability per blend;
   4. an output is a controlled-variable candidate when its MI slope interval
-     excludes 0 and R^2 >= --r2-min; candidates are ranked by R^2 (ties by |t|).
+     excludes 0, R^2 >= --r2-min and its fitted change over the sampled MI range
+     is at least --snr-min times its noise inside a window (RMS within-window
+     standard deviation); candidates are ranked by R^2 (ties by |t|).
 
 Writes into --out: correlation.json, correlation.md, fig_4_3_melt_index.png and
 fig_4_4_viscosity.png. stdout: the ranking and the recommendation line; stderr:
@@ -475,6 +477,16 @@ def _unit_interval(name: str, closed: bool):
             raise argparse.ArgumentTypeError(f'{name} must be in {span}, got {text}')
         return x
     return parse
+
+
+def _non_negative_arg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
+    if not (math.isfinite(x) and x >= 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text}')
+    return x
 
 
 def _min_samples_arg(text: str) -> int:
@@ -524,6 +536,7 @@ def _correlate(args) -> int:
     rep = correlation_report(bags, Path(args.out), namespace=args.namespace,
                              channels=args.channels, blend_channel=args.blend_channel or None,
                              r2_min=args.r2_min, confidence=args.confidence,
+                             snr_min=args.snr_min,
                              min_samples=args.min_samples, blend_step=args.blend_step)
     res, lab, table, out = rep.result, rep.lab, rep.table, rep.out
     # only now: an error before this point must stay the one line on stderr
@@ -614,7 +627,7 @@ def _add_softsensor_parser(sub) -> None:
 def _add_correlate_parser(sub) -> None:
     from .quality_correlation import (BLEND_CHANNEL, DEFAULT_BLEND_STEP, DEFAULT_CHANNELS,
                                       DEFAULT_CONFIDENCE, DEFAULT_MIN_SAMPLES,
-                                      DEFAULT_R2_MIN)
+                                      DEFAULT_R2_MIN, DEFAULT_SNR_MIN)
 
     c = sub.add_parser('correlate', help='correlate lab results with the process outputs '
                        '(Fig. 4.3/4.4) and recommend controlled variables',
@@ -628,6 +641,9 @@ def _add_correlate_parser(sub) -> None:
                    f'lab results (default: {" ".join(DEFAULT_CHANNELS)})')
     c.add_argument('--r2-min', type=_unit_interval('R^2', closed=True),
                    default=DEFAULT_R2_MIN, help='smallest R^2 against ln(MI) of a candidate')
+    c.add_argument('--snr-min', type=_non_negative_arg, default=DEFAULT_SNR_MIN,
+                   help="smallest change/noise of a candidate: the fitted output's change over "
+                   'the sampled MI range over its RMS within-window standard deviation (0: off)')
     c.add_argument('--confidence', type=_unit_interval('a confidence level', closed=False),
                    default=DEFAULT_CONFIDENCE, help='level of the slope confidence intervals')
     c.add_argument('--namespace', default=None,

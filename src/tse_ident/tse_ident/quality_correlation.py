@@ -15,8 +15,11 @@ This module makes that selection a computation:
    slope's standard error, its confidence interval (Student t), R^2 and p-value;
 3. :func:`correlate` - per output the fit against MI and against viscosity, the
    within-window variability per blend group and the ranked recommendation: an output is a
-   controlled-variable candidate when its MI slope's confidence interval excludes 0 and
-   ``R^2 >= r2_min``; candidates are ranked by R^2, ties by |t|.
+   controlled-variable candidate when its MI slope's confidence interval excludes 0,
+   ``R^2 >= r2_min`` and the change of the fitted output over the sampled MI range is at
+   least ``snr_min`` times the output's noise inside a window (the thesis's "too noisy": a
+   quality change a controller cannot see in the signal is no use to it, however well the
+   window means line up); candidates are ranked by R^2, ties by |t|.
 
 Pure numerics: numpy and scipy only, no ROS, no plotting.
 """
@@ -40,6 +43,7 @@ __all__ = [
     'DEFAULT_CONFIDENCE',
     'DEFAULT_MIN_SAMPLES',
     'DEFAULT_R2_MIN',
+    'DEFAULT_SNR_MIN',
     'CorrelationResult',
     'DroppedWindow',
     'GroupVariability',
@@ -64,6 +68,13 @@ BLEND_CHANNEL = 'feeder/blend'
 #: Smallest R^2 of a candidate. Assumption: the thesis names no number; 0.5 means the MI
 #: explains at least half of the variance of the log output between samples.
 DEFAULT_R2_MIN = 0.5
+#: Smallest change-to-noise ratio of a candidate: the fitted output's change between the
+#: smallest and the largest sampled MI over the root-mean-square within-window standard
+#: deviation. Assumption: the thesis names no number; 1 means the grade change moves the
+#: output by at least one standard deviation of what the sensor shows inside a container's
+#: window. Window means of 500 samples can line up with the MI (or with a slow disturbance
+#: that happens to follow the run order) far below that: R^2 alone does not see the noise.
+DEFAULT_SNR_MIN = 1.0
 #: Confidence level of the slope intervals.
 DEFAULT_CONFIDENCE = 0.95
 #: Fewest samples of an output inside a sample window. Assumption: the thesis's 50 s windows
@@ -614,9 +625,14 @@ class OutputCorrelation:
     variability : tuple of GroupVariability
         Per blend group, by increasing blend.
     candidate : bool
-        MI slope CI excludes 0 and :math:`R^2 \\ge` ``r2_min``.
+        MI slope CI excludes 0, :math:`R^2 \\ge` ``r2_min`` and ``change_to_noise`` >=
+        ``snr_min``.
     reasons : tuple of str
         Why it is not a candidate (empty for a candidate).
+    change_to_noise : float
+        :math:`|\\hat y(\\mathrm{MI}_{max}) - \\hat y(\\mathrm{MI}_{min})| / s_w`, the fitted
+        change over the sampled MI range over the root-mean-square within-window standard
+        deviation :math:`s_w` of the output (NaN without a fit or without noise).
     """
 
     channel: str
@@ -627,6 +643,7 @@ class OutputCorrelation:
     variability: tuple[GroupVariability, ...]
     candidate: bool
     reasons: tuple[str, ...] = ()
+    change_to_noise: float = math.nan
 
     def __post_init__(self) -> None:
         if (self.mi_fit is None) == (self.mi_error is None):
@@ -644,6 +661,7 @@ class OutputCorrelation:
                                   else self.viscosity_fit.to_dict()),
                 'viscosity_error': self.viscosity_error,
                 'variability': [g.to_dict() for g in self.variability],
+                'change_to_noise': _json_float(self.change_to_noise),
                 'candidate': self.candidate, 'reasons': list(self.reasons)}
 
 
@@ -664,6 +682,8 @@ class CorrelationResult:
         The criteria used.
     table : SampleTable
         The samples analysed.
+    snr_min : float
+        The change-to-noise criterion used.
     """
 
     outputs: tuple[OutputCorrelation, ...]
@@ -672,6 +692,7 @@ class CorrelationResult:
     r2_min: float
     confidence: float
     table: SampleTable = field(repr=False)
+    snr_min: float = DEFAULT_SNR_MIN
 
     def __getitem__(self, channel: str) -> OutputCorrelation:
         for o in self.outputs:
@@ -691,8 +712,8 @@ class CorrelationResult:
 
     def recommendation(self) -> str:
         """One line: the recommended controlled variables, or that there are none."""
-        rule = (f'slope {100 * self.confidence:g} % CI excludes 0 and R^2 >= '
-                f'{self.r2_min:g}')
+        rule = (f'slope {100 * self.confidence:g} % CI excludes 0, R^2 >= '
+                f'{self.r2_min:g} and change/noise >= {self.snr_min:g}')
         if not self.candidates:
             return f'recommendation: no output qualifies as controlled variable ({rule})'
         return (f'recommendation: controlled-variable candidates {", ".join(self.candidates)} '
@@ -707,19 +728,19 @@ class CorrelationResult:
                  f'{self.n_viscosity} with viscosity); log-log OLS '
                  '`ln(y) = a + b ln(x)` of each output\'s window mean.', '',
                  self.recommendation(), '', '## Against melt index (Fig. 4.3)', '',
-                 f'| output | n | slope [{pct} CI] | R^2 | p | candidate |',
-                 '|---|---:|---|---:|---:|---|']
+                 f'| output | n | slope [{pct} CI] | R^2 | p | change/noise | candidate |',
+                 '|---|---:|---|---:|---:|---:|---|']
         by = {o.channel: o for o in self.outputs}
         for ch in self.ranking:
             o = by[ch]
             f = o.mi_fit
             verdict = 'yes' if o.candidate else 'no: ' + '; '.join(o.reasons)
             if f is None:
-                lines.append(f'| {ch} | - | - | - | - | {verdict} |')
+                lines.append(f'| {ch} | - | - | - | - | - | {verdict} |')
             else:
                 lines.append(f'| {ch} | {f.n} | {f.slope:.4g} [{f.slope_ci[0]:.4g}, '
                              f'{f.slope_ci[1]:.4g}] | {f.r2:.3f} | {f.p_value:.3g} | '
-                             f'{verdict} |')
+                             f'{_md(o.change_to_noise, 3)} | {verdict} |')
         lines += ['', '## Against viscosity (Fig. 4.4)', '',
                   f'| output | n | slope [{pct} CI] | R^2 | p |', '|---|---:|---|---:|---:|']
         for o in self.outputs:
@@ -747,6 +768,7 @@ class CorrelationResult:
         """JSON-ready mapping of the analysis (NaN/inf as None)."""
         t = self.table
         return {'criteria': {'r2_min': self.r2_min, 'confidence': self.confidence,
+                             'snr_min': self.snr_min,
                              'basis': 'log-log OLS against melt index',
                              'min_samples': t.min_samples, 'blend_step': t.blend_step},
                 'channels': list(t.channels),
@@ -810,8 +832,19 @@ def rank_outputs(outputs: Sequence[OutputCorrelation]) -> tuple[str, ...]:
     return tuple(o.channel for o in sorted(outputs, key=_rank_key))
 
 
+def _change_to_noise(table: SampleTable, channel: str, fit: LogLogFit) -> float:
+    """Fitted change of ``channel`` over the fit's MI range / its RMS within-window std."""
+    stds = [s.stats[channel].std for s in table.samples if channel in s.stats]
+    noise = float(np.sqrt(np.mean(np.square(stds)))) if stds else math.nan
+    if not (math.isfinite(noise) and noise > 0.0):
+        return math.nan
+    lo, hi = fit.predict(np.array(fit.x_range))
+    return float(abs(hi - lo) / noise)
+
+
 def correlate(table: SampleTable, *, r2_min: float = DEFAULT_R2_MIN,
-              confidence: float = DEFAULT_CONFIDENCE) -> CorrelationResult:
+              confidence: float = DEFAULT_CONFIDENCE,
+              snr_min: float = DEFAULT_SNR_MIN) -> CorrelationResult:
     """Correlate each output with melt index and viscosity; rank the candidates.
 
     Parameters
@@ -822,6 +855,8 @@ def correlate(table: SampleTable, *, r2_min: float = DEFAULT_R2_MIN,
         Smallest R^2 (against ln MI) of a candidate, in [0, 1].
     confidence : float
         Level of the slope confidence intervals, in (0, 1).
+    snr_min : float
+        Smallest change-to-noise ratio of a candidate (>= 0; 0 switches the criterion off).
 
     Returns
     -------
@@ -844,14 +879,24 @@ def correlate(table: SampleTable, *, r2_min: float = DEFAULT_R2_MIN,
     -----
     Output :math:`j` is a candidate when, for :math:`\\ln \\bar y_j = a + b \\ln MI`,
 
-    .. math:: 0 \\notin b \\pm t_{(1+c)/2,\\,n-2}\\,\\mathrm{se}(b)
-              \\quad\\text{and}\\quad R^2 \\ge R^2_{min}.
+    .. math:: 0 \\notin b \\pm t_{(1+c)/2,\\,n-2}\\,\\mathrm{se}(b),
+              \\quad R^2 \\ge R^2_{min}
+              \\quad\\text{and}\\quad
+              |\\hat y(\\mathrm{MI}_{max}) - \\hat y(\\mathrm{MI}_{min})| \\ge
+              \\mathrm{snr}_{min}\\, s_w .
+
+    The confidence interval assumes independent containers; a slow disturbance (the
+    simulator's hour-scale wander, a real line's drift) correlates neighbouring containers,
+    so with the blends run in time order it can line up with the MI: the change-to-noise
+    criterion is what keeps such an output out.
 
     The thesis's selection (sec. 4.6.1): P_m die, T_m A and T_m die correlate; P_m A, P_m B
     and the torque do not.
     """
     _check_level('r2_min', r2_min, 0.0, 1.0, closed=True)
     _check_level('confidence', confidence, 0.0, 1.0, closed=False)
+    if not (isinstance(snr_min, (int, float)) and math.isfinite(snr_min) and snr_min >= 0.0):
+        raise ValueError(f'snr_min must be a finite number >= 0, got {snr_min!r}')
     mi = np.array([s.result.melt_index_g_10min for s in table.samples], dtype=float)
     mi = mi[~np.isnan(mi)]
     if mi.size < 3:
@@ -871,19 +916,24 @@ def correlate(table: SampleTable, *, r2_min: float = DEFAULT_R2_MIN,
         mfit, merr = _fit_against(table, ch, 'melt_index_g_10min', 'melt index', confidence)
         vfit, verr = _fit_against(table, ch, 'viscosity_pa_s', 'viscosity', confidence)
         reasons = []
+        snr = math.nan
         if mfit is None:
             reasons.append(f'not fitted: {merr}')
         else:
+            snr = _change_to_noise(table, ch, mfit)
             if not mfit.excludes_zero:
                 lo, hi = mfit.slope_ci
                 reasons.append(f'slope {100 * confidence:g} % CI [{lo:.3g}, {hi:.3g}] '
                                'includes 0')
             if mfit.r2 < r2_min:
                 reasons.append(f'R^2 = {mfit.r2:.3f} < r2_min = {r2_min:g}')
+            if snr_min > 0.0 and not snr >= snr_min:
+                reasons.append(f'change/noise = {snr:.3g} < snr_min = {snr_min:g}: the MI '
+                               'range moves it less than its noise in a window')
         outputs.append(OutputCorrelation(ch, mfit, merr, vfit, verr, _variability(table, ch),
-                                         not reasons, tuple(reasons)))
+                                         not reasons, tuple(reasons), snr))
     ranking = rank_outputs(outputs)
     cand = {o.channel for o in outputs if o.candidate}
     return CorrelationResult(tuple(outputs), ranking,
                              tuple(ch for ch in ranking if ch in cand), float(r2_min),
-                             float(confidence), table)
+                             float(confidence), table, float(snr_min))
