@@ -11,7 +11,9 @@ on :class:`tse_sim.plant.ExtruderPlant` (``thesis_ch6``, all noise and disturban
 0.1 s step) in pure Python, written as CSV at 10 Hz, then ``tse-ident fit`` on each (eq. 4.13's
 ARMAX(2,2,2,1) of T_m on N^1.8; eq. 5.4's P_m on F, ARMAX(2,2,1) with nk = 25): ``DIR/tm.json``
 and ``DIR/pm.json`` carry the fits' covariances for ``tse scenario tm_step --robustness N
---model DIR/tm.json --model DIR/pm.json``. The ROS route (``tse scenario rbs_speed``, then
+--model DIR/tm.json --model DIR/pm.json``. ``bench/robustness_fit/{tm,pm}.json`` are those
+fits (``make-fit bench/robustness_fit``, the CSVs left out), the ones
+``docs/results/robustness_tm_step_mpc.md`` was written from. The ROS route (``tse scenario rbs_speed``, then
 ``tse-ident fit`` on the bag, docs/identification.md) gives the same kind of file.
 
 Usage::
