@@ -444,3 +444,118 @@ def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
             rec.stop()
         ready_line.test.node.destroy_subscription(drive)
         ready_line.test.node.destroy_publisher(tm)
+
+
+# -- the melt-index controller (docs/quality.md) ----------------------------------------------
+QC = 'quality_controller'
+MI_SP = 'setpoint.melt_index'
+
+
+@pytest.fixture(scope='module')
+def quality_line(line, users):
+    """The line with the melt-index controller ``quality_controller`` on the simulator's
+    material (the default profile has one); no soft sensor: the loop itself is not run.
+    Started last in this module, so the tests above see the line without it."""
+    qc = NodeSubprocess('tse_mpc.quality_controller_node', line.domain, namespace='/tse',
+                        params={'use_sim_time': True})
+    try:
+        c = HmiClient(line.url)
+        assert c.login('vi', users['vi'][0]) == 200
+        assert c.ws_connect('/tse') == 101
+        wait_for_update(c, lambda u: (controller_of(u, QC) or {}).get('mode') == 'manual'
+                        and 'blend.min' in controller_of(u, QC)['params']
+                        and signal_of(u, 'feeder/blend')['quality'] == 'fresh', 60.0)
+        c.close()
+        yield line
+    finally:
+        qc.stop()
+
+
+def qc_param(line, name):
+    return line.test.get_parameters('/tse/' + QC, [name])[0]
+
+
+def qc_action(client, **fields):
+    return client.action({'line': '/tse', **fields})
+
+
+def test_quality_controller_on_the_line_and_its_signals(op, quality_line):
+    assert op.ws_connect('/tse') == 101
+    u = wait_for_update(op, lambda u: controller_of(u, QC)['status'] != ''
+                        and signal_of(u, 'quality/melt_index/setpoint')['quality'] == 'fresh')
+    qc = controller_of(u, QC)
+    assert qc['kind'] == 'quality' and controller_of(u)['kind'] == 'melt'
+    assert qc['params']['blend.rate_per_s'] == 0.02 and qc['params']['blend.max'] == 1.0
+    assert qc['params']['grade_change.planned'] is True
+    assert u['active_controller'] == 'mpc'      # the MI loop does not take the T_m/P_m trends
+    blend = signal_of(u, 'feeder/blend')
+    assert 0.0 <= blend['value'] <= 1.0 and blend['unit'] == ''
+    assert signal_of(u, 'quality/melt_index/setpoint')['unit'] == 'g/10 min'
+    assert signal_of(u, 'quality/true_melt_index')['quality'] in ('fresh', 'stale')
+    assert u['frame']['values']['blend.max'] == 1.0
+    assert u['frame']['values']['quality/melt_index/setpoint'] == pytest.approx(
+        qc['params'][MI_SP])
+
+
+def test_quality_setpoint_read_back_unreachable_and_viewer(op, quality_line, users):
+    status, body = qc_action(op, action='setpoint', controller=QC, name=MI_SP, value=3.21)
+    assert status == 200 and body['ok'], body
+    assert qc_param(quality_line, MI_SP) == 3.21
+    status, body = qc_action(op, action='setpoint', controller=QC, name=MI_SP, value=8.0)
+    assert status == 409 and body['message'].startswith(f'{QC} refused: '), body
+    assert 'setpoint.melt_index' in body['message'] and '4.9' in body['message'], body
+    assert qc_param(quality_line, MI_SP) == 3.21
+    vi = HmiClient(quality_line.url)
+    assert vi.login('vi', users['vi'][0]) == 200
+    for fields in ({'action': 'setpoint', 'controller': QC, 'name': MI_SP, 'value': 2.5},
+                   {'action': 'mode', 'controller': QC, 'auto': True},
+                   {'action': 'manual', 'topic': 'feeder/blend/command', 'value': 0.4}):
+        status, body = qc_action(vi, **fields)
+        assert status == 403 and 'viewer' in body['message'], body
+    vi.close()
+    assert qc_param(quality_line, MI_SP) == 3.21
+    records = AuditLog.read(quality_line.audit)
+    target = f'{QC}/{MI_SP}'
+    assert any(r['target'] == target and r['accepted'] and r['new'] == 3.21 for r in records)
+    assert any(r['target'] == target and not r['accepted'] and r['new'] == 8.0
+               and 'refused' in r['reason'] for r in records)
+    assert any(r['target'] == target and r['role'] == 'viewer' and not r['accepted']
+               for r in records)
+
+
+def test_quality_mode_refusal_and_manual_blend(op, quality_line, users):
+    commands = quality_line.test.subscribe(Float64, '/tse/feeder/blend/command')
+    for value, why in (('NaN', 'NaN and infinity are refused'),
+                       ('1.5', "outside the actuator's range [0, 1]: nothing sent")):
+        status, body = op.action(raw='{"action": "manual", "line": "/tse", "topic": '
+                                 f'"feeder/blend/command", "value": {value}}}')
+        assert status == 400 and why in body['message'], body
+    status, body = qc_action(op, action='manual', topic='feeder/blend/command', value=0.35)
+    assert status == 200 and body['ok'], body
+    quality_line.test.wait_until(lambda: any(m.data == 0.35 for m in commands), 10.0,
+                                 'manual blend on the topic')
+    assert all(m.data == 0.35 for m in commands), [m.data for m in commands]
+    # bounds that exclude the measured blend: the node refuses AUTO with its reason
+    eng = HmiClient(quality_line.url)
+    assert eng.login('eng', users['eng'][0]) == 200
+    status, body = qc_action(eng, action='tune', controller=QC, name='blend.min', value=0.5)
+    assert status == 200, body
+    try:
+        status, body = qc_action(op, action='manual', topic='feeder/blend/command', value=0.4)
+        assert status == 409 and "controller's bounds [0.5, 1]" in body['message'], body
+        status, body = qc_action(op, action='mode', controller=QC, auto=True)
+        assert status == 409 and 'outside the bounds [0.5, 1]' in body['message'], body
+        assert op.ws_connect('/tse') == 101
+        u = wait_for_update(op, lambda u: controller_of(u, QC)['last_answer'].startswith(
+            'refused'))
+        assert controller_of(u, QC)['mode'] == 'manual'
+    finally:
+        qc_action(eng, action='tune', controller=QC, name='blend.min', value=0.0)
+        eng.close()
+    status, body = qc_action(op, action='mode', controller=QC, auto=True)
+    assert status == 200 and 'AUTO from the measured blend' in body['message'], body
+    status, body = qc_action(op, action='manual', topic='feeder/blend/command', value=0.31)
+    assert status == 409 and 'only in MANUAL' in body['message'], body
+    status, body = qc_action(op, action='mode', controller=QC, auto=False)
+    assert status == 200 and body['message'] == 'MANUAL', body
+    assert not any(m.data in (0.4, 1.5, 0.31) for m in commands)

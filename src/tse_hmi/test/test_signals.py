@@ -11,7 +11,7 @@ from tse_hmi.signals import CATALOGUE, FrameBuffer, LatestTable, Quality, catalo
 
 def test_catalogue_has_every_line_signal_with_units():
     topics = catalogue_topics()
-    assert len(topics) == len(set(topics)) == 30
+    assert len(topics) == len(set(topics)) == 42
     by = {s.topic: s for s in CATALOGUE}
     assert by['die/melt_temperature'].unit == 'degC'
     assert by['die/melt_pressure'].unit == 'psi'
@@ -21,6 +21,24 @@ def test_catalogue_has_every_line_signal_with_units():
               'drive/screw_speed/setpoint', 'feeder/feed_rate/setpoint',
               'barrel/zone1/temperature', 'barrel/zone5/temperature/filtered'):
         assert t in by
+
+
+def test_catalogue_has_the_quality_signals_with_their_ranges():
+    from tse_bringup import lab_result as lr
+    by = {s.topic: s for s in CATALOGUE}
+    for topic in (lr.MELT_INDEX_TOPIC, lr.LAB_MELT_INDEX_TOPIC, lr.TRUE_MELT_INDEX_TOPIC,
+                  'quality/melt_index/setpoint', 'quality/melt_index/reference'):
+        assert (by[topic].unit, by[topic].lo, by[topic].hi) == ('g/10 min', 0.1, 20.0), topic
+    for topic in (lr.VISCOSITY_TOPIC, lr.TRUE_VISCOSITY_TOPIC):
+        assert (by[topic].unit, by[topic].lo, by[topic].hi) == ('Pa·s', 100.0, 10000.0)
+    for topic in (lr.BLEND_TOPIC, lr.BLEND_COMMAND_TOPIC, 'quality/grade_change/progress'):
+        assert (by[topic].lo, by[topic].hi) == (0.0, 1.0)
+    assert by[lr.BLEND_COMMAND_TOPIC].group == 'command'
+    assert by[lr.MELT_INDEX_STD_TOPIC].unit == 'g/10 min'
+    assert quality(8.0, 0.1, 2.0, by[lr.MELT_INDEX_TOPIC].lo, by[lr.MELT_INDEX_TOPIC].hi) \
+        == Quality.FRESH
+    assert quality(25.0, 0.1, 2.0, by[lr.MELT_INDEX_TOPIC].lo, by[lr.MELT_INDEX_TOPIC].hi) \
+        == Quality.RANGE
 
 
 @pytest.mark.parametrize('value, age, expected', [

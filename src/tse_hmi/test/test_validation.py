@@ -10,7 +10,7 @@ from tse_hmi.validation import (MAX_BODY, ActionError, check_line_fresh, check_m
                                 parse_action)
 
 LINES = {'/tse', '/line2/tse'}
-CTRL = {'/tse': ['mpc'], '/line2/tse': ['npi_controller']}
+CTRL = {'/tse': ['mpc', 'quality_controller'], '/line2/tse': ['npi_controller']}
 
 
 def parse(obj):
@@ -92,3 +92,54 @@ def test_manual_checks():
     assert 'bounds [110, 170]' in check_manual('drive/screw_speed/command', 171.0, 'manual', b)
     assert 'bounds of feed_rate unknown' in check_manual('feeder/feed_rate/command', 6.0,
                                                          'manual', b)
+
+
+def test_quality_controller_actions():
+    a = parse({'action': 'setpoint', 'line': '/tse', 'controller': 'quality_controller',
+               'name': 'setpoint.melt_index', 'value': 3.21})
+    assert (a.value, a.target()) == (3.21, 'quality_controller/setpoint.melt_index')
+    assert parse({'action': 'mode', 'line': '/tse', 'controller': 'quality_controller',
+                  'auto': False}).value is False
+    assert parse({'action': 'manual', 'line': '/tse', 'topic': 'feeder/blend/command',
+                  'value': 0.45}).value == 0.45
+    assert parse({'action': 'tune', 'line': '/tse', 'controller': 'quality_controller',
+                  'name': 'blend.rate_per_s', 'value': 0.01}).value == 0.01
+
+
+@pytest.mark.parametrize('body, status, match', [
+    # each controller writes only its own set-points and tuning
+    ({'action': 'setpoint', 'line': '/tse', 'controller': 'quality_controller',
+      'name': 'setpoint.melt_temperature', 'value': 212}, 404, 'unknown parameter'),
+    ({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc',
+      'name': 'setpoint.melt_index', 'value': 3.0}, 404, 'unknown parameter'),
+    ({'action': 'tune', 'line': '/tse', 'controller': 'quality_controller',
+      'name': 'material.mi_hdpe1', 'value': 5.0}, 404, 'unknown parameter'),
+    ({'action': 'setpoint', 'line': '/line2/tse', 'controller': 'quality_controller',
+      'name': 'setpoint.melt_index', 'value': 3.0}, 404, 'not running'),
+    ({'action': 'manual', 'line': '/tse', 'topic': 'feeder/blend/command', 'value': 1.5}, 400,
+     r"actuator's range \[0, 1\]"),
+    ({'action': 'manual', 'line': '/tse', 'topic': 'feeder/blend/command', 'value': -0.1},
+     400, "actuator's range"),
+    ({'action': 'manual', 'line': '/tse', 'topic': 'feeder/blend/command', 'value': '0.5'},
+     400, 'must be a number'),
+    ('{"action": "manual", "line": "/tse", "topic": "feeder/blend/command", "value": NaN}',
+     400, 'NaN'),
+    ({'action': 'manual', 'line': '/tse', 'topic': 'drive/screw_speed/command',
+      'value': 300.0}, 400, "actuator's range"),
+])
+def test_quality_controller_bad_actions(body, status, match):
+    with pytest.raises(ActionError, match=match) as info:
+        parse(body)
+    assert info.value.status == status
+
+
+def test_manual_blend_checks_the_quality_controllers_bounds():
+    from tse_hmi.validation import MANUAL_TOPICS
+    assert MANUAL_TOPICS['feeder/blend/command'].controllers == ('quality_controller',)
+    assert 'quality_controller' not in MANUAL_TOPICS['drive/screw_speed/command'].controllers
+    b = {'blend.min': 0.2, 'blend.max': 0.8}
+    assert check_manual('feeder/blend/command', 0.5, 'manual', b) is None
+    assert 'bounds [0.2, 0.8]' in check_manual('feeder/blend/command', 0.9, 'manual', b)
+    assert 'only in MANUAL' in check_manual('feeder/blend/command', 0.5, 'auto', b)
+    assert 'bounds of blend unknown' in check_manual('feeder/blend/command', 0.5, 'manual',
+                                                     {'screw_speed.min_rpm': 110.0})

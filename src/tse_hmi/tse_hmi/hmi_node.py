@@ -12,7 +12,9 @@ operator actions on the executor thread (a guard condition wakes it):
 - set-points and tuning: ``<line>/<controller>/set_parameters`` (the node's rejection reason
   shown);
 - manual N and F: published on ``drive/screw_speed/command`` / ``feeder/feed_rate/command``
-  only in MANUAL and inside the controller's bounds;
+  only in MANUAL and inside the controller's bounds; the manual blend on
+  ``feeder/blend/command`` likewise, owned by the melt-index controller ``quality_controller``
+  (its mode, ``blend.min`` / ``blend.max``);
 - recording: ``<line>/recorder/start`` and ``stop`` (``std_srvs/Trigger``) when they exist;
 - excitation abort: ``<line>/excitation/abort`` (``std_srvs/Trigger``).
 
@@ -51,18 +53,29 @@ from tse_hmi.alarms import SEVERITIES, AlarmTable
 from tse_hmi.audit import AuditLog
 from tse_hmi.auth import AuthError, SessionStore, UserStore
 from tse_hmi.signals import CATALOGUE, FrameBuffer, LatestTable, quality
-from tse_hmi.validation import (CONTROLLERS, SETPOINT_PARAMS, Action, check_line_fresh,
-                                check_manual)
+from tse_hmi.validation import (CONTROLLERS, MANUAL_TOPICS, MELT_CONTROLLERS,
+                                QUALITY_CONTROLLERS, QUALITY_SETPOINT_PARAMS, SETPOINT_PARAMS,
+                                Action, check_line_fresh, check_manual)
 from tse_hmi.web_server import HmiWebServer, ServerConfig
 
 __all__ = ['HmiNode', 'main']
 
-STATUS_TOPICS = {'mpc': 'mpc/status', 'pi_controller': 'pi/status'}
+STATUS_TOPICS = {'mpc': 'mpc/status', 'pi_controller': 'pi/status',
+                 'quality_controller': 'quality/controller/status'}
 CONTROLLER_PARAMS = list(SETPOINT_PARAMS) + [
     'screw_speed.min_rpm', 'screw_speed.max_rpm', 'screw_speed.rate_rpm_s',
     'feed_rate.min_kg_h', 'feed_rate.max_kg_h', 'feed_rate.rate_kg_h_s']
+QUALITY_PARAMS = list(QUALITY_SETPOINT_PARAMS) + [
+    'blend.min', 'blend.max', 'blend.rate_per_s', 'grade_change.planned',
+    'grade_change.band_pct']
+#: controller -> the parameters polled from it (set-points, bounds, rates)
+POLLED_PARAMS = {**{n: CONTROLLER_PARAMS for n in MELT_CONTROLLERS},
+                 **{n: QUALITY_PARAMS for n in QUALITY_CONTROLLERS}}
+# derived trend columns: the melt loop's set-points and bounds, the soft MI +- 2 sigma, the
+# blend bounds of the MI loop, the regime weights
 DERIVED = ['sp.melt_temperature', 'sp.melt_pressure', 'screw_speed.min_rpm',
-           'screw_speed.max_rpm', 'feed_rate.min_kg_h', 'feed_rate.max_kg_h'] + [
+           'screw_speed.max_rpm', 'feed_rate.min_kg_h', 'feed_rate.max_kg_h',
+           'mi.lower_2s', 'mi.upper_2s', 'blend.min', 'blend.max'] + [
     f'h.{i}' for i in range(6)]
 MAX_WEIGHTS = 6
 _STALE_DIAG_S = 5.0
@@ -238,7 +251,7 @@ class HmiNode(TseNode):
     def _add_line(self, ns: str) -> _Line:
         line = _Line(ns, self._rows)
         self._lines[ns] = line
-        for topic in ('drive/screw_speed/command', 'feeder/feed_rate/command'):
+        for topic in MANUAL_TOPICS:
             line.pubs[topic] = self.create_publisher(Float64, line.path(topic), COMMAND_QOS,
                                                      event_callbacks=_NO_PUB_EVENTS)
         line.pubs['events'] = self.create_publisher(String, line.path('events'), 50,
@@ -328,15 +341,15 @@ class HmiNode(TseNode):
         if c.poll_pending or not c.get_params.service_is_ready():
             return
         c.poll_pending = True
-        fut = c.get_params.call_async(GetParameters.Request(names=CONTROLLER_PARAMS))
+        names = POLLED_PARAMS[c.name]
+        fut = c.get_params.call_async(GetParameters.Request(names=names))
 
         def done(f, cc=c) -> None:
             cc.poll_pending = False
             res = f.result()
             if res is None:
                 return
-            cc.params = {n: parameter_value_to_python(v)
-                         for n, v in zip(CONTROLLER_PARAMS, res.values)}
+            cc.params = {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
             cc.params_stamp = self.wall_s()
         fut.add_done_callback(done)
 
@@ -454,6 +467,13 @@ class HmiNode(TseNode):
                 for k in ('screw_speed.min_rpm', 'screw_speed.max_rpm', 'feed_rate.min_kg_h',
                           'feed_rate.max_kg_h'):
                     row[k] = cp.get(k)
+            qc = self._active_controller(line, QUALITY_CONTROLLERS)
+            if qc is not None:
+                row['blend.min'] = qc.params.get('blend.min')
+                row['blend.max'] = qc.params.get('blend.max')
+            mi, sd = row.get('quality/melt_index'), row.get('quality/melt_index/std')
+            if mi is not None and sd is not None:
+                row['mi.lower_2s'], row['mi.upper_2s'] = mi - 2.0 * sd, mi + 2.0 * sd
             for i, w in enumerate(line.weights):
                 row[f'h.{i}'] = w
             if now_r > line.last_t:
@@ -467,18 +487,22 @@ class HmiNode(TseNode):
             line.snapshot = fast[:-1] + ', ' + line.slow_json[1:]
         self.server.notify()
 
-    def _active_controller(self, line: _Line) -> _Controller | None:
-        """The controller in AUTO, else the first one present."""
-        for c in line.controllers.values():
+    def _active_controller(self, line: _Line,
+                           names: tuple[str, ...] = MELT_CONTROLLERS) -> _Controller | None:
+        """Of the controllers ``names`` present (default: the T_m/P_m loops), the one in
+        AUTO, else the first one."""
+        present = [c for c in line.controllers.values() if c.name in names]
+        for c in present:
             if c.mode == 'auto':
                 return c
-        return next(iter(line.controllers.values()), None)
+        return next(iter(present), None)
 
     def _snapshot(self, line: _Line, now_r: float, now_w: float, signals: list,
                   row: dict) -> dict:
         ctrls = []
         for c in line.controllers.values():
             ctrls.append({'name': c.name, 'mode': c.mode, 'status': c.status, 'level': c.level,
+                          'kind': 'quality' if c.name in QUALITY_CONTROLLERS else 'melt',
                           'last_answer': c.last_answer,
                           'params': {k: v for k, v in c.params.items() if v is not None},
                           'params_age': now_w - c.params_stamp
@@ -636,7 +660,12 @@ class HmiNode(TseNode):
                 return
         c = line.controllers.get(a.controller)
         if a.action == 'manual':
-            c = self._active_controller(line)
+            owners = MANUAL_TOPICS[a.name].controllers
+            c = self._active_controller(line, owners)
+            if c is None:
+                self._answer(fut, False, f'no controller owning {a.name} on {line.ns} (one of '
+                             f'{list(owners)}): nothing sent')
+                return
         if c is None:
             self._answer(fut, False, f'no controller on {line.ns}: nothing sent')
             return

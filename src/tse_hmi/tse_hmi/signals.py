@@ -35,7 +35,8 @@ class Signal:
     lo, hi : float
         Plausible range (inclusive); outside it the sample's quality is ``range``.
     group : str
-        measurement, filtered, command or setpoint.
+        measurement, filtered, quality (soft sensor, lab, simulator truth), command or
+        setpoint.
     """
 
     topic: str
@@ -62,6 +63,28 @@ _BASE = [
 ] + [Signal(f'barrel/zone{i}/temperature', f'barrel zone {i}', 'degC', 20.0, 400.0)
      for i in range(1, 6)]
 
+# product quality (docs/quality.md; names of tse_bringup.lab_result and the quality nodes):
+# blend, soft sensor, the simulator's truth and lab, the melt-index controller
+_MI = (0.1, 20.0)           # g/10 min
+_ETA = (100.0, 10000.0)     # Pa·s
+_QUALITY = [
+    Signal('feeder/blend', 'blend (HDPE1 mass fraction)', '', 0.0, 1.0),
+    Signal('quality/melt_index', 'MI soft sensor', 'g/10 min', *_MI, 'quality'),
+    Signal('quality/melt_index/std', 'MI soft sensor 1σ', 'g/10 min', 0.0, 20.0, 'quality'),
+    Signal('quality/melt_index/bias', 'MI soft-sensor lab bias', 'ln', -3.0, 3.0, 'quality'),
+    Signal('quality/viscosity', 'viscosity soft sensor', 'Pa·s', *_ETA, 'quality'),
+    Signal('quality/lab/melt_index', 'MI lab result', 'g/10 min', *_MI, 'quality'),
+    Signal('quality/true_melt_index', 'MI true (simulator)', 'g/10 min', *_MI, 'quality'),
+    Signal('quality/true_viscosity', 'viscosity true (simulator)', 'Pa·s', *_ETA, 'quality'),
+    Signal('feeder/blend/command', 'blend command', '', 0.0, 1.0, 'command'),
+    Signal('quality/melt_index/setpoint', 'MI set-point (controller)', 'g/10 min', *_MI,
+           'setpoint'),
+    Signal('quality/melt_index/reference', 'MI reference (grade-change plan)', 'g/10 min',
+           *_MI, 'setpoint'),
+    Signal('quality/grade_change/progress', 'grade-change progress', '', 0.0, 1.0,
+           'setpoint'),
+]
+
 CATALOGUE: tuple[Signal, ...] = tuple(
     _BASE
     + [Signal(s.topic + '/filtered', s.label + ' (filtered)', s.unit, s.lo, s.hi, 'filtered')
@@ -71,7 +94,8 @@ CATALOGUE: tuple[Signal, ...] = tuple(
        Signal('drive/screw_speed/setpoint', 'N set-point (drive read-back)', 'rpm', 0.0,
               250.0, 'setpoint'),
        Signal('feeder/feed_rate/setpoint', 'F set-point (feeder read-back)', 'kg/h', 0.0,
-              30.0, 'setpoint')])
+              30.0, 'setpoint')]
+    + _QUALITY)
 
 
 def catalogue_topics() -> list[str]:

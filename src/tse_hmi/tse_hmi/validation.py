@@ -13,17 +13,52 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ['ActionError', 'Action', 'parse_action', 'check_line_fresh', 'check_manual',
-           'MAX_BODY', 'MAX_ABS_VALUE', 'CONTROLLERS', 'SETPOINT_PARAMS', 'MANUAL_TOPICS',
-           'TUNING_PARAMS']
+__all__ = ['ActionError', 'Action', 'ManualTopic', 'parse_action', 'check_line_fresh',
+           'check_manual', 'MAX_BODY', 'MAX_ABS_VALUE', 'CONTROLLERS', 'MELT_CONTROLLERS',
+           'QUALITY_CONTROLLERS', 'SETPOINT_PARAMS', 'QUALITY_SETPOINT_PARAMS',
+           'CONTROLLER_SETPOINTS', 'MANUAL_TOPICS', 'TUNING_PARAMS', 'QUALITY_TUNING_PARAMS',
+           'CONTROLLER_TUNING']
 
 MAX_BODY = 4096
 MAX_ABS_VALUE = 1e6
-CONTROLLERS = ('mpc', 'pi_controller', 'npi_controller', 'nmpc_controller')
+#: The T_m / P_m loops (they move N and F).
+MELT_CONTROLLERS = ('mpc', 'pi_controller', 'npi_controller', 'nmpc_controller')
+#: The melt-index loop (it moves the blend; docs/quality.md).
+QUALITY_CONTROLLERS = ('quality_controller',)
+CONTROLLERS = MELT_CONTROLLERS + QUALITY_CONTROLLERS
 SETPOINT_PARAMS = ('setpoint.melt_temperature', 'setpoint.melt_pressure')
-# manual topic -> (bound parameter prefix, unit suffix)
-MANUAL_TOPICS = {'drive/screw_speed/command': ('screw_speed', 'rpm'),
-                 'feeder/feed_rate/command': ('feed_rate', 'kg_h')}
+QUALITY_SETPOINT_PARAMS = ('setpoint.melt_index',)
+
+
+@dataclass(frozen=True)
+class ManualTopic:
+    """A command topic the operator may write in MANUAL.
+
+    Parameters
+    ----------
+    lo_param, hi_param : str
+        The owning controller's bound parameters (checked against its polled values).
+    lo, hi : float
+        The actuator's own range (unit of the topic); outside it the value is malformed.
+    controllers : tuple of str
+        Controllers that own the topic (their mode and bounds decide).
+    """
+
+    lo_param: str
+    hi_param: str
+    lo: float
+    hi: float
+    controllers: tuple[str, ...]
+
+
+MANUAL_TOPICS = {
+    'drive/screw_speed/command': ManualTopic('screw_speed.min_rpm', 'screw_speed.max_rpm',
+                                             0.0, 250.0, MELT_CONTROLLERS),
+    'feeder/feed_rate/command': ManualTopic('feed_rate.min_kg_h', 'feed_rate.max_kg_h',
+                                            0.0, 30.0, MELT_CONTROLLERS),
+    'feeder/blend/command': ManualTopic('blend.min', 'blend.max', 0.0, 1.0,
+                                        QUALITY_CONTROLLERS),
+}
 TUNING_PARAMS = (
     'screw_speed.min_rpm', 'screw_speed.max_rpm', 'screw_speed.rate_rpm_s',
     'feed_rate.min_kg_h', 'feed_rate.max_kg_h', 'feed_rate.rate_kg_h_s',
@@ -32,6 +67,16 @@ TUNING_PARAMS = (
     'soft.melt_pressure_min_psi', 'soft.melt_pressure_max_psi', 'soft.weight',
     'reference_time_constant.melt_temperature_s', 'reference_time_constant.melt_pressure_s',
     'kc', 'tau_i_s', 'stale_timeout_s', 'fault_timeout_s')
+QUALITY_TUNING_PARAMS = (
+    'blend.min', 'blend.max', 'blend.rate_per_s', 'tuning.tau_c_s', 'tuning.kc',
+    'tuning.tau_i_s', 'grade_change.band_pct', 'grade_change.band_margin',
+    'grade_change.threshold_pct', 'follow.tolerance', 'follow.timeout_s', 'follow.lag_s',
+    'stale_timeout_s', 'fault_timeout_s')
+#: controller -> the set-point / tuning parameters the station may write on it
+CONTROLLER_SETPOINTS = {**{n: SETPOINT_PARAMS for n in MELT_CONTROLLERS},
+                        **{n: QUALITY_SETPOINT_PARAMS for n in QUALITY_CONTROLLERS}}
+CONTROLLER_TUNING = {**{n: TUNING_PARAMS for n in MELT_CONTROLLERS},
+                     **{n: QUALITY_TUNING_PARAMS for n in QUALITY_CONTROLLERS}}
 
 _FIELDS = {
     'mode': {'line', 'controller', 'auto'},
@@ -142,17 +187,23 @@ def parse_action(body: bytes | str, lines: set[str] | list[str],
         return Action(kind, line, controller, value=data['auto'])
     if kind in ('setpoint', 'tune'):
         name = data['name']
-        allowed = SETPOINT_PARAMS if kind == 'setpoint' else TUNING_PARAMS
+        table = CONTROLLER_SETPOINTS if kind == 'setpoint' else CONTROLLER_TUNING
+        allowed = table[controller]
         if name not in allowed:
-            raise ActionError(f'unknown parameter {name!r} for {kind}; one of {list(allowed)}',
-                              404)
+            raise ActionError(f'unknown parameter {name!r} for {kind} on {controller}; one '
+                              f'of {list(allowed)}', 404)
         return Action(kind, line, controller, name, _number(data['value'], name))
     if kind == 'manual':
         topic = data['topic']
         if topic not in MANUAL_TOPICS:
             raise ActionError(f'unknown topic {topic!r} for a manual value; one of '
                               f'{list(MANUAL_TOPICS)}', 404)
-        return Action(kind, line, name=topic, value=_number(data['value'], topic))
+        spec = MANUAL_TOPICS[topic]
+        value = _number(data['value'], topic)
+        if not spec.lo <= value <= spec.hi:
+            raise ActionError(f'{topic}={value:g} outside the actuator\'s range '
+                              f'[{spec.lo:g}, {spec.hi:g}]: nothing sent')
+        return Action(kind, line, name=topic, value=value)
     if kind == 'ack':
         if not isinstance(data['key'], str) or not data['key'] or len(data['key']) > 300:
             raise ActionError('key must be an alarm key')
@@ -182,14 +233,14 @@ def check_manual(topic: str, value: float, mode: str | None,
     mode : str or None
         The controller's mode ('manual', 'auto') or None when no controller reports one.
     bounds : dict
-        The controller's parameters (``screw_speed.min_rpm`` ...).
+        The owning controller's parameters (``screw_speed.min_rpm``, ``blend.min`` ...).
     """
-    prefix, suffix = MANUAL_TOPICS[topic]
+    spec = MANUAL_TOPICS[topic]
     if mode != 'manual':
         return f'manual values are sent only in MANUAL (controller mode: {mode or "unknown"})'
-    lo, hi = bounds.get(f'{prefix}.min_{suffix}'), bounds.get(f'{prefix}.max_{suffix}')
+    lo, hi = bounds.get(spec.lo_param), bounds.get(spec.hi_param)
     if lo is None or hi is None:
-        return f'bounds of {prefix} unknown: nothing sent'
+        return f'bounds of {spec.lo_param.split(".")[0]} unknown: nothing sent'
     if not lo <= value <= hi:
         return (f'{topic}={value:g} outside the controller\'s bounds [{lo:g}, {hi:g}]: '
                 'nothing sent')

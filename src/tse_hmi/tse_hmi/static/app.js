@@ -111,6 +111,7 @@
     $('big-pm').textContent = fmt(by['die/melt_pressure'].value, 1);
     $('big-n').textContent = fmt(by['drive/screw_speed'].value, 1);
     $('big-f').textContent = fmt(by['feeder/feed_rate'].value, 3);
+    $('big-mi').textContent = fmt((by['quality/melt_index'] || {}).value, 3);
     // field connections: the PLC / feeder bridges' diagnostics (or the simulator's)
     const conn = m.diagnostics.filter((d) => /(plc_bridge|feeder_bridge|extruder_sim|virtual_devices)$/.test(d.name.split(':')[0]));
     $('connections').innerHTML = conn.length ? 'Connections: ' + conn.map((d) => '<span class="lv-' + d.level + '">' +
@@ -136,17 +137,31 @@
     $('mode').textContent = c ? (c.mode || 'unknown').toUpperCase() : 'no controller on this line';
     $('ctrl-status').textContent = c ? (c.status || '—') : '—';
     $('ctrl-answer').textContent = c ? (c.last_answer || '—') : '—';
+    const quality = !!c && c.kind === 'quality';
+    $('fp-melt').classList.toggle('hidden', quality); $('fp-quality').classList.toggle('hidden', !quality);
     $('sp-tm-cur').textContent = fmt(p['setpoint.melt_temperature']);
     $('sp-pm-cur').textContent = fmt(p['setpoint.melt_pressure'], 1);
     const by = {}; m.signals.forEach((s) => { by[s.topic] = s; });
-    $('man-n-cur').textContent = fmt(by['drive/screw_speed/command'].value, 1);
-    $('man-f-cur').textContent = fmt(by['feeder/feed_rate/command'].value, 3);
-    const rows = [['N min', 'screw_speed.min_rpm', 'rpm'], ['N max', 'screw_speed.max_rpm', 'rpm'], ['N rate', 'screw_speed.rate_rpm_s', 'rpm/s'],
+    const val = (t) => (by[t] || {}).value;
+    $('man-n-cur').textContent = fmt(val('drive/screw_speed/command'), 1);
+    $('man-f-cur').textContent = fmt(val('feeder/feed_rate/command'), 3);
+    $('sp-mi-cur').textContent = fmt(p['setpoint.melt_index'], 3);
+    $('mi-cur').textContent = fmt(val('quality/melt_index'), 3);
+    $('mi-ref').textContent = fmt(val('quality/melt_index/reference'), 3);
+    $('man-b-cur').textContent = fmt(val('feeder/blend/command'), 3);
+    $('blend-cur').textContent = fmt(val('feeder/blend'), 3);
+    const gc = by['quality/grade_change/progress'];
+    const running = gc && gc.quality === 'fresh';
+    $('gc-progress').value = running ? gc.value : 0;
+    $('gc-pct').textContent = running ? (100 * gc.value).toFixed(1) + ' %' : 'no grade change running';
+    $('gc-planned').textContent = p['grade_change.planned'] === undefined ? '—' : (p['grade_change.planned'] ? 'optimised plan' : 'naive step');
+    const rows = quality ? [['blend min', 'blend.min', 'fraction'], ['blend max', 'blend.max', 'fraction'], ['blend rate', 'blend.rate_per_s', '1/s'],
+      ['on-spec band', 'grade_change.band_pct', '%']] : [['N min', 'screw_speed.min_rpm', 'rpm'], ['N max', 'screw_speed.max_rpm', 'rpm'], ['N rate', 'screw_speed.rate_rpm_s', 'rpm/s'],
       ['F min', 'feed_rate.min_kg_h', 'kg/h'], ['F max', 'feed_rate.max_kg_h', 'kg/h'], ['F rate', 'feed_rate.rate_kg_h_s', 'kg/h/s']];
     document.querySelector('#bounds tbody').innerHTML = rows.map((r) => '<tr><td>' + r[0] + '</td><td>' + esc(r[1]) + '</td><td class="num">' +
       fmt(p[r[1]], 3) + '</td><td>' + r[2] + '</td></tr>').join('');
     const manual = c && c.mode === 'manual' && S.role !== 'viewer';
-    ['man-n-btn', 'man-f-btn'].forEach((id) => { $(id).disabled = !manual; });
+    ['man-n-btn', 'man-f-btn', 'man-b-btn'].forEach((id) => { $(id).disabled = !manual; });
   }
   function ctrlName() { return $('ctrl').value; }
   $('btn-auto').addEventListener('click', () => act({ action: 'mode', line: S.line, controller: ctrlName(), auto: true }));
@@ -161,6 +176,8 @@
   $('sp-pm-btn').addEventListener('click', () => sendNumber('sp-pm', { action: 'setpoint', line: S.line, controller: ctrlName(), name: 'setpoint.melt_pressure' }));
   $('man-n-btn').addEventListener('click', () => sendNumber('man-n', { action: 'manual', line: S.line, topic: 'drive/screw_speed/command' }));
   $('man-f-btn').addEventListener('click', () => sendNumber('man-f', { action: 'manual', line: S.line, topic: 'feeder/feed_rate/command' }));
+  $('sp-mi-btn').addEventListener('click', () => sendNumber('sp-mi', { action: 'setpoint', line: S.line, controller: ctrlName(), name: 'setpoint.melt_index' }));
+  $('man-b-btn').addEventListener('click', () => sendNumber('man-b', { action: 'manual', line: S.line, topic: 'feeder/blend/command' }));
 
   // ---- alarms, diagnostics, events ----
   function renderAlarms(m) {
@@ -214,6 +231,12 @@
     { title: 'P_m die melt pressure [psi]', cols: [['die/melt_pressure', 'P_m', '#2471a3'], ['die/melt_pressure/filtered', 'P_m filtered', '#85c1e9'], ['sp.melt_pressure', 'set-point', '#17202a', [6, 4]]] },
     { title: 'N screw speed [rpm]', cols: [['drive/screw_speed', 'N', '#1e8449'], ['drive/screw_speed/command', 'command', '#7d3c98'], ['screw_speed.min_rpm', 'min', '#999', [2, 3]], ['screw_speed.max_rpm', 'max', '#999', [2, 3]]] },
     { title: 'F feed rate [kg/h]', cols: [['feeder/feed_rate', 'F', '#b9770e'], ['feeder/feed_rate/command', 'command', '#7d3c98'], ['feed_rate.min_kg_h', 'min', '#999', [2, 3]], ['feed_rate.max_kg_h', 'max', '#999', [2, 3]]] },
+    { title: 'melt index [g/10 min]: soft sensor ± 2σ, lab, true, set-point', cols: [['quality/melt_index', 'MI soft', '#7d3c98'],
+      ['mi.lower_2s', '−2σ', '#c39bd3', [2, 3]], ['mi.upper_2s', '+2σ', '#c39bd3', [2, 3]], ['quality/lab/melt_index', 'lab', '#c0392b', null, true],
+      ['quality/true_melt_index', 'true (sim)', '#1e8449'], ['quality/melt_index/setpoint', 'set-point', '#17202a', [6, 4]],
+      ['quality/melt_index/reference', 'reference', '#5d6d7e', [2, 2]]] },
+    { title: 'blend [HDPE1 mass fraction]', cols: [['feeder/blend', 'blend', '#b9770e'], ['feeder/blend/command', 'command', '#7d3c98'],
+      ['blend.min', 'min', '#999', [2, 3]], ['blend.max', 'max', '#999', [2, 3]]] },
     { title: 'drive torque [N·m]', cols: [['drive/torque', 'torque', '#5d6d7e']] },
     { title: 'barrel zones [°C]', cols: [1, 2, 3, 4, 5].map((i) => ['barrel/zone' + i + '/temperature', 'zone ' + i, ['#c0392b', '#d35400', '#b7950b', '#1e8449', '#2471a3'][i - 1]]) },
     { title: 'regime weights h_i', weights: true, cols: [0, 1, 2, 3, 4, 5].map((i) => ['h.' + i, 'h' + (i + 1), ['#c0392b', '#1e8449', '#2471a3', '#b7950b', '#7d3c98', '#5d6d7e'][i]]) },
@@ -227,9 +250,11 @@
       const div = document.createElement('div'); div.className = 'chart';
       div.innerHTML = '<h4>' + esc(c.title) + '</h4>'; host.appendChild(div);
       if (c.weights) { div.dataset.weights = '1'; div.classList.toggle('hidden', !labels.length); }
-      const series = [{ value: (u, v) => v === null ? '—' : clock(v) }].concat(c.cols.map((col, i) => ({
-        label: c.weights && labels[i] ? labels[i] : col[1], stroke: col[2], dash: col[3], width: 1.5, spanGaps: false,
-        value: (u, v) => v === null || v === undefined ? '—' : v.toFixed(3) })));
+      const series = [{ value: (u, v) => v === null ? '—' : clock(v) }].concat(c.cols.map((col, i) => Object.assign({
+        label: c.weights && labels[i] ? labels[i] : col[1], stroke: col[2], dash: col[3] || undefined, width: 1.5, spanGaps: false,
+        value: (u, v) => v === null || v === undefined ? '—' : v.toFixed(3) },
+        // col[4]: points only (sparse samples such as lab results)
+        col[4] ? { paths: () => null, points: { show: true, size: 7, fill: col[2] } } : {})));
       const entry = { def: c, div: div, zoomed: false };
       const u = new uPlot({ width: Math.max(400, div.clientWidth - 8), height: 220, series: series, scales: { x: { time: false } },
         axes: [{ values: (u, splits) => splits.map(clock) }, { size: 60 }], cursor: { drag: { x: true, y: false } },
