@@ -86,6 +86,9 @@ def test_operator_session_in_a_real_browser(browser, ready_line, users):
     # faceplate: MANUAL -> AUTO -> MANUAL through the MPC's ~/enable, its answer shown
     page.evaluate("document.querySelector('[data-tab=controller]').click()")
     page.wait_for("document.getElementById('ctrl').value === 'mpc'", 10.0)
+    # the melt-loop faceplate: the melt-index section (quality_controller) stays hidden
+    assert page.evaluate("document.getElementById('fp-quality').classList.contains('hidden') "
+                         "&& !document.getElementById('fp-melt').classList.contains('hidden')")
     res = act_and_wait(page, 'btn-auto')
     assert res['ok'] and 'AUTO' in res['text'], res
     page.wait_for("document.getElementById('mode').textContent === 'AUTO'", 10.0)
@@ -131,6 +134,10 @@ def test_operator_session_in_a_real_browser(browser, ready_line, users):
     page.wait_for("window.__hmi.lastMessage && document.querySelectorAll('#charts canvas')"
                   ".length >= 6", 5.0)
     page.wait_for('window.__hmi.updates > 40', 15.0)
+    titles = page.evaluate("Array.from(document.querySelectorAll('#charts h4'))"
+                           ".map(h => h.textContent)")
+    assert any(t.startswith('melt index') for t in titles) and 'blend [HDPE1 mass fraction]' \
+        in titles, titles
     page.screenshot(FIGURES / 'hmi_trends.png')
     ready_line.test.set_parameters('/tse/mpc', {SP: 211.0})
 
