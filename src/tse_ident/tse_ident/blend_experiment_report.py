@@ -100,7 +100,11 @@ def blend_experiment_report(run: Any) -> dict[str, Any]:
     run.figures.extend(rep.figures.values())
     res = rep.result
     reproduced = selection_reproduced(res.ranking, res.candidates)
-    return {'n_lab_results': len(rep.lab.records), 'ranking': list(res.ranking),
+    fitted = [o for o in res.outputs if o.mi_fit is not None]
+    return {'n_lab_results': len(rep.lab.records),
+            'r2_vs_melt_index': {o.channel: o.mi_fit.r2 for o in fitted},
+            'change_to_noise': {o.channel: o.change_to_noise for o in fitted},
+            'ranking': list(res.ranking),
             'candidates': list(res.candidates), 'recommendation': res.recommendation(),
             'outputs': rep.document.get('outputs'),
             'targets_met': {'thesis_selection_reproduced': reproduced}}
