@@ -184,6 +184,18 @@ def _run_checks(run: ScenarioRun, graph: GraphDescription, names: set[str], log_
         real_time_factor=float(run.scenario.real_time_factor), recorder=RECORDER_NODE)
 
 
+def _recorded(operator: '_Operator', topics: tuple[str, ...], namespace: str
+              ) -> tuple[str, ...]:
+    """The ``topics`` the running recorder's ``topics`` patterns select (all of them when
+    the recorder does not answer)."""
+    from tse_bringup.bag_writer import TopicSelection
+    patterns = operator.get_param(RECORDER_NODE, 'topics')
+    if not patterns:
+        return topics
+    selection = TopicSelection(tuple(patterns), namespace or '/')
+    return tuple(t for t in topics if selection.selects(operator.abs(t)))
+
+
 def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int = 0,
                  namespace: str | None = None, progress: bool = True,
                  extra_overrides: dict[str, dict[str, Any]] | None = None,
@@ -222,8 +234,10 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
         if RECORDER_NODE in names:
             # every measurement, not only the four the reports need: a topic the recorder
             # subscribes to after the start misses its first seconds (the run checks fail)
+            # ... of those the recorder is configured to record (a scenario may narrow them)
             from tse_bringup.run_validity import MEASUREMENT_TOPICS
-            published = MEASUREMENT_TOPICS if SIM_NODE in names else ()
+            published = (_recorded(operator, MEASUREMENT_TOPICS, graph.namespace)
+                         if SIM_NODE in names else ())
             client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS, published),
                               scenario.ready_timeout_s, what='recorder subscribed')
         operator.prepare(scenario.actions, scenario.ready_timeout_s)
