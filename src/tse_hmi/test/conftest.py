@@ -66,7 +66,11 @@ def line(users_file, tmp_path_factory):
         procs.append(mpc)
         hmi = NodeSubprocess('tse_hmi.hmi_node', lease.domain_id, params={
             'users_file': str(users_file), 'port': 0, 'port_file': str(port_file),
-            'audit_file': str(audit), 'use_sim_time': True, 'stale_after_s': 1.5})
+            'audit_file': str(audit), 'use_sim_time': True, 'stale_after_s': 1.5,
+            # a budget the functional tests cannot exhaust however fast the machine runs
+            # them (the default 2/s with a burst of 10 is hit by a dozen quick refusals);
+            # test_writes_are_rate_limited still drives it past the burst
+            'writes_per_s': 5.0, 'write_burst': 40.0})
         procs.append(hmi)
         wait_until(lambda: port_file.exists() or hmi.popen.poll() is not None, 30.0,
                    what='HMI port file')

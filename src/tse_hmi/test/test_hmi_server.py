@@ -311,8 +311,15 @@ def test_manual_values_only_in_manual_and_inside_bounds(op, ready_line):
 def test_writes_are_rate_limited(ready_line, users):
     c = HmiClient(ready_line.url)
     assert c.login('op2', users['op2'][0]) == 200
-    codes = [c.action({'action': 'ack', 'key': 'no such alarm'})[0] for _ in range(16)]
+    # twice the burst, as fast as the client goes: the refill during the loop
+    # (writes_per_s per wall second) cannot make up the rest
+    rate, burst = ready_line.test.get_parameters('/hmi', ['writes_per_s', 'write_burst'])
+    n = int(2 * burst)
+    t0 = time.monotonic()
+    codes = [c.action({'action': 'ack', 'key': 'no such alarm'})[0] for _ in range(n)]
+    took = time.monotonic() - t0
     c.close()
+    assert took * rate < burst, f'{n} writes took {took:.1f} s: too slow to test'
     assert 429 in codes and codes[0] == 409, codes
 
 
@@ -525,6 +532,7 @@ def test_quality_setpoint_read_back_unreachable_and_viewer(op, quality_line, use
 
 def test_quality_mode_refusal_and_manual_blend(op, quality_line, users):
     commands = quality_line.test.subscribe(Float64, '/tse/feeder/blend/command')
+    blend = quality_line.test.subscribe(Float64, '/tse/feeder/blend')
     for value, why in (('NaN', 'NaN and infinity are refused'),
                        ('1.5', "outside the actuator's range [0, 1]: nothing sent")):
         status, body = op.action(raw='{"action": "manual", "line": "/tse", "topic": '
@@ -535,6 +543,10 @@ def test_quality_mode_refusal_and_manual_blend(op, quality_line, users):
     quality_line.test.wait_until(lambda: any(m.data == 0.35 for m in commands), 10.0,
                                  'manual blend on the topic')
     assert all(m.data == 0.35 for m in commands), [m.data for m in commands]
+    # the feeders take the blend over in sim time: wait until the measured blend is below the
+    # bound set next, or AUTO would (rightly) start from a blend inside it
+    quality_line.test.wait_until(lambda: bool(blend) and blend[-1].data < 0.45, 60.0,
+                                 'measured blend below 0.45')
     # bounds that exclude the measured blend: the node refuses AUTO with its reason
     eng = HmiClient(quality_line.url)
     assert eng.login('eng', users['eng'][0]) == 200

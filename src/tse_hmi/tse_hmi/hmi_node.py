@@ -583,11 +583,32 @@ class HmiNode(TseNode):
             fut.set_result({'ok': ok, 'message': message, 'old': old, 'new': new})
 
     def _call(self, client, request, fut, on_result: Callable[[Any], None], what: str) -> None:
-        if not client.service_is_ready():
-            self._answer(fut, False, f'{what}: service not available: nothing sent')
-            return
-        call = client.call_async(request)
+        """Call when the client has matched the service, within ``service_timeout_s``.
+
+        A client made for this call (record, abort) matches its service some milliseconds
+        after it is created; the wait is a wall timer polling readiness, so the executor
+        keeps serving the page meanwhile.
+        """
         timeout = self.params['service_timeout_s']
+        if client.service_is_ready():
+            self._send(client, request, fut, on_result, what, timeout)
+            return
+        t_end = time.monotonic() + timeout
+        poll = None
+
+        def check() -> None:
+            if client.service_is_ready():
+                self.destroy_timer(poll)
+                self._send(client, request, fut, on_result, what, t_end - time.monotonic())
+            elif time.monotonic() >= t_end:
+                self.destroy_timer(poll)
+                self._answer(fut, False, f'{what}: service not available: nothing sent')
+        poll = self.create_timer(0.02, check, clock=self._wall)
+
+    def _send(self, client, request, fut, on_result: Callable[[Any], None], what: str,
+              timeout: float) -> None:
+        call = client.call_async(request)
+        timeout = max(timeout, 0.1)
         timer = None
 
         def expire() -> None:
@@ -638,12 +659,11 @@ class HmiNode(TseNode):
             return
         if a.action == 'record':
             verb = 'start' if a.value else 'stop'
-            cli = self.create_client(Trigger, line.path(f'recorder/{verb}'))
-            if not cli.service_is_ready():
-                self.destroy_client(cli)
+            if self.count_services(line.path(f'recorder/{verb}')) == 0:
                 self._answer(fut, False, f'recorder has no ~/{verb} service on {line.ns} '
                              '(record with `tse record` or the graph\'s recorder node)')
                 return
+            cli = self.create_client(Trigger, line.path(f'recorder/{verb}'))
 
             def res_rec(r) -> None:
                 self.destroy_client(cli)
