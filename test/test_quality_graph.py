@@ -44,6 +44,12 @@ def test_soft_sensor_reads_the_grade_and_the_mi_controller_changes_it(domain_id,
     try:
         launcher.start()
         launcher.wait_ready(90.0)
+        # a volatile message sent before discovery matched the simulator's reader is lost
+        def sim_matched() -> bool:
+            readers = tn.node.get_subscriptions_info_by_topic(f'{NS}/{BLEND_COMMAND_TOPIC}')
+            return (any(i.node_name == 'extruder_sim' for i in readers)
+                    and operator.get_subscription_count() >= len(readers))
+        tn.wait_until(sim_matched, 30.0, what='the simulator subscribed to the blend command')
         operator.publish(Float64(data=0.3))
         tn.wait_until(lambda: blend and abs(blend[-1].data - 0.3) < 0.02, 30.0,
                       what='the feeders on the 30 % grade')
