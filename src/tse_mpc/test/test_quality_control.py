@@ -360,3 +360,30 @@ def test_reset_forgets_the_error_memory():
 def test_blend_follow_settings_are_the_feeders():
     s = QualitySettings()
     assert s.follow == FollowSettings(0.05, 10.0, 2.0, 0.0, 0.0) and s.step == 0.04
+
+
+def test_an_early_sample_after_a_late_one_moves_by_its_own_spacing_only():
+    # a starved node: one sample 1.9 ts late, the next 0.1 ts after it; the feeders must
+    # never see a move faster than rate_per_s, whatever the spacing of the samples
+    s = QualitySettings()
+    ctrl = QualityController(M, s, setpoint_mi=3.5)
+    ctrl.step(0.0, 1.83, True, GRADE_30, 6.0)
+    assert ctrl.set_auto(True, GRADE_30)[0]
+    times = [1.0, 2.0, 3.0, 4.9, 5.0, 6.0, 6.05, 8.5, 8.6]
+    sent = [(0.0, ctrl.step(0.5, 1.83, True, GRADE_30, 6.0).command)]
+    t_prev = 0.5
+    for t in (x * s.ts_s for x in times):
+        mv = ctrl.step(t, 1.2, True, sent[-1][1], 6.0)       # MI far too low: full moves
+        assert mv.send
+        du = abs(mv.command - sent[-1][1])
+        assert du <= s.rate_per_s * min(t - t_prev, s.ts_s) + 1e-12, (t, du)
+        sent.append((t, mv.command))
+        t_prev = t
+    # the feedback wants 0.016 a sample: the early samples are the ones the limiter clips,
+    # to exactly their spacing's worth; on-time samples move freely
+    moves = np.diff([c for _, c in sent])
+    spacing = np.diff([t for t, _ in sent])
+    early = spacing < 0.5 * s.ts_s
+    assert early.sum() == 3
+    np.testing.assert_allclose(moves[early], s.rate_per_s * spacing[early])
+    assert np.all(moves[~early][1:] > 2 * s.rate_per_s * 0.1 * s.ts_s)

@@ -76,3 +76,14 @@ def test_a_window_start_does_not_make_a_move_look_fast():
     u[51:] = 6.09              # 0.09 after 5.1 s at rest: fine at 0.1/s
     assert wire_checks(t, u, 2.0, 10.0, 0.1, t_from_s=5.0).rate_violations == 0
     assert wire_checks(t, u, 2.0, 10.0, 0.1, t_from_s=5.0).changes == 1
+
+
+def test_wire_checks_allow_the_stamp_quantum_of_a_recorded_run_only_when_asked():
+    # a recorded command stamped 0.1 s after the previous one may have been sent up to
+    # 0.2 s after it (the recorder stamps with the step it was published in)
+    t = np.array([0.0, 1.0, 1.1])
+    u = np.array([0.30, 0.32, 0.324])       # +0.004 in 0.1 s at 0.02/s: 0.002 allowed
+    assert wire_checks(t, u, 0.0, 1.0, 0.02).rate_violations == 1
+    assert wire_checks(t, u, 0.0, 1.0, 0.02, quantum_s=0.1).rate_violations == 0
+    u[2] = 0.326                            # 0.006: more than 0.02 * (0.1 + 0.1)
+    assert wire_checks(t, u, 0.0, 1.0, 0.02, quantum_s=0.1).rate_violations == 1

@@ -331,6 +331,7 @@ class QualityController:
         self._feed: float | None = None
         self._e_prev: float | None = None
         self._first = False
+        self._t_sent: float | None = None     # when the command in force was sent, s
         self._tracking: str | None = None
         self._hold_since: float | None = None
         self._reference = self.setpoint
@@ -527,6 +528,7 @@ class QualityController:
 
         if self._first:                 # bumpless: the first command is the measured blend
             self._first = False
+            self._t_sent = t
             e = math.log(self._reference / mi) if mi_ok else math.nan
             self._e_prev = e if mi_ok else None
             return move(self._cmd, True, Level.OK, 'ok', 'AUTO: first command = measured '
@@ -581,7 +583,11 @@ class QualityController:
         b_new = min(max(self._b + db, lo - self._ff), hi - self._ff)
         raw = self._ff + b_new
         prev = self._cmd
-        d = s.step
+        # one rate step per sample, less when this sample comes early after a late one (a
+        # node starved of CPU): the feeders never see a move faster than rate_per_s
+        since = s.ts_s if self._t_sent is None else min(max(t - self._t_sent, 0.0), s.ts_s)
+        d = s.rate_per_s * since
+        self._t_sent = t
         lo_i = min(max(lo, prev - d), prev + d)
         hi_i = min(max(hi, prev - d), prev + d)
         cmd = min(max(raw, lo_i), hi_i)

@@ -126,13 +126,17 @@ class WireChecks:
 
 
 def wire_checks(t_s: np.ndarray, u: np.ndarray, low: float, high: float,
-                max_rate_per_s: float, t_from_s: float = -math.inf) -> WireChecks:
+                max_rate_per_s: float, t_from_s: float = -math.inf,
+                quantum_s: float = 0.0) -> WireChecks:
     """Violations of ``[low, high]`` and of the rate limit on a received command series.
 
     ``t_s``, ``u``: every command the actuator received and when (s); NaN entries count as
     bound violations (a command that is not a number reached the actuator). The rate rule
-    compares each change with ``max_rate_per_s`` times the time since the previous change.
-    ``max_rate_used`` is the largest ``|du| / dt`` seen, per s.
+    compares each change with ``max_rate_per_s`` times the time since the previous change
+    plus ``quantum_s``, the resolution of the stamps (0 for the pure loops, whose times are
+    exact; :data:`tse_mpc.loop_metrics.STAMP_QUANTUM_S` for a recorded run, as
+    :func:`tse_mpc.loop_metrics.command_checks`). ``max_rate_used`` is the largest
+    ``|du| / dt`` seen, per s.
     """
     t, v = np.asarray(t_s, float), np.asarray(u, float)
     counted = t >= t_from_s
@@ -150,7 +154,7 @@ def wire_checks(t_s: np.ndarray, u: np.ndarray, low: float, high: float,
             du = abs(v[i] - v_prev)
             used = max(used, du / dt)
             n_changes += 1
-            if du > max_rate_per_s * dt + 1e-9:
+            if du > max_rate_per_s * (dt + quantum_s) + 1e-9:
                 rate_bad += 1
         t_prev, v_prev = t[i], v[i]
     return WireChecks(n_changes, bound, rate_bad, float(used), low, high)

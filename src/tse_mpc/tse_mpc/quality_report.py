@@ -19,6 +19,7 @@ from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, LAB_MELT_INDEX_TOPIC, M
                                     TRUE_MELT_INDEX_TOPIC)
 from tse_bringup.run_series import load_run_series
 from tse_mpc.loop_metrics import resample
+from tse_mpc.loop_metrics import STAMP_QUANTUM_S
 from tse_mpc.quality_metrics import estimate_rmse, measured_off_spec, wire_checks
 
 __all__ = ['quality_report', 'WIRE_LIMITS']
@@ -73,7 +74,8 @@ def quality_report(run: Any) -> dict[str, Any]:
     for topic, (lo, hi, rate) in WIRE_LIMITS.items():
         if topic in s:
             t, u = s[topic]
-            metrics['wire'][topic] = wire_checks(t, u, lo, hi, rate, t_enable).to_dict()
+            metrics['wire'][topic] = wire_checks(t, u, lo, hi, rate, t_enable,
+                                                 quantum_s=STAMP_QUANTUM_S).to_dict()
     metrics['violations_total'] = int(sum(w['bound_violations'] + w['rate_violations']
                                           for w in metrics['wire'].values()))
     metrics['targets_met'] = {
