@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -161,6 +162,12 @@ def main() -> int:
                     # no forced GC while measuring latency (it would pause that page)
                     heap_mid.append((now, pages[0].js_heap_bytes(gc=False)))
                     rss.append((now, _rss_mib(hmi.pid)))
+                    recent = np.array(latencies[-3000:]) * 1e3     # the last ~100 s
+                    p99 = float(np.percentile(recent, 99)) if recent.size else math.nan
+                    print(f'  {now - (end - args.duration):6.0f} / {args.duration:g} s: '
+                          f'{len(latencies)} latency samples, recent p99 {p99:.1f} ms, node '
+                          f'RSS {rss[-1][1]:.1f} MiB, page heap '
+                          f'{heap_mid[-1][1] / 2**20:.2f} MiB (no GC)', flush=True)
             if not measuring and now >= phase_end:
                 pull()
                 measuring = True

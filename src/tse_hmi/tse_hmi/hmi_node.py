@@ -582,12 +582,17 @@ class HmiNode(TseNode):
         if not fut.done():
             fut.set_result({'ok': ok, 'message': message, 'old': old, 'new': new})
 
-    def _call(self, client, request, fut, on_result: Callable[[Any], None], what: str) -> None:
+    def _call(self, client, request, fut, on_result: Callable[[Any], None], what: str,
+              missing: str = '', transient: bool = False) -> None:
         """Call when the client has matched the service, within ``service_timeout_s``.
 
         A client made for this call (record, abort) matches its service some milliseconds
-        after it is created; the wait is a wall timer polling readiness, so the executor
-        keeps serving the page meanwhile.
+        after it is created, and a node that has just started is discovered by this node
+        later than by others; the wait is a wall timer polling readiness, so the executor
+        keeps serving the page meanwhile. ``missing``: the answer when the service is still
+        not there at the end (default: not available). ``transient``: the client was made
+        for this call and is destroyed when the service never came (``on_result`` destroys
+        it otherwise).
         """
         timeout = self.params['service_timeout_s']
         if client.service_is_ready():
@@ -602,7 +607,10 @@ class HmiNode(TseNode):
                 self._send(client, request, fut, on_result, what, t_end - time.monotonic())
             elif time.monotonic() >= t_end:
                 self.destroy_timer(poll)
-                self._answer(fut, False, f'{what}: service not available: nothing sent')
+                if transient:
+                    self.destroy_client(client)
+                self._answer(fut, False,
+                             missing or f'{what}: service not available: nothing sent')
         poll = self.create_timer(0.02, check, clock=self._wall)
 
     def _send(self, client, request, fut, on_result: Callable[[Any], None], what: str,
@@ -655,20 +663,20 @@ class HmiNode(TseNode):
             def res_abort(r) -> None:
                 self.destroy_client(cli)
                 self._answer(fut, bool(r.success), r.message)
-            self._call(cli, Trigger.Request(), fut, res_abort, 'excitation abort')
+            self._call(cli, Trigger.Request(), fut, res_abort, 'excitation abort',
+                       transient=True)
             return
         if a.action == 'record':
             verb = 'start' if a.value else 'stop'
-            if self.count_services(line.path(f'recorder/{verb}')) == 0:
-                self._answer(fut, False, f'recorder has no ~/{verb} service on {line.ns} '
-                             '(record with `tse record` or the graph\'s recorder node)')
-                return
             cli = self.create_client(Trigger, line.path(f'recorder/{verb}'))
+            missing = (f'recorder has no ~/{verb} service on {line.ns} (record with '
+                       '`tse record` or the graph\'s recorder node)')
 
             def res_rec(r) -> None:
                 self.destroy_client(cli)
                 self._answer(fut, bool(r.success), r.message)
-            self._call(cli, Trigger.Request(), fut, res_rec, f'recorder {verb}')
+            self._call(cli, Trigger.Request(), fut, res_rec, f'recorder {verb}', missing,
+                       transient=True)
             return
         plant_write = a.action in ('setpoint', 'manual', 'tune') or (
             a.action == 'mode' and a.value)
