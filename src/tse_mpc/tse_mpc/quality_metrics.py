@@ -136,7 +136,7 @@ def wire_checks(t_s: np.ndarray, u: np.ndarray, low: float, high: float,
     plus ``quantum_s``, the resolution of the stamps (0 for the pure loops, whose times are
     exact; :data:`tse_mpc.loop_metrics.STAMP_QUANTUM_S` for a recorded run, as
     :func:`tse_mpc.loop_metrics.command_checks`). ``max_rate_used`` is the largest
-    ``|du| / dt`` seen, per s.
+    ``|du| / (dt + quantum_s)`` seen, per s (above ``max_rate_per_s``: a violation).
     """
     t, v = np.asarray(t_s, float), np.asarray(u, float)
     counted = t >= t_from_s
@@ -150,9 +150,9 @@ def wire_checks(t_s: np.ndarray, u: np.ndarray, low: float, high: float,
     t_prev, v_prev = t[0], v[0]
     for i in change:
         if counted[i]:
-            dt = max(t[i] - t_prev, 1e-12)
+            dt = max(t[i] - t_prev, 0.0)
             du = abs(v[i] - v_prev)
-            used = max(used, du / dt)
+            used = max(used, du / max(dt + quantum_s, 1e-12))
             n_changes += 1
             if du > max_rate_per_s * (dt + quantum_s) + 1e-9:
                 rate_bad += 1
