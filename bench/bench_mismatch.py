@@ -56,7 +56,8 @@ import bench_mpc_tuning as ch6_bench  # noqa: E402
 import bench_multimodel_speed_range as ch7_bench  # noqa: E402
 from tse_bringup.results_page import ResultsPage  # noqa: E402
 from tse_mpc.closed_loop import ClosedLoop, run_closed_loop  # noqa: E402
-from tse_mpc.closed_loop_report import BANDS, LIMITS, NOMINAL, SMOOTH_S, TARGETS  # noqa: E402
+from tse_mpc.closed_loop_report import (BANDS, LIMITS, NOMINAL, SMOOTH_S,  # noqa: E402
+                                        targets_met)
 from tse_mpc.loop_metrics import (MEASURED_TOL, actuator_checks, integral_errors,  # noqa: E402
                                   moving_average, piecewise_reference, settling_time)
 from tse_mpc.memberships import RegimeMemberships  # noqa: E402
@@ -179,16 +180,7 @@ def ch6_metrics(rec: dict, commands: tuple, scenario: str) -> dict:
             command_from_s=T_ENABLE_S)
     out['violations'] = int(sum(v['bound_violations'] + v['rate_violations']
                                 for v in out['inputs'].values()))
-    checks = {}
-    for cv, (value, band, max_s) in TARGETS[scenario].items():
-        m = out['cv'][cv]
-        took = m.get('settling_time_s', m.get('recovery_time_s', float('inf')))
-        checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
-    if scenario == 'tm_step':
-        pm = out['cv']['P_m']
-        checks['P_m_moves_less_than_noise'] = bool(
-            pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
-    checks['zero_violations'] = out['violations'] == 0
+    checks = targets_met(scenario, out['cv'], out['violations'])
     out['targets_met'] = checks
     out['all_met'] = all(checks.values())
     return out

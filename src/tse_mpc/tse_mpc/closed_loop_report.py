@@ -26,7 +26,7 @@ from tse_mpc.loop_metrics import (
     moving_average, overshoot_percent, percentiles_ms, piecewise_reference, resample,
     settling_time, steady_state_error)
 
-__all__ = ['closed_loop_report', 'TARGETS', 'NOMINAL', 'LIMITS']
+__all__ = ['closed_loop_report', 'targets_met', 'TARGETS', 'NOMINAL', 'LIMITS']
 
 NOMINAL = {'T_m': 211.0, 'P_m': 350.0}
 BANDS = {'T_m': 0.2, 'P_m': 5.0}
@@ -61,6 +61,28 @@ def _first_time(actions: list[dict[str, Any]], needle: str) -> float | None:
         if needle in a['action']:
             return float(a['t_s'])
     return None
+
+
+def targets_met(scenario: str, cv_metrics: dict[str, dict[str, Any]],
+                violations: int) -> dict[str, bool]:
+    """The scenario's target checks (:data:`TARGETS`) on its per-CV metrics.
+
+    A CV's settling time after a set-point change, else its recovery time after the
+    disturbance, must be within the target (neither: not met); for ``tm_step`` P_m must also
+    move less than its noise band; every scenario needs zero violations. Shared by the graph
+    report, the robustness runs and the mismatch bench.
+    """
+    checks = {}
+    for cv, (_value, band, max_s) in TARGETS.get(scenario, {}).items():
+        m = cv_metrics[cv]
+        took = m.get('settling_time_s', m.get('recovery_time_s', float('inf')))
+        checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
+    if scenario == 'tm_step':
+        pm = cv_metrics['P_m']
+        checks['P_m_moves_less_than_noise'] = bool(
+            pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
+    checks['zero_violations'] = violations == 0
+    return checks
 
 
 def closed_loop_report(run: Any) -> dict[str, Any]:
@@ -123,19 +145,8 @@ def closed_loop_report(run: Any) -> dict[str, Any]:
             break
     metrics['violations_total'] = int(sum(v['bound_violations'] + v['rate_violations']
                                           for v in metrics['inputs'].values()))
-    base = run.scenario.name.removesuffix('_virtual_devices')
-    targets = TARGETS.get(base, {})
-    checks = {}
-    for cv, (value, band, max_s) in targets.items():
-        key = 'settling_time_s' if cv in changes and changes[cv] else 'recovery_time_s'
-        took = metrics['cv'][cv].get(key, float('inf'))
-        checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
-    if base == 'tm_step':
-        pm = metrics['cv']['P_m']
-        checks['P_m_moves_less_than_noise'] = bool(
-            pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
-    checks['zero_violations'] = metrics['violations_total'] == 0
-    metrics['targets_met'] = checks
+    metrics['targets_met'] = targets_met(run.scenario.name.removesuffix('_virtual_devices'),
+                                         metrics['cv'], metrics['violations_total'])
     extra = {_CV_TOPIC[cv]: refs[cv] for cv in refs}
     filtered = {k.replace('/filtered', ''): s[k] for k in s if k.endswith('/filtered')}
     fig = plot_extruder_run(

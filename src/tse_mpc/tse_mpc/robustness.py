@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from tse_mpc.closed_loop_report import BANDS, FINAL_WINDOW_S, LIMITS, NOMINAL, SMOOTH_S, TARGETS
+from tse_mpc.closed_loop_report import (BANDS, FINAL_WINDOW_S, LIMITS, NOMINAL, SMOOTH_S,
+                                        targets_met)
 from tse_mpc.loop_metrics import (MEASURED_TOL, actuator_checks, integral_errors,
                                   moving_average, overshoot_percent, piecewise_reference,
                                   resample, settling_time, steady_state_error)
@@ -690,22 +691,6 @@ def _cv_metrics(grid, y1, r, changes, cv, t_enable, t_dist) -> dict[str, float]:
     return m
 
 
-def targets_met(scenario: str, metrics: Mapping[str, Any],
-                changes: Mapping[str, list]) -> dict[str, bool]:
-    """The checks of :func:`tse_mpc.closed_loop_report.closed_loop_report` (same names)."""
-    checks = {}
-    for cv, (_value, band, max_s) in TARGETS.get(scenario, {}).items():
-        key = 'settling_time_s' if changes.get(cv) else 'recovery_time_s'
-        took = metrics['cv'][cv].get(key, float('inf'))
-        checks[f'{cv}_within_{band:g}_in_{max_s:.0f}s'] = bool(took <= max_s)
-    if scenario == 'tm_step':
-        pm = metrics['cv']['P_m']
-        checks['P_m_moves_less_than_noise'] = bool(
-            pm['max_deviation_smoothed_from_setpoint'] <= max(pm['noise_2sigma_raw'], 0.0))
-    checks['zero_violations'] = metrics['violations_total'] == 0
-    return checks
-
-
 def run_scenario_loop(plant: LtiPlant | Any, controller: Any, scenario: LoopScenario,
                       ts_s: float = 1.0, pm_alpha: float = 0.03) -> dict[str, Any]:
     """One closed loop of the ``mpc`` node's logic against ``plant`` through ``scenario``.
@@ -784,7 +769,8 @@ def run_scenario_loop(plant: LtiPlant | Any, controller: Any, scenario: LoopScen
             command_from_s=t_enable - 1.0)
     metrics['violations_total'] = int(sum(v['bound_violations'] + v['rate_violations']
                                           for v in metrics['inputs'].values()))
-    metrics['targets_met'] = targets_met(scenario.name, metrics, changes)
+    metrics['targets_met'] = targets_met(scenario.name, metrics['cv'],
+                                         metrics['violations_total'])
     metrics['sim_s'] = float(n * dt)
     metrics['wall_s'] = time.perf_counter() - t0
     metrics['loop_wall_s'] = wall_loop
