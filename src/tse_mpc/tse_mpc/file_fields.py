@@ -35,6 +35,14 @@ class FieldChecks:
         """The error for entry ``key``."""
         return self.error(f'{key}: {msg}')
 
+    def build(self, key: str, fn, *args: Any, **kwargs: Any) -> Any:
+        """``fn(*args, **kwargs)`` (a dataclass checking itself), its error prefixed with
+        the key path of the entry it was built from."""
+        try:
+            return fn(*args, **kwargs)
+        except self.error as exc:
+            raise self.error(f'{key}.{exc}') from None
+
     def number(self, key: str, value: Any) -> float:
         """A finite number (not a bool)."""
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer,

@@ -443,12 +443,7 @@ def _list(key: str, value: Any) -> list[Any]:
     return value
 
 
-def _wrap(key: str, fn, *args, **kwargs):
-    """Build a dataclass and prefix any error with the key path of the YAML entry."""
-    try:
-        return fn(*args, **kwargs)
-    except ModelFileError as exc:
-        raise ModelFileError(f'{key}.{exc}') from None
+_wrap = _CHECKS.build
 
 
 def model_from_dict(data: Mapping[str, Any]) -> ModelSpec:

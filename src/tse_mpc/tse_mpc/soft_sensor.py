@@ -310,10 +310,7 @@ _mapping = _CHECKS.mapping
 
 def _regression(key: str, raw: Any, extra: tuple[str, ...] = ()) -> Regression:
     m = _mapping(key, raw, _REG_KEYS + extra, _REG_KEYS + extra)
-    try:
-        return Regression(**{k: m[k] for k in _REG_KEYS})
-    except SoftSensorFileError as exc:
-        raise SoftSensorFileError(f'{key}.{exc}') from None
+    return _CHECKS.build(key, Regression, **{k: m[k] for k in _REG_KEYS})
 
 
 def soft_sensor_from_dict(data: Mapping[str, Any]) -> SoftSensorModel:
