@@ -479,34 +479,25 @@ def _unit_interval(name: str, closed: bool):
     return parse
 
 
-def _non_negative_arg(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
-    if not (math.isfinite(x) and x >= 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text}')
-    return x
+def _checked_arg(convert, kind: str, ok, requirement: str):
+    """argparse type: ``convert(text)`` (a number of ``kind``) for which ``ok`` holds."""
+    def parse(text: str):
+        try:
+            x = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'must be {kind}, got {text!r}') from None
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f'must be {requirement}, got {text}')
+        return x
+    return parse
 
 
-def _min_samples_arg(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be an integer, got {text!r}') from None
-    if n < 2:
-        raise argparse.ArgumentTypeError(f'must be >= 2 (a standard deviation), got {n}')
-    return n
-
-
-def _blend_step_arg(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'must be a number, got {text!r}') from None
-    if not (math.isfinite(x) and 0.0 < x <= 1.0):
-        raise argparse.ArgumentTypeError(f'must be a mass fraction in (0, 1], got {text}')
-    return x
+_non_negative_arg = _checked_arg(float, 'a number', lambda x: math.isfinite(x) and x >= 0.0,
+                                 'a finite number >= 0')
+_min_samples_arg = _checked_arg(int, 'an integer', lambda n: n >= 2,
+                                '>= 2 (a standard deviation)')
+_blend_step_arg = _checked_arg(float, 'a number', lambda x: math.isfinite(x) and 0.0 < x <= 1.0,
+                               'a mass fraction in (0, 1]')
 
 
 class _UniqueList(argparse.Action):
