@@ -270,24 +270,25 @@ class QualityMove:
     step_time_s: float = 0.0
 
 
-def _valid_blend(value: float | None) -> float | None:
+def _finite_or_none(value: float | None) -> float | None:
+    """``value`` as a finite float, or None (None, a bool, not a number, NaN, inf)."""
     if value is None or isinstance(value, bool):
         return None
     try:
         v = float(value)
     except (TypeError, ValueError):
         return None
-    return v if math.isfinite(v) and 0.0 <= v <= 1.0 else None
+    return v if math.isfinite(v) else None
+
+
+def _valid_blend(value: float | None) -> float | None:
+    v = _finite_or_none(value)
+    return v if v is not None and 0.0 <= v <= 1.0 else None
 
 
 def _valid_feed(value: float | None) -> float | None:
-    if value is None or isinstance(value, bool):
-        return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) and v > 0.0 else None
+    v = _finite_or_none(value)
+    return v if v is not None and v > 0.0 else None
 
 
 class QualityController:

@@ -60,12 +60,12 @@ def quality_report(run: Any) -> dict[str, Any]:
     for (tc, mi_to), te in zip(changes, ends):
         mi_from = start_mi if start_mi is not None else float(np.nanmedian(
             truth[(grid > tc - 300.0) & (grid <= tc)]))
-        r = measured_off_spec(grid, truth, feed, tc, te, mi_from, mi_to)
-        metrics['changes'].append({'t_s': tc, 'from': mi_from, 'to': mi_to, **r.to_dict()})
+        r = measured_off_spec(grid, truth, feed, tc, te, mi_from, mi_to).to_dict()
+        metrics['changes'].append({'t_s': tc, 'from': mi_from, 'to': mi_to, **r})
         # the same per change as numbers, so the results page tables them
         name = f'{mi_from:.2f}->{mi_to:.2f}'
         for key in ('transition_s', 'off_spec_s', 'off_spec_kg', 'after_s'):
-            metrics.setdefault(key, {})[name] = r.to_dict()[key]
+            metrics.setdefault(key, {})[name] = r[key]
         start_mi = mi_to
     for key, label in ((MELT_INDEX_TOPIC, 'soft_sensor'), (LAB_MELT_INDEX_TOPIC, 'last_lab')):
         if key in s:
