@@ -439,7 +439,8 @@ def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
             lambda: ready_line.test.node.count_services(ns + '/recorder/start') > 0, 30.0,
             what='recorder start service')
         status, body = op.action({'action': 'record', 'line': ns, 'start': True})
-        assert status == 200 and body['message'].startswith('recording to '), body
+        assert status == 200 and body['message'].startswith('recording to '), (
+            body, rec.output()[-3000:])
         status, body = op.action({'action': 'record', 'line': ns, 'start': True})
         assert status == 409 and 'already recording' in body['message'], body
         status, body = op.action({'action': 'record', 'line': ns, 'start': False})
@@ -451,6 +452,62 @@ def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):
             rec.stop()
         ready_line.test.node.destroy_subscription(drive)
         ready_line.test.node.destroy_publisher(tm)
+
+
+def test_a_lost_recorder_reply_is_sent_once_more_and_read_as_the_state_reached(op, ready_line):
+    """A recorder whose first ``~/start`` reply never comes (a real DDS server that keeps it).
+
+    The HMI sends the start again after half its ``service_timeout_s`` (5 s); the second
+    reply, "already recording to ...", tells it the first start took effect.
+    """
+    import threading
+
+    import rclpy
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.task import Future
+    from std_srvs.srv import Trigger
+    ns = '/line4/tse'
+    requests: list[float] = []
+
+    async def start(_req, res):
+        requests.append(time.monotonic())
+        if len(requests) == 1:
+            await Future()           # never done: this request is never answered
+        res.success, res.message = False, 'already recording to /bags/line4_a'
+        return res
+
+    fake = rclpy.create_node('recorder', namespace=ns, context=ready_line.test.node.context)
+    # reentrant: the kept first request must not hold the group against the second
+    fake.create_service(Trigger, '~/start', start, callback_group=ReentrantCallbackGroup())
+    tm = fake.create_publisher(Float64, ns + '/die/melt_temperature', 10)
+    executor = SingleThreadedExecutor(context=fake.context)
+    executor.add_node(fake)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            tm.publish(Float64(data=211.0))
+            executor.spin_once(timeout_sec=0.05)
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: ns in op.get_json('/api/lines')[1]['lines'], 30.0,
+                   what='line4 discovered')
+        t0 = time.monotonic()
+        status, body = op.action({'action': 'record', 'line': ns, 'start': True})
+        took = time.monotonic() - t0
+        assert status == 200, (body, requests)
+        assert body['message'].startswith('recording to /bags/line4_a ')
+        assert 'first reply was lost' in body['message']
+        assert len(requests) == 2 and 2.0 < requests[1] - requests[0] < 4.0, requests
+        assert took < 5.5, took
+    finally:
+        spinning.clear()
+        thread.join(5.0)
+        executor.shutdown()
+        fake.destroy_node()
 
 
 # -- the melt-index controller (docs/quality.md) ----------------------------------------------

@@ -51,6 +51,7 @@ from tse_bringup.node_main import run_node
 from tse_bringup.qos import COMMAND_QOS, LATCHED_QOS, MEASUREMENT_SUB_QOS
 from tse_hmi.alarms import SEVERITIES, AlarmTable
 from tse_hmi.audit import AuditLog
+from tse_hmi.recorder_answer import recorder_answer
 from tse_hmi.auth import AuthError, SessionStore, UserStore
 from tse_hmi.signals import CATALOGUE, FrameBuffer, LatestTable, quality
 from tse_hmi.validation import (CONTROLLERS, MANUAL_TOPICS, MELT_CONTROLLERS,
@@ -582,8 +583,8 @@ class HmiNode(TseNode):
         if not fut.done():
             fut.set_result({'ok': ok, 'message': message, 'old': old, 'new': new})
 
-    def _call(self, client, request, fut, on_result: Callable[[Any], None], what: str,
-              missing: str = '', transient: bool = False) -> None:
+    def _call(self, client, request, fut, on_result: Callable[[Any, bool], None], what: str,
+              missing: str = '', transient: bool = False, resend: bool = False) -> None:
         """Call when the client has matched the service, within ``service_timeout_s``.
 
         A client made for this call (record, abort) matches its service some milliseconds
@@ -591,12 +592,12 @@ class HmiNode(TseNode):
         later than by others; the wait is a wall timer polling readiness, so the executor
         keeps serving the page meanwhile. ``missing``: the answer when the service is still
         not there at the end (default: not available). ``transient``: the client was made
-        for this call and is destroyed when the service never came (``on_result`` destroys
-        it otherwise).
+        for this call and is destroyed when the service never came or never answered
+        (``on_result`` destroys it otherwise). ``resend``: see ``_send``.
         """
         timeout = self.params['service_timeout_s']
         if client.service_is_ready():
-            self._send(client, request, fut, on_result, what, timeout)
+            self._send(client, request, fut, on_result, what, timeout, transient, resend)
             return
         t_end = time.monotonic() + timeout
         poll = None
@@ -604,7 +605,8 @@ class HmiNode(TseNode):
         def check() -> None:
             if client.service_is_ready():
                 self.destroy_timer(poll)
-                self._send(client, request, fut, on_result, what, t_end - time.monotonic())
+                self._send(client, request, fut, on_result, what, t_end - time.monotonic(),
+                           transient, resend)
             elif time.monotonic() >= t_end:
                 self.destroy_timer(poll)
                 if transient:
@@ -613,29 +615,60 @@ class HmiNode(TseNode):
                              missing or f'{what}: service not available: nothing sent')
         poll = self.create_timer(0.02, check, clock=self._wall)
 
-    def _send(self, client, request, fut, on_result: Callable[[Any], None], what: str,
-              timeout: float) -> None:
-        call = client.call_async(request)
+    def _send(self, client, request, fut, on_result: Callable[[Any, bool], None], what: str,
+              timeout: float, transient: bool = False, resend: bool = False) -> None:
+        """Send ``request``; ``on_result(response, resent)`` gets the first reply in time.
+
+        ``resend``: a server drops its reply when its response writer has not matched the
+        client's reader 100 ms after the request came (rmw_fastrtps: "client will not receive
+        response"), which a fresh client on a loaded machine can meet. So when half of
+        ``timeout`` passed without a reply, the same request goes once more on the now matched
+        client, and ``resent`` tells ``on_result`` that the first one may have taken effect.
+        Only for requests whose repetition answers with the state reached (recorder start and
+        stop: "already recording to ...", "not recording").
+        """
         timeout = max(timeout, 0.1)
-        timer = None
+        calls = [client.call_async(request)]
+        timers: dict[str, Any] = {}
+
+        def stop_timers() -> None:
+            for t in timers.values():
+                self.destroy_timer(t)
+            timers.clear()
 
         def expire() -> None:
-            self.destroy_timer(timer)
-            if not call.done():
-                call.cancel()
+            stop_timers()
+            if not fut.done():
+                for c in calls:
+                    c.cancel()
+                if transient:
+                    self.destroy_client(client)
                 self._answer(fut, False, f'{what}: no answer within {timeout:g} s')
 
-        timer = self.create_timer(timeout, expire, clock=self._wall)
-
         def done(c) -> None:
-            self.destroy_timer(timer)
-            if c.cancelled():
+            if c.cancelled() or fut.done():
                 return
+            stop_timers()
+            for other in calls:
+                if other is not c:
+                    other.cancel()
             try:
-                on_result(c.result())
+                on_result(c.result(), c is not calls[0])
             except Exception as exc:
                 self._answer(fut, False, f'{what}: {exc}')
-        call.add_done_callback(done)
+
+        def again() -> None:
+            self.destroy_timer(timers.pop('again'))
+            if not fut.done():
+                self.get_logger().warning(f'{what}: no reply after {timeout / 2:g} s: '
+                                          'sending the request once more')
+                calls.append(client.call_async(request))
+                calls[-1].add_done_callback(done)
+
+        timers['expire'] = self.create_timer(timeout, expire, clock=self._wall)
+        if resend:
+            timers['again'] = self.create_timer(timeout / 2, again, clock=self._wall)
+        calls[0].add_done_callback(done)
 
     def _execute(self, a: Action, user: str, fut) -> None:
         now_w = self.wall_s()
@@ -660,7 +693,7 @@ class HmiNode(TseNode):
         if a.action == 'abort_excitation':
             cli = self.create_client(Trigger, line.path('excitation/abort'))
 
-            def res_abort(r) -> None:
+            def res_abort(r, _resent: bool) -> None:
                 self.destroy_client(cli)
                 self._answer(fut, bool(r.success), r.message)
             self._call(cli, Trigger.Request(), fut, res_abort, 'excitation abort',
@@ -672,11 +705,11 @@ class HmiNode(TseNode):
             missing = (f'recorder has no ~/{verb} service on {line.ns} (record with '
                        '`tse record` or the graph\'s recorder node)')
 
-            def res_rec(r) -> None:
+            def res_rec(r, resent: bool) -> None:
                 self.destroy_client(cli)
-                self._answer(fut, bool(r.success), r.message)
+                self._answer(fut, *recorder_answer(verb, bool(r.success), r.message, resent))
             self._call(cli, Trigger.Request(), fut, res_rec, f'recorder {verb}', missing,
-                       transient=True)
+                       transient=True, resend=True)
             return
         plant_write = a.action in ('setpoint', 'manual', 'tune') or (
             a.action == 'mode' and a.value)
@@ -700,7 +733,7 @@ class HmiNode(TseNode):
         if a.action == 'mode':
             old = c.mode
 
-            def res_mode(r) -> None:
+            def res_mode(r, _resent: bool) -> None:
                 c.last_answer = ('accepted: ' if r.success else 'refused: ') + r.message
                 if r.success:
                     c.mode = 'auto' if a.value else 'manual'
@@ -714,7 +747,7 @@ class HmiNode(TseNode):
             req = SetParameters.Request(parameters=[
                 Parameter(a.name, Parameter.Type.DOUBLE, float(a.value)).to_parameter_msg()])
 
-            def res_param(r) -> None:
+            def res_param(r, _resent: bool) -> None:
                 result = r.results[0]
                 if result.successful:
                     c.params[a.name] = float(a.value)
