@@ -2,7 +2,8 @@
 
 One graph for the module: ``virtual_devices`` (plant + OPC UA server + Modbus RTU on a socat
 pty pair, mirroring the plant's own measurements under ``/tse_direct``), ``plc_bridge``,
-``feeder_bridge`` (Modbus RTU over the pty) and a stand-in controller (``command_source``).
+``feeder_bridge`` (Modbus RTU over the pty), a stand-in controller (``command_source``) and
+the operator station (``hmi``, logged in as a viewer over real HTTP / WebSocket).
 The tests run in file order and share the graph: the one before last kills the controller,
 the last one kills the virtual devices (OPC UA server, plant, feeder) and starts them again.
 """
@@ -11,7 +12,9 @@ from __future__ import annotations
 import math
 import signal
 import socket
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +26,11 @@ from tse_drivers.interface import MEASUREMENT_TOPICS
 from tse_drivers.registers import load_register_map
 from tse_drivers.tag_server import free_tcp_port
 from tse_drivers.tag_table import load_tag_table
+from tse_hmi.auth import UserStore
+from tse_hmi.client import HmiClient, signal_of, wait_for_update
 from tse_sim.virtual_serial import PtyPair
+
+VIEWER = ('vi', 'viewer-pass-1')
 
 
 class Graph:
@@ -48,6 +55,12 @@ class Graph:
                 'tse_drivers.command_source_node', d, namespace='/tse',
                 params={'rate_hz': 2.0, 'base': [140.0, 6.0], 'amplitude': [3.0, 0.2],
                         'period_s': 6.0})
+            self.hmi_dir = Path(tempfile.mkdtemp(prefix='tse_hmi_bridges_'))
+            UserStore(self.hmi_dir / 'users.json').add(*VIEWER, 'viewer')
+            self.procs['hmi'] = NodeSubprocess('tse_hmi.hmi_node', d, params={
+                'users_file': str(self.hmi_dir / 'users.json'), 'port': 0,
+                'port_file': str(self.hmi_dir / 'port'),
+                'audit_file': str(self.hmi_dir / 'audit.jsonl'), 'stale_after_s': 1.5})
             self.tn = TestNode(d)
         except Exception:
             self.close()
@@ -79,6 +92,21 @@ class Graph:
         if s is None:
             return default
         return {kv.key: kv.value for kv in s.values}.get(key, default)
+
+    def hmi_update(self, predicate, timeout_s: float, what: str) -> dict:
+        """The first update of ``/tse`` the viewer's page gets that meets ``predicate``."""
+        self.tn.wait_until(lambda: (self.hmi_dir / 'port').exists(), 30, 'HMI port file')
+        client = HmiClient(f'http://127.0.0.1:{int((self.hmi_dir / "port").read_text())}')
+        try:
+            assert client.login(*VIEWER) == 200
+            assert client.ws_connect('/tse') == 101
+            try:
+                return wait_for_update(client, lambda u: u['line'] == '/tse' and predicate(u),
+                                       timeout_s)
+            except TimeoutError:
+                raise AssertionError(f'{what}: not on the page within {timeout_s} s') from None
+        finally:
+            client.close()
 
     def outputs(self) -> str:
         return '\n'.join(f'--- {k}\n{p.output()[-3000:]}' for k, p in self.procs.items())
@@ -135,6 +163,38 @@ def test_bridges_yield_the_direct_simulators_topics(graph):
             assert np.min(np.abs(mirror - v)) <= tol[t], f'{t}: {v} not in the plant stream'
         got, sent = len(graph.bridged[t]) - n_b[t], len(graph.mirror[t]) - n_m[t]
         assert sent >= 12 and got >= 0.8 * sent, f'{t}: bridged {got} of {sent} samples'
+
+
+def _diag(update: dict, name: str) -> dict:
+    return next((d for d in update['diagnostics'] if d['name'] == name), {})
+
+
+def _bridges_connected(u: dict) -> bool:
+    return all(_diag(u, f'/tse/{b}: connection').get('message') == 'connected'
+               for b in ('plc_bridge', 'feeder_bridge'))
+
+
+SHOWN = ('die/melt_pressure', 'barrel/zone1/temperature', 'drive/torque', 'feeder/feed_rate')
+
+
+def test_the_operator_station_shows_the_bridges_data_and_their_connection_state(graph):
+    """Issue 11: on the bridged line the page shows what the bridges publish, which carries
+    the PLC's encoding (float32, Int16 in 0.1 °C), not the plant's own float64 values (the
+    mirror under /tse_direct), and the bridges' connection diagnostics."""
+    u = graph.hmi_update(lambda u: _bridges_connected(u) and all(
+        signal_of(u, t)['quality'] == 'fresh' for t in SHOWN), 30,
+        'both bridges connected and their values fresh')
+    assert _diag(u, '/tse/plc_bridge: connection')['level'] == 'OK'
+    graph.tn.spin(0.5)                     # collect what the bridges published meanwhile
+    shown = {t: signal_of(u, t)['value'] for t in SHOWN}
+    for t, v in shown.items():
+        assert min(abs(m.data - v) for m in graph.bridged[t]) <= 1e-9, f'{t}: {v} not bridged'
+    assert float(np.float32(shown['die/melt_pressure'])) == shown['die/melt_pressure']
+    assert abs(shown['barrel/zone1/temperature'] * 10 - round(
+        shown['barrel/zone1/temperature'] * 10)) < 1e-6
+    mirror = np.array([m.data for m in graph.mirror['die/melt_pressure']])
+    assert np.min(np.abs(mirror - shown['die/melt_pressure'])) > 0.0, \
+        'the float32 value of the PLC tag differs from the plant float64 value'
 
 
 def test_nan_and_out_of_range_plc_values_never_reach_a_topic(graph):
@@ -218,6 +278,12 @@ def test_kill_and_restart_of_the_opcua_server_mid_run(graph):
     graph.tn.wait_until(lambda: graph.status('plc_bridge', 'connection').level == b'\x02', 5,
                         'outage in the diagnostics')
     assert 'not connected' in graph.status('plc_bridge', 'connection').message
+    u = graph.hmi_update(lambda u: _diag(u, '/tse/plc_bridge: connection').get('level') ==
+                         'ERROR' and signal_of(u, 'die/melt_temperature')['quality'] == 'stale',
+                         10, 'the outage and the stale melt temperature')
+    assert 'not connected' in _diag(u, '/tse/plc_bridge: connection')['message']
+    assert any(a['key'] == '/tse/plc_bridge: connection' and a['state'].startswith('unack')
+               for a in u['alarms']), u['alarms']
     n = len(topic)
     graph.start_devices()                               # same port, a new process
     graph.tn.wait_until(lambda: _listening(graph.port), 30, 'server listening again')
@@ -235,4 +301,6 @@ def test_kill_and_restart_of_the_opcua_server_mid_run(graph):
                         'the feeder bridge is back too')
     for name in ('plc', 'feeder'):
         assert graph.procs[name].popen.poll() is None, f'{name} died'
+    graph.hmi_update(lambda u: _bridges_connected(u) and signal_of(
+        u, 'die/melt_temperature')['quality'] == 'fresh', 15, 'connected and fresh again')
     print(f'reconnect after restart: {reconnect_s:.2f} s')

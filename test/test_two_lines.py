@@ -127,7 +127,9 @@ def test_a_second_simulator_on_a_busy_clock_is_refused(domain_id, test_node):
                     and '/clock already has a publisher' in refused.stderr
                     and '/tse/extruder_sim' in refused.stderr), (case, refused.stderr)
             assert took < 20.0, f'{case}: refused after {took:.1f} s'
-            assert _clock_publishers(test_node, '/clock') == {('/tse', 'extruder_sim')}, case
+            # the test node may not have discovered line 1's clock yet (0.02-3 s): poll
+            test_node.wait_until(lambda: _clock_publishers(test_node, '/clock') == {
+                ('/tse', 'extruder_sim')}, 10.0, what=f'{case}: /clock published by line 1 only')
     finally:
         assert _stop(line1) == 0
 

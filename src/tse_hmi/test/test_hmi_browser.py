@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 import pytest
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from tse_hmi.cdp import Chromium, chromium_path
 
@@ -140,6 +141,74 @@ def test_operator_session_in_a_real_browser(browser, ready_line, users):
         in titles, titles
     page.screenshot(FIGURES / 'hmi_trends.png')
     ready_line.test.set_parameters('/tse/mpc', {SP: 211.0})
+
+
+def test_zoomed_trend_exports_what_it_shows_and_weights_chart_follows_the_scheduler(
+        browser, ready_line, users):
+    """Drag-zoom the T_m chart with real mouse events, export CSV: only the zoomed range.
+    Then a scheduler's weights appear as their own chart, labelled as the scheduler says."""
+    page = browser.new_page()
+    login(page, ready_line.url, 'vi', users['vi'][0])
+    page.evaluate("document.querySelector('[data-tab=trends]').click()")
+    page.evaluate("document.getElementById('window').value = '60'; "
+                  "document.getElementById('window').dispatchEvent(new Event('change'))")
+    page.wait_for("document.querySelectorAll('#charts .uplot').length >= 6 && "
+                  "window.__hmi.updates > 60", 20.0, 'trends with 6 s of frames')
+    box = page.evaluate("(() => { const r = document.querySelector('#charts .chart .u-over')"
+                        ".getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; "
+                        "})()")
+    left, top, width, height = box
+    page.drag(left + 0.3 * width, top + 0.5 * height, left + 0.6 * width, top + 0.5 * height)
+    page.click('csv-btn')
+    href = page.evaluate('window.__hmi.csvHref')
+    assert '&from=' in href and '&to=' in href, href
+    text = page.evaluate(f'fetch({json.dumps(href)}).then(r => r.text())')
+    whole = page.evaluate("fetch(window.__hmi.csvHref.split('&from=')[0]).then(r => r.text())")
+    lo, hi = (float(href.split('&from=')[1].split('&')[0]),
+              float(href.split('&to=')[1].split('&')[0]))
+    rows = [float(r.split(',')[0]) for r in text.splitlines()[1:]]
+    whole_rows = whole.splitlines()[1:]
+    assert rows and lo - 1e-3 <= min(rows) and max(rows) <= hi + 1e-3, (lo, hi, rows[:3])
+    # 30 % of the plot width of a 60 s window (the history may hold less at start)
+    assert 0.15 * len(whole_rows) < len(rows) < 0.5 * len(whole_rows), (len(rows),
+                                                                       len(whole_rows))
+    # a double-click ends the zoom: the export is the window again
+    page.evaluate("document.querySelector('#charts .chart').dispatchEvent("
+                  "new MouseEvent('dblclick', {bubbles: true}))")
+    page.click('csv-btn')
+    assert '&from=' not in page.evaluate('window.__hmi.csvHref')
+
+    # regime weights: hidden without a scheduler, shown with its labels while one publishes
+    hidden = "document.querySelector('#charts .chart[data-weights]').classList.contains('hidden')"
+    assert page.evaluate(hidden) is True
+    pub = ready_line.test.node.create_publisher(Float64MultiArray, '/tse/scheduler/weights', 10)
+    try:
+        msg = Float64MultiArray(data=[0.25, 0.75])
+        msg.layout.dim.append(MultiArrayDimension(label='N=100 rpm,N=160 rpm', size=2,
+                                                  stride=2))
+
+        def shown() -> bool:
+            pub.publish(msg)
+            ready_line.test.spin(0.1)
+            return page.evaluate(f'!({hidden})')
+        ready_line.test.wait_until(shown, 15.0, what='weights chart shown')
+        labels = page.evaluate("Array.from(document.querySelectorAll("
+                               "'#charts .chart[data-weights] .u-legend .u-label'))"
+                               ".map(e => e.textContent)")
+        assert labels[1:3] == ['N=100 rpm', 'N=160 rpm'], labels
+        # only the scheduler's two regimes in the legend, and the chart as wide as the others
+        assert page.evaluate("Array.from(document.querySelectorAll('#charts .chart[data-weights]"
+                             " .u-legend .u-series')).slice(1).filter(r => r.style.display !== "
+                             "'none').length") == 2
+        widths = page.evaluate("Array.from(document.querySelectorAll('#charts .chart .uplot'))"
+                               ".map(e => e.getBoundingClientRect().width)")
+        assert min(widths) > 0.9 * max(widths), widths
+        ready_line.test.wait_until(lambda: shown() and page.evaluate(
+            "window.__hmi.lastMessage.frame.values['h.1'] === 0.75"), 10.0, 'h2 in the frames')
+        page.evaluate("document.querySelector('#charts .chart[data-weights]').scrollIntoView()")
+        page.screenshot(FIGURES / 'hmi_weights.png')
+    finally:
+        ready_line.test.node.destroy_publisher(pub)
 
 
 def test_viewer_is_read_only_in_the_browser(browser, ready_line, users):

@@ -397,6 +397,18 @@ def test_history_and_csv(op, ready_line):
     header = text.splitlines()[0].split(',')
     assert header[0] == 'time_s' and 'die/melt_temperature' in header
     assert op.get_json('/api/history?line=/tse&span=nan')[0] == 400
+    # a zoomed chart's range: only its rows
+    times = [float(r.split(',')[0]) for r in text.splitlines()[1:]]
+    t0, t1 = times[len(times) // 4], times[len(times) // 2]
+    status, zoomed, _ = op.request(
+        'GET', f'/api/trend.csv?line=/tse&span=30&from={t0}&to={t1}', origin=None)
+    rows = [float(r.split(',')[0]) for r in zoomed.splitlines()[1:]]
+    assert status == 200 and rows and t0 - 1e-3 <= min(rows) and max(rows) <= t1 + 1e-3
+    assert len(rows) < len(times)
+    for query in ('&from=5', '&from=a&to=3', '&from=3&to=2', '&from=nan&to=2'):
+        status, text, _ = op.request('GET', '/api/trend.csv?line=/tse&span=30' + query,
+                                     origin=None)
+        assert status == 400 and 'from' in text, (query, text)
 
 
 def test_excitation_progress_sequence_and_abort(op, ready_line, tmp_path):

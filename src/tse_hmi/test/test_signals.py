@@ -81,6 +81,20 @@ def test_frame_buffer_window_wraps_and_decimates():
     assert t.size <= 7 and t[-1] == pytest.approx(24.9)
 
 
+def test_frame_buffer_window_between_is_a_zoomed_range_inside_the_span():
+    fb = FrameBuffer(['x'], capacity=100)
+    for i in range(100):
+        fb.append(i * 0.1, {'x': float(i)})
+    t, d = fb.window(5.0, between=(3.0, 7.0))        # the span keeps 4.9 .. 9.9
+    np.testing.assert_allclose(t, np.arange(49, 71) * 0.1)
+    np.testing.assert_allclose(d['x'], np.arange(49, 71))
+    assert fb.to_csv(100.0, between=(2.05, 2.25)) == 'time_s,x\n2.100,21\n2.200,22\n'
+    assert fb.window(100.0, between=(20.0, 30.0))[0].size == 0
+    for bad in ((2.0, 1.0), (1.0, 1.0), (math.nan, 2.0), (0.0, math.inf)):
+        with pytest.raises(ValueError, match='t0 < t1'):
+            fb.window(10.0, between=bad)
+
+
 def test_frame_buffer_csv_and_errors():
     fb = FrameBuffer(['x', 'y'], capacity=10)
     fb.append(1.0, {'x': 1.25})

@@ -191,6 +191,19 @@ class CdpPage:
                       f'e.value = {json.dumps(value)}; '
                       "e.dispatchEvent(new Event('input', {bubbles: true})); })()")
 
+    def drag(self, x0: float, y0: float, x1: float, y1: float, steps: int = 8) -> None:
+        """Press the left mouse button at (x0, y0) CSS px, move to (x1, y1), release: real
+        input events, as a hand on the mouse makes them."""
+        self.send('Input.dispatchMouseEvent', type='mouseMoved', x=x0, y=y0)
+        self.send('Input.dispatchMouseEvent', type='mousePressed', x=x0, y=y0,
+                  button='left', buttons=1, clickCount=1)
+        for i in range(1, steps + 1):
+            f = i / steps
+            self.send('Input.dispatchMouseEvent', type='mouseMoved', x=x0 + f * (x1 - x0),
+                      y=y0 + f * (y1 - y0), button='left', buttons=1)
+        self.send('Input.dispatchMouseEvent', type='mouseReleased', x=x1, y=y1,
+                  button='left', buttons=0, clickCount=1)
+
     def screenshot(self, path: str | Path) -> Path:
         data = self.send('Page.captureScreenshot', format='png')['data']
         path = Path(path)

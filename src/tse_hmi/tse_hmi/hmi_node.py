@@ -553,8 +553,9 @@ class HmiNode(TseNode):
                 'series': {k: [None if not math.isfinite(x) else x for x in v.tolist()]
                            for k, v in data.items()}}
 
-    def csv(self, line: str, span_s: float, period_s: float) -> str:
-        return self._lines[line].frames.to_csv(span_s, period_s)
+    def csv(self, line: str, span_s: float, period_s: float,
+            between: tuple[float, float] | None = None) -> str:
+        return self._lines[line].frames.to_csv(span_s, period_s, between=between)
 
     def execute(self, action: Action, user: str) -> concurrent.futures.Future:
         """Run ``action`` on the executor thread; the future resolves to the answer dict."""

@@ -217,14 +217,21 @@ class FrameBuffer:
             self._n += 1
 
     def window(self, span_s: float, period_s: float = 0.0, max_points: int = 4000,
-               columns: list[str] | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+               columns: list[str] | None = None,
+               between: tuple[float, float] | None = None
+               ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Rows of the last ``span_s`` seconds, at most one per ``period_s``.
 
-        Returns ``(t, {column: values})`` in time order. When more than ``max_points`` rows
-        remain they are decimated by a stride (a trend shows no more than it can draw).
+        ``between``: only the rows with ``t0 <= t <= t1`` of those (a zoomed trend's x
+        range, in the frames' time s). Returns ``(t, {column: values})`` in time order. When
+        more than ``max_points`` rows remain they are decimated by a stride (a trend shows no
+        more than it can draw).
         """
         if not span_s > 0:
             raise ValueError('span_s must be positive')
+        if between is not None and not (math.isfinite(between[0]) and
+                                        math.isfinite(between[1]) and between[0] < between[1]):
+            raise ValueError(f'between must be two finite times t0 < t1, not {between}')
         with self._lock:
             n = len(self)
             if n == 0:
@@ -234,6 +241,8 @@ class FrameBuffer:
             t = self._t[idx].copy()
             x = self._x[idx].copy()
         keep = t >= t[-1] - span_s
+        if between is not None:
+            keep &= (t >= between[0]) & (t <= between[1])
         t, x = t[keep], x[keep]
         if period_s > 0 and t.size > 1:
             # greedy, as the page does: a row is kept when it is period_s after the last kept
@@ -254,9 +263,12 @@ class FrameBuffer:
         return t, {c: x[:, self._index[c]] for c in cols}
 
     def to_csv(self, span_s: float, period_s: float = 0.0,
-               columns: list[str] | None = None) -> str:
-        """The window as CSV: header ``time_s,<columns>``, empty cells for NaN."""
-        t, data = self.window(span_s, period_s, max_points=10 ** 9, columns=columns)
+               columns: list[str] | None = None,
+               between: tuple[float, float] | None = None) -> str:
+        """The window (see :meth:`window`) as CSV: header ``time_s,<columns>``, empty cells
+        for NaN."""
+        t, data = self.window(span_s, period_s, max_points=10 ** 9, columns=columns,
+                              between=between)
         out = io.StringIO()
         w = csv.writer(out, lineterminator='\n')
         cols = list(data)

@@ -278,10 +278,23 @@ class HmiWebServer:
         return self._json(self.backend.history(line, span, period))
 
     async def _csv(self, request: web.Request) -> web.Response:
+        """The shown window as CSV; ``from`` and ``to`` (s, the trend's time axis) narrow it
+        to a zoomed chart's range."""
         self._require(request)
         line, span, period = self._window_args(request)
+        q = request.query
+        between = None
+        if 'from' in q or 'to' in q:
+            try:
+                between = (float(q['from']), float(q['to']))
+            except (KeyError, ValueError):
+                raise web.HTTPBadRequest(text='from and to must both be numbers') from None
+            if not (math.isfinite(between[0]) and math.isfinite(between[1])
+                    and between[0] < between[1]):
+                raise web.HTTPBadRequest(text='from and to must be finite with from < to')
         name = line.strip('/').replace('/', '_') or 'line'
-        return web.Response(text=self.backend.csv(line, span, period), content_type='text/csv',
+        return web.Response(text=self.backend.csv(line, span, period, between),
+                            content_type='text/csv',
                             headers={'Content-Disposition':
                                      f'attachment; filename="{name}_trend.csv"'})
 

@@ -256,7 +256,9 @@
         // col[4]: points only (sparse samples such as lab results)
         col[4] ? { paths: () => null, points: { show: true, size: 7, fill: col[2] } } : {})));
       const entry = { def: c, div: div, zoomed: false };
-      const u = new uPlot({ width: Math.max(400, div.clientWidth - 8), height: 220, series: series, scales: { x: { time: false } },
+      const u = new uPlot({ width: Math.max(400, div.clientWidth - 8), height: 220, series: series,
+        // h_i in [0, 1], summing to 1 (eq. 7.3-7.4): a fixed axis shows their share at a glance
+        scales: c.weights ? { x: { time: false }, y: { range: [0, 1] } } : { x: { time: false } },
         axes: [{ values: (u, splits) => splits.map(clock) }, { size: 60 }], cursor: { drag: { x: true, y: false } },
         hooks: { setSelect: [(u) => { if (u.select.width > 0) entry.zoomed = true; }] } },
       [[]].concat(c.cols.map(() => [])), div);
@@ -282,7 +284,24 @@
     let cut = 0; while (cut < d.t.length && d.t[cut] < f.t - S.span) cut++;
     if (cut) Object.keys(d).forEach((k) => d[k].splice(0, cut));
     const wl = (m.weights.labels || []).join(',');
-    if (wl !== S.weightLabels) { S.weightLabels = wl; S.charts.forEach((c) => { if (c.def.weights) { c.div.classList.toggle('hidden', !wl); } }); }
+    if (wl !== S.weightLabels) {
+      S.weightLabels = wl;
+      S.charts.forEach((c) => {
+        if (!c.def.weights) return;
+        c.div.classList.toggle('hidden', !wl);
+        // the scheduler names its regimes (e.g. N=100 rpm): relabel the series and legend
+        // and show as many series as it has regimes; a chart built hidden gets its width now
+        const rows = c.u.root.querySelectorAll('.u-legend .u-series');
+        const n = (m.weights.labels || []).length;
+        c.def.cols.forEach((col, i) => {
+          const label = m.weights.labels[i] || col[1];
+          c.u.series[i + 1].label = label;
+          const row = rows[i + 1];
+          if (row) { row.querySelector('.u-label').textContent = label; row.style.display = i < n ? '' : 'none'; }
+        });
+        if (wl) c.u.setSize({ width: Math.max(400, c.div.clientWidth - 8), height: 220 });
+      });
+    }
     if (S.tab === 'trends' && !S.paused) redraw();
   }
   function redraw() {
@@ -297,7 +316,11 @@
   $('pause-btn').addEventListener('click', () => { S.paused = !S.paused; $('pause-btn').textContent = S.paused ? 'Resume' : 'Pause'; if (!S.paused) redraw(); });
   $('csv-btn').addEventListener('click', () => {
     const a = document.createElement('a');
-    a.href = '/api/trend.csv?line=' + encodeURIComponent(S.line) + '&span=' + S.span + '&period=' + (1 / S.rate);
+    // a zoomed chart shows less than the window: export what it shows
+    const z = S.charts.find((c) => c.zoomed && !c.div.classList.contains('hidden') && c.u.scales.x.min !== null);
+    a.href = '/api/trend.csv?line=' + encodeURIComponent(S.line) + '&span=' + S.span + '&period=' + (1 / S.rate) +
+      (z ? '&from=' + z.u.scales.x.min + '&to=' + z.u.scales.x.max : '');
+    window.__hmi.csvHref = a.href;
     a.download = ''; document.body.appendChild(a); a.click(); a.remove();
   });
 
