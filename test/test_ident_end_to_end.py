@@ -43,8 +43,12 @@ def _channel(tf, u, delay_s: float = 0.0) -> np.ndarray:
 
 
 def _record(kind: str, n_values: int, hold_s: float, *, seed: int = 1, pre_s: float = 60.0,
-            band=(0.0, 0.3)) -> ExperimentRecord:
-    """A synthetic experiment: RBS on one input, the other at nominal, white sensor noise."""
+            band=(0.0, 0.3), delays: dict[str, float] | None = None) -> ExperimentRecord:
+    """A synthetic experiment: RBS on one input, the other at nominal, white sensor noise.
+
+    ``delays``: dead times (s) of ``tm_feed`` / ``pm_feed`` other than the thesis's.
+    """
+    delay = {**DELAY, **(delays or {})}
     rng = np.random.default_rng(seed)
     levels = (120.0, 160.0) if kind == 'speed' else (4.0, 8.0)
     seq = rbs(n_values, band, levels, hold_s, rng=rng)
@@ -54,8 +58,8 @@ def _record(kind: str, n_values: int, hold_s: float, *, seed: int = 1, pre_s: fl
     speed = x if kind == 'speed' else np.full(n, 140.0)
     feed = x if kind == 'feed' else np.full(n, 6.0)
     tm = (211.0 + _channel(G11, speed ** 1.8 - 140.0 ** 1.8)
-          + _channel(G12, feed - 6.0, DELAY['tm_feed']) + 0.02 * rng.standard_normal(n))
-    pm = 350.0 + _channel(G22, feed - 6.0, DELAY['pm_feed']) + 3.0 * rng.standard_normal(n)
+          + _channel(G12, feed - 6.0, delay['tm_feed']) + 0.02 * rng.standard_normal(n))
+    pm = 350.0 + _channel(G22, feed - 6.0, delay['pm_feed']) + 3.0 * rng.standard_normal(n)
     k0 = int(pre_s / DT)
     signals = {TOPICS['screw_speed']: speed, TOPICS['feed_rate']: feed,
                TOPICS['melt_temperature']: tm, TOPICS['melt_pressure']: pm}
@@ -129,6 +133,38 @@ def test_feed_channels_recover_gain_and_dead_time(feed_record, key, gain, rtol):
     np.testing.assert_allclose(fit.gain, gain, rtol=rtol)
     # the model's delay is the physical dead time plus the ZOH sample (THESIS.md sec. 3)
     np.testing.assert_allclose((fit.model.nk - 1) * fit.model.ts, DELAY[key], atol=2.0)
+
+
+@pytest.mark.parametrize('key', ['pm_feed', 'tm_feed'])
+def test_the_delay_search_finds_the_dead_time_and_is_reported_either_way(feed_record, key):
+    physics = fit_channel(feed_record, RECIPES[key])
+    d = physics.summary()['delay_search']
+    assert d['used'] is False and d['dead_time_physics_s'] == DELAY[key]
+    # ARX(2,2,nk) on the filtered, detrended record: within 4 s of the true dead time
+    assert abs(d['dead_time_found_s'] - DELAY[key]) <= 4.0, d
+    searched = fit_channel(feed_record, RECIPES[key], delays='search')
+    s = searched.summary()
+    assert s['delay_search']['used'] is True
+    assert searched.dead_time_s == pytest.approx(d['dead_time_found_s'], abs=searched.model.ts)
+    for row in searched.candidates:        # every candidate at the found delay, at its ts
+        nk, ts = re.fullmatch(r'armax\(\d+,\d+,\d+,(\d+)\)@([\d.]+)s', row['candidate']).groups()
+        assert (int(nk) - 1) * float(ts) == pytest.approx(d['dead_time_found_s'],
+                                                          abs=float(ts) / 2), row
+
+
+def test_searched_delays_follow_a_plant_whose_dead_time_is_not_the_thesis(tmp_path):
+    """P_m/F with 40 s of dead time, not 24 s: the physics candidates keep 24 s and fit
+    worse; the searched ones find about 40 s and fit as well as on the thesis's plant."""
+    record = _record('feed', 40, 60.0, delays={'pm_feed': 40.0})
+    physics = fit_channel(record, RECIPES['pm_feed'])
+    searched = fit_channel(record, RECIPES['pm_feed'], delays='search')
+    assert physics.dead_time_s == 24.0
+    assert abs(searched.dead_time_s - 40.0) <= 4.0, searched.summary()['delay_search']
+    assert searched.fit_validation_percent > physics.fit_validation_percent + 5.0, (
+        searched.fit_validation_percent, physics.fit_validation_percent)
+    assert searched.fit_validation_percent > 85.0
+    with pytest.raises(ValueError, match='delays must be one of'):
+        fit_channel(record, RECIPES['pm_feed'], delays='guess')
 
 
 def test_fit_channel_refuses_bad_estimation_fraction(speed_record):
@@ -288,6 +324,28 @@ def test_short_excitation_runs_give_a_model_the_mpc_accepts(tmp_path, domain_id)
     loaded = load_model_file(path)
     assert loaded.input_names == ('screw_speed', 'feed_rate')
     check_mpc_model(loaded)
+    # the same bags identified again at the searched dead times: found, used, and accepted
+    from tse_ident.end_to_end import delay_table, refit_with_searched_delays
+    searched = {**refit_with_searched_delays(tmp_path / 'rbs_speed'),
+                **refit_with_searched_delays(tmp_path / 'rbs_feed')}
+    table = delay_table(got, searched, 'search')
+    print('dead times (thesis, found, model):',
+          {k: (d['thesis_s'], d['found_s'], d['model_s']) for k, d in table.items()})
+    for key, d in table.items():
+        assert d['model_s'] == pytest.approx(d['found_s'], abs=searched[key].model.ts), d
+        assert d['thesis_s'] == got[key].dead_time_s
+    # 10 min of RBS: P_m/F's 24 s dead time is found within 6 s
+    assert abs(table['pm_feed']['found_s'] - 24.0) <= 6.0, table['pm_feed']
+    # delays on both channels of T_m can make the assembled realisation non-minimal: then the
+    # MPC (node parameter realisation) must reduce it, as tse ident e2e --delays search does
+    runs_ = [tmp_path / 'rbs_speed', tmp_path / 'rbs_feed']
+    try:
+        combine_runs(runs_, tmp_path / 'identified_searched.yaml', fits_dir='ident_delay_search')
+    except CombineError as exc:
+        assert 'not minimal' in str(exc), exc
+        _, path2 = combine_runs(runs_, tmp_path / 'identified_searched.yaml',
+                                fits_dir='ident_delay_search', realisation='reduce')
+        check_mpc_model(load_model_file(path2), 'reduce')
 
 
 def _rows(values, cv):
@@ -308,6 +366,36 @@ def test_comparison_is_the_ratio_of_mean_iae_of_the_stepped_variable():
     assert comp['tm_step']['target_met'] and not comp['pm_step']['target_met']   # 1.233 > 1.2
     table = format_table({'closed_loop': cl, 'comparison': comp})
     assert 'NOT met' in table and '1.091' in table
+
+
+def test_an_invalid_or_unfinished_run_is_counted_and_meets_no_target():
+    from tse_ident.end_to_end import _comparison, format_table
+
+    bad = _rows([100.0, 90.0], 'T_m')
+    bad[1]['valid'] = False                       # a starved run: not averaged in
+    comp = _comparison({'tm_step': {'thesis': _rows([100.0, 100.0], 'T_m'),
+                                    'identified': bad}})['tm_step']
+    assert comp['invalid_runs'] == 1 and comp['iae_identified'] == 100.0
+    assert not comp['target_met']                 # ratio 1.0, but one run is invalid
+    table = format_table({'comparison': {'tm_step': comp}})
+    assert '1 INVALID run(s)' in table
+    never = _rows([100.0, math.nan], 'T_m')       # a run without a number is not left out
+    comp = _comparison({'tm_step': {'thesis': _rows([100.0, 100.0], 'T_m'),
+                                    'identified': never}})['tm_step']
+    assert math.isnan(comp['iae_identified']) and not comp['target_met']
+
+
+def test_the_dead_time_table_is_printed_with_the_model_files_choice(feed_record):
+    from tse_ident.end_to_end import delay_table, format_table
+
+    physics = {'pm_feed': fit_channel(feed_record, RECIPES['pm_feed'])}
+    searched = {'pm_feed': fit_channel(feed_record, RECIPES['pm_feed'], delays='search')}
+    table = delay_table(physics, searched, 'search')['pm_feed']
+    assert table['thesis_s'] == 24.0 and table['model_s'] == searched['pm_feed'].dead_time_s
+    text = format_table({'delays': {'pm_feed': table}})
+    assert 'takes the searched ones' in text
+    row = next(r for r in text.splitlines() if r.startswith('pm_feed'))
+    assert row.split()[1:3] == ['24', f'{table["found_s"]:.0f}'], row
 
 
 @pytest.mark.parametrize('kwargs, match', [

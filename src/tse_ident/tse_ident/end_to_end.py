@@ -14,6 +14,15 @@ its own process, accelerated sim time):
    (``thesis_ch6``), same seeds; the IAE of the stepped variable compared (target: identified
    within 20 % of the thesis model, ratio <= 1.2).
 
+Dead times: every channel's fit reports what the ARX delay search found beside the thesis's
+physical dead time; with ``delays='search'`` (``--delays search``) the runs' bags are
+identified again with the found delays (``<run_dir>/ident_delay_search/``) and those fits
+make the model file, so the chain finds its dead times from the data alone.
+
+Every run checks itself (:mod:`tse_bringup.run_validity`); an invalid run is kept in the
+result with its failed checks and never averaged in: a comparison with an invalid or
+non-finite run meets no target, and the excitation runs' validity is reported.
+
 ``tse ident e2e`` (:func:`add_parser`) runs it and prints the table; ``tse ident e2e
 --combine SPEED_RUN FEED_RUN --out model.yaml`` only combines two finished runs.
 """
@@ -34,7 +43,8 @@ from tse_mpc import model_file as mf
 
 from .errors import DataError
 from .model_export import build_model_spec
-from .excitation_report import ChannelFit, load_fits
+from .excitation_report import (DELAY_MODES, FEED_CHANNELS, SPEED_CHANNELS, ChannelFit,
+                                identify_record, load_experiment, load_fits)
 
 __all__ = [
     'CombineError',
@@ -62,16 +72,16 @@ class CombineError(ValueError):
     """The fits do not make a 2x2 model the MPC accepts; the message says why."""
 
 
-def check_mpc_model(spec: mf.ModelSpec) -> None:
+def check_mpc_model(spec: mf.ModelSpec, realisation: str = 'check') -> None:
     """Build the thesis MPC (default settings) on ``spec``; raise CombineError if it refuses.
 
-    This is exactly what the ``mpc`` node does with its ``model_file`` (realisation test,
-    prediction matrices, QP set-up).
+    This is exactly what the ``mpc`` node does with its ``model_file`` and its
+    ``realisation`` parameter (realisation test, prediction matrices, QP set-up).
     """
     from tse_mpc.mpc_core import MpcController
 
     try:
-        MpcController(spec)
+        MpcController(spec, minimal=realisation)
     except (ValueError, RuntimeError) as exc:
         raise CombineError(f'the MPC refuses model {spec.name!r}: {exc}') from None
 
@@ -115,8 +125,10 @@ def combine_fits(fits: Mapping[str, ChannelFit], *, name: str = 'identified',
 
 
 def combine_runs(run_dirs: Sequence[str | Path], out_path: str | Path, *,
-                 name: str = 'identified', check: bool = True) -> tuple[mf.ModelSpec, Path]:
-    """Load the fits of excitation runs (``<run_dir>/ident/*.json``), write the 2x2 file.
+                 name: str = 'identified', check: bool = True,
+                 fits_dir: str = 'ident', realisation: str = 'check'
+                 ) -> tuple[mf.ModelSpec, Path]:
+    """Load the fits of excitation runs (``<run_dir>/<fits_dir>/*.json``), write the 2x2 file.
 
     Parameters
     ----------
@@ -126,6 +138,11 @@ def combine_runs(run_dirs: Sequence[str | Path], out_path: str | Path, *,
         Model file to write.
     check : bool
         Build the MPC on the model first (:func:`check_mpc_model`).
+    fits_dir : str
+        ``ident`` (the scenario report's fits) or ``ident_delay_search``
+        (:func:`refit_with_searched_delays`).
+    realisation : {'check', 'reduce'}
+        The MPC node's ``realisation`` the check builds with.
 
     Raises
     ------
@@ -136,9 +153,9 @@ def combine_runs(run_dirs: Sequence[str | Path], out_path: str | Path, *,
     """
     fits: dict[str, ChannelFit] = {}
     for d in run_dirs:
-        got = load_fits(Path(d) / 'ident')
+        got = load_fits(Path(d) / fits_dir)
         if not got:
-            raise DataError(f'{d}: no channel fits in {Path(d) / "ident"} (is it an rbs_speed '
+            raise DataError(f'{d}: no channel fits in {Path(d) / fits_dir} (is it an rbs_speed '
                             'or rbs_feed run?)')
         twice = sorted(set(got) & set(fits))
         if twice:
@@ -147,8 +164,39 @@ def combine_runs(run_dirs: Sequence[str | Path], out_path: str | Path, *,
         fits.update(got)
     spec = combine_fits(fits, name=name, provenance={'runs': [str(d) for d in run_dirs]})
     if check:
-        check_mpc_model(spec)
+        check_mpc_model(spec, realisation)
     return spec, mf.save_model_file(spec, out_path)
+
+
+def refit_with_searched_delays(run_dir: str | Path) -> dict[str, ChannelFit]:
+    """Identify an excitation run's bag again, every channel at its searched dead time.
+
+    Reads ``<run_dir>/metrics.json`` for the bag and the channels (``rbs_speed`` or
+    ``rbs_feed``), writes the fits to ``<run_dir>/ident_delay_search/`` (no Markdown reports)
+    and returns them.
+
+    Raises
+    ------
+    DataError
+        Not an excitation run, or its bag cannot be read.
+    """
+    run_dir = Path(run_dir)
+    try:
+        summary = json.loads((run_dir / 'metrics.json').read_text())
+        bag = Path(summary['bag'])
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataError(f'{run_dir}: no readable metrics.json with its bag: {exc}') from None
+    if not bag.exists():              # a run directory moved since: its own bag
+        bag = run_dir / bag.name
+    channels = {'rbs_speed': SPEED_CHANNELS, 'rbs_feed': FEED_CHANNELS}.get(
+        summary.get('scenario', ''))
+    if channels is None:
+        raise DataError(f'{run_dir}: scenario {summary.get("scenario")!r} is not rbs_speed or '
+                        'rbs_feed')
+    fits, _metrics, _figs = identify_record(
+        load_experiment(bag), channels, run_dir / 'ident_delay_search',
+        name=f'{summary["scenario"]}_delay_search', reports=False, delays='search')
+    return fits
 
 
 # ---------------------------------------------------------------------------------------------
@@ -205,6 +253,9 @@ class EndToEndSettings:
     closed_loop_attempts : int
         Tries per closed-loop run (a run the graph aborts, e.g. an enable refused because
         a starved node saw stale measurements, is repeated; the failures are kept).
+    delays : {'physics', 'search'}
+        Dead times of the model file's channels: the thesis's, or the ARX delay search's
+        (:func:`refit_with_searched_delays`). Both are reported either way.
     """
 
     out_dir: Path
@@ -218,8 +269,11 @@ class EndToEndSettings:
     reference_model: str = THESIS_MODEL
     reuse_runs: tuple[Path, Path] | None = None
     closed_loop_attempts: int = 2
+    delays: str = 'physics'
 
     def __post_init__(self) -> None:
+        if self.delays not in DELAY_MODES:
+            raise ValueError(f'delays must be one of {DELAY_MODES}, got {self.delays!r}')
         if self.closed_loop_attempts < 1:
             raise ValueError(f'closed_loop_attempts must be >= 1, got '
                              f'{self.closed_loop_attempts}')
@@ -271,9 +325,11 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
     dict
         ``excitation``: per run (``speed``, ``feed``) its metrics, run directory, sim and wall
         times; ``model_file``; ``gains``: per channel identified vs thesis gain and fits;
-        ``closed_loop``: per scenario and model the per-seed IAE of T_m and P_m and wall
-        times; ``comparison``: per scenario the mean IAE of its stepped variable for both
-        models and their ratio (identified / thesis).
+        ``closed_loop``: per scenario and model the per-seed IAE of T_m and P_m, run validity
+        and wall times; ``comparison``: per scenario the mean IAE of its stepped variable for
+        both models over the valid runs and their ratio (identified / thesis); ``delays``:
+        per channel the thesis's and the searched dead time and which one the model file
+        took.
     """
     from tse_bringup.testing.ros_processes import claim_domain_id
 
@@ -286,7 +342,8 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
     result: dict[str, Any] = {'settings': {
         'excitation_rtf': settings.excitation_rtf, 'closed_loop_rtf': settings.closed_loop_rtf,
         'seeds': list(settings.seeds), 'excitation_seed': settings.excitation_seed,
-        'closed_loop': list(settings.closed_loop), 'reference_model': settings.reference_model}}
+        'closed_loop': list(settings.closed_loop), 'reference_model': settings.reference_model,
+        'delays': settings.delays}}
     try:
         run_dirs = {}
         for i, (key, plan) in enumerate((('speed', settings.speed), ('feed', settings.feed))):
@@ -296,7 +353,8 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
                 entry = {'scenario': summary['scenario'], 'run_dir': str(rd), 'reused': True,
                          'sim_time_s': summary['sim_time_s'],
                          'wall_time_s': summary['wall_time_s'], 'total_wall_s': float('nan'),
-                         'metrics': summary['metrics']}
+                         'metrics': summary['metrics'], 'valid': summary.get('valid'),
+                         'failed_checks': summary.get('failed_checks', [])}
             else:
                 _say(f'excitation {plan.scenario} at x{settings.excitation_rtf:g}')
                 run, wall = _run(plan.scenario, out / plan.scenario, domain_id=domain_id,
@@ -306,24 +364,54 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
                 rd = Path(run.run_dir)
                 entry = {'scenario': run.scenario.name, 'run_dir': str(rd),
                          'sim_time_s': run.sim_time_s, 'wall_time_s': run.wall_time_s,
-                         'total_wall_s': wall, 'metrics': run.metrics}
+                         'total_wall_s': wall, 'metrics': run.metrics, 'valid': run.valid,
+                         'failed_checks': run.failed_checks}
+                if not run.valid:
+                    failed = [k for k, c in run.run_checks.items() if c.get('passed') is False]
+                    _say(f'  {plan.scenario} is INVALID by its run checks {failed}: its fits '
+                         'are kept, but the model rests on a damaged record')
                 _say(f'  {run.sim_time_s:.0f} s sim in {run.wall_time_s:.1f} s wall '
                      f'(x{run.sim_time_s / max(run.wall_time_s, 1e-9):.1f}), {wall:.1f} s '
                      'total')
             run_dirs[key] = rd
             result.setdefault('excitation', {})[key] = entry
         t0 = time.monotonic()
-        spec, model_path = combine_runs([run_dirs['speed'], run_dirs['feed']],
-                                        out / 'identified.yaml')
+        physics = {**load_fits(run_dirs['speed'] / 'ident'),
+                   **load_fits(run_dirs['feed'] / 'ident')}
+        fits_dir = 'ident'
+        if settings.delays == 'search':
+            _say('identifying both records again at the searched dead times')
+            for rd in run_dirs.values():
+                refit_with_searched_delays(rd)
+            fits_dir = 'ident_delay_search'
+        realisation = 'check'
+        try:
+            spec, model_path = combine_runs([run_dirs['speed'], run_dirs['feed']],
+                                            out / 'identified.yaml', fits_dir=fits_dir)
+        except CombineError as exc:
+            # delays on both channels of one output can leave the assembled realisation
+            # non-minimal: the MPC node then needs realisation:=reduce, and the report says so
+            if settings.delays != 'search' or 'not minimal' not in str(exc):
+                raise
+            _say(f'{exc}: building with realisation reduce')
+            realisation = 'reduce'
+            result['realisation_refused'] = str(exc)
+            spec, model_path = combine_runs([run_dirs['speed'], run_dirs['feed']],
+                                            out / 'identified.yaml', fits_dir=fits_dir,
+                                            realisation=realisation)
+        result['realisation'] = realisation
         result['model_file'] = str(model_path)
         result['combine_wall_s'] = time.monotonic() - t0
-        fits = {**load_fits(run_dirs['speed'] / 'ident'), **load_fits(run_dirs['feed'] / 'ident')}
+        fits = {**load_fits(run_dirs['speed'] / fits_dir),
+                **load_fits(run_dirs['feed'] / fits_dir)}
         result['gains'] = {k: {**f.summary(), 'in_mpc': f.recipe.in_mpc,
                                'thesis_case': f.recipe.thesis_case}
                            for k, f in fits.items()}
+        result['delays'] = delay_table(physics, fits, settings.delays)
         _say(f'model file {model_path}')
         result['closed_loop'] = {}
-        models = {'thesis': settings.reference_model, 'identified': str(model_path)}
+        models = {'thesis': {'model_file': settings.reference_model},
+                  'identified': {'model_file': str(model_path), 'realisation': realisation}}
         for scen in settings.closed_loop:
             per_model: dict[str, list[dict[str, Any]]] = {}
             for label, ref in models.items():
@@ -334,7 +422,7 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
                         try:
                             run, wall = _run(scen, rd, domain_id=domain_id, seed=seed,
                                              rtf=settings.closed_loop_rtf, duration_s=None,
-                                             overrides={'mpc': {'model_file': ref}},
+                                             overrides={'mpc': ref},
                                              controller='mpc', progress=progress)
                             break
                         except RuntimeError as exc:   # e.g. the enable refused: node starved
@@ -345,6 +433,7 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
                                            f'{settings.closed_loop_attempts} times: {errors}')
                     cv = run.metrics.get('cv', {})
                     row = {'seed': seed, 'run_dir': str(rd), 'failed_attempts': errors,
+                           'valid': run.valid, 'failed_checks': run.failed_checks,
                            'iae': {k: cv.get(k, {}).get('iae') for k in ('T_m', 'P_m')},
                            'targets_met': run.metrics.get('targets_met', {}),
                            'violations_total': run.metrics.get('violations_total'),
@@ -362,23 +451,52 @@ def run_end_to_end(settings: EndToEndSettings, *, domain_id: int | None = None,
     return result
 
 
+def delay_table(physics: Mapping[str, ChannelFit], used: Mapping[str, ChannelFit],
+                mode: str) -> dict[str, dict[str, Any]]:
+    """Per channel: the thesis's dead time, the searched one, the model file's (s)."""
+    out = {}
+    for key, f in physics.items():
+        d = f.model.metadata.get('delay_search') or {}
+        out[key] = {'thesis_s': d.get('dead_time_physics_s'),
+                    'found_s': d.get('dead_time_found_s'), 'search_ts': d.get('ts'),
+                    'difference_s': d.get('difference_s'), 'error': d.get('error', ''),
+                    'model_s': used[key].dead_time_s if key in used else None,
+                    'mode': mode}
+    return out
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
 def _mean(values: Sequence[float]) -> float:
-    vals = [v for v in values if v is not None and math.isfinite(v)]
-    return sum(vals) / len(vals) if vals else float('nan')
+    """Mean of ``values``; NaN when any is missing or non-finite (a run that never got a
+    number is a failure, not a run to leave out)."""
+    if not values or not all(_is_number(v) for v in values):
+        return float('nan')
+    return sum(values) / len(values)
 
 
 def _comparison(closed_loop: Mapping[str, Mapping[str, list[dict[str, Any]]]]
                 ) -> dict[str, Any]:
+    """Per scenario: mean IAE of both models over their valid runs, the ratio, and whether
+    the target (ratio <= 1.2) is met, which needs every run valid with a finite IAE."""
     out = {}
     for scen, per_model in closed_loop.items():
         cv = PRIMARY_CV[scen]
-        iae = {m: _mean([r['iae'][cv] for r in rows]) for m, rows in per_model.items()}
         other = 'P_m' if cv == 'T_m' else 'T_m'
-        iae_other = {m: _mean([r['iae'][other] for r in rows]) for m, rows in per_model.items()}
-        ratio = iae['identified'] / iae['thesis'] if iae['thesis'] else float('nan')
+        valid = {m: [r for r in rows if r.get('valid', True) is not False]
+                 for m, rows in per_model.items()}
+        iae = {m: _mean([r['iae'][cv] for r in rows]) for m, rows in valid.items()}
+        iae_other = {m: _mean([r['iae'][other] for r in rows]) for m, rows in valid.items()}
+        ratio = (iae['identified'] / iae['thesis'] if _is_number(iae['thesis'])
+                 and iae['thesis'] and _is_number(iae['identified']) else float('nan'))
+        n_invalid = sum(len(per_model[m]) - len(valid[m]) for m in per_model)
         out[scen] = {'cv': cv, 'iae_thesis': iae['thesis'],
                      'iae_identified': iae['identified'], 'ratio': ratio,
-                     'target_met': bool(ratio <= 1.2),
+                     'target_met': bool(n_invalid == 0 and _is_number(ratio) and ratio <= 1.2),
+                     'runs': {m: len(rows) for m, rows in per_model.items()},
+                     'invalid_runs': n_invalid,
                      f'iae_{other}_thesis': iae_other['thesis'],
                      f'iae_{other}_identified': iae_other['identified']}
     return out
@@ -395,6 +513,24 @@ def format_table(result: Mapping[str, Any]) -> str:
                      f'{g["fit_validation_percent"]:>9.1f}{g["thesis_fit_percent"]:>11.0f}'
                      f'{g["gain"]:>12.4g}{g["thesis_gain"]:>13.4g}{g["gain_ratio"]:>7.3f}  '
                      f'{"yes" if g["in_mpc"] else "no"}')
+    if result.get('delays'):
+        mode = next(iter(result['delays'].values()))['mode']
+        lines += ['', f'Dead times (s; ARX delay search on the estimation half; the model file '
+                  f'takes the {"searched" if mode == "search" else "thesis"} ones)', '',
+                  f'{"channel":<10}{"thesis":>8}{"found":>8}{"found-thesis":>14}{"model":>8}']
+        for k, d in result['delays'].items():
+            if d.get('error'):
+                lines.append(f'{k:<10}{d["thesis_s"]!s:>8}  search failed: {d["error"]}')
+                continue
+            lines.append(f'{k:<10}{d["thesis_s"]:>8.0f}{d["found_s"]:>8.0f}'
+                         f'{d["difference_s"]:>+14.0f}{d["model_s"]:>8.0f}')
+    if result.get('realisation') == 'reduce':
+        lines += ['', 'The MPC refused the searched-delay model with realisation check '
+                  f'({result.get("realisation_refused", "")}); it runs with realisation reduce.']
+    invalid = [f'{e["scenario"]}' for e in result.get('excitation', {}).values()
+               if e.get('valid') is False]
+    if invalid:
+        lines += ['', f'INVALID excitation run(s) by their run checks: {invalid}']
     lines += ['', 'Wall times', '']
     for key, e in result.get('excitation', {}).items():
         lines.append(f'  {e["scenario"]:<12} {e["sim_time_s"]:7.0f} s sim in '
@@ -412,6 +548,9 @@ def format_table(result: Mapping[str, Any]) -> str:
                   f'  target <= 1.2   other CV IAE thesis / ident.']
         for scen, c in result['comparison'].items():
             other = 'P_m' if c['cv'] == 'T_m' else 'T_m'
+            if c.get('invalid_runs'):
+                lines.append(f'{scen:<10}{c["invalid_runs"]} INVALID run(s) left out of the '
+                             'means: target not met')
             lines.append(f'{scen:<10}{c["cv"]:<5}{c["iae_thesis"]:>12.2f}'
                          f'{c["iae_identified"]:>12.2f}{c["ratio"]:>8.3f}  '
                          f'{"met" if c["target_met"] else "NOT met":<15}'
@@ -500,6 +639,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--seeds', type=int, default=1, help='closed-loop seeds 0..N-1')
     p.add_argument('--excitation-seed', type=int, default=0, help='plant seed of the RBS runs')
     p.add_argument('--no-closed-loop', action='store_true', help='identification only')
+    p.add_argument('--delays', choices=DELAY_MODES, default='physics',
+                   help='dead times of the model file: the thesis\'s (physics, default) or '
+                   'the ARX delay search\'s (search); both are printed either way')
     p.add_argument('--combine', nargs=2, metavar=('SPEED_RUN', 'FEED_RUN'), default=None,
                    help='combine the fits of two finished runs into --out')
     p.add_argument('--domain-id', type=int, default=None)
@@ -519,7 +661,8 @@ def _main(args: argparse.Namespace) -> int:
         settings = EndToEndSettings(
             out_dir=root, excitation_rtf=args.rtf, closed_loop_rtf=args.closed_loop_rtf,
             seeds=tuple(range(args.seeds)), excitation_seed=args.excitation_seed,
-            closed_loop=() if args.no_closed_loop else ('tm_step', 'pm_step'))
+            closed_loop=() if args.no_closed_loop else ('tm_step', 'pm_step'),
+            delays=args.delays)
         result = run_end_to_end(settings, domain_id=args.domain_id, progress=not args.json)
     except (ValueError, RuntimeError, OSError) as exc:
         print(f'tse ident e2e: error: {exc}', file=sys.stderr)

@@ -32,11 +32,17 @@ tm_feed     T_m <- F         identity, unfiltered  5.7     (2,2,1,29)@2s, (2,2,1
 
 The filters follow what the MPC sees in the closed loop (T_m unfiltered as in ch. 4 and
 6, P_m through the ``ewma_filter`` node's alpha = 0.03 at 10 Hz, the ch. 4 value), so the
-identified dynamics include exactly the filter the controller works through. The dead times
-are the thesis's physical ones (ZOH sample plus 24 s for P_m/F, 56 s for T_m/F), not
-re-estimated: as in the thesis (T_m/N: first significant impulse lag 7, physics nk = 1), a
-data-driven delay estimate (ARX delay search) comes out biased long here, by the slow
-dynamics, the filter and the short B polynomial.
+identified dynamics include exactly the filter the controller works through.
+
+Dead times. By default (``delays='physics'``) the candidates carry the thesis's physical
+ones (ZOH sample plus 24 s for P_m/F, 56 s for T_m/F). Every fit also runs the toolbox's
+ARX delay search (:func:`tse_ident.order_search.delay_search`, like MATLAB ``delayest``) on
+the estimation half, over the recipe's ``delay_range_s``, and reports what it found beside
+the physics value (``delay_search`` in the fit's metadata and summary). With
+``delays='search'`` the candidates take the found delay instead: the identification then
+finds its dead times from the data alone. As in the thesis (T_m/N: first significant
+impulse lag 7, physics nk = 1), the ARX estimate can come out long, by the slow dynamics,
+the filter and the short B polynomial; the report says by how much.
 
 Model choice (thesis sec. 4.3: fit, parsimony) among each channel's candidates: the highest
 fit on the second half (not used for estimation) among the *admissible* models; within
@@ -49,6 +55,7 @@ flagged (``admissible: false``).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -61,6 +68,7 @@ import numpy as np
 from .analysis import d2c, dc_gain
 from .errors import ConversionError, DataError, IdentificationError
 from .model_export import ExportEntry, write_model_file
+from .order_search import delay_search
 from .pem import ModelOrders, PolyModel, estimate
 from .preprocess import Pipeline, Prepared, Transform
 from .records import IdData, Series, align, read_bag_strings, restamp_bursts
@@ -70,6 +78,7 @@ from .validation import compare
 __all__ = [
     'Candidate',
     'ChannelFit',
+    'DELAY_MODES',
     'ChannelRecipe',
     'ExperimentRecord',
     'FEED_CHANNELS',
@@ -84,6 +93,7 @@ __all__ = [
     'load_experiment',
     'load_fits',
     'save_fit',
+    'search_delay',
     'speed_excitation_fits',
     'speed_excitation_report',
 ]
@@ -95,6 +105,8 @@ MAX_GAP_S = 60.0                # s, longest gap in a recorded channel bridged b
 MAX_MISSING_FRACTION = 0.10     # refuse a record with more of a channel's samples missing
 TOPICS = {'screw_speed': 'drive/screw_speed', 'feed_rate': 'feeder/feed_rate',
           'melt_temperature': 'die/melt_temperature', 'melt_pressure': 'die/melt_pressure'}
+#: ``physics``: the candidates' own (thesis) delays; ``search``: the ARX delay search's.
+DELAY_MODES = ('physics', 'search')
 
 
 @dataclass(frozen=True)
@@ -141,6 +153,8 @@ class ChannelRecipe:
         simulator and the thesis MPC model use; its DC gain is the reference gain.
     in_mpc : bool
         Part of the thesis's 2x2 G = [[g11, g12], [0, g22]].
+    delay_range_s : (float, float)
+        Dead times (s, without the ZOH sample) the delay search tries.
     """
 
     key: str
@@ -152,10 +166,15 @@ class ChannelRecipe:
     thesis_case: str
     thesis_tf: tuple[tuple[float, ...], tuple[float, ...]]
     in_mpc: bool = True
+    delay_range_s: tuple[float, float] = (0.0, 30.0)
 
     def __post_init__(self) -> None:
         if not self.candidates:
             raise ValueError(f'{self.key}: candidates must not be empty')
+        lo, hi = self.delay_range_s
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+            raise ValueError(f'{self.key}: delay_range_s must be 0 <= lo < hi (s), got '
+                             f'{self.delay_range_s}')
         for name in (self.input_name, self.output_name):
             if name not in TOPICS:
                 raise ValueError(f'{self.key}: signal {name!r} is not one of {sorted(TOPICS)}')
@@ -192,11 +211,11 @@ RECIPES: dict[str, ChannelRecipe] = {
     'pm_feed': ChannelRecipe(
         'pm_feed', 'feed_rate', 'melt_pressure', Transform(), 0.03,
         (_armax(2, 2, 1, 25, 1.0), _armax(2, 2, 2, 25, 1.0), _armax(2, 2, 1, 13, 2.0),
-         _armax(1, 2, 1, 25, 1.0)), 'eq5.4', _G22),
+         _armax(1, 2, 1, 25, 1.0)), 'eq5.4', _G22, delay_range_s=(0.0, 60.0)),
     'tm_feed': ChannelRecipe(
         'tm_feed', 'feed_rate', 'melt_temperature', Transform(), None,
         (_armax(2, 2, 1, 29, 2.0), _armax(2, 2, 1, 57, 1.0), _armax(1, 2, 1, 57, 1.0),
-         _armax(1, 1, 1, 57, 1.0)), 'eq5.7', _G12),
+         _armax(1, 1, 1, 57, 1.0)), 'eq5.7', _G12, delay_range_s=(0.0, 120.0)),
 }
 SPEED_CHANNELS = ('tm_speed', 'pm_speed')
 FEED_CHANNELS = ('pm_feed', 'tm_feed')
@@ -374,10 +393,17 @@ class ChannelFit:
     def gain(self) -> float:
         return dc_gain(self.model)
 
+    @property
+    def dead_time_s(self) -> float:
+        """Dead time of the selected model, s: ``(nk - 1) ts`` (nk counts the ZOH sample)."""
+        return (self.model.nk - 1) * self.model.ts
+
     def summary(self) -> dict[str, Any]:
         """JSON-ready scores (metrics of the scenario)."""
         thesis = self.recipe.thesis_gain
         return {'model': f'{self.model.label}@{self.model.ts:g}s',
+                'dead_time_s': self.dead_time_s,
+                'delay_search': self.model.metadata.get('delay_search'),
                 'fit_percent': round(float(self.model.fit_percent), 2),
                 'fit_validation_percent': round(self.fit_validation_percent, 2),
                 'fit_one_step_percent': round(float(self.model.fit_one_step_percent), 2),
@@ -396,9 +422,48 @@ class ChannelFit:
                            else output_nominal, transform=r.transform)
 
 
+def search_delay(record: ExperimentRecord, recipe: ChannelRecipe, *,
+                 estimation_fraction: float = 0.5) -> dict[str, Any]:
+    """Dead time of ``recipe``'s channel found by the ARX delay search, beside the physics one.
+
+    The search (:func:`tse_ident.order_search.delay_search`: lowest ARX(na, nb, nk) loss,
+    compared on the same samples) runs on the estimation part of the record, preprocessed as
+    for the recipe's first candidate, with that candidate's na, nb and ts, over
+    ``recipe.delay_range_s``. Delays count the ZOH sample: dead time = (nk - 1) ts.
+
+    Returns
+    -------
+    dict
+        ``ts`` (s), ``nk_found`` / ``dead_time_found_s``, ``nk_physics`` /
+        ``dead_time_physics_s`` (the first candidate's), ``range_s``, ``arx`` (orders
+        label), ``loss_found`` / ``loss_physics`` (ARX loss at each), ``difference_s``
+        (found - physics).
+    """
+    cand = recipe.candidates[0]
+    prep = recipe.pipeline(cand.ts).run(record.data)
+    k = int(round(prep.y.size * estimation_fraction))
+    lo, hi = recipe.delay_range_s
+    o = cand.orders
+    nks = range(1 + int(math.floor(lo / cand.ts)), 2 + int(math.ceil(hi / cand.ts)))
+    nk, losses = delay_search(prep.y[:k], prep.u[:k], nks, na=max(o.na, 1), nb=max(o.nb, 1),
+                              ts=cand.ts)
+    found, physics = (nk - 1) * cand.ts, (o.nk - 1) * cand.ts
+    return {'ts': cand.ts, 'nk_found': int(nk), 'dead_time_found_s': found,
+            'nk_physics': int(o.nk), 'dead_time_physics_s': physics, 'range_s': [lo, hi],
+            'arx': f'arx({max(o.na, 1)},{max(o.nb, 1)},nk)', 'loss_found': float(losses[nk]),
+            'loss_physics': float(losses[o.nk]) if o.nk in losses else None,
+            'difference_s': found - physics}
+
+
+def _with_dead_time(cand: Candidate, dead_time_s: float) -> Candidate:
+    """``cand`` with its nk set to ``dead_time_s`` at its own ts (plus the ZOH sample)."""
+    nk = 1 + int(round(dead_time_s / cand.ts))
+    return Candidate(dataclasses.replace(cand.orders, nk=nk), cand.ts)
+
+
 def fit_channel(record: ExperimentRecord, recipe: ChannelRecipe,
                 rule: SelectionRule = SelectionRule(), *,
-                estimation_fraction: float = 0.5) -> ChannelFit:
+                estimation_fraction: float = 0.5, delays: str = 'physics') -> ChannelFit:
     """Estimate every candidate of ``recipe`` on ``record`` and select one (module docstring).
 
     Parameters
@@ -408,6 +473,10 @@ def fit_channel(record: ExperimentRecord, recipe: ChannelRecipe,
     rule : SelectionRule
     estimation_fraction : float
         Leading part of the record used for estimation (thesis: the first half).
+    delays : {'physics', 'search'}
+        The candidates' dead times: the recipe's (thesis) ones, or the one
+        :func:`search_delay` finds (every candidate at its own ts). The search runs and is
+        reported (``metadata['delay_search']``, with ``used``) either way.
 
     Raises
     ------
@@ -416,9 +485,22 @@ def fit_channel(record: ExperimentRecord, recipe: ChannelRecipe,
     """
     if not 0.0 < estimation_fraction < 1.0:
         raise ValueError(f'estimation_fraction must be in (0, 1), got {estimation_fraction}')
+    if delays not in DELAY_MODES:
+        raise ValueError(f'delays must be one of {DELAY_MODES}, got {delays!r}')
+    try:
+        found = search_delay(record, recipe, estimation_fraction=estimation_fraction)
+    except (DataError, IdentificationError, np.linalg.LinAlgError, ValueError) as exc:
+        if delays == 'search':
+            raise IdentificationError(f'{recipe.key}: delay search failed: {exc}') from exc
+        found = {'error': f'{type(exc).__name__}: {exc}'}
+    found['used'] = delays == 'search'
+    candidates = recipe.candidates
+    if delays == 'search':
+        candidates = tuple(dict.fromkeys(_with_dead_time(c, found['dead_time_found_s'])
+                                         for c in candidates))
     rows: list[dict[str, Any]] = []
     fitted: list[tuple[PolyModel, Prepared, float, str | None]] = []
-    for cand in recipe.candidates:
+    for cand in candidates:
         pipe = recipe.pipeline(cand.ts)
         row: dict[str, Any] = {'candidate': cand.label, 'n_params': cand.orders.n_params}
         try:
@@ -458,6 +540,7 @@ def fit_channel(record: ExperimentRecord, recipe: ChannelRecipe,
                                     'output_nominal': nom_out,
                                     'fit_validation_percent': val_fit,
                                     'admissible': reason is None, 'candidates': rows,
+                                    'delay_search': found,
                                     'selection_rule': {'mpc_ts': rule.mpc_ts,
                                                        'min_time_constant_s':
                                                        rule.min_time_constant_s,
@@ -533,9 +616,12 @@ def _figure(fits: Sequence[ChannelFit], record: ExperimentRecord, path: Path,
 
 
 def identify_record(record: ExperimentRecord, channels: Sequence[str], out_dir: str | Path, *,
-                    name: str, rule: SelectionRule = SelectionRule(), reports: bool = True
+                    name: str, rule: SelectionRule = SelectionRule(), reports: bool = True,
+                    delays: str = 'physics'
                     ) -> tuple[dict[str, ChannelFit], dict[str, Any], list[Path]]:
     """Fit ``channels`` on ``record``; write fits, reports, the model file and the figure.
+
+    ``delays``: see :func:`fit_channel`.
 
     Returns
     -------
@@ -547,7 +633,7 @@ def identify_record(record: ExperimentRecord, channels: Sequence[str], out_dir: 
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fits = {key: fit_channel(record, RECIPES[key], rule) for key in channels}
+    fits = {key: fit_channel(record, RECIPES[key], rule, delays=delays) for key in channels}
     figures = []
     for key, f in fits.items():
         save_fit(f, out / f'{key}.json')
