@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--reuse', nargs=2, type=Path, default=None,
                     metavar=('SPEED_RUN', 'FEED_RUN'),
                     help='reuse finished rbs_speed / rbs_feed run directories')
+    ap.add_argument('--delays', choices=('physics', 'search'), default='physics',
+                    help="the model file's dead times: the thesis's or the ARX delay search's")
     ap.add_argument('--progress', action='store_true', help='progress bars of the runs')
     ap.add_argument('--results-dir', default='',
                     help="write ident_end_to_end.md/.json here (e.g. docs/results; '' = do not)")
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
               f'x{args.rtf:g}, plant seed {args.excitation_seed}'
               + (' (fits reused from finished runs)' if args.reuse else '') +
               '; each fits its channels from the bag (thesis preprocessing, first half for '
-              'estimation); the 2x2 model G = [[g11, g12], [0, g22]] is combined into one '
+              f'estimation, {"searched" if args.delays == "search" else "the thesis"} dead '
+              'times); the 2x2 model G = [[g11, g12], [0, g22]] is combined into one '
               'model file and the MPC built on it; `tm_step` and `pm_step` then run with the '
               'MPC on the identified model and on `thesis_ch6` at '
               f'x{args.closed_loop_rtf:g}, seed(s) {", ".join(map(str, range(args.seeds)))} '
@@ -85,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                                 closed_loop_rtf=args.closed_loop_rtf,
                                 seeds=tuple(range(args.seeds)),
                                 excitation_seed=args.excitation_seed,
-                                reuse_runs=tuple(args.reuse) if args.reuse else None)
+                                reuse_runs=tuple(args.reuse) if args.reuse else None,
+                                delays=args.delays)
     t0 = time.monotonic()
     result = run_end_to_end(settings, progress=args.progress)
     total = time.monotonic() - t0
