@@ -65,3 +65,39 @@ def test_bad_model_is_exit_2(tmp_path, capsys):
     rc = main(['scenario', 'tm_step', '--robustness', '2', '--model', str(fit), '--out',
                str(tmp_path)])
     assert rc == 2 and 'no covariance' in capsys.readouterr().err
+
+
+def test_a_graph_controller_runs_with_the_parameters_its_graph_gives_it(tmp_path, capsys):
+    """``--controller mpc_tuned``: the node ``mpc_tuned`` of ``closed_loop_mpc_tuned`` with
+    its params file (model with the N -> P_m path, lighter moves), not the thesis MPC."""
+    fit = tmp_path / 'tm.json'
+    fit.write_text(json.dumps(FIT))
+    iae = {}
+    for ctrl in ('mpc', 'mpc_tuned'):
+        rc = main(['scenario', 'tm_step', '--controller', ctrl, '--robustness', '2',
+                   '--duration', '300', '--model', str(fit), '--seed', '3', '--out',
+                   str(tmp_path / 'runs'), '--results-dir', str(tmp_path / 'res')])
+        err = capsys.readouterr().err
+        assert rc == 0, err
+        (path,) = (tmp_path / 'runs' / 'tm_step').glob(f'robustness-{ctrl}-*/robustness.json')
+        data = json.loads(path.read_text())
+        iae[ctrl] = {d['draw']: d['cv']['T_m']['iae'] for d in data['draws'] if 'cv' in d}
+    assert 'controller: node mpc_tuned of graph closed_loop_mpc_tuned' in err
+    assert 'model_file=thesis_ch6_coupled' in err and 'weights.melt_pressure=0.001' in err
+    assert (tmp_path / 'res' / 'robustness_tm_step_mpc_tuned.md').exists()
+    # the same plants and noise: the tuned speed loop (100x lighter moves) is faster
+    assert iae['mpc'].keys() == iae['mpc_tuned'].keys() and iae['mpc'], iae
+    assert all(iae['mpc_tuned'][k] < 0.8 * iae['mpc'][k] for k in iae['mpc']), iae
+
+
+def test_a_controller_that_is_not_an_mpc_node_is_refused_with_the_reason():
+    from types import SimpleNamespace
+
+    import pytest
+
+    from tse_bringup.robustness_run import graph_controller_factory
+
+    with pytest.raises(ValueError, match='npi is a tse_mpc.npi_node node'):
+        graph_controller_factory(SimpleNamespace(graph='closed_loop_npi', controller='npi'))
+    with pytest.raises(ValueError, match='has no node'):
+        graph_controller_factory(SimpleNamespace(graph='closed_loop_mpc', controller='nope'))

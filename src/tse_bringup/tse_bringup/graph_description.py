@@ -115,6 +115,15 @@ class NodeLaunch:
             raise GraphError(f'node {self.name}: start_mode {self.start_mode!r} must be one of '
                              f'{list(START_MODES)}')
 
+    def effective_parameters(self) -> dict[str, Any]:
+        """The parameters the node starts with beside its defaults: its params files in
+        order, then the inline ``parameters`` (as ``--ros-args`` applies them)."""
+        values: dict[str, Any] = {}
+        for f in self.params_files:
+            values.update(_params_file_values(f, self.name))
+        values.update(self.parameters)
+        return values
+
     @property
     def is_controller(self) -> bool:
         """Whether the node is a controller with a start mode and ``~/enable``."""

@@ -148,6 +148,36 @@ def _line(rec: dict[str, Any], n: int) -> str:
             f'{rec["sim_s"] / rec["wall_s"]:.0f}x real time')
 
 
+def graph_controller_factory(scenario: Any) -> tuple[Any, str]:
+    """A factory of the controller the scenario's graph runs as node ``scenario.controller``,
+    with the parameters the graph gives it (params files, inline), and a line saying so.
+
+    Only ``tse_mpc.mpc_node`` controllers can run on the drawn linear plants (``mpc_tuned``
+    ...); raises ValueError for any other (the ch. 7 controllers schedule local models over
+    the speed range, which a linear plant drawn around one point does not exercise).
+    """
+    from tse_bringup.graph_description import GraphDescription, GraphError
+
+    try:
+        graph = GraphDescription.load(scenario.graph)
+    except (GraphError, OSError) as exc:
+        raise ValueError(f'graph {scenario.graph!r} of the scenario: {exc}') from None
+    node = next((n for n in graph.nodes if n.name == scenario.controller), None)
+    if node is None:
+        raise ValueError(f'graph {graph.name} has no node {scenario.controller!r}')
+    if node.module != 'tse_mpc.mpc_node':
+        raise ValueError(f'--robustness runs mpc-node controllers (mpc, mpc_tuned, ...) and the '
+                         f'pi; {scenario.controller} is a {node.module} node (the ch. 7 '
+                         'controllers need plants drawn over the speed range: not built)')
+    from tse_mpc.mpc_node import mpc_from_parameters
+
+    params = node.effective_parameters()
+    mpc_from_parameters(params)                      # refuse a bad configuration up front
+    shown = ', '.join(f'{k}={v}' for k, v in sorted(params.items()) if k != 'start_auto')
+    return (lambda: mpc_from_parameters(params),
+            f'controller: node {node.name} of graph {graph.name} ({shown})')
+
+
 def run(args: Any, scenario: Any, root: Path) -> int:
     """The Monte Carlo of ``tse scenario NAME --robustness N``; the exit code
     (``tse_bringup.cli_scenario.EXIT_ROBUSTNESS`` says what each means)."""
@@ -159,12 +189,14 @@ def run(args: Any, scenario: Any, root: Path) -> int:
     try:
         if n < 1:
             raise ValueError(f'--robustness must be >= 1, got {n}')
+        factory = None
         if controller not in ('mpc', 'pi'):
-            raise ValueError(f'--robustness runs the mpc (thesis settings) or the pi, not '
-                             f'{controller!r}')
+            factory, said = graph_controller_factory(scenario)
         sc = loop_scenario(scenario, args.duration)
         nominal = load_model_file(args.nominal_model)
         channels, notes = load_uncertainty(args.model or None, nominal)
+        if factory is not None:
+            notes.append(said)
     except (ValueError, OSError) as exc:
         print(f'tse scenario: {exc}', file=sys.stderr)
         return EXIT_BAD_ARGS
@@ -192,7 +224,7 @@ def run(args: Any, scenario: Any, root: Path) -> int:
     res = run_robustness(nominal, channels, sc, n, seed=args.seed, controller=controller,
                          scale=args.scale, output_disturbance=disturbance,
                          progress=lambda r: print(_line(r, n), file=sys.stderr, flush=True),
-                         notes=notes, **kwargs)
+                         notes=notes, controller_factory=factory, **kwargs)
     wall = time.monotonic() - started
     out = res.to_dict()
     out.update({'nominal_model': nominal.name, 'models': [str(m) for m in (args.model or [])],

@@ -78,7 +78,8 @@ from tse_mpc.model_file import load_model_file, ModelSpec
 from tse_mpc.signal_check_params import MELT_PRESSURE, MELT_TEMPERATURE
 from tse_mpc.mpc_core import MpcController, MpcSettings
 
-__all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_array']
+__all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_array',
+           'mpc_specs', 'mpc_from_parameters']
 
 OUTPUTS = ('melt_temperature', 'melt_pressure')
 INPUTS = ('screw_speed', 'feed_rate')
@@ -412,46 +413,55 @@ class ControllerNodeBase(TseNode):
         return [self.make_status(int(move.level), move.message or move.status, values)]
 
 
+def mpc_specs() -> list[ParamSpec]:
+    """The ``mpc`` node's own parameters (beside :func:`common_specs`).
+
+    Module level so that a run without the node (``tse scenario --robustness``) builds
+    the controller from exactly the parameters a graph gives the node.
+    """
+    return [
+        ParamSpec('prediction_horizon', 70, 'prediction horizon P', 'samples', 1, 1000,
+                  read_only=True),
+        ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 50,
+                  read_only=True),
+        ParamSpec('realisation', 'check', "non-minimal model realisation: 'check' refuses "
+                  "it, 'reduce' removes the redundant states (channels sharing poles)",
+                  read_only=True, choices=('check', 'reduce')),
+        ParamSpec('weights.melt_temperature', 3.0, 'Q weight of T_m', '1/degC^2', 0.0, 1e6),
+        ParamSpec('weights.melt_pressure', 1.0, 'Q weight of P_m', '1/psi^2', 0.0, 1e6),
+        ParamSpec('weights.screw_speed_move', 0.01, 'R weight of a move of u1 = N^1.8',
+                  '1/(rpm^1.8)^2', 1e-12, 1e6),
+        ParamSpec('weights.feed_rate_move', 0.1, 'R weight of a feed-rate move',
+                  '1/(kg/h)^2', 1e-12, 1e6),
+        ParamSpec('soft.melt_temperature_min_c', 0.0, 'soft lower T_m bound (0 = none)',
+                  'degC', 0.0, 1000.0),
+        ParamSpec('soft.melt_temperature_max_c', 0.0, 'soft upper T_m bound (0 = none)',
+                  'degC', 0.0, 1000.0),
+        ParamSpec('soft.melt_pressure_min_psi', 0.0, 'soft lower P_m bound (0 = none)',
+                  'psi', 0.0, 20000.0),
+        ParamSpec('soft.melt_pressure_max_psi', 0.0, 'soft upper P_m bound (0 = none)',
+                  'psi', 0.0, 20000.0),
+        ParamSpec('soft.weight', 1000.0, 'quadratic and linear penalty of a slack', '',
+                  1e-6, 1e9),
+        ParamSpec('reference_time_constant.melt_temperature_s', 0.0, 'first-order '
+                  'reference trajectory of T_m (0 = step)', 's', 0.0, 3600.0),
+        ParamSpec('reference_time_constant.melt_pressure_s', 0.0, 'first-order reference '
+                  'trajectory of P_m (0 = step)', 's', 0.0, 3600.0),
+        ParamSpec('estimator.disturbance_ratio.melt_temperature', 1.0, 'Kalman: output '
+                  'disturbance / measurement noise std of T_m (MATLAB default 1)', '',
+                  1e-6, 1e6),
+        ParamSpec('estimator.disturbance_ratio.melt_pressure', 1.0, 'Kalman: output '
+                  'disturbance / measurement noise std of P_m', '', 1e-6, 1e6),
+    ]
+
+
 class MpcNode(ControllerNodeBase):
     """The ``mpc`` node."""
 
     status_topic = 'mpc/status'
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('mpc', [
-            ParamSpec('prediction_horizon', 70, 'prediction horizon P', 'samples', 1, 1000,
-                      read_only=True),
-            ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 50,
-                      read_only=True),
-            ParamSpec('realisation', 'check', "non-minimal model realisation: 'check' refuses "
-                      "it, 'reduce' removes the redundant states (channels sharing poles)",
-                      read_only=True, choices=('check', 'reduce')),
-            ParamSpec('weights.melt_temperature', 3.0, 'Q weight of T_m', '1/degC^2', 0.0, 1e6),
-            ParamSpec('weights.melt_pressure', 1.0, 'Q weight of P_m', '1/psi^2', 0.0, 1e6),
-            ParamSpec('weights.screw_speed_move', 0.01, 'R weight of a move of u1 = N^1.8',
-                      '1/(rpm^1.8)^2', 1e-12, 1e6),
-            ParamSpec('weights.feed_rate_move', 0.1, 'R weight of a feed-rate move',
-                      '1/(kg/h)^2', 1e-12, 1e6),
-            ParamSpec('soft.melt_temperature_min_c', 0.0, 'soft lower T_m bound (0 = none)',
-                      'degC', 0.0, 1000.0),
-            ParamSpec('soft.melt_temperature_max_c', 0.0, 'soft upper T_m bound (0 = none)',
-                      'degC', 0.0, 1000.0),
-            ParamSpec('soft.melt_pressure_min_psi', 0.0, 'soft lower P_m bound (0 = none)',
-                      'psi', 0.0, 20000.0),
-            ParamSpec('soft.melt_pressure_max_psi', 0.0, 'soft upper P_m bound (0 = none)',
-                      'psi', 0.0, 20000.0),
-            ParamSpec('soft.weight', 1000.0, 'quadratic and linear penalty of a slack', '',
-                      1e-6, 1e9),
-            ParamSpec('reference_time_constant.melt_temperature_s', 0.0, 'first-order '
-                      'reference trajectory of T_m (0 = step)', 's', 0.0, 3600.0),
-            ParamSpec('reference_time_constant.melt_pressure_s', 0.0, 'first-order reference '
-                      'trajectory of P_m (0 = step)', 's', 0.0, 3600.0),
-            ParamSpec('estimator.disturbance_ratio.melt_temperature', 1.0, 'Kalman: output '
-                      'disturbance / measurement noise std of T_m (MATLAB default 1)', '',
-                      1e-6, 1e6),
-            ParamSpec('estimator.disturbance_ratio.melt_pressure', 1.0, 'Kalman: output '
-                      'disturbance / measurement noise std of P_m', '', 1e-6, 1e6),
-        ], **kwargs)
+        super().__init__('mpc', mpc_specs(), **kwargs)
         s = self.controller.settings
         self.get_logger().info(
             f'MPC on {self.params["model_file"]}: {self.controller.model.n_states} states, '
@@ -514,6 +524,22 @@ class MpcNode(ControllerNodeBase):
             values['disturbance_tm_c'] = float(move.disturbance[0])
             values['disturbance_pm_psi'] = float(move.disturbance[1])
         return values
+
+
+
+def mpc_from_parameters(overrides: dict[str, Any]) -> MpcController:
+    """The controller an ``mpc`` node builds from its defaults and ``overrides`` (name -> value,
+    as a params file or graph gives them); raises ValueError on an unknown parameter or a
+    value the node would refuse."""
+    specs = {s.name: s for s in common_specs() + mpc_specs()}
+    unknown = sorted(set(overrides) - set(specs) - {'use_sim_time', 'start_auto'})
+    if unknown:
+        raise ValueError(f'unknown mpc parameter(s) {unknown}')
+    p = {name: spec.default for name, spec in specs.items()}
+    p.update({k: v for k, v in overrides.items() if k in specs})
+    spec, settings = load_model_file(p['model_file']), MpcNode.settings_from(p)
+    settings.limits.validate_for(spec, settings.ts)        # as the node's check_settings
+    return MpcController(spec, settings, minimal=p['realisation'])
 
 
 def main(args=None) -> int:

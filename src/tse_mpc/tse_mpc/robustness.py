@@ -825,12 +825,14 @@ def run_robustness(nominal: ModelSpec, channels: Sequence[UncertainChannel],
                    dt_s: float = 0.1,
                    output_disturbance: Callable[[float], tuple[float, float]] | None = None,
                    progress: Callable[[dict[str, Any]], None] | None = None,
-                   notes: Sequence[str] = ()) -> RobustnessResult:
+                   notes: Sequence[str] = (),
+                   controller_factory: Callable[[], Any] | None = None) -> RobustnessResult:
     """Draw ``n`` plants, run every stable one through ``scenario``, summarise.
 
-    The controller (``controller`` on ``nominal``) is built anew for each draw; draw ``k``'s
-    sensor noise uses ``default_rng([seed, k])``, the draws themselves ``default_rng(seed)``.
-    ``progress`` gets each draw's record as it finishes.
+    The controller (``controller`` on ``nominal``, or what ``controller_factory`` builds, e.g.
+    a graph's ``mpc_tuned`` node configuration; ``controller`` is then its label) is built
+    anew for each draw; draw ``k``'s sensor noise uses ``default_rng([seed, k])``, the draws
+    themselves ``default_rng(seed)``. ``progress`` gets each draw's record as it finishes.
     """
     rng = np.random.default_rng(seed)
     draws = draw_plants(channels, n, rng, scale)
@@ -850,8 +852,10 @@ def run_robustness(nominal: ModelSpec, channels: Sequence[UncertainChannel],
                 plant = LtiPlant(plant_spec(nominal, channels, d.theta), dt_s=dt_s,
                                  noise_std=noise_std, rng=np.random.default_rng([seed, d.index]),
                                  output_disturbance=output_disturbance)
-                m = run_scenario_loop(plant, make_controller(controller, nominal), scenario,
-                                      ts_s=nominal.ts)
+                ctrl = (controller_factory() if controller_factory is not None
+                        else make_controller(controller, nominal))
+                ts = getattr(getattr(ctrl, 'settings', None), 'ts', None) or nominal.ts
+                m = run_scenario_loop(plant, ctrl, scenario, ts_s=ts)
                 rec.update(m)
             except Exception as exc:  # noqa: BLE001 - a draw that fails is reported, not dropped
                 rec['error'] = f'{type(exc).__name__}: {exc}'
