@@ -19,6 +19,8 @@ from tse_bringup.testing.ros_processes import (NodeSubprocess, TestNode, claim_d
 from tse_hmi.auth import UserStore
 from tse_hmi.client import HmiClient, controller_of, signal_of, wait_for_update
 
+QC = 'quality_controller'
+
 USERS = {'op': ('operator-pass-1', 'operator'), 'op2': ('operator-pass-2', 'operator'),
          'vi': ('viewer-pass-1', 'viewer'), 'eng': ('engineer-pass', 'engineer')}
 
@@ -98,6 +100,27 @@ def ready_line(line):
         controller_of(u)['params'], 40.0)
     c.close()
     return line
+
+
+@pytest.fixture(scope='module')
+def quality_line(line, users):
+    """The line with the melt-index controller ``quality_controller`` on the simulator's
+    material (the default profile has one); no soft sensor: the loop itself is not run.
+    Module scope: a module's tests that use it come last, so the tests above
+    see the line without it (server and browser tests each start their own)."""
+    qc = NodeSubprocess('tse_mpc.quality_controller_node', line.domain, namespace='/tse',
+                        params={'use_sim_time': True})
+    try:
+        c = HmiClient(line.url)
+        assert c.login('vi', users['vi'][0]) == 200
+        assert c.ws_connect('/tse') == 101
+        wait_for_update(c, lambda u: (controller_of(u, QC) or {}).get('mode') == 'manual'
+                        and 'blend.min' in controller_of(u, QC)['params']
+                        and signal_of(u, 'feeder/blend')['quality'] == 'fresh', 60.0)
+        c.close()
+        yield line
+    finally:
+        qc.stop()
 
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')

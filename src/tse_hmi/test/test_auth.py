@@ -54,6 +54,11 @@ def test_user_store_file(tmp_path):
     ('operator', 'manual', True), ('operator', 'mode', True), ('operator', 'ack', True),
     ('operator', 'tune', False), ('engineer', 'tune', True), ('engineer', 'mode', True),
     ('operator', 'launch', False), ('root', 'mode', False),
+    # the MI loop's reset clears memory, changes no setting: operator; the soft sensor's
+    # bias reset discards the lab calibration: engineer
+    ('viewer', 'reset_controller', False), ('operator', 'reset_controller', True),
+    ('operator', 'reset_bias', False), ('engineer', 'reset_bias', True),
+    ('viewer', 'reset_bias', False),
 ])
 def test_permissions(role, action, ok):
     assert allowed(role, action) is ok

@@ -2,7 +2,9 @@
 
 Log in, see T_m update, MANUAL -> AUTO -> MANUAL, change the T_m set-point and read it back from
 the MPC node, the MPC's rejection reason for an out-of-range value, a viewer's write refused,
-a reload that keeps the session; screenshots into docs/figures.
+a reload that keeps the session; screenshots into docs/figures. Last, with the melt-index
+controller running: its faceplate's grade-change switch, reset and a lab point at its sample
+time on the MI chart.
 """
 from __future__ import annotations
 
@@ -11,6 +13,9 @@ from pathlib import Path
 
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from tse_bringup.lab_result import LAB_RESULT_LABEL
+from tse_bringup.qos import LATCHED_QOS
 
 from tse_hmi.cdp import Chromium, chromium_path
 
@@ -228,3 +233,94 @@ def test_viewer_is_read_only_in_the_browser(browser, ready_line, users):
     audit = page.evaluate("fetch('/api/audit').then(r => r.json())")
     assert any(r['user'] == 'vi' and not r['accepted'] for r in audit['records'])
     assert json.dumps(audit)
+
+
+QC = 'quality_controller'
+PLANNED = 'grade_change.planned'
+
+
+def test_quality_faceplate_switch_reset_and_lab_point_at_sample_time(browser, quality_line,
+                                                                     users):
+    """An engineer flips grade_change.planned (read back from the node), presses the MI
+    controller's reset (the node's answer shown); a lab result appears on the MI chart at its
+    sample window's middle, not at its arrival, and again after a reload (from history)."""
+    line = quality_line
+    page = browser.new_page()
+    login(page, line.url, 'eng', users['eng'][0])
+    page.evaluate("document.querySelector('[data-tab=controller]').click()")
+    page.wait_for(f"Array.from(document.getElementById('ctrl').options).some(o => o.value === "
+                  f"'{QC}')", 15.0, 'quality controller in the list')
+    page.evaluate(f"document.getElementById('ctrl').value = '{QC}'")
+    page.wait_for("!document.getElementById('fp-quality').classList.contains('hidden') && "
+                  "!document.getElementById('gc-planned-sw').disabled && "
+                  "document.getElementById('gc-planned-sw').checked", 15.0,
+                  'switch shown with the node\'s value (planned)')
+    assert line.test.get_parameters('/tse/' + QC, [PLANNED])[0] is True
+    try:
+        res = act_and_wait(page, 'gc-planned-sw')
+        assert res['ok'] and res['text'] == f'{PLANNED} = false', res
+        assert line.test.get_parameters('/tse/' + QC, [PLANNED])[0] is False
+        page.wait_for("document.getElementById('gc-planned').textContent === 'naive step' && "
+                      "!document.getElementById('gc-planned-sw').checked", 10.0)
+        res = act_and_wait(page, 'gc-planned-sw')
+        assert res['ok'] and res['text'] == f'{PLANNED} = true', res
+        assert line.test.get_parameters('/tse/' + QC, [PLANNED])[0] is True
+        page.wait_for("document.getElementById('gc-planned').textContent === "
+                      "'optimised plan'", 10.0)
+    finally:
+        line.test.set_parameters('/tse/' + QC, {PLANNED: True})
+
+    # the MI controller's ~/reset: the node's own answer in the banner, by the button and on
+    # the faceplate's answer line
+    res = act_and_wait(page, 'qc-reset-btn')
+    answer = 'error memory and following timer cleared'
+    assert res['ok'] and res['text'] == f'{QC}/reset: {answer}', res
+    assert page.evaluate("document.getElementById('qc-reset-answer').textContent") == \
+        f'{QC}/reset: {answer}'
+    page.wait_for(f"document.getElementById('ctrl-answer').textContent === "
+                  f"'reset: accepted: {answer}'", 10.0)
+
+    # a lab result sampled 50..40 s ago (the frames are in sim time: the HMI runs on it)
+    page.evaluate("document.querySelector('[data-tab=trends]').click()")
+    page.evaluate("document.getElementById('window').value = '300'; "
+                  "document.getElementById('window').dispatchEvent(new Event('change'))")
+    page.wait_for('window.__hmi.charts.mi && window.__hmi.lastMessage.frame.t > 60', 20.0)
+    now = page.evaluate('window.__hmi.lastMessage.frame.t')
+    start, end, mi = now - 50.0, now - 40.0, 2.468
+    mid = 0.5 * (start + end)
+    pub = line.test.node.create_publisher(Float64MultiArray, '/tse/quality/lab/result',
+                                          LATCHED_QOS)
+    msg = Float64MultiArray(data=[start, end, mi, 1234.0])
+    msg.layout.dim.append(MultiArrayDimension(label=LAB_RESULT_LABEL, size=4, stride=4))
+    pub.publish(msg)
+    # the point in the MI chart's own data: x = the window's middle, y = the lab MI
+    on_chart = (f"(() => {{ const u = window.__hmi.charts.mi; "
+                f"const li = u.series.findIndex(s => s.label === 'lab (at sample time)'); "
+                f"const i = u.data[0].findIndex((x, k) => u.data[li][k] === {mi}); "
+                f"return i < 0 ? null : [u.data[0][i], u.valToPos(u.data[0][i], 'x'), "
+                f"u.valToPos(u.data[0][u.data[0].length - 1], 'x'), u.bbox.width / "
+                f"devicePixelRatio, li, u.scales.x.min, u.scales.x.max, "
+                f"u.data[0][u.data[0].length - 1]]; }})()")
+    try:
+        got = page.wait_for(on_chart, 15.0, 'lab point on the MI chart')
+        x_t, x_px, newest_px, width_px, li, x_min, x_max, newest_t = got
+        assert x_t == pytest.approx(mid, abs=1e-6), (x_t, mid)
+        # drawn inside the plot at least 45 s of the axis left of the newest frame (the
+        # result's arrival), where the axis puts the sample's middle
+        px_per_s = width_px / (x_max - x_min)
+        assert 0.0 <= x_px <= width_px and newest_t - x_t >= 45.0, got
+        assert newest_px - x_px >= 45.0 * px_per_s - 1.0, got
+        assert x_px == pytest.approx((mid - x_min) * px_per_s, abs=1.0), got
+        # the other series are joined across the inserted x (undefined), not broken (null)
+        assert page.evaluate(f"(() => {{ const u = window.__hmi.charts.mi; const i = "
+                             f"u.data[0].indexOf({x_t}); return u.data[1][i] === undefined "
+                             f"&& u.data[{li}].filter(v => v === {mi}).length === 1; }})()")
+        # a reload rebuilds the trend from /api/history: the point is there again
+        page.reload()
+        page.wait_for("!document.getElementById('app-view').classList.contains('hidden') && "
+                      "window.__hmi.updates > 2", 10.0, 'session kept over reload')
+        page.evaluate("document.querySelector('[data-tab=trends]').click()")
+        got = page.wait_for(on_chart, 15.0, 'lab point on the MI chart after a reload')
+        assert got[0] == pytest.approx(mid, abs=1e-6), got
+    finally:
+        line.test.node.destroy_publisher(pub)

@@ -527,26 +527,6 @@ QC = 'quality_controller'
 MI_SP = 'setpoint.melt_index'
 
 
-@pytest.fixture(scope='module')
-def quality_line(line, users):
-    """The line with the melt-index controller ``quality_controller`` on the simulator's
-    material (the default profile has one); no soft sensor: the loop itself is not run.
-    Started last in this module, so the tests above see the line without it."""
-    qc = NodeSubprocess('tse_mpc.quality_controller_node', line.domain, namespace='/tse',
-                        params={'use_sim_time': True})
-    try:
-        c = HmiClient(line.url)
-        assert c.login('vi', users['vi'][0]) == 200
-        assert c.ws_connect('/tse') == 101
-        wait_for_update(c, lambda u: (controller_of(u, QC) or {}).get('mode') == 'manual'
-                        and 'blend.min' in controller_of(u, QC)['params']
-                        and signal_of(u, 'feeder/blend')['quality'] == 'fresh', 60.0)
-        c.close()
-        yield line
-    finally:
-        qc.stop()
-
-
 def qc_param(line, name):
     return line.test.get_parameters('/tse/' + QC, [name])[0]
 
@@ -640,3 +620,158 @@ def test_quality_mode_refusal_and_manual_blend(op, quality_line, users):
     status, body = qc_action(op, action='mode', controller=QC, auto=False)
     assert status == 200 and body['message'] == 'MANUAL', body
     assert not any(m.data in (0.4, 1.5, 0.31) for m in commands)
+
+
+def test_grade_change_switch_is_an_engineers_boolean_set_on_the_node(op, quality_line, users):
+    """grade_change.planned: true / false only, engineer only, through the node's own
+    set_parameters (read back from it), every attempt audited."""
+    name = 'grade_change.planned'
+    assert qc_param(quality_line, name) is True
+    status, body = qc_action(op, action='tune', controller=QC, name=name, value=False)
+    assert status == 403 and 'operator may not tune' in body['message'], body
+    eng = HmiClient(quality_line.url)
+    assert eng.login('eng', users['eng'][0]) == 200
+    try:
+        for bad in (0, 'false', 1.0):
+            status, body = qc_action(eng, action='tune', controller=QC, name=name, value=bad)
+            assert status == 400 and 'is a switch: value must be true or false' in \
+                body['message'], body
+        assert qc_param(quality_line, name) is True
+        status, body = qc_action(eng, action='tune', controller=QC, name=name, value=False)
+        assert status == 200 and body['message'] == f'{name} = false', body
+        assert body['old'] is True and body['new'] is False
+        assert qc_param(quality_line, name) is False
+        assert eng.ws_connect('/tse') == 101
+        wait_for_update(eng, lambda u: controller_of(u, QC)['params'][name] is False)
+    finally:
+        status, body = qc_action(eng, action='tune', controller=QC, name=name, value=True)
+        eng.close()
+    assert status == 200 and qc_param(quality_line, name) is True
+    records = [r for r in AuditLog.read(quality_line.audit) if r['target'] == f'{QC}/{name}'
+               or f'"{name}"' in str(r.get('new'))]
+    assert any(r['accepted'] and r['new'] is False and r['old'] is True and r['role'] ==
+               'engineer' for r in records), records
+    assert any(not r['accepted'] and r['role'] == 'operator' for r in records)
+    assert any(not r['accepted'] and 'is a switch' in r['reason'] for r in records)
+
+
+def test_quality_resets_answer_with_the_nodes_message(op, quality_line, users):
+    """quality_controller/reset (operator) and soft_sensor/reset_bias (engineer): the node's
+    own answer, roles, audit."""
+    status, body = qc_action(op, action='reset_controller', controller=QC)
+    assert status == 200 and body['message'] == (
+        'quality_controller/reset: error memory and following timer cleared'), body
+    assert op.ws_connect('/tse') == 101
+    wait_for_update(op, lambda u: controller_of(u, QC)['last_answer'] ==
+                    'reset: accepted: error memory and following timer cleared')
+    vi = HmiClient(quality_line.url)
+    assert vi.login('vi', users['vi'][0]) == 200
+    status, body = qc_action(vi, action='reset_controller', controller=QC)
+    vi.close()
+    assert status == 403 and 'viewer may not reset_controller' in body['message'], body
+    status, body = qc_action(op, action='reset_bias')
+    assert status == 403 and 'operator may not reset_bias' in body['message'], body
+    soft = NodeSubprocess('tse_mpc.soft_sensor_node', quality_line.domain, namespace='/tse',
+                          params={'use_sim_time': True})
+    eng = HmiClient(quality_line.url)
+    assert eng.login('eng', users['eng'][0]) == 200
+    try:
+        status, body = qc_action(eng, action='reset_bias')
+        assert status == 200 and body['message'].startswith('soft_sensor/reset_bias: bias ') \
+            and body['message'].endswith(' -> 0 (ln units)'), body
+    finally:
+        eng.close()
+        soft.stop()
+    records = AuditLog.read(quality_line.audit)
+    assert any(r['action'] == 'reset_controller' and r['accepted'] and r['target'] ==
+               f'{QC}/reset' and 'cleared' in r['reason'] for r in records)
+    assert any(r['action'] == 'reset_bias' and r['accepted'] and r['role'] == 'engineer'
+               and r['target'] == 'soft_sensor/reset_bias' and r['new'] == 0.0
+               for r in records)
+    assert any(r['action'] == 'reset_bias' and not r['accepted'] and r['role'] == 'operator'
+               for r in records)
+
+
+def publish_lab_result(test, data: list[float]):
+    """Publish one ``quality/lab/result`` on /tse as the lab does (latched); returns the
+    publisher (destroy it when done)."""
+    from tse_bringup.lab_result import LAB_RESULT_LABEL
+    from tse_bringup.qos import LATCHED_QOS
+    pub = test.node.create_publisher(Float64MultiArray, '/tse/quality/lab/result', LATCHED_QOS)
+    msg = Float64MultiArray(data=[float(x) for x in data])
+    msg.layout.dim.append(MultiArrayDimension(label=LAB_RESULT_LABEL, size=4, stride=4))
+    pub.publish(msg)
+    return pub
+
+
+def test_lab_result_at_its_sample_time_in_push_and_history(op, quality_line):
+    """The HMI runs on sim time: a lab result's window middle is its frame time; it is pushed
+    and served with /api/history (so it survives a reload), not placed at its arrival."""
+    assert op.ws_connect('/tse') == 101
+    now = wait_for_update(op, lambda u: u['frame']['t'] > 60.0)['frame']['t']
+    start, end = now - 50.0, now - 40.0
+    pub = publish_lab_result(quality_line.test, [start, end, 2.468, 1234.0])
+    try:
+        def pushed(u):
+            return [p for p in u.get('lab_points', []) if p['sample_start_s'] == start]
+        u = wait_for_update(op, lambda u: bool(pushed(u)))
+        point = pushed(u)[0]
+        assert point['t'] == pytest.approx(now - 45.0) and point['mi'] == 2.468
+        assert point['viscosity'] == 1234.0 and point['sample_end_s'] == end
+        status, hist = op.get_json('/api/history?line=/tse&span=300&period=1')
+        assert status == 200
+        mine = [p for p in hist['lab_points'] if p['sample_start_s'] == start]
+        assert mine == [point], hist['lab_points']
+        assert hist['t'][0] <= point['t'] <= hist['t'][-1] and point['t'] < u['frame']['t'] - 40
+        # a window that starts after the sample leaves it out
+        status, short = op.get_json('/api/history?line=/tse&span=20&period=1')
+        assert not [p for p in short['lab_points'] if p['sample_start_s'] == start]
+    finally:
+        quality_line.test.node.destroy_publisher(pub)
+
+
+def test_lab_result_on_a_station_off_sim_time_is_read_off_the_line_clock(
+        op, quality_line, users, users_file, tmp_path):
+    """A station on system time (no --sim-time) next to a simulated line at 10x real time:
+    the frames are Unix seconds, the lab stamps sim seconds. The point goes where the line's
+    clock read the sample's middle (the recorded clock pairs), some 2 s of wall time back
+    for 20 s of sim time, not 20 s back (an offset) and not at sim seconds (no conversion);
+    a sample from before the station started is not placed at all."""
+    port_file = tmp_path / 'port'
+    hmi = NodeSubprocess('tse_hmi.hmi_node', quality_line.domain, params={
+        'users_file': str(users_file), 'port': 0, 'port_file': str(port_file),
+        'audit_file': str(tmp_path / 'audit.jsonl'), 'use_sim_time': False})
+    pubs = []
+    try:
+        wait_until(lambda: port_file.exists() or hmi.popen.poll() is not None, 30.0,
+                   what='HMI port file')
+        assert hmi.popen.poll() is None, hmi.output()
+        wall = HmiClient(f'http://127.0.0.1:{int(port_file.read_text())}')
+        assert wall.login('op', users['op'][0]) == 200
+        assert wall.ws_connect('/tse') == 101
+        first = wait_for_update(wall, lambda u: signal_of(u, 'die/melt_temperature')[
+            'quality'] == 'fresh', 40.0)['frame']['t']
+        assert abs(first - time.time()) < 60.0          # Unix seconds, not sim seconds
+        wait_for_update(wall, lambda u: u['frame']['t'] > first + 6.0, 30.0)
+        assert op.ws_connect('/tse') == 101
+        sim_now = wait_for_update(op, lambda u: True)['frame']['t']
+        t_wall = wait_for_update(wall, lambda u: True)['frame']['t']
+        pubs.append(publish_lab_result(quality_line.test, [sim_now - 25.0, sim_now - 15.0,
+                                                           2.222, 900.0]))
+        pubs.append(publish_lab_result(quality_line.test, [1.0, 2.0, 3.333, 900.0]))
+
+        def mine(u, mi):
+            return [p for p in u.get('lab_points', []) if p['mi'] == mi]
+        u = wait_for_update(wall, lambda u: bool(mine(u, 2.222)))
+        point = mine(u, 2.222)[0]
+        assert t_wall - 15.0 < point['t'] < t_wall, (point, t_wall)
+        status, hist = wall.get_json('/api/history?line=/tse&span=300&period=0')
+        assert status == 200 and mine(hist, 2.222) == [point]
+        assert hist['t'][0] <= point['t'] <= hist['t'][-1]
+        assert not mine(hist, 3.333) and not mine(u, 3.333)
+        wall.close()
+    finally:
+        for pub in pubs:
+            quality_line.test.node.destroy_publisher(pub)
+        hmi.stop()
+    assert 'outside the recorded clock: not placed on the trend' in hmi.output()

@@ -143,3 +143,40 @@ def test_manual_blend_checks_the_quality_controllers_bounds():
     assert 'only in MANUAL' in check_manual('feeder/blend/command', 0.5, 'auto', b)
     assert 'bounds of blend unknown' in check_manual('feeder/blend/command', 0.5, 'manual',
                                                      {'screw_speed.min_rpm': 110.0})
+
+
+def test_grade_change_planned_is_a_switch():
+    """grade_change.planned takes exactly true or false; every other tuning value a number."""
+    q = {'action': 'tune', 'line': '/tse', 'controller': 'quality_controller',
+         'name': 'grade_change.planned'}
+    for v in (True, False):
+        a = parse({**q, 'value': v})
+        assert a.value is v and a.target() == 'quality_controller/grade_change.planned'
+    for v, what in ((1, 'int 1'), (0.0, 'float 0.0'), ('true', "str 'true'"), (None, 'NoneType')):
+        with pytest.raises(ActionError, match='is a switch: value must be true or false, got '
+                           + what) as info:
+            parse({**q, 'value': v})
+        assert info.value.status == 400
+    # a bool is still refused for a number, and the switch is the quality controller's only
+    with pytest.raises(ActionError, match='must be a number'):
+        parse({**q, 'name': 'grade_change.band_pct', 'value': True})
+    with pytest.raises(ActionError, match='unknown parameter'):
+        parse({**q, 'controller': 'mpc', 'value': True})
+
+
+def test_reset_actions():
+    a = parse({'action': 'reset_controller', 'line': '/tse', 'controller': 'quality_controller'})
+    assert (a.action, a.target()) == ('reset_controller', 'quality_controller/reset')
+    a = parse({'action': 'reset_bias', 'line': '/tse'})
+    assert (a.action, a.line, a.target()) == ('reset_bias', '/tse', 'soft_sensor/reset_bias')
+    for body, status, match in (
+            ({'action': 'reset_controller', 'line': '/tse', 'controller': 'mpc'}, 404,
+             'melt-index controller'),
+            ({'action': 'reset_controller', 'line': '/line2/tse',
+              'controller': 'quality_controller'}, 404, 'not running'),
+            ({'action': 'reset_bias', 'line': '/nowhere'}, 404, 'unknown line'),
+            ({'action': 'reset_bias', 'line': '/tse', 'node': 'mpc'}, 400, 'unknown field'),
+            ({'action': 'reset_controller', 'line': '/tse'}, 400, 'missing field')):
+        with pytest.raises(ActionError, match=match) as info:
+            parse(body)
+        assert info.value.status == status

@@ -4,7 +4,9 @@
   salt, 32-byte key), compared in constant time. There is no default user or password: a
   station without a users file does not start.
 - Roles are ordered: ``viewer`` (read only) < ``operator`` (mode, set-points, manual values,
-  acknowledge, recording, abort of an excitation) < ``engineer`` (tuning parameters too).
+  acknowledge, recording, abort of an excitation, the MI loop's ``~/reset``) < ``engineer``
+  (tuning parameters and the soft sensor's ``~/reset_bias`` too; :data:`PERMISSIONS` says
+  why for the two resets).
 - A session is a random token (the HttpOnly cookie) with its own CSRF token, an idle timeout
   and an absolute lifetime.
 - Writes are rate-limited per user (token bucket); failed log-ins per remote address.
@@ -34,6 +36,14 @@ PERMISSIONS = {
     'mode': 'operator', 'setpoint': 'operator', 'manual': 'operator', 'ack': 'operator',
     'ack_all': 'operator', 'record': 'operator', 'abort_excitation': 'operator',
     'tune': 'engineer',
+    # the MI loop's ~/reset clears its error memory (the next step has no proportional kick)
+    # and the following check's timer: the operator's confirmation that the blend follows
+    # again, like the MPC's ~/reset of a held measurement; it changes no setting
+    'reset_controller': 'operator',
+    # the soft sensor's ~/reset_bias throws away what the lab results taught it: the MI
+    # estimate jumps by the bias (the MI loop in AUTO moves the blend on it) and stays off
+    # until the next lab results; a calibration decision, like tuning
+    'reset_bias': 'engineer',
 }
 
 _SCRYPT = {'n': 2 ** 14, 'r': 8, 'p': 1}

@@ -16,7 +16,14 @@ operator actions on the executor thread (a guard condition wakes it):
   ``feeder/blend/command`` likewise, owned by the melt-index controller ``quality_controller``
   (its mode, ``blend.min`` / ``blend.max``);
 - recording: ``<line>/recorder/start`` and ``stop`` (``std_srvs/Trigger``) when they exist;
-- excitation abort: ``<line>/excitation/abort`` (``std_srvs/Trigger``).
+- excitation abort: ``<line>/excitation/abort`` (``std_srvs/Trigger``);
+- the quality loop's resets: ``<line>/quality_controller/reset`` and
+  ``<line>/soft_sensor/reset_bias`` (``std_srvs/Trigger``, sent once: a repeated reset is
+  not read as the state reached), the node's answer shown.
+
+Lab results (``quality/lab/result``) are placed on the MI trend at their sample window's
+middle (:mod:`tse_hmi.lab_points`: how the line's time is mapped onto the frame time), kept
+per line (bounded) and served with ``/api/history`` as ``lab_points``.
 
 Every write is audited to ``audit_file`` and published as JSON on the line's ``events``.
 
@@ -43,6 +50,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.parameter import Parameter, parameter_value_to_python
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
@@ -53,10 +61,11 @@ from tse_hmi.alarms import SEVERITIES, AlarmTable
 from tse_hmi.audit import AuditLog
 from tse_hmi.recorder_answer import recorder_answer
 from tse_hmi.auth import AuthError, SessionStore, UserStore
+from tse_hmi.lab_points import ClockMap, LabPoints
 from tse_hmi.signals import CATALOGUE, FrameBuffer, LatestTable, quality
 from tse_hmi.validation import (CONTROLLERS, MANUAL_TOPICS, MELT_CONTROLLERS,
-                                QUALITY_CONTROLLERS, QUALITY_SETPOINT_PARAMS, SETPOINT_PARAMS,
-                                Action, check_line_fresh, check_manual)
+                                QUALITY_CONTROLLERS, QUALITY_SETPOINT_PARAMS, RESETS,
+                                SETPOINT_PARAMS, Action, check_line_fresh, check_manual)
 from tse_hmi.web_server import HmiWebServer, ServerConfig
 
 __all__ = ['HmiNode', 'main']
@@ -83,6 +92,8 @@ _STALE_DIAG_S = 5.0
 _START_ONLY = ('lines', 'allowed_origins')
 _TRIGGER = 'die/melt_temperature'
 _SLOW_PERIOD_S = 1.0
+_LAB_TOPIC = 'quality/lab/result'
+_LAB_PUSHED = 5          # newest lab points in every push (the page merges them by window)
 # no QoS-event waitables per entity (rclpy's defaults add one or two each; with 40 entities
 # they made up most of the executor's work per message)
 _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
@@ -151,8 +162,13 @@ class _Controller:
 
 
 class _Line:
-    def __init__(self, ns: str, buffer_rows: int) -> None:
+    def __init__(self, ns: str, buffer_rows: int, sim_time: bool) -> None:
         self.ns = ns
+        # the station on sim time: the frames are on the line's clock (module doc of
+        # tse_hmi.lab_points); else the line's clock, if it has one, is recorded per tick
+        self.lab = LabPoints(ClockMap(buffer_rows, identity=sim_time))
+        self.clock_sub = None
+        self.line_clock_s: float | None = None
         self.latest = LatestTable([s.topic for s in CATALOGUE])
         self.frames = FrameBuffer([s.topic for s in CATALOGUE] + DERIVED, buffer_rows)
         self.controllers: dict[str, _Controller] = {}
@@ -194,6 +210,7 @@ class HmiNode(TseNode):
             raise ValueError(f'users_file {p["users_file"]} has no user: add one with '
                              'tse-hmi-user add')
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._rows = int(p['buffer_s'] * p['update_rate_hz'])
         self.alarms = AlarmTable()
         self._lines: dict[str, _Line] = {}
@@ -250,7 +267,7 @@ class HmiNode(TseNode):
 
     # -- lines and discovery ------------------------------------------------------------------
     def _add_line(self, ns: str) -> _Line:
-        line = _Line(ns, self._rows)
+        line = _Line(ns, self._rows, self._sim_time)
         self._lines[ns] = line
         for topic in MANUAL_TOPICS:
             line.pubs[topic] = self.create_publisher(Float64, line.path(topic), COMMAND_QOS,
@@ -275,10 +292,23 @@ class HmiNode(TseNode):
             progress=float(m.data), stamp=self.wall_s()), 10)
         out['excitation/metadata'] = (String, lambda m, ln=line:
                                       self._on_excitation_meta(ln, m), LATCHED_QOS)
+        out[_LAB_TOPIC] = (Float64MultiArray, lambda m, ln=line: self._on_lab(ln, m),
+                           LATCHED_QOS)
         return out
 
     def _subscribe_present(self, line: _Line, topic_names: set[str]) -> None:
         """Subscribe the line's topics that have appeared (fewer entities: less CPU per wait)."""
+        if not self._sim_time and line.clock_sub is None:
+            # a simulated line's clock: its own (tse up --private-clock) or /clock; read only
+            # to place lab results (frames are on this node's system time)
+            own = line.path('clock')
+            topic = own if own in topic_names else ('/clock' if '/clock' in topic_names
+                                                     else None)
+            if topic is not None:
+                line.clock_sub = self.create_subscription(
+                    ClockMsg, topic, lambda m, ln=line: setattr(
+                        ln, 'line_clock_s', m.clock.sec + 1e-9 * m.clock.nanosec),
+                    MEASUREMENT_SUB_QOS, event_callbacks=_NO_SUB_EVENTS)
         for rel, (mtype, cb, qos) in self._line_topics(line).items():
             if rel in line.subscribed or line.path(rel) not in topic_names:
                 continue
@@ -380,6 +410,14 @@ class HmiNode(TseNode):
         line.excitation['metadata'] = meta
         self._slow_dirty = True
 
+    def _on_lab(self, line: _Line, msg: Float64MultiArray) -> None:
+        # no clock topic on a station off sim time: the line runs on system time as well
+        line.lab.clock.identity = self._sim_time or line.clock_sub is None
+        point = line.lab.add_message(msg.data)
+        if point is None and line.lab.last_problem:
+            self.get_logger().warning(f'{line.ns}: {line.lab.last_problem}')
+            line.lab.last_problem = ''
+
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         now = self.wall_s()
         for st in msg.status:
@@ -480,6 +518,8 @@ class HmiNode(TseNode):
             if now_r > line.last_t:
                 line.frames.append(now_r, row)
                 line.last_t = now_r
+                if line.clock_sub is not None and line.line_clock_s is not None:
+                    line.lab.clock.record(line.line_clock_s, now_r)
             fast = json.dumps(self._snapshot(line, now_r, now_w, signals, row),
                               default=str, allow_nan=False)
             if slow or not line.slow_json:
@@ -514,6 +554,7 @@ class HmiNode(TseNode):
                 'signals': signals, 'frame': frame, 'controllers': ctrls,
                 'active_controller': (self._active_controller(line) or _Controller('')).name,
                 'weights': {'labels': line.weight_labels, 'values': line.weights},
+                'lab_points': line.lab.window(newest=_LAB_PUSHED),
                 'newest_age': _finite(line.latest.newest_age(now_w)),
                 'stale_after_s': self.params['stale_after_s']}
 
@@ -548,8 +589,10 @@ class HmiNode(TseNode):
         return ln.snapshot if ln is not None else ''
 
     def history(self, line: str, span_s: float, period_s: float) -> dict:
-        t, data = self._lines[line].frames.window(span_s, period_s, max_points=4000)
-        return {'line': line, 't': t.tolist(),
+        ln = self._lines[line]
+        t, data = ln.frames.window(span_s, period_s, max_points=4000)
+        lab = ln.lab.window(float(t[0]) if t.size else -math.inf)
+        return {'line': line, 't': t.tolist(), 'lab_points': lab,
                 'series': {k: [None if not math.isfinite(x) else x for x in v.tolist()]
                            for k, v in data.items()}}
 
@@ -712,7 +755,7 @@ class HmiNode(TseNode):
             self._call(cli, Trigger.Request(), fut, res_rec, f'recorder {verb}', missing,
                        transient=True, resend=True)
             return
-        plant_write = a.action in ('setpoint', 'manual', 'tune') or (
+        plant_write = a.action in ('setpoint', 'manual', 'tune', *RESETS) or (
             a.action == 'mode' and a.value)
         if plant_write:
             why = check_line_fresh(line.latest.newest_age(now_w), self.params['stale_after_s'],
@@ -720,6 +763,9 @@ class HmiNode(TseNode):
             if why:
                 self._answer(fut, False, why)
                 return
+        if a.action in RESETS:
+            self._reset(line, a, fut)
+            return
         c = line.controllers.get(a.controller)
         if a.action == 'manual':
             owners = MANUAL_TOPICS[a.name].controllers
@@ -745,15 +791,22 @@ class HmiNode(TseNode):
             return
         if a.action in ('setpoint', 'tune'):
             old = c.params.get(a.name)
-            req = SetParameters.Request(parameters=[
-                Parameter(a.name, Parameter.Type.DOUBLE, float(a.value)).to_parameter_msg()])
+            # validation let a bool through only for a switch (BOOL_TUNING): sent as a bool
+            # parameter, so the node's own type check and validation answer
+            if isinstance(a.value, bool):
+                param, shown = Parameter(a.name, Parameter.Type.BOOL, a.value), (
+                    'true' if a.value else 'false')
+            else:
+                param = Parameter(a.name, Parameter.Type.DOUBLE, float(a.value))
+                shown = f'{a.value:g}'
+            req = SetParameters.Request(parameters=[param.to_parameter_msg()])
 
             def res_param(r, _resent: bool) -> None:
                 result = r.results[0]
                 if result.successful:
-                    c.params[a.name] = float(a.value)
+                    c.params[a.name] = a.value
                     self._poll_one(line, c)
-                    self._answer(fut, True, f'{a.name} = {a.value:g}', old, a.value)
+                    self._answer(fut, True, f'{a.name} = {shown}', old, a.value)
                 else:
                     self._answer(fut, False, f'{c.name} refused: {result.reason}', old,
                                  a.value)
@@ -772,6 +825,28 @@ class HmiNode(TseNode):
             self._answer(fut, True, f'{a.name} = {a.value:g} sent', old, a.value)
             return
         self._answer(fut, False, f'unsupported action {a.action}')
+
+    def _reset(self, line: _Line, a: Action, fut) -> None:
+        """Call a quality node's ``std_srvs/Trigger`` reset (:data:`RESETS`); the answer is
+        the node's own message. Sent once (no ``resend``): a second reset after a lost reply
+        would clear state built up since the first, and its answer would not tell."""
+        spec = RESETS[a.action]
+        name = f'{spec.node}/{spec.service}'
+        old: Any = None
+        if a.action == 'reset_bias':
+            old, _, _ = line.latest.get('quality/melt_index/bias')
+        cli = self.create_client(Trigger, line.path(name))
+        c = line.controllers.get(spec.node)
+
+        def res_reset(r, _resent: bool) -> None:
+            self.destroy_client(cli)
+            if c is not None:
+                c.last_answer = (f'{spec.service}: ' + ('accepted: ' if r.success else
+                                                       'refused: ') + r.message)
+            self._answer(fut, bool(r.success), f'{name}: {r.message}', old,
+                         0.0 if a.action == 'reset_bias' and r.success else spec.service)
+        self._call(cli, Trigger.Request(), fut, res_reset, name,
+                   f'no {name} service on {line.ns}: nothing sent', transient=True)
 
     def _publish_audit(self, rec: dict) -> None:
         self._slow_dirty = True

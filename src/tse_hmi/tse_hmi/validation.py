@@ -5,6 +5,11 @@ Nothing reaches the plant unless it passes here: a JSON object of at most
 controller, topic or parameter, and a finite number of sane size. The state-dependent checks
 (the line must be fresh, a manual value needs MANUAL and must lie inside the controller's
 bounds) are :func:`check_line_fresh` and :func:`check_manual`.
+
+Tuning values are numbers, except the boolean switches of :data:`BOOL_TUNING` (the quality
+controller's ``grade_change.planned``: optimised plan or naive step), which take exactly
+``true`` or ``false``. The two quality resets (:data:`RESETS`) are their own actions, so
+each has its own role (:mod:`tse_hmi.auth`).
 """
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ __all__ = ['ActionError', 'Action', 'ManualTopic', 'parse_action', 'check_line_f
            'check_manual', 'MAX_BODY', 'MAX_ABS_VALUE', 'CONTROLLERS', 'MELT_CONTROLLERS',
            'QUALITY_CONTROLLERS', 'SETPOINT_PARAMS', 'QUALITY_SETPOINT_PARAMS',
            'CONTROLLER_SETPOINTS', 'MANUAL_TOPICS', 'TUNING_PARAMS', 'QUALITY_TUNING_PARAMS',
-           'CONTROLLER_TUNING']
+           'CONTROLLER_TUNING', 'BOOL_TUNING', 'RESETS', 'Reset']
 
 MAX_BODY = 4096
 MAX_ABS_VALUE = 1e6
@@ -75,8 +80,46 @@ QUALITY_TUNING_PARAMS = (
 #: controller -> the set-point / tuning parameters the station may write on it
 CONTROLLER_SETPOINTS = {**{n: SETPOINT_PARAMS for n in MELT_CONTROLLERS},
                         **{n: QUALITY_SETPOINT_PARAMS for n in QUALITY_CONTROLLERS}}
+#: controller -> its boolean tuning parameters (true / false only, never a number)
+BOOL_TUNING = {n: ('grade_change.planned',) for n in QUALITY_CONTROLLERS}
 CONTROLLER_TUNING = {**{n: TUNING_PARAMS for n in MELT_CONTROLLERS},
-                     **{n: QUALITY_TUNING_PARAMS for n in QUALITY_CONTROLLERS}}
+                     **{n: QUALITY_TUNING_PARAMS + BOOL_TUNING[n] for n in QUALITY_CONTROLLERS}}
+
+
+@dataclass(frozen=True)
+class Reset:
+    """A ``std_srvs/Trigger`` service of the quality loop the station may call.
+
+    Parameters
+    ----------
+    node : str
+        Node name relative to the line's namespace (``quality_controller``, ``soft_sensor``).
+    service : str
+        The node's private service (``reset``, ``reset_bias``).
+    what : str
+        What it does, for the operator.
+    """
+
+    node: str
+    service: str
+    what: str
+
+    @property
+    def path(self) -> str:
+        """Service relative to the line's namespace."""
+        return f'{self.node}/{self.service}'
+
+
+#: action -> the Trigger service it calls. Roles (:data:`tse_hmi.auth.PERMISSIONS`):
+#: ``reset_controller`` is an operator's (it clears the MI loop's error memory and following
+#: timer, changes no setting: the confirmation that the blend follows again);
+#: ``reset_bias`` an engineer's (it discards the lab calibration: the MI estimate, and with
+#: the loop in AUTO the blend, jump by the bias until the next lab results).
+RESETS = {
+    'reset_controller': Reset('quality_controller', 'reset',
+                              "forget the MI loop's error memory and its following timer"),
+    'reset_bias': Reset('soft_sensor', 'reset_bias', "the soft sensor's lab bias back to 0"),
+}
 
 _FIELDS = {
     'mode': {'line', 'controller', 'auto'},
@@ -87,6 +130,8 @@ _FIELDS = {
     'ack_all': {'line'},
     'record': {'line', 'start'},
     'abort_excitation': {'line'},
+    'reset_controller': {'line', 'controller'},
+    'reset_bias': {'line'},
 }
 
 
@@ -185,6 +230,13 @@ def parse_action(body: bytes | str, lines: set[str] | list[str],
         if not isinstance(data['auto'], bool):
             raise ActionError('auto must be true or false')
         return Action(kind, line, controller, value=data['auto'])
+    if kind == 'reset_controller':
+        if controller not in QUALITY_CONTROLLERS:
+            raise ActionError(f'reset_controller is for the melt-index controller '
+                              f'{list(QUALITY_CONTROLLERS)}, not {controller!r}', 404)
+        return Action(kind, line, controller, RESETS[kind].service)
+    if kind == 'reset_bias':
+        return Action(kind, line, RESETS[kind].node, RESETS[kind].service)
     if kind in ('setpoint', 'tune'):
         name = data['name']
         table = CONTROLLER_SETPOINTS if kind == 'setpoint' else CONTROLLER_TUNING
@@ -192,6 +244,11 @@ def parse_action(body: bytes | str, lines: set[str] | list[str],
         if name not in allowed:
             raise ActionError(f'unknown parameter {name!r} for {kind} on {controller}; one '
                               f'of {list(allowed)}', 404)
+        if name in BOOL_TUNING.get(controller, ()):
+            if not isinstance(data['value'], bool):
+                raise ActionError(f'{name} is a switch: value must be true or false, got '
+                                  f'{type(data["value"]).__name__} {data["value"]!r}')
+            return Action(kind, line, controller, name, data['value'])
         return Action(kind, line, controller, name, _number(data['value'], name))
     if kind == 'manual':
         topic = data['topic']

@@ -9,7 +9,9 @@ The backend is any object with:
 
 - ``lines() -> list[str]``, ``controllers() -> dict[str, list[str]]``
 - ``snapshot_json(line) -> str`` (the cached push message of a line)
-- ``history(line, span_s, period_s) -> dict``, ``csv(line, span_s, period_s) -> str``
+- ``history(line, span_s, period_s) -> dict`` (``t``, ``series`` and ``lab_points``: the lab
+  results at their sample time, :mod:`tse_hmi.lab_points`), ``csv(line, span_s, period_s)
+  -> str``
 - ``execute(action, user) -> concurrent.futures.Future`` resolving to a dict
   ``{ok, message, old, new}``
 """

@@ -4,8 +4,10 @@
   const $ = (id) => document.getElementById(id);
   const S = { csrf: null, role: null, user: null, line: null, ws: null, last: null,
     paused: false, span: 300, rate: 10, tab: 'overview', charts: [], data: null,
-    rowsBuilt: false, weightLabels: '' };
-  window.__hmi = { updates: 0, seen: [], lastMessage: null, actions: [] };
+    rowsBuilt: false, weightLabels: '', lab: [] };
+  // lab: lab results at their sample time ({t, mi, viscosity, sample_start_s, sample_end_s},
+  // t on the frames' time axis, placed by the node: tse_hmi/lab_points.py); for tests too
+  window.__hmi = { updates: 0, seen: [], lastMessage: null, actions: [], lab: S.lab, charts: {} };
 
   const fmt = (v, d = 2) => (v === null || v === undefined || !isFinite(v)) ? '—' : Number(v).toFixed(d);
   const esc = (s) => String(s).replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
@@ -80,10 +82,11 @@
     }
     sel.value = m.line;
     renderOverview(m); renderController(m); renderAlarms(m); renderRecording(m);
+    mergeLab(m.lab_points || []);
     trendUpdate(m, first);
   }
   $('line').addEventListener('change', () => {
-    S.line = $('line').value; S.data = null; S.rowsBuilt = false;
+    S.line = $('line').value; S.data = null; S.rowsBuilt = false; S.lab.length = 0;
     if (S.ws) S.ws.send(JSON.stringify({ line: S.line }));
     loadHistory();
   });
@@ -154,7 +157,14 @@
     const running = gc && gc.quality === 'fresh';
     $('gc-progress').value = running ? gc.value : 0;
     $('gc-pct').textContent = running ? (100 * gc.value).toFixed(1) + ' %' : 'no grade change running';
-    $('gc-planned').textContent = p['grade_change.planned'] === undefined ? '—' : (p['grade_change.planned'] ? 'optimised plan' : 'naive step');
+    const planned = p['grade_change.planned'];
+    $('gc-planned').textContent = planned === undefined ? '—' : (planned ? 'optimised plan' : 'naive step');
+    // the switch shows the node's value (polled), except while a write of it is on its way
+    const sw = $('gc-planned-sw');
+    if (!S.planSending && planned !== undefined) sw.checked = !!planned;
+    sw.disabled = S.role !== 'engineer' || planned === undefined || !!S.planSending;
+    $('qc-reset-btn').disabled = S.role === 'viewer' || !quality;
+    $('bias-reset-btn').disabled = S.role !== 'engineer';
     const rows = quality ? [['blend min', 'blend.min', 'fraction'], ['blend max', 'blend.max', 'fraction'], ['blend rate', 'blend.rate_per_s', '1/s'],
       ['on-spec band', 'grade_change.band_pct', '%']] : [['N min', 'screw_speed.min_rpm', 'rpm'], ['N max', 'screw_speed.max_rpm', 'rpm'], ['N rate', 'screw_speed.rate_rpm_s', 'rpm/s'],
       ['F min', 'feed_rate.min_kg_h', 'kg/h'], ['F max', 'feed_rate.max_kg_h', 'kg/h'], ['F rate', 'feed_rate.rate_kg_h_s', 'kg/h/s']];
@@ -178,6 +188,19 @@
   $('man-f-btn').addEventListener('click', () => sendNumber('man-f', { action: 'manual', line: S.line, topic: 'feeder/feed_rate/command' }));
   $('sp-mi-btn').addEventListener('click', () => sendNumber('sp-mi', { action: 'setpoint', line: S.line, controller: ctrlName(), name: 'setpoint.melt_index' }));
   $('man-b-btn').addEventListener('click', () => sendNumber('man-b', { action: 'manual', line: S.line, topic: 'feeder/blend/command' }));
+  // grade_change.planned (engineer): a boolean parameter, set through the node's set_parameters
+  $('gc-planned-sw').addEventListener('change', async () => {
+    S.planSending = true;
+    try { await act({ action: 'tune', line: S.line, controller: ctrlName(), name: 'grade_change.planned', value: $('gc-planned-sw').checked }); }
+    finally { S.planSending = false; if (S.last) renderController(S.last); }
+  });
+  // the quality loop's resets: the node's own answer in the banner and next to the button
+  async function reset(payload, out) {
+    const r = await act(payload);
+    $(out).textContent = (r && r.body && r.body.message) || (r ? 'HTTP ' + r.status : 'not sent');
+  }
+  $('qc-reset-btn').addEventListener('click', () => reset({ action: 'reset_controller', line: S.line, controller: ctrlName() }, 'qc-reset-answer'));
+  $('bias-reset-btn').addEventListener('click', () => reset({ action: 'reset_bias', line: S.line }, 'bias-reset-answer'));
 
   // ---- alarms, diagnostics, events ----
   function renderAlarms(m) {
@@ -226,13 +249,42 @@
   }));
 
   // ---- trends ----
+  // the lab's MI is drawn at the middle of its sample window (S.lab), not at its arrival
+  const LAB_COL = 'lab.sample';
+  function mergeLab(points) {
+    let added = false;
+    points.forEach((p) => {
+      if (S.lab.some((q) => q.sample_start_s === p.sample_start_s && q.sample_end_s === p.sample_end_s)) return;
+      S.lab.push(p); added = true;
+    });
+    if (added) { S.lab.sort((a, b) => a.t - b.t); if (S.lab.length > 500) S.lab.splice(0, S.lab.length - 500); }
+    return added;
+  }
+  // a chart's data; the lab chart gets one extra x per lab point in the window, where the
+  // other series are undefined (uPlot joins lines across undefined, breaks them at null)
+  function chartData(c) {
+    const t = S.data.t, cols = c.def.cols.map((col) => S.data[col[0]] || t.map(() => null));
+    if (!c.def.lab) return [t].concat(cols);
+    const li = c.def.cols.findIndex((col) => col[0] === LAB_COL);
+    const n = t.length;
+    const pts = n ? S.lab.filter((p) => p.mi !== null && p.t >= t[0] && p.t <= t[n - 1]) : [];
+    const x = [], ys = cols.map(() => []);
+    let j = 0;
+    const point = (p) => { x.push(p.t); ys.forEach((y, k) => y.push(k === li ? p.mi : undefined)); };
+    for (let i = 0; i < n; i++) {
+      while (j < pts.length && pts[j].t < t[i]) point(pts[j++]);
+      x.push(t[i]); ys.forEach((y, k) => y.push(k === li ? null : cols[k][i]));
+    }
+    while (j < pts.length) point(pts[j++]);
+    return [x].concat(ys);
+  }
   const CHARTS = [
     { title: 'T_m die melt temperature [°C]', cols: [['die/melt_temperature', 'T_m', '#c0392b'], ['die/melt_temperature/filtered', 'T_m filtered', '#e59866'], ['sp.melt_temperature', 'set-point', '#17202a', [6, 4]]] },
     { title: 'P_m die melt pressure [psi]', cols: [['die/melt_pressure', 'P_m', '#2471a3'], ['die/melt_pressure/filtered', 'P_m filtered', '#85c1e9'], ['sp.melt_pressure', 'set-point', '#17202a', [6, 4]]] },
     { title: 'N screw speed [rpm]', cols: [['drive/screw_speed', 'N', '#1e8449'], ['drive/screw_speed/command', 'command', '#7d3c98'], ['screw_speed.min_rpm', 'min', '#999', [2, 3]], ['screw_speed.max_rpm', 'max', '#999', [2, 3]]] },
     { title: 'F feed rate [kg/h]', cols: [['feeder/feed_rate', 'F', '#b9770e'], ['feeder/feed_rate/command', 'command', '#7d3c98'], ['feed_rate.min_kg_h', 'min', '#999', [2, 3]], ['feed_rate.max_kg_h', 'max', '#999', [2, 3]]] },
-    { title: 'melt index [g/10 min]: soft sensor ± 2σ, lab, true, set-point', cols: [['quality/melt_index', 'MI soft', '#7d3c98'],
-      ['mi.lower_2s', '−2σ', '#c39bd3', [2, 3]], ['mi.upper_2s', '+2σ', '#c39bd3', [2, 3]], ['quality/lab/melt_index', 'lab', '#c0392b', null, true],
+    { title: 'melt index [g/10 min]: soft sensor ± 2σ, lab, true, set-point', lab: true, cols: [['quality/melt_index', 'MI soft', '#7d3c98'],
+      ['mi.lower_2s', '−2σ', '#c39bd3', [2, 3]], ['mi.upper_2s', '+2σ', '#c39bd3', [2, 3]], [LAB_COL, 'lab (at sample time)', '#c0392b', null, true],
       ['quality/true_melt_index', 'true (sim)', '#1e8449'], ['quality/melt_index/setpoint', 'set-point', '#17202a', [6, 4]],
       ['quality/melt_index/reference', 'reference', '#5d6d7e', [2, 2]]] },
     { title: 'blend [HDPE1 mass fraction]', cols: [['feeder/blend', 'blend', '#b9770e'], ['feeder/blend/command', 'command', '#7d3c98'],
@@ -256,6 +308,7 @@
         // col[4]: points only (sparse samples such as lab results)
         col[4] ? { paths: () => null, points: { show: true, size: 7, fill: col[2] } } : {})));
       const entry = { def: c, div: div, zoomed: false };
+      if (c.lab) { div.dataset.lab = '1'; }
       const u = new uPlot({ width: Math.max(400, div.clientWidth - 8), height: 220, series: series,
         // h_i in [0, 1], summing to 1 (eq. 7.3-7.4): a fixed axis shows their share at a glance
         scales: c.weights ? { x: { time: false }, y: { range: [0, 1] } } : { x: { time: false } },
@@ -264,6 +317,7 @@
       [[]].concat(c.cols.map(() => [])), div);
       div.addEventListener('dblclick', () => { entry.zoomed = false; redraw(); });
       entry.u = u; S.charts.push(entry);
+      if (c.lab) window.__hmi.charts.mi = u;
     });
   }
   async function loadHistory() {
@@ -273,7 +327,7 @@
     if (r.status !== 200) return;
     const d = emptyData(); d.t = r.body.t;
     Object.keys(d).forEach((k) => { if (k !== 't') d[k] = r.body.series[k] || d.t.map(() => null); });
-    S.data = d; redraw();
+    S.data = d; mergeLab(r.body.lab_points || []); redraw();
   }
   function trendUpdate(m, first) {
     if (first || !S.data) { if (!S.loading) { S.loading = true; loadHistory().finally(() => { S.loading = false; }); } return; }
@@ -308,7 +362,7 @@
     if (!S.data || !S.charts.length) return;
     S.charts.forEach((c) => {
       if (c.div.classList.contains('hidden')) return;
-      c.u.setData([S.data.t].concat(c.def.cols.map((col) => S.data[col[0]])), !c.zoomed);
+      c.u.setData(chartData(c), !c.zoomed);
     });
   }
   $('window').addEventListener('change', () => { S.span = Number($('window').value); S.charts.forEach((c) => { c.zoomed = false; }); loadHistory(); });
