@@ -77,8 +77,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    'covariance) or a tse-model/1 file with std (diagonal); default the thesis '
                    'tables\' standard errors (thesis_ch6_tables_std)')
     g.add_argument('--nominal-model', default='thesis_ch6', metavar='MODEL',
-                   help="the controller's model and the plant's channels not drawn "
-                   '(default thesis_ch6)')
+                   help="the plant's channels not drawn, and the controller's model for "
+                   'mpc and pi (a graph controller such as mpc_tuned keeps its own model_file;'
+                   ' default thesis_ch6)')
     g.add_argument('--scale', type=float, default=1.0,
                    help='multiply the standard errors (default 1)')
     g.add_argument('--no-noise', action='store_true', help='no sensor noise on T_m and P_m')

@@ -265,12 +265,14 @@ def _page(args: Any, res: Any, out: dict[str, Any], sc: Any, nominal: str,
         f'robustness_{sc.name}_{controller}',
         f'Robustness of {controller.upper()} on {sc.name}: {s["draws"]} plants drawn from the '
         'identified covariance', command=getattr(args, 'command_line', None),
-        note=f'Pure-Python closed loops (`tse_mpc.robustness`): the {controller} on its nominal '
-             f'model `{nominal}` (the `mpc` node\'s EWMA of P_m, 1 s samples, AUTO at '
+        note=f'Pure-Python closed loops (`tse_mpc.robustness`): the {controller} '
+             + (f'on its nominal model `{nominal}`' if controller in ('mpc', 'pi') else
+                'as its graph configures it (model and weights: see the note below)')
+             + f' (the `mpc` node\'s EWMA of P_m, 1 s samples, AUTO at '
              f'{sc.enable_at_s:g} s from the held commands) against linear plants whose '
              'uncertain channels are drawn from the multivariate normal of their parameters '
              f'(standard errors x {args.scale:g}; seed {args.seed}), the other channels '
-             'nominal, 0.1 s step, white sensor noise '
+             f'those of `{nominal}`, 0.1 s step, white sensor noise '
              f'{"off" if args.no_noise else "0.05 °C / 3 psi"}. A draw with a pole on or '
              'outside the unit circle is rejected and counted. Metrics and targets as the '
              'scenario report (`tse_mpc.closed_loop_report`), violations counted on what the '
