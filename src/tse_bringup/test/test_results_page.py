@@ -47,3 +47,12 @@ def test_page_has_command_commit_load_and_json(tmp_path):
 def test_page_name_is_a_plain_stem():
     with pytest.raises(ValueError, match='plain file stem'):
         ResultsPage('../evil', 'x')
+
+
+def test_a_page_made_after_its_run_shows_the_load_when_the_run_started(tmp_path):
+    page = ResultsPage('late', 'Made from a summary', started_load=(12.3456, 9.0, 7.5))
+    md = page.write(tmp_path).read_text()
+    assert 'load average (1/5/15 min) 12.35 / 9 / 7.5 at the start and ' in md
+    blob = json.loads((tmp_path / 'late.json').read_text())
+    assert blob['provenance']['load_average'] == [12.35, 9.0, 7.5]
+    assert blob['provenance']['load_average_end'] != [12.35, 9.0, 7.5]    # taken at write

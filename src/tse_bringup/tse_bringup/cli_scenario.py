@@ -134,6 +134,7 @@ def _run(args: argparse.Namespace) -> int:
         lease = claim_domain_id(1, 101)
         domain = lease.domain_id
     page_command = getattr(args, 'command_line', None)
+    load_start = os.getloadavg()
     try:
         for seed in range(args.seed, args.seed + args.seeds):
             print(f'[tse] scenario {scenario.name} ({scenario.controller or "-"}), seed {seed}, '
@@ -172,7 +173,7 @@ def _run(args: argparse.Namespace) -> int:
     (root / 'summary.json').write_text(json.dumps(out, indent=2, default=float))
     print(json.dumps(out, indent=2, default=float))
     if args.results_dir:
-        page = results_page(out, command=page_command)
+        page = results_page(out, command=page_command, started_load=load_start)
         first = next((o for o in outcomes if o.counted and o.figures), None) or next(
             (o for o in outcomes if o.ok and o.figures), None)
         if first is not None:

@@ -82,14 +82,18 @@ class ResultsPage:
 
     The provenance is taken when the page is created (start of the run) and the load average
     again at :meth:`write` (end of the run), so a reader sees whether the machine was busy.
+    A page made after its run (from the run's summary) passes ``started_load``, the
+    ``os.getloadavg()`` taken when the run started; otherwise both would be the end's.
     """
 
     def __init__(self, name: str, title: str, command: Sequence[str] | str | None = None,
-                 note: str = '') -> None:
+                 note: str = '', started_load: Sequence[float] | None = None) -> None:
         if not name or '/' in name or name.startswith('.'):
             raise ValueError(f'results page name {name!r}: a plain file stem')
         self.name, self.title, self.note = name, title, note
         self.meta = provenance(command)
+        if started_load is not None:
+            self.meta['load_average'] = [round(float(x), 2) for x in started_load]
         self._parts: list[str] = []
 
     def text(self, markdown: str) -> None:

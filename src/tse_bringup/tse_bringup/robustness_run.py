@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 import sys
 import time
@@ -219,7 +220,7 @@ def run(args: Any, scenario: Any, root: Path) -> int:
         print(f'[tse] note: {note}', file=sys.stderr)
     print(f'[tse] robustness {sc.name} ({controller} on {nominal.name}), {n} draws, seed '
           f'{args.seed}, scale {args.scale:g}, {sc.duration_s:.0f} s sim each', file=sys.stderr)
-    started = time.monotonic()
+    started, load_start = time.monotonic(), os.getloadavg()
     kwargs = {} if noise is None else {'noise_std': noise}
     res = run_robustness(nominal, channels, sc, n, seed=args.seed, controller=controller,
                          scale=args.scale, output_disturbance=disturbance,
@@ -246,7 +247,7 @@ def run(args: Any, scenario: Any, root: Path) -> int:
     print(f'[tse] robustness: {path}', file=sys.stderr)
     print(json.dumps(s, indent=2, default=float))
     if args.results_dir:
-        _page(args, res, out, sc, nominal.name, controller)
+        _page(args, res, out, sc, nominal.name, controller, load_start)
     if s['failed']:
         return EXIT_DRAW_FAILED
     if args.require_fraction is not None and (a['fraction'] or 0.0) < args.require_fraction:
@@ -257,7 +258,7 @@ def run(args: Any, scenario: Any, root: Path) -> int:
 
 
 def _page(args: Any, res: Any, out: dict[str, Any], sc: Any, nominal: str,
-          controller: str) -> None:
+          controller: str, started_load: Any = None) -> None:
     from tse_bringup.results_page import ResultsPage
 
     s = res.summary
@@ -265,6 +266,7 @@ def _page(args: Any, res: Any, out: dict[str, Any], sc: Any, nominal: str,
         f'robustness_{sc.name}_{controller}',
         f'Robustness of {controller.upper()} on {sc.name}: {s["draws"]} plants drawn from the '
         'identified covariance', command=getattr(args, 'command_line', None),
+        started_load=started_load,
         note=f'Pure-Python closed loops (`tse_mpc.robustness`): the {controller} '
              + (f'on its nominal model `{nominal}`' if controller in ('mpc', 'pi') else
                 'as its graph configures it (model and weights: see the note below)')

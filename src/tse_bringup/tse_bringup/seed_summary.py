@@ -18,6 +18,7 @@ not met by that seed (the report's check compares it with the limit).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -138,11 +139,16 @@ def summarise(scenario: str, controller: str | None,
 
 
 def results_page(summary: dict[str, Any], command: list[str] | str | None = None,
-                 skip_prefixes: tuple[str, ...] = ('evaluated_',)) -> ResultsPage:
-    """A results page of ``summary``: per-seed metrics with mean and range, targets k of n."""
+                 skip_prefixes: tuple[str, ...] = ('evaluated_',),
+                 started_load: Sequence[float] | None = None) -> ResultsPage:
+    """A results page of ``summary``: per-seed metrics with mean and range, targets k of n.
+
+    ``started_load``: the load average when the first seed started (see ResultsPage).
+    """
     name = f"scenario_{summary['scenario']}_{summary['controller'] or 'run'}"
     page = ResultsPage(name, f"Scenario `{summary['scenario']}` with "
-                       f"`{summary['controller'] or 'its graph'}`", command=command)
+                       f"`{summary['controller'] or 'its graph'}`", command=command,
+                       started_load=started_load)
     runs = summary['runs']
     failed = summary['failed_seeds']
     invalid = summary.get('invalid_seeds', [])

@@ -522,6 +522,54 @@ def test_a_lost_recorder_reply_is_sent_once_more_and_read_as_the_state_reached(o
         fake.destroy_node()
 
 
+def test_a_line_with_its_own_clock_is_stamped_with_it_on_sim_time(op, ready_line):
+    """The station on sim time follows /clock; a line started with its own clock
+    (``tse up --private-clock``: ``<ns>/clock``) gets its frames on that clock, not on
+    another line's sim time."""
+    from rosgraph_msgs.msg import Clock
+
+    ns = '/line5/tse'
+    node = ready_line.test.node
+    clock = node.create_publisher(Clock, ns + '/clock', 10)
+    tm = node.create_publisher(Float64, ns + '/die/melt_temperature', 10)
+    t_line = [50000.0]
+
+    def tick() -> None:
+        t_line[0] += 0.1
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = int(t_line[0]), int((t_line[0] % 1.0) * 1e9)
+        clock.publish(msg)
+        tm.publish(Float64(data=211.0))
+        ready_line.test.spin(0.05)
+    try:
+        deadline = time.monotonic() + 30.0
+        while ns not in op.get_json('/api/lines')[1]['lines']:
+            tick()
+            assert time.monotonic() < deadline, 'line5 not discovered'
+        assert op.ws_connect(ns) == 101
+        u = None
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            tick()
+            u = op.ws_recv(5.0)
+            if u['line'] == ns and abs(u['t'] - t_line[0]) < 2.0:
+                break
+        assert u is not None and u['line'] == ns and abs(u['t'] - t_line[0]) < 2.0, (
+            u and u['t'], t_line[0])
+        # and it moves with that clock: 10 s of the line's time later
+        t0 = u['t']
+        for _ in range(100):
+            t_line[0] += 0.1
+        tick()
+        u = wait_for_update(op, lambda m: m['line'] == ns and m['t'] > t0 + 9.0, 10.0)
+        assert u['t'] <= t_line[0] + 1e-6
+        status, hist = op.get_json(f'/api/history?line={ns}&span=3600')
+        assert status == 200 and min(hist['t']) >= 50000.0, hist['t'][:3]
+    finally:
+        node.destroy_publisher(clock)
+        node.destroy_publisher(tm)
+
+
 # -- the melt-index controller (docs/quality.md) ----------------------------------------------
 QC = 'quality_controller'
 MI_SP = 'setpoint.melt_index'

@@ -169,6 +169,9 @@ class _Line:
         self.lab = LabPoints(ClockMap(buffer_rows, identity=sim_time))
         self.clock_sub = None
         self.line_clock_s: float | None = None
+        # on sim time, a line with its own <ns>/clock (tse up --private-clock): its frames are
+        # stamped with that clock, not this node's /clock (another line's sim time)
+        self.own_clock = False
         self.latest = LatestTable([s.topic for s in CATALOGUE])
         self.frames = FrameBuffer([s.topic for s in CATALOGUE] + DERIVED, buffer_rows)
         self.controllers: dict[str, _Controller] = {}
@@ -298,12 +301,24 @@ class HmiNode(TseNode):
 
     def _subscribe_present(self, line: _Line, topic_names: set[str]) -> None:
         """Subscribe the line's topics that have appeared (fewer entities: less CPU per wait)."""
-        if not self._sim_time and line.clock_sub is None:
-            # a simulated line's clock: its own (tse up --private-clock) or /clock; read only
-            # to place lab results (frames are on this node's system time)
+        if line.clock_sub is None:
+            # a simulated line's clock: its own (tse up --private-clock) or /clock. Off sim
+            # time it only places lab results (frames are on this node's system time); on
+            # sim time this node's clock is /clock already, and a line's own clock stamps
+            # that line's frames
             own = line.path('clock')
-            topic = own if own in topic_names else ('/clock' if '/clock' in topic_names
-                                                     else None)
+            if self._sim_time:
+                topic = own if own in topic_names else None
+            else:
+                topic = own if own in topic_names else ('/clock' if '/clock' in topic_names
+                                                         else None)
+            line.own_clock = self._sim_time and topic is not None
+            if line.own_clock and math.isfinite(line.last_t):
+                # frames so far were on /clock (the line's clock showed up later): drop them,
+                # one trend must not mix two sim times
+                line.frames = FrameBuffer(line.frames.columns, line.frames.capacity)
+                line.last_t = -math.inf
+                self.get_logger().info(f'{line.ns}: own clock {own}: trend restarted on it')
             if topic is not None:
                 line.clock_sub = self.create_subscription(
                     ClockMsg, topic, lambda m, ln=line: setattr(
@@ -515,12 +530,16 @@ class HmiNode(TseNode):
                 row['mi.lower_2s'], row['mi.upper_2s'] = mi - 2.0 * sd, mi + 2.0 * sd
             for i, w in enumerate(line.weights):
                 row[f'h.{i}'] = w
-            if now_r > line.last_t:
-                line.frames.append(now_r, row)
-                line.last_t = now_r
-                if line.clock_sub is not None and line.line_clock_s is not None:
+            t_line = line.line_clock_s if line.own_clock else now_r
+            if t_line is not None and t_line > line.last_t:
+                line.frames.append(t_line, row)
+                line.last_t = t_line
+                if (not line.own_clock and line.clock_sub is not None
+                        and line.line_clock_s is not None):
                     line.lab.clock.record(line.line_clock_s, now_r)
-            fast = json.dumps(self._snapshot(line, now_r, now_w, signals, row),
+            if t_line is None:         # its own clock has not ticked yet: no time to show
+                t_line = line.last_t if math.isfinite(line.last_t) else 0.0
+            fast = json.dumps(self._snapshot(line, t_line, now_w, signals, row),
                               default=str, allow_nan=False)
             if slow or not line.slow_json:
                 line.slow_json = json.dumps(self._slow_part(line, now_w), default=str,
