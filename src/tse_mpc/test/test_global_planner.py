@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
 from tse_mpc.control_move import Level
-from tse_mpc.global_planner import GlobalPlanner, move_blocks
+from tse_mpc.global_planner import GlobalPlanner, bounded_gauss_newton, move_blocks
 from tse_mpc.memberships import thesis_ch7_memberships
 from tse_mpc.multimodel import GlobalModel, thesis_ch7_spec
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
@@ -49,15 +50,17 @@ def _closed_loop(settings: NmpcSettings, n0: float, setpoint: float, steps: int
     return np.array(ys), np.array(us)
 
 
+@pytest.mark.parametrize('solver', ['trf', 'gauss_newton'])
 @pytest.mark.parametrize('n0, setpoint', [(130.0, 208.3), (118.6, 209.5), (140.0, 211.57)])
 def test_regime_crossing_step_without_kick_and_faster_than_the_fused_nmpc(
-        n0: float, setpoint: float) -> None:
+        n0: float, setpoint: float, solver: str) -> None:
     """On a plant that is its own model the global n-MPC crosses regimes with no overshoot
     beyond 0.02 degC and a lower IAE than the thesis's fused n-MPC, which plans with local
-    gains 5-10x the static gain between 110 and 130 rpm."""
+    gains 5-10x the static gain between 110 and 130 rpm; with either solver."""
     y0 = GlobalModel(SPEC).reset(n0)
     direction = np.sign(setpoint - y0)
-    ys, us = _closed_loop(NmpcSettings(**GLOBAL), n0, setpoint, 225)          # 900 s
+    ys, us = _closed_loop(NmpcSettings(**GLOBAL, global_solver=solver), n0, setpoint,
+                          225)          # 900 s
     fused, _ = _closed_loop(NmpcSettings(variant='fused'), n0, setpoint, 225)
     assert np.max(direction * (ys - setpoint)) < 0.02
     assert abs(ys[-1] - setpoint) < 0.03       # the last 0.02 degC near 130 rpm is slow
@@ -139,3 +142,47 @@ def test_scheduler_weights_of_another_shape_are_reported() -> None:
     assert 'membership_shape' in bad.message and 'triangular' in bad.message
     unknown_speed = c.step(y, 209.4, trap.weights(135.0), 8.0)
     assert unknown_speed.status == 'ok'
+
+
+def _rosenbrock(x):
+    return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+
+def _rosenbrock_jac(x):
+    return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
+
+
+@pytest.mark.parametrize('lb, ub, expected', [
+    ((-2.0, -2.0), (2.0, 2.0), (1.0, 1.0)),         # minimum inside the box
+    ((-2.0, -2.0), (0.5, 2.0), (0.5, 0.25)),        # x0 held at its upper bound
+])
+def test_bounded_gauss_newton_finds_the_bounded_minimum(lb, ub, expected) -> None:
+    sol = bounded_gauss_newton(_rosenbrock, _rosenbrock_jac, np.array([-1.2, 1.0]),
+                               np.array(lb), np.array(ub))
+    ref = least_squares(_rosenbrock, [-1.2, 1.0], jac=_rosenbrock_jac, bounds=(lb, ub))
+    assert sol.status > 0
+    np.testing.assert_allclose(sol.x, expected, atol=1e-4)
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)
+    assert sol.cost <= ref.cost + 1e-10
+    assert np.all(sol.x >= np.array(lb)) and np.all(sol.x <= np.array(ub))
+
+
+@pytest.mark.parametrize('n0, setpoint', [(130.0, 208.3), (118.6, 209.5), (140.0, 211.57),
+                                          (130.0, 212.5)])
+def test_the_gauss_newton_plan_is_as_good_as_scipys(n0: float, setpoint: float) -> None:
+    """Same problem, both solvers, from the same state: the bounded Levenberg-Marquardt's
+    cost is within 1 % of trf's (or lower), and it keeps the bounds and the first-move rate."""
+    lim = SpeedLimits(95.0, 165.0, 0.5)
+    plans = {}
+    for solver in ('trf', 'gauss_newton'):
+        g = GlobalModel(SPEC)
+        g.reset(n0)
+        plans[solver] = GlobalPlanner(g, 100, 6, 1.0, 0.3, 0.01, lim, 4.0,
+                                      solver=solver).solve(setpoint, 0.0, n0)
+    trf, gn = plans['trf'], plans['gauss_newton']
+    assert gn is not None and trf is not None
+    assert gn.cost <= 1.01 * trf.cost + 1e-9, (gn.cost, trf.cost)
+    assert np.all(gn.path >= 95.0 - 1e-9) and np.all(gn.path <= 165.0 + 1e-9)
+    assert abs(gn.path[0] - n0) <= 0.5 * 4.0 + 1e-9
+    with pytest.raises(ValueError, match='solver'):
+        GlobalPlanner(GlobalModel(SPEC), 100, 6, 1.0, 0.3, 0.01, lim, 4.0, solver='newton')

@@ -22,6 +22,12 @@ from two starts, the previous plan shifted by one sample and the flat path at N_
 better result is kept. scipy's bounded trust-region least squares (``trf``) does the solving
 with the exact Jacobian of :meth:`tse_mpc.multimodel.GlobalModel.predict_with_sensitivity`:
 M is small (6) and the residuals are cheap, so a general NLP solver buys nothing.
+
+``solver='gauss_newton'`` (opt-in) solves the same problem with :func:`bounded_gauss_newton`,
+a box-bounded Levenberg-Marquardt written here: for 6 variables scipy's ``trf`` spends about
+2 ms per solve on its own set-up and bookkeeping (an SVD per iteration, the reflective
+scaling) beside about 0.6 ms per residual-and-Jacobian evaluation, and the step time budget of
+the node is what this trades against.
 """
 from __future__ import annotations
 
@@ -35,7 +41,12 @@ from scipy.optimize import least_squares
 from tse_mpc.multimodel import GlobalModel
 from tse_mpc.npi_control import SpeedLimits
 
-__all__ = ['move_blocks', 'GlobalPlan', 'GlobalPlanner']
+__all__ = ['move_blocks', 'GlobalPlan', 'GlobalPlanner', 'SOLVERS', 'BoundedSolution',
+           'bounded_gauss_newton']
+
+#: Solvers of :class:`GlobalPlanner`: scipy's ``least_squares(method='trf')`` or
+#: :func:`bounded_gauss_newton`.
+SOLVERS = ('trf', 'gauss_newton')
 
 
 def move_blocks(horizon: int, n_blocks: int) -> tuple[int, ...]:
@@ -58,6 +69,71 @@ def move_blocks(horizon: int, n_blocks: int) -> tuple[int, ...]:
         blocks.append(length)
         used += length
     return tuple(blocks)
+
+
+@dataclass(frozen=True)
+class BoundedSolution:
+    """What :func:`bounded_gauss_newton` found: ``x``, ``cost`` = 0.5 |r|^2, residual
+    evaluations ``nfev``, ``status`` (> 0 converged, 0 iteration limit; as scipy's)."""
+
+    x: NDArray[np.float64]
+    cost: float
+    nfev: int
+    status: int
+
+
+def bounded_gauss_newton(fun, jac, x0: NDArray[np.float64], lb: NDArray[np.float64],
+                         ub: NDArray[np.float64], *, max_iter: int = 50, ftol: float = 1e-8,
+                         xtol: float = 1e-8, gtol: float = 1e-10) -> BoundedSolution:
+    """Minimise 0.5 |fun(x)|^2 over lb <= x <= ub: Levenberg-Marquardt with an active set.
+
+    Each iteration takes the Gauss-Newton step (J^T J + mu diag(J^T J)) dx = -J^T r on the free
+    variables (those not at a bound with the gradient pushing out of the box), projects
+    x + dx onto the box and accepts it when the cost drops (then mu / 3), else grows the
+    damping (mu x 4). Stops when the cost drops by less than ``ftol`` relatively, the step is
+    below ``xtol`` relatively, the projected gradient is below ``gtol``, or after
+    ``max_iter`` accepted steps.
+    """
+    lb = np.asarray(lb, dtype=float)
+    ub = np.asarray(ub, dtype=float)
+    x = np.clip(np.asarray(x0, dtype=float), lb, ub)
+    r = np.asarray(fun(x), dtype=float)
+    cost, nfev, mu = 0.5 * float(r @ r), 1, 1e-3
+    J = np.asarray(jac(x), dtype=float)
+    for _ in range(max_iter):
+        g = J.T @ r
+        pinned = ((x <= lb) & (g > 0.0)) | ((x >= ub) & (g < 0.0))
+        free = ~pinned
+        if not free.any() or np.max(np.abs(g[free])) <= gtol:
+            return BoundedSolution(x, cost, nfev, 1)
+        Jf, gf = J[:, free], g[free]
+        H = Jf.T @ Jf
+        scale = np.maximum(np.diag(H), 1e-12)
+        while True:
+            dx = np.zeros_like(x)
+            try:
+                dx[free] = np.linalg.solve(H + mu * np.diag(scale), -gf)
+            except np.linalg.LinAlgError:
+                mu *= 4.0
+                if mu > 1e10:
+                    return BoundedSolution(x, cost, nfev, 2)
+                continue
+            x_new = np.clip(x + dx, lb, ub)
+            r_new = np.asarray(fun(x_new), dtype=float)
+            nfev += 1
+            cost_new = 0.5 * float(r_new @ r_new)
+            if math.isfinite(cost_new) and cost_new < cost:
+                break
+            mu *= 4.0
+            if mu > 1e10:                 # no descent left: a (local) minimum
+                return BoundedSolution(x, cost, nfev, 2)
+        done = (cost - cost_new <= ftol * cost
+                or np.linalg.norm(x_new - x) <= xtol * (xtol + np.linalg.norm(x)))
+        x, r, cost, mu = x_new, r_new, cost_new, max(mu / 3.0, 1e-12)
+        if done:
+            return BoundedSolution(x, cost, nfev, 2)
+        J = np.asarray(jac(x), dtype=float)
+    return BoundedSolution(x, cost, nfev, 0)
 
 
 @dataclass(frozen=True)
@@ -89,11 +165,16 @@ class GlobalPlanner:
         Bounds and rate limit.
     ts_s : float
         Sample time (s), for the rate limit of the first move.
+    solver : str
+        One of :data:`SOLVERS` (module docstring).
     """
 
     def __init__(self, model: GlobalModel, horizon: int, n_blocks: int, output_weight: float,
-                 move_weight: float, input_weight: float, limits: SpeedLimits, ts_s: float
-                 ) -> None:
+                 move_weight: float, input_weight: float, limits: SpeedLimits, ts_s: float,
+                 solver: str = 'trf') -> None:
+        if solver not in SOLVERS:
+            raise ValueError(f'solver {solver!r} is not one of {list(SOLVERS)}')
+        self.solver = solver
         self.model = model
         self.horizon = horizon
         self.blocks = move_blocks(horizon, n_blocks)
@@ -161,8 +242,11 @@ class GlobalPlanner:
         for s0 in starts:
             x0 = np.clip(s0, lb, ub)
             try:
-                sol = least_squares(residuals, x0, jac=jacobian, bounds=(lb, ub),
-                                    method='trf', x_scale=10.0, max_nfev=100)
+                if self.solver == 'trf':
+                    sol = least_squares(residuals, x0, jac=jacobian, bounds=(lb, ub),
+                                        method='trf', x_scale=10.0, max_nfev=100)
+                else:
+                    sol = bounded_gauss_newton(residuals, jacobian, x0, lb, ub)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 error = f'error: {exc}'
                 continue

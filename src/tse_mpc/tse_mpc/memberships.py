@@ -117,6 +117,7 @@ class RegimeMemberships:
     def __init__(self, settings: MembershipSettings | None = None) -> None:
         self.settings = settings if settings is not None else MembershipSettings()
         self._c = np.asarray(self.settings.centres, dtype=float)
+        self._unit = np.eye(self._c.size)        # h_i at the centres (triangular shape)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -159,7 +160,9 @@ class RegimeMemberships:
         shape = self.settings.shape
         if shape == 'gaussian':
             return self._gaussian(z)
-        plateau = 0.0 if shape == 'triangular' else self.settings.plateau_fraction
+        if shape == 'triangular':
+            return self._triangular(z)
+        plateau = self.settings.plateau_fraction
         return self._piecewise(z, plateau, smooth=(shape == 'cosine'))
 
     def grades(self, z: ArrayLike) -> NDArray[np.float64]:
@@ -179,6 +182,17 @@ class RegimeMemberships:
         return int(np.argmax(self.weights(z)))
 
     # -- shapes ---------------------------------------------------------------------------
+    def _triangular(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Triangles with shoulders: h_i is the linear interpolation of the i-th unit vector
+        over the centres, held beyond the outer ones, which is what ``np.interp`` computes
+        (the same numbers as :meth:`_piecewise` with no plateau, to rounding, at a fraction of
+        its cost: the global n-MPC evaluates it on whole horizons several times a step)."""
+        flat = z.reshape(-1)
+        out = np.empty((flat.size, self._c.size))
+        for i in range(self._c.size):
+            out[:, i] = np.interp(flat, self._c, self._unit[i])
+        return out.reshape(z.shape + (self._c.size,))
+
     def _piecewise(self, z: NDArray[np.float64], plateau: float,
                    smooth: bool) -> NDArray[np.float64]:
         """Shoulder/ramp partition of unity: in each gap the right weight rises from 0 to 1."""

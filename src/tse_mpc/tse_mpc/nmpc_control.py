@@ -65,7 +65,7 @@ from tse_mpc.lti_model import DiscreteModel, discretise
 from tse_mpc.measurement_guard import MeasurementGuard, SignalChecks
 from tse_mpc.model_file import model_from_dict
 from tse_mpc.mpc_core import prediction_matrices
-from tse_mpc.global_planner import GlobalPlanner
+from tse_mpc.global_planner import SOLVERS, GlobalPlanner
 from tse_mpc.memberships import SHAPES, RegimeMemberships
 from tse_mpc.multimodel import GlobalModel, MultimodelSpec, Regime, local_tse_model
 from tse_mpc.npi_control import ControllerInputError, SpeedLimits, check_weights
@@ -112,6 +112,8 @@ class NmpcSettings:
     membership_shape : str
         Membership shape the ``global`` variant predicts the weights with along the horizon
         (must be the scheduler's; the other variants use the weights they are given only).
+    global_solver : str
+        Solver of the ``global`` variant's planner (:data:`tse_mpc.global_planner.SOLVERS`).
     """
 
     variant: str = 'fused'
@@ -127,10 +129,14 @@ class NmpcSettings:
     fault_timeout_s: float = 10.0
     membership_shape: str = 'triangular'
     tm_checks: SignalChecks = field(default_factory=SignalChecks)
+    global_solver: str = 'trf'
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f'variant {self.variant!r} is not one of {list(VARIANTS)}')
+        if self.global_solver not in SOLVERS:
+            raise ValueError(f'global_solver {self.global_solver!r} is not one of '
+                             f'{list(SOLVERS)}')
         if self.membership_shape not in SHAPES:
             raise ValueError(f'membership_shape {self.membership_shape!r} is not one of '
                              f'{list(SHAPES)}')
@@ -329,7 +335,7 @@ class MultimodelMpc:
                 dt_s=st.ts_s)
             self.global_planner = GlobalPlanner(
                 self.global_model, st.horizon, st.control_horizon, st.output_weight,
-                st.move_weight, st.input_weight, st.limits, st.ts_s)
+                st.move_weight, st.input_weight, st.limits, st.ts_s, solver=st.global_solver)
         self.guard = self._make_guard()
         self._l_d = _scalar_disturbance_gain(self.settings.disturbance_noise_ratio)
         self._d_global = 0.0

@@ -16,7 +16,9 @@ Parameters (besides the common ones of :func:`tse_mpc.multimodel_node.common_spe
     1); ``output_weight``, ``move_weight``, ``input_weight`` (read-only; MATLAB-style weights,
     thesis 1, 1, 0.01); ``disturbance_noise_ratio`` (read-only, Kalman tuning, 1);
     ``membership_shape`` (read-only, the shape the ``global`` variant predicts the weights
-    with along the horizon: set it to the scheduler's ``shape``).
+    with along the horizon: set it to the scheduler's ``shape``); ``global_solver``
+    (read-only, ``trf`` or ``gauss_newton``: the ``global`` variant's move-plan solver, see
+    :mod:`tse_mpc.global_planner`).
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from typing import Any
 
 from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
+from tse_mpc.global_planner import SOLVERS
 from tse_mpc.loop_controllers import NmpcLoopController
 from tse_mpc.memberships import SHAPES
 from tse_mpc.multimodel import MultimodelSpec
@@ -60,6 +63,9 @@ class NmpcNode(MultimodelControllerNode):
             ParamSpec('membership_shape', 'triangular', 'membership shape the global variant '
                       "predicts the weights with (set it to the scheduler's shape)",
                       choices=SHAPES, read_only=True),
+            ParamSpec('global_solver', 'trf', "solver of the global variant's move plan: "
+                      "scipy's trf, or gauss_newton (a bounded Levenberg-Marquardt, faster; "
+                      'docs/control.md)', choices=SOLVERS, read_only=True),
         ], **kwargs)
         p = self.params
         slowest = max(m.time_constant_s for m in self.spec.models)
@@ -95,7 +101,7 @@ class NmpcNode(MultimodelControllerNode):
             disturbance_noise_ratio=p['disturbance_noise_ratio'],
             plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
             fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'],
-            tm_checks=self.tm_checks())
+            tm_checks=self.tm_checks(), global_solver=p['global_solver'])
         self.controller = NmpcLoopController(MultimodelMpc(self.spec, settings))
         return self.controller
 
