@@ -6,7 +6,10 @@ import math
 
 import pytest
 
-from tse_hmi.validation import (MAX_BODY, ActionError, check_line_fresh, check_manual,
+from tse_hmi.validation import (CONTROLLER_KINDS, CONTROLLER_SETPOINTS, CONTROLLER_TUNING,
+                                CONTROLLERS, KIND_BOOL_TUNING, KIND_LABELS, KIND_MODULES,
+                                KIND_SETPOINTS, KIND_TUNING, MANUAL_TOPICS, MAX_BODY,
+                                MELT_CONTROLLERS, ActionError, check_line_fresh, check_manual,
                                 parse_action)
 
 LINES = {'/tse', '/line2/tse'}
@@ -109,9 +112,11 @@ def test_quality_controller_actions():
 @pytest.mark.parametrize('body, status, match', [
     # each controller writes only its own set-points and tuning
     ({'action': 'setpoint', 'line': '/tse', 'controller': 'quality_controller',
-      'name': 'setpoint.melt_temperature', 'value': 212}, 404, 'unknown parameter'),
+      'name': 'setpoint.melt_temperature', 'value': 212}, 404,
+     'is a setpoint parameter of the 2x2 MPC, .*not of quality_controller'),
     ({'action': 'setpoint', 'line': '/tse', 'controller': 'mpc',
-      'name': 'setpoint.melt_index', 'value': 3.0}, 404, 'unknown parameter'),
+      'name': 'setpoint.melt_index', 'value': 3.0}, 404,
+     'is a setpoint parameter of the melt-index controller, not of mpc'),
     ({'action': 'tune', 'line': '/tse', 'controller': 'quality_controller',
       'name': 'material.mi_hdpe1', 'value': 5.0}, 404, 'unknown parameter'),
     ({'action': 'setpoint', 'line': '/line2/tse', 'controller': 'quality_controller',
@@ -134,7 +139,6 @@ def test_quality_controller_bad_actions(body, status, match):
 
 
 def test_manual_blend_checks_the_quality_controllers_bounds():
-    from tse_hmi.validation import MANUAL_TOPICS
     assert MANUAL_TOPICS['feeder/blend/command'].controllers == ('quality_controller',)
     assert 'quality_controller' not in MANUAL_TOPICS['drive/screw_speed/command'].controllers
     b = {'blend.min': 0.2, 'blend.max': 0.8}
@@ -160,7 +164,7 @@ def test_grade_change_planned_is_a_switch():
     # a bool is still refused for a number, and the switch is the quality controller's only
     with pytest.raises(ActionError, match='must be a number'):
         parse({**q, 'name': 'grade_change.band_pct', 'value': True})
-    with pytest.raises(ActionError, match='unknown parameter'):
+    with pytest.raises(ActionError, match='of the melt-index controller, not of mpc'):
         parse({**q, 'controller': 'mpc', 'value': True})
 
 
@@ -180,3 +184,112 @@ def test_reset_actions():
         with pytest.raises(ActionError, match=match) as info:
             parse(body)
         assert info.value.status == status
+
+
+# -- per-controller tables ----------------------------------------------------------------------
+EVERY = {'/tse': list(CONTROLLERS)}
+
+
+def parse_on_every(obj):
+    return parse_action(json.dumps(obj), {'/tse'}, EVERY)
+
+
+def tune(controller, name, value=1.0):
+    return parse_on_every({'action': 'tune', 'line': '/tse', 'controller': controller,
+                           'name': name, 'value': value})
+
+
+def test_tables_cover_every_kind():
+    kinds = set(CONTROLLER_KINDS.values())
+    for table in (KIND_LABELS, KIND_MODULES, KIND_SETPOINTS, KIND_TUNING):
+        assert set(table) == kinds
+    assert set(CONTROLLER_TUNING) == set(CONTROLLER_SETPOINTS) == set(CONTROLLERS)
+    for kind, names in KIND_TUNING.items():
+        assert len(set(names)) == len(names), f'{kind}: a name listed twice'
+        assert not set(names) & set(KIND_SETPOINTS[kind]), 'set-points have their own action'
+        assert set(KIND_BOOL_TUNING.get(kind, ())) <= set(names)
+
+
+@pytest.mark.parametrize('controller, name', [
+    ('mpc', 'weights.melt_temperature'), ('mpc', 'soft.melt_pressure_max_psi'),
+    ('mpc_tuned', 'reference_time_constant.melt_temperature_s'),
+    ('mpc', 'estimator.disturbance_ratio.melt_pressure'), ('mpc', 'feed_rate.rate_kg_h_s'),
+    ('mpc', 'pm_flatline_band_psi'), ('mpc', 'actuator_check.feed_rate.timeout_s'),
+    ('pi_controller', 'tau_c.melt_temperature_s'), ('pi', 'tau_c.melt_pressure_s'),
+    ('pi', 'pm_plausible_max'), ('pi_controller', 'stale_timeout_s'),
+    ('npi_controller', 'setpoint_weight'), ('npi', 'weights_timeout_s'),
+    ('npi', 'tm_max_rate_c_s'), ('nmpc_controller', 'screw_speed.rate_rpm_s'),
+    ('nmpc_global', 'fault_timeout_s'), ('mpc130', 'tm_plausible_min'),
+    ('nmpc_tuned', 'actuator_check.screw_speed.tolerance_rpm'),
+    ('quality_controller', 'tuning.tau_c_s'),
+])
+def test_each_controller_takes_its_own_tuning(controller, name):
+    a = tune(controller, name, 2)
+    assert (a.value, a.target()) == (2.0, f'{controller}/{name}')
+
+
+@pytest.mark.parametrize('controller, name, match', [
+    # another kind's parameter: refused with the kind it belongs to
+    ('pi_controller', 'weights.melt_temperature', r"'weights.melt_temperature' is a tune "
+     r"parameter of the 2x2 MPC, not of pi_controller \(the 2x2 PI baseline\)"),
+    ('pi', 'soft.weight', 'of the 2x2 MPC, not of pi'),
+    ('npi_controller', 'feed_rate.max_kg_h', 'of the 2x2 MPC, the 2x2 PI baseline, not of '
+     r'npi_controller \(the fuzzy n-PI\)'),
+    ('nmpc_global', 'pm_max_rate_psi_s', 'of the 2x2 MPC, the 2x2 PI baseline, not of '
+     'nmpc_global'),
+    ('mpc', 'tau_c.melt_temperature_s', 'of the 2x2 PI baseline, not of mpc'),
+    ('mpc', 'setpoint_weight', 'of the fuzzy n-PI, not of mpc'),
+    ('nmpc_controller', 'setpoint_weight', 'of the fuzzy n-PI, not of nmpc_controller'),
+    ('mpc', 'weights_timeout_s', 'of the fuzzy n-PI, the fuzzy multimodel MPC, not of mpc'),
+    ('mpc', 'tuning.kc', 'of the melt-index controller, not of mpc'),
+    ('quality_controller', 'screw_speed.max_rpm', 'not of quality_controller'),
+    # names no node has, and the n-MPC's read-only weights and horizons
+    ('mpc', 'kc', r"unknown parameter 'kc' for tune on mpc \(the 2x2 MPC\)"),
+    ('pi_controller', 'tau_i_s', 'unknown parameter'),
+    ('nmpc_controller', 'move_weight', 'unknown parameter'),
+    ('mpc130', 'output_weight', 'unknown parameter'),
+    ('mpc', 'prediction_horizon', 'unknown parameter'),
+    ('mpc', 'envelope.screw_speed.max_rpm', 'unknown parameter'),
+    ('npi', 'setpoint.melt_temperature', 'unknown parameter'),
+])
+def test_other_kinds_tuning_is_refused(controller, name, match):
+    with pytest.raises(ActionError, match=match) as info:
+        tune(controller, name)
+    assert info.value.status == 404
+    assert name not in CONTROLLER_TUNING[controller]
+
+
+def test_setpoints_per_kind():
+    for c in ('mpc', 'mpc_tuned', 'pi', 'pi_controller'):
+        assert CONTROLLER_SETPOINTS[c] == ('setpoint.melt_temperature', 'setpoint.melt_pressure')
+    for c in ('npi', 'nmpc_controller', 'mpc130', 'nmpc_global'):
+        assert parse_on_every({'action': 'setpoint', 'line': '/tse', 'controller': c,
+                               'name': 'setpoint.melt_temperature', 'value': 212}).value == 212
+        with pytest.raises(ActionError, match="'setpoint.melt_pressure' is a setpoint parameter"
+                           ' of the 2x2 MPC, the 2x2 PI baseline, not of ' + c) as info:
+            parse_on_every({'action': 'setpoint', 'line': '/tse', 'controller': c,
+                            'name': 'setpoint.melt_pressure', 'value': 350})
+        assert info.value.status == 404
+
+
+def test_manual_feed_rate_is_the_2x2_loops():
+    owners = MANUAL_TOPICS['feeder/feed_rate/command'].controllers
+    assert {CONTROLLER_KINDS[n] for n in owners} == {'mpc', 'pi'}
+    assert set(MANUAL_TOPICS['drive/screw_speed/command'].controllers) == set(MELT_CONTROLLERS)
+
+
+def test_every_shipped_graph_controller_is_known():
+    """The station finds a controller by its node name: each name a shipped graph gives a
+    controller node has the kind of that node's module."""
+    from tse_bringup.graph_description import (CONTROLLER_MODULES, GraphDescription,
+                                               shipped_graphs)
+    assert set(KIND_MODULES.values()) == set(CONTROLLER_MODULES)
+    kind_of_module = {m: k for k, m in KIND_MODULES.items()}
+    seen = set()
+    for graph, path in shipped_graphs().items():
+        for node in GraphDescription.load(path).nodes:
+            if node.module in CONTROLLER_MODULES:
+                assert CONTROLLER_KINDS.get(node.name) == kind_of_module[node.module], (
+                    f'graph {graph}: controller node {node.name} ({node.module})')
+                seen.add(node.name)
+    assert {'mpc', 'pi', 'npi', 'nmpc', 'mpc130', 'quality_controller'} <= seen

@@ -63,15 +63,18 @@ from tse_hmi.recorder_answer import recorder_answer
 from tse_hmi.auth import AuthError, SessionStore, UserStore
 from tse_hmi.lab_points import ClockMap, LabPoints
 from tse_hmi.signals import CATALOGUE, FrameBuffer, LatestTable, quality
-from tse_hmi.validation import (CONTROLLERS, MANUAL_TOPICS, MELT_CONTROLLERS,
-                                QUALITY_CONTROLLERS, QUALITY_SETPOINT_PARAMS, RESETS,
-                                SETPOINT_PARAMS, Action, check_line_fresh, check_manual)
+from tse_hmi.validation import (CONTROLLER_KINDS, CONTROLLERS, MANUAL_TOPICS,
+                                MELT_CONTROLLERS, QUALITY_CONTROLLERS,
+                                QUALITY_SETPOINT_PARAMS, RESETS, SETPOINT_PARAMS, Action,
+                                check_line_fresh, check_manual)
 from tse_hmi.web_server import HmiWebServer, ServerConfig
 
 __all__ = ['HmiNode', 'main']
 
-STATUS_TOPICS = {'mpc': 'mpc/status', 'pi_controller': 'pi/status',
-                 'quality_controller': 'quality/controller/status'}
+#: controller kind -> its status topic (``std_msgs/String``); the others' status is the
+#: message of their diagnostics
+STATUS_TOPICS = {'mpc': 'mpc/status', 'pi': 'pi/status',
+                 'quality': 'quality/controller/status'}
 CONTROLLER_PARAMS = list(SETPOINT_PARAMS) + [
     'screw_speed.min_rpm', 'screw_speed.max_rpm', 'screw_speed.rate_rpm_s',
     'feed_rate.min_kg_h', 'feed_rate.max_kg_h', 'feed_rate.rate_kg_h_s']
@@ -369,9 +372,10 @@ class HmiNode(TseNode):
         c.enable = self.create_client(SetBool, base + '/enable')
         c.set_params = self.create_client(SetParameters, base + '/set_parameters')
         c.get_params = self.create_client(GetParameters, base + '/get_parameters')
-        if name in STATUS_TOPICS:
+        topic = STATUS_TOPICS.get(CONTROLLER_KINDS[name])
+        if topic is not None:
             line.status_subs[name] = self.create_subscription(
-                String, line.path(STATUS_TOPICS[name]),
+                String, line.path(topic),
                 lambda m, cc=c: setattr(cc, 'status', m.data), 10,
                 event_callbacks=_NO_SUB_EVENTS)
         line.controllers[name] = c
@@ -453,7 +457,7 @@ class HmiNode(TseNode):
                 if c is not None and node == line.path(cname):
                     c.mode = values.get('mode', c.mode)
                     c.level = SEVERITIES[level]
-                    if cname not in STATUS_TOPICS:
+                    if CONTROLLER_KINDS[cname] not in STATUS_TOPICS:
                         c.status = st.message
 
     def _line_of(self, name: str, hardware_id: str) -> str:
