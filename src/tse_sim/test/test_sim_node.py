@@ -197,7 +197,11 @@ def test_parameters_are_validated_with_a_reason(graph):
 def test_pause_holds_sim_time_but_keeps_topics_alive(graph):
     _, client, boxes = graph
     assert client.set_parameters(FQN, {'start_paused': True})[0].successful
-    client.spin(0.3)
+    # a loaded test process may still be reading clock messages sent before the pause:
+    # wait until the clock repeats a value (frozen and the backlog read), then count
+    client.wait_until(lambda: len(boxes['/clock']) >= 2
+                      and _clock_s(boxes['/clock'][-1]) == _clock_s(boxes['/clock'][-2]),
+                      10.0, what='sim time frozen')
     n0 = len(boxes['/clock'])
     client.spin(1.6)
     held = [_clock_s(m) for m in boxes['/clock'][n0:]]
