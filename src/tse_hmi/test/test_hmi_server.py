@@ -724,6 +724,11 @@ def test_quality_resets_answer_with_the_nodes_message(op, quality_line, users):
     eng = HmiClient(quality_line.url)
     assert eng.login('eng', users['eng'][0]) == 200
     try:
+        # the node takes 4-12 s to start on a loaded machine: press once the station sees it
+        # (its diagnostics), as an operator would
+        assert eng.ws_connect('/tse') == 101
+        wait_for_update(eng, lambda u: '/tse/soft_sensor' in
+                        {d['name'] for d in u['diagnostics']}, 60.0)
         status, body = qc_action(eng, action='reset_bias')
         assert status == 200 and body['message'].startswith('soft_sensor/reset_bias: bias ') \
             and body['message'].endswith(' -> 0 (ln units)'), body
