@@ -1,5 +1,6 @@
 """TseNode over DDS: declared parameters (describe, set, reject with reason), diagnostics,
-params-file validation, clean SIGINT/SIGTERM shutdown."""
+params-file validation, clean SIGINT/SIGTERM shutdown; in process: read-only list parameters
+(empty or overridden)."""
 from __future__ import annotations
 
 import signal
@@ -9,7 +10,9 @@ import sys
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterType
+from rclpy.parameter import Parameter
 
+from tse_bringup.base_node import ParamFileError, ParamSpec, TseNode
 from tse_bringup.middleware import middleware_env
 from tse_bringup.testing.ros_processes import NodeSubprocess
 
@@ -79,3 +82,69 @@ def test_clean_shutdown_on_signal(publisher, test_node, sig):
     test_node.wait_until(lambda: test_node.node_visible('pub', '/tse'), 20.0, what='node')
     publisher.signal(sig)
     assert publisher.wait(10.0) == 0, publisher.output()
+
+
+# -- read-only list parameters, in process (rclpy's test_node.py style) -----------------------
+EMPTY_LISTS = [
+    ParamSpec('names', [], 'read-only string list', read_only=True, item_type=str),
+    ParamSpec('gains', [], 'read-only double list', read_only=True, item_type=float),
+    ParamSpec('tags', ['a'], 'read-only string list, not empty by default', read_only=True),
+    ParamSpec('free', [], 'writable string list', item_type=str),
+]
+TYPES = {'names': Parameter.Type.STRING_ARRAY, 'gains': Parameter.Type.DOUBLE_ARRAY,
+         'tags': Parameter.Type.STRING_ARRAY, 'free': Parameter.Type.STRING_ARRAY}
+
+
+def _list_node(context, **kwargs) -> TseNode:
+    return TseNode('lists', param_specs=EMPTY_LISTS, context=context, **kwargs)
+
+
+@pytest.mark.parametrize('how, expected', [
+    ('defaults', {'names': [], 'gains': [], 'tags': ['a'], 'free': []}),
+    ('parameter_overrides', {'names': ['x', 'y'], 'gains': [1.0, 2.5], 'tags': [], 'free': []}),
+    ('cli_args', {'names': ['x'], 'gains': [1.0, 2.0], 'tags': [], 'free': []}),
+    ('cli_args_empty', {'names': [], 'gains': [], 'tags': ['b'], 'free': []}),
+    ('params_file', {'names': ['p'], 'gains': [], 'tags': [], 'free': ['q']}),
+])
+def test_read_only_list_parameters_empty_or_overridden(test_node, tmp_path, how, expected):
+    kwargs: dict = {}
+    if how == 'parameter_overrides':
+        kwargs['parameter_overrides'] = [
+            Parameter('names', Parameter.Type.STRING_ARRAY, ['x', 'y']),
+            Parameter('gains', Parameter.Type.DOUBLE_ARRAY, [1.0, 2.5]),
+            Parameter('tags', Parameter.Type.STRING_ARRAY, [])]
+    elif how == 'cli_args':     # an integer list for a double list is taken as doubles
+        kwargs['cli_args'] = ['--ros-args', '-p', "names:=['x']", '-p', 'gains:=[1, 2]',
+                              '-p', 'tags:=[]']
+    elif how == 'cli_args_empty':   # rcl hands an empty list in untyped (NOT_SET)
+        kwargs['cli_args'] = ['--ros-args', '-p', 'names:=[]', '-p', 'gains:=[]', '-p',
+                              "tags:=['b']", '-p', 'free:=[]']
+    elif how == 'params_file':
+        path = tmp_path / 'lists.yaml'
+        path.write_text("lists:\n  ros__parameters:\n    names: ['p']\n    gains: []\n"
+                        "    tags: []\n    free: ['q']\n")
+        kwargs['cli_args'] = ['--ros-args', '--params-file', str(path)]
+    node = _list_node(test_node.context, **kwargs)
+    try:
+        for name, value in expected.items():
+            param = node.get_parameter(name)
+            assert (param.type_, list(param.value)) == (TYPES[name], value), name
+            assert node.params[name] == value
+            desc = node.describe_parameter(name)
+            assert desc.type == TYPES[name].value
+            assert desc.read_only is (name != 'free')
+        for name in ('names', 'gains', 'tags'):
+            res = node.set_parameters([Parameter(name, TYPES[name],
+                                                 [1.0] if name == 'gains' else ['z'])])[0]
+            assert not res.successful and 'read-only' in res.reason, (name, res.reason)
+            assert list(node.get_parameter(name).value) == expected[name]
+        assert node.set_parameters([Parameter('free', Parameter.Type.STRING_ARRAY,
+                                              ['z'])])[0].successful
+        assert node.params['free'] == ['z']
+    finally:
+        node.destroy_node()
+
+
+def test_a_wrong_typed_list_override_is_refused_naming_the_parameter(test_node):
+    with pytest.raises(ParamFileError, match='parameter gains'):
+        _list_node(test_node.context, cli_args=['--ros-args', '-p', "gains:=['x']"])

@@ -10,6 +10,9 @@ diagnostics keep flowing when sim time is paused or accelerated).
 An integer given for a double parameter (``rate: 10`` in a params file, ``-p rate:=10``,
 ``tse up --set node.rate=10``) is taken as that double, as users type it; likewise an integer
 list for a double-array parameter. rclpy itself would refuse the start with a type error.
+A list parameter is typed by its spec (``item_type`` when the default is empty), read-only
+or not, and may be empty: its default ``[]``, or an override ``-p name:=[]`` (which rcl hands
+in untyped) or ``name: []`` in a params file.
 """
 from __future__ import annotations
 
@@ -210,13 +213,8 @@ class TseNode(Node):
             self._specs[spec.name] = spec
             self._coerce_override(spec)
             try:
-                if isinstance(spec.default, (list, tuple)) and not spec.default:
-                    # rclpy infers a type from the value; [] would become BYTE_ARRAY.
-                    ptype = Parameter.Type(spec.ros_type)
-                    param = self.declare_parameter(spec.name, ptype, spec.descriptor())
-                    if param.value is None:
-                        self.set_parameters([Parameter(spec.name, ptype, [])])
-                        param = self.get_parameter(spec.name)
+                if isinstance(spec.default, (list, tuple)):
+                    param = self._declare_list(spec)
                 else:
                     param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
             except Exception as exc:  # rclpy raises several types for a bad override
@@ -228,6 +226,34 @@ class TseNode(Node):
             if reason:
                 raise ParamFileError(f'parameter {spec.name}: {reason}')
             self.params[spec.name] = value
+
+    def _declare_list(self, spec: ParamSpec) -> Parameter:
+        """Declare a list parameter typed by the spec, also when its value is empty.
+
+        rclpy (Jazzy) types a declared value from the value itself, so ``[]`` (the default,
+        or an override: ``-p name:=[]`` arrives untyped, NOT_SET) would be a byte array and
+        fail the descriptor's type; a typed ``Parameter.Type`` declaration leaves the value
+        unset, and ``set_parameters`` cannot fill it in once the descriptor is read-only.
+        So an empty value is declared typed and writable, set to the typed ``[]``, and the
+        spec's (read-only) descriptor is applied afterwards with ``set_descriptor``.
+        """
+        ptype = Parameter.Type(spec.ros_type)
+        overrides = getattr(self, '_parameter_overrides', None) or {}
+        given = overrides.get(spec.name)
+        if given is not None and given.value is not None and len(given.value):
+            # a non-empty override: rclpy types it from its items
+            return self.declare_parameter(spec.name, ptype, spec.descriptor())
+        if given is None and spec.default:
+            return self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        writable = spec.descriptor()
+        writable.read_only = False
+        self.declare_parameter(spec.name, ptype, writable, ignore_override=True)
+        result = self.set_parameters([Parameter(spec.name, ptype, [])])[0]
+        if not result.successful:
+            raise ValueError(f'[] refused: {result.reason}')
+        if spec.read_only:
+            self.set_descriptor(spec.name, spec.descriptor())
+        return self.get_parameter(spec.name)
 
     def _coerce_override(self, spec: ParamSpec) -> None:
         """Turn an integer (list) override of a double (array) parameter into doubles."""
