@@ -79,6 +79,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     plant = FakePlant(client)
     cmds = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
     diags = client.subscribe(DiagnosticArray, '/diagnostics')
+    step_times = client.subscribe(Float64, f'{NS}/{name}/step_time')
     fqn = f'{NS}/{name}'
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
@@ -103,6 +104,10 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         u = np.array([m.data for m in cmds])
         assert np.all((u >= 95.0) & (u <= 165.0))
         assert np.max(np.abs(np.diff(u))) <= 5.0 * 0.1 + 1e-9      # ramped at <= 5 rpm/s
+        if kind.startswith('nmpc'):      # every move's compute time (ms), for the reports
+            client.wait_until(lambda: len(step_times) >= 3, 10.0, what='step times')
+            ms = np.array([m.data for m in step_times])
+            assert np.all(np.isfinite(ms)) and np.all(ms > 0.0) and np.all(ms < 5e3)
         # stale T_m: the command is held, the diagnostics say why
         plant.send_tm = False
         # stale after 0.5 s, then up to 0.6 s on the prediction (one more sample), then the

@@ -19,7 +19,8 @@ Topics (relative; namespace ``/tse``)
     Published: ``drive/screw_speed/command`` (rpm) in AUTO only, every ``publish_period_s``,
     moving towards the controller's latest command within the rate limit (the actuator never
     jumps, and a bridge's command watchdog stays fed). The feed rate is not touched (F stays
-    at its set-point).
+    at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
+    step that computed a move (wall clock; what a scenario report takes percentiles of).
 
 Services
     ``~/enable`` (``std_srvs/SetBool``): true = AUTO (bumpless from the set-point the drive
@@ -166,6 +167,7 @@ class MultimodelControllerNode(TseNode):
                                  MEASUREMENT_SUB_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self._step_time_pub = self.create_publisher(Float64, f'{self.get_name()}/step_time', 10)
         self._want_auto = bool(p['start_auto'])
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
         self._publish_timer = self.create_timer(p['publish_period_s'], self._on_publish)
@@ -370,6 +372,8 @@ class MultimodelControllerNode(TseNode):
                            self.weights_reason())
         if res.details is not None:
             self.details = res.details
+        if math.isfinite(res.step_time_s):
+            self._step_time_pub.publish(Float64(data=1e3 * res.step_time_s))
         level, status, message = int(res.level), res.status, res.message
         foreign = self.actuator.foreign_alarm()
         if foreign and level < DiagLevel.ERROR:

@@ -384,17 +384,21 @@ def speed_range_report(run) -> dict:
     (:func:`tse_mpc.loop_metrics.actuator_checks`): the command messages at their sim
     stamps, the held ``drive/screw_speed/setpoint`` when recorded and the measured N.
     The noise band is 2 sigma of T_m around its 10 s moving average
-    before the first set-point change. Writes ``speed_range_<controller>.png``.
+    before the first set-point change. ``compute``: p50 / p99 / max of the controller's
+    ``<controller>/step_time`` (ms) when recorded, and the steps longer than the sample's
+    wall time (``ts_s`` / real-time factor). Writes ``speed_range_<controller>.png``.
     """
     import re
 
     from tse_bringup.run_series import load_run_series
-    from tse_mpc.loop_metrics import STAMP_QUANTUM_S, actuator_checks
+    from tse_mpc.loop_metrics import STAMP_QUANTUM_S, actuator_checks, percentiles_ms
     from tse_mpc.memberships import thesis_ch7_memberships
 
     names = ('regime1', 'regime2', 'regime3')
+    ctrl = run.scenario.controller
     topics = ('die/melt_temperature', 'drive/screw_speed', 'drive/screw_speed/command',
-              *(f'scheduler/weight/{n}' for n in names), 'drive/screw_speed/setpoint')
+              *(f'scheduler/weight/{n}' for n in names), 'drive/screw_speed/setpoint',
+              f'{ctrl}/step_time')
     s = load_run_series(run, topics)
     need = topics[:3]
     missing = [t for t in need if t not in s]
@@ -445,11 +449,16 @@ def speed_range_report(run) -> dict:
     row = met.row()
     row['violations'] = checks['bound_violations'] + checks['rate_violations']
     row['max|dN/dt| rpm/s'] = checks['max_move_per_period']
-    ctrl = run.scenario.controller
+    compute = {}
+    if f'{ctrl}/step_time' in s:
+        # a step is late when it computes longer than its sample lasts in wall time
+        ts_s = run.controller_period_s or 4.0
+        compute = percentiles_ms(s[f'{ctrl}/step_time'][1],
+                                 deadline_ms=1e3 * ts_s / run.scenario.real_time_factor)
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
-    return {'controller': ctrl, 'noise_band_c': band, **row,
+    return {'controller': ctrl, 'noise_band_c': band, **row, 'compute': compute,
             'command_checks': checks['command'], 'actuator_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
                        'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
