@@ -8,12 +8,31 @@ which file, which entry and why. :func:`tse_mpc.model_file.load_model_file` and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
+import yaml
 
-__all__ = ['FieldChecks']
+__all__ = ['FieldChecks', 'load_checked_yaml']
+
+T = TypeVar('T')
+
+
+def load_checked_yaml(path: Path, from_dict: Callable[[Any], T],
+                      error: type[Exception]) -> T:
+    """Read the YAML file ``path`` and build it with ``from_dict``; every failure (not
+    YAML, or a schema error of ``from_dict``, which raises ``error``) becomes ``error``
+    with the file's path in front of the message."""
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except yaml.YAMLError as exc:
+        raise error(f'{path}: not valid YAML: {exc}') from None
+    try:
+        return from_dict(data)
+    except error as exc:
+        raise error(f'{path}: {exc}') from None
 
 
 class FieldChecks:

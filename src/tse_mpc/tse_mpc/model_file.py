@@ -66,7 +66,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from tse_mpc.file_fields import FieldChecks
+from tse_mpc.file_fields import FieldChecks, load_checked_yaml
 
 __all__ = [
     'SCHEMA', 'ModelFileError', 'Transform', 'InputSpec', 'OutputSpec', 'ChannelSpec',
@@ -669,15 +669,7 @@ def load_model_file(path_or_name: str | Path) -> ModelSpec:
     ModelFileError
         Invalid YAML or a schema violation (message names the file and the key).
     """
-    path = resolve_model_path(path_or_name)
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except yaml.YAMLError as exc:
-        raise ModelFileError(f'{path}: not valid YAML: {exc}') from None
-    try:
-        return model_from_dict(data)
-    except ModelFileError as exc:
-        raise ModelFileError(f'{path}: {exc}') from None
+    return load_checked_yaml(resolve_model_path(path_or_name), model_from_dict, ModelFileError)
 
 
 def save_model_file(spec: ModelSpec, path: str | Path) -> Path:

@@ -124,7 +124,7 @@ import numpy as np
 import yaml
 
 from tse_bringup.lab_result import LabResult
-from .file_fields import FieldChecks
+from .file_fields import FieldChecks, load_checked_yaml
 from .lti_model import discretise
 from .model_file import load_model_file, ModelSpec, models_dir
 
@@ -391,15 +391,8 @@ def load_soft_sensor_file(path_or_name: str | Path) -> SoftSensorModel:
     SoftSensorFileError
         Invalid YAML or schema; the message starts with the file and names the key.
     """
-    path = resolve_soft_sensor_path(path_or_name)
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except yaml.YAMLError as exc:
-        raise SoftSensorFileError(f'{path}: not valid YAML: {exc}') from None
-    try:
-        return soft_sensor_from_dict(data)
-    except SoftSensorFileError as exc:
-        raise SoftSensorFileError(f'{path}: {exc}') from None
+    return load_checked_yaml(resolve_soft_sensor_path(path_or_name), soft_sensor_from_dict,
+                             SoftSensorFileError)
 
 
 def save_soft_sensor_file(model: SoftSensorModel, path: str | Path,
