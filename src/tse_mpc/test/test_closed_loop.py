@@ -154,6 +154,22 @@ def test_loop_modes_and_tightened_limits() -> None:
     assert loop.ramp(DT) is None
 
 
+def test_ramp_ticks_closer_than_the_period_move_by_the_time_that_passed() -> None:
+    """A starved node's publish timer firing three times within 0.02 s of sim time sends
+    one period's worth of ramp in all, not three: the drive never gets a burst."""
+    loop = MultimodelLoop(_npi(), LIM)
+    loop.engage(0.0, 210.0, 210.0, 130.0, MEM.weights(130.0), 210.0)
+    loop.target = 160.0                                  # far: every tick wants the rate
+    outs = [loop.ramp(DT, t) for t in (0.1, 0.2, 0.21, 0.22, 0.3, 0.3)]
+    np.testing.assert_allclose(np.diff([130.0] + outs),
+                               [0.5, 0.5, 0.05, 0.05, 0.4, 0.0], atol=1e-9)
+    loop.disengage()
+    assert loop.ramp(DT, 0.4) is None
+    loop.engage(10.0, 210.0, 210.0, 131.0, MEM.weights(131.0), 210.0)
+    loop.target = 160.0
+    assert loop.ramp(DT, 10.1) == pytest.approx(131.5)  # a new AUTO: the full first step
+
+
 def test_run_on_the_simulated_extruder() -> None:
     plant_mod = pytest.importorskip('tse_sim.plant')
     profile = pytest.importorskip('tse_sim.profile')

@@ -540,3 +540,20 @@ def test_settings_checked_against_the_model(model):
         ctrl.step(np.zeros(3), 0.0)
     with pytest.raises(ValueError, match='setpoint: .* plausibility band'):
         ctrl.set_setpoint([211.0, np.nan])
+
+
+def test_steps_closer_than_ts_move_by_the_time_that_passed(model):
+    """A starved node's timer firing twice in a row (sim time 0.1 s apart): the second
+    command is within rate x 0.1 s of the first, so the drive never receives two full rate
+    steps at once; at a normal spacing the move is again worth the whole sample."""
+    plant = Plant(model)
+    ctrl = make(model)
+    t = start_auto(ctrl, plant)
+    ctrl.set_setpoint([220.0, 420.0])           # far away: every move wants the full rate
+    first = ctrl.step(plant.y(), t)
+    second = ctrl.step(plant.y(), t + 0.1)
+    assert np.all(np.abs(second.commands - first.commands) <= RATE * 0.1 + 1e-9)
+    assert abs(second.commands[0] - first.commands[0]) > 0.0
+    third = ctrl.step(plant.y(), t + 1.1)
+    assert np.all(np.abs(third.commands - second.commands) <= RATE + 1e-9)
+    assert abs(third.commands[0] - second.commands[0]) > 5.0 * 0.1 * 2   # not held to 0.1 s

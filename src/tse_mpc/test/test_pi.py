@@ -226,3 +226,18 @@ def test_tightened_bounds_are_accepted_and_the_command_returns_at_the_rate_limit
         codes.append(mv.status)
     assert codes[0] == 'returning' and codes[-1] != 'returning', codes
     assert prev[0] <= 130.0 + 1e-9
+
+
+def test_steps_closer_than_ts_move_by_the_time_that_passed(model):
+    """Two samples 0.1 s apart (a timer catching up on sim time): the second command is
+    within rate x 0.1 s of the first; at the normal spacing the move is worth the whole sample."""
+    plant = Plant(model)
+    ctrl = PiController(SPEC)
+    t = start(ctrl, plant)
+    ctrl.set_setpoint(Y_NOM + [8.0, 80.0])
+    first = ctrl.step(plant.y(), t)
+    second = ctrl.step(plant.y(), t + 0.1)
+    assert np.all(np.abs(second.commands - first.commands) <= RATE * 0.1 + 1e-9)
+    third = ctrl.step(plant.y(), t + 1.1)
+    assert np.all(np.abs(third.commands - second.commands) <= RATE + 1e-9)
+    assert np.any(np.abs(third.commands - second.commands) > RATE * 0.1 * 2)

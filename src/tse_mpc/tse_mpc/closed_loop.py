@@ -148,7 +148,7 @@ class ClosedLoop:
         if self._ticks % self.every == 0 and self.loop.auto:
             self.sampled = self.loop.control(t_s, y, setpoint_c, h, speed, why)
         self._ticks += 1
-        out = self.loop.ramp(self.dt_s)
+        out = self.loop.ramp(self.dt_s, t_s)
         if out is None or self._held is None:
             return None
         return dataclasses.replace(self._held, screw_speed_rpm=out)  # type: ignore[type-var]

@@ -92,6 +92,17 @@ class InputLimits:
                 raise ValueError(f'minimum: input {inp.name!r}: minimum - max_rate*ts must be '
                                  '> 0 for a power transform')
 
+    @staticmethod
+    def move_interval(ts: float, now_s: float, last_s: float | None) -> float:
+        """Time the next command's rate step is worth (s): the sample time ``ts``, or less
+        when the last command went out less than ``ts`` ago (``last_s``, same clock as
+        ``now_s``): a starved node whose timer fires twice in a row on sim time moves by the
+        time that passed, so the actuator never receives two full rate steps at once. No
+        last command, or a clock that went back: ``ts``."""
+        if last_s is None or not now_s >= last_s:
+            return ts
+        return min(ts, now_s - last_s)
+
     def step_limit(self, ts: float) -> np.ndarray:
         """Largest move per sample, engineering units, shape (nu,)."""
         return np.asarray(self.max_rate) * ts

@@ -380,6 +380,7 @@ class MpcController:
         self.setpoint = self._y_nom.copy()
         self.mode = Mode.MANUAL
         self._prev_cmd: np.ndarray | None = None
+        self._t_cmd_s: float | None = None     # time of the last AUTO command (s)
         self._last_measured: np.ndarray | None = None
         self._last_guard: GuardResult | None = None
         self._estimator: OffsetFreeEstimator | None = None
@@ -547,6 +548,7 @@ class MpcController:
             return False, (f'{what} {start.tolist()} outside the bounds for {names}; bring '
                            'them inside in manual first')
         self._prev_cmd = start.copy()
+        self._t_cmd_s = None       # the first AUTO move is worth one full sample
         self.mode = Mode.AUTO
         return True, ''
 
@@ -605,6 +607,7 @@ class MpcController:
         est.correct(y_dev, guard.valid)
         u_prev = self.spec.inputs_to_model(applied)
         s = self.settings
+        interval = s.limits.move_interval(s.ts, float(time_s), self._t_cmd_s)
         level, status, message = Level.OK, 'ok', ''
         solver_status, iters, solve_time = 'none', 0, 0.0
         dU = np.zeros(s.control_horizon * self.nu)
@@ -625,7 +628,7 @@ class MpcController:
                        f'{list(s.limits.minimum)}..{list(s.limits.maximum)}: returning at the '
                        'rate limit')
             inside = np.clip(self._prev_cmd, s.limits.minimum, s.limits.maximum)
-            cmd = s.limits.clamp(self._prev_cmd, inside, s.ts)
+            cmd = s.limits.clamp(self._prev_cmd, inside, interval)
             self._prev_cmd = cmd
         else:
             y_now = np.where(guard.valid, y_dev, (self.model.C @ est.x_plant) + est.disturbance)
@@ -639,7 +642,7 @@ class MpcController:
                 # inside the amplitude already (QP); the clip only guards the inverse
                 raw = self.spec.inputs_from_model(
                     np.clip(u_prev + dU[:self.nu], self._u_lo, self._u_hi))
-                cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
+                cmd = s.limits.clamp(self._prev_cmd, raw, interval)
                 clamped = bool(np.any(np.abs(cmd - raw) > 1e-9 * np.maximum(1, np.abs(raw))))
                 if solver_status != 'solved' and not solver_status.endswith('(polished)'):
                     level, status = Level.WARN, 'degraded'
@@ -651,6 +654,7 @@ class MpcController:
         u_applied = self.spec.inputs_to_model(cmd)
         if auto:
             dU[:self.nu] = u_applied - u_prev
+            self._t_cmd_s = float(time_s)
         pred = (yfree + self.pred.Theta @ dU).reshape(s.prediction_horizon, self.ny) \
             + self._y_nom
         if auto:

@@ -50,6 +50,7 @@ class MultimodelLoop:
         self.auto = False
         self.target: float | None = None
         self.output: float | None = None
+        self._t_ramp_s: float | None = None      # clock time of the last ramp tick (s)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -112,11 +113,23 @@ class MultimodelLoop:
                          f'{self.limits.u_max_rpm:g}] rpm: returning at the rate limit'))
         return res
 
-    def ramp(self, period_s: float) -> float | None:
+    def ramp(self, period_s: float, now_s: float | None = None) -> float | None:
         """Publish tick: the output moved towards the target by at most ``rate * period_s``
-        (rpm), inside the bounds; None when nothing is to be sent (MANUAL, no target)."""
+        (rpm), inside the bounds; None when nothing is to be sent (MANUAL, no target).
+
+        With ``now_s`` (the clock the actuator lives on, s) the move is also at most
+        ``rate * (now_s - the last tick)``: a starved node whose timer fires several times
+        in a row on sim time (a loaded graph at 20x) sends them as one rate step, not as a
+        burst of steps the drive receives together.
+        """
         if not self.auto or self.target is None or self.output is None \
                 or not math.isfinite(self.target):
+            self._t_ramp_s = None
             return None
-        self.output, _ = self.limits.apply(self.output, self.target, period_s)
+        dt = period_s
+        if now_s is not None:
+            last, self._t_ramp_s = self._t_ramp_s, now_s
+            if last is not None and now_s >= last:
+                dt = min(period_s, now_s - last)
+        self.output, _ = self.limits.apply(self.output, self.target, dt)
         return self.output

@@ -396,7 +396,7 @@ class MultimodelControllerNode(TseNode):
         if why:
             self._drop_to_tracking(why)
             return
-        out = self.loop.ramp(self.params['publish_period_s'])
+        out = self.loop.ramp(self.params['publish_period_s'], self.now_s())
         if out is not None:
             self.actuator.publish(out)
 

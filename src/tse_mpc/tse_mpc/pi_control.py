@@ -233,6 +233,7 @@ class PiController:
         self.setpoint = self.spec.output_nominal()
         self.mode = Mode.MANUAL
         self._prev_cmd: np.ndarray | None = None
+        self._t_cmd_s: float | None = None     # time of the last AUTO command (s)
         self._last_measured: np.ndarray | None = None
         self._e_prev: np.ndarray | None = None
         self._fault = False
@@ -298,6 +299,7 @@ class PiController:
             return False, (f'{what} {start.tolist()} outside the bounds; bring them inside '
                            'in manual first')
         self._prev_cmd = start.copy()
+        self._t_cmd_s = None       # the first AUTO move is worth one full sample
         self._e_prev = None        # first auto step: no proportional kick (bumpless)
         self.mode = Mode.AUTO
         return True, ''
@@ -346,7 +348,8 @@ class PiController:
             lo, hi = s.limits.model_amplitude(self.spec)
             raw = self.spec.inputs_from_model(np.clip(u_prev + du, lo, hi))
             raw = np.where(du == 0.0, self._prev_cmd, raw)     # held exactly, no round-off
-            cmd = s.limits.clamp(self._prev_cmd, raw, s.ts)
+            cmd = s.limits.clamp(self._prev_cmd, raw,
+                                 s.limits.move_interval(s.ts, float(time_s), self._t_cmd_s))
             outside = ~s.limits.contains(self._prev_cmd)
             if np.any(outside):
                 level, status = Level.WARN, 'returning'
@@ -357,6 +360,8 @@ class PiController:
                 level, status = Level.WARN, 'degraded'
                 message = 'loops holding: ' + '; '.join(guard.reasons)
             self._prev_cmd = cmd
+        if auto:
+            self._t_cmd_s = float(time_s)
         # error memory: keep the last valid error of each loop (no kick on recovery)
         self._e_prev = np.where(loop_ok, e, self._e_prev)
         return ControlMove(cmd, auto, self.mode, level, status, message, float(time_s),
