@@ -331,8 +331,10 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
     want = [_abs(namespace, t) for t in topics]
     status_topics = []
     if controller:
+        # the 2x2 nodes publish mpc/status (pi/status) whatever name the graph gives them
         status_topics = [_abs(namespace, f'{controller}/status'),
-                         _abs(namespace, 'controller/status')]
+                         _abs(namespace, 'controller/status'), _abs(namespace, 'mpc/status'),
+                         _abs(namespace, 'pi/status')]
     series = read_bag_series(bag_path, want) if has_simulator else {}
     present = {t: s for t, s in series.items() if len(s[0])}
     firsts = [s[0][0] * 1e-9 for s in present.values()]

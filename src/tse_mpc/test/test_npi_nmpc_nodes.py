@@ -64,7 +64,7 @@ def _status(diags: list, name: str):
 @pytest.mark.parametrize('kind', ['npi', 'nmpc', 'nmpc_global'])
 def test_controller_node_end_to_end(domain, kind: str) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
-    from std_msgs.msg import Float64
+    from std_msgs.msg import Float64, String
     from std_srvs.srv import SetBool
     module, name = NODES[kind]
     params = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
@@ -80,6 +80,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     cmds = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
     diags = client.subscribe(DiagnosticArray, '/diagnostics')
     step_times = client.subscribe(Float64, f'{NS}/{name}/step_time')
+    statuses = client.subscribe(String, f'{NS}/{name}/status')
     fqn = f'{NS}/{name}'
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
@@ -104,6 +105,9 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         u = np.array([m.data for m in cmds])
         assert np.all((u >= 95.0) & (u <= 165.0))
         assert np.max(np.abs(np.diff(u))) <= 5.0 * 0.1 + 1e-9      # ramped at <= 5 rpm/s
+        # a status per controller tick (a run's step check reads it), the AUTO ones 'ok'
+        client.wait_until(lambda: len(statuses) >= 3, 10.0, what='status per tick')
+        assert statuses[-1].data.split(':')[0] in ('ok', 'degraded'), statuses[-1].data
         if kind.startswith('nmpc'):      # every move's compute time (ms), for the reports
             client.wait_until(lambda: len(step_times) >= 3, 10.0, what='step times')
             ms = np.array([m.data for m in step_times])

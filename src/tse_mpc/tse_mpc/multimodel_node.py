@@ -21,6 +21,8 @@ Topics (relative; namespace ``/tse``)
     jumps, and a bridge's command watchdog stays fed). The feed rate is not touched (F stays
     at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
     step that computed a move (wall clock; what a scenario report takes percentiles of).
+    ``<node name>/status`` (``std_msgs/String``): ``status`` or ``status: message`` at every
+    controller tick, in MANUAL too (a run checks its steps on it, like ``mpc/status``).
 
 Services
     ``~/enable`` (``std_srvs/SetBool``): true = AUTO (bumpless from the set-point the drive
@@ -53,7 +55,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
@@ -168,6 +170,7 @@ class MultimodelControllerNode(TseNode):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._step_time_pub = self.create_publisher(Float64, f'{self.get_name()}/step_time', 10)
+        self._status_pub = self.create_publisher(String, f'{self.get_name()}/status', 10)
         self._want_auto = bool(p['start_auto'])
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
         self._publish_timer = self.create_timer(p['publish_period_s'], self._on_publish)
@@ -336,6 +339,13 @@ class MultimodelControllerNode(TseNode):
 
     # -- timers -----------------------------------------------------------------------------
     def _on_control(self) -> None:
+        try:
+            self._control_tick()
+        finally:
+            text = self.status + (f': {self.message}' if self.message else '')
+            self._status_pub.publish(String(data=text))
+
+    def _control_tick(self) -> None:
         now = self.now_s()
         y_valid = self._valid_y()
         r = self._setpoint(y_valid)
