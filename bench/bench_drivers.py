@@ -32,11 +32,15 @@ matched to the command and so to the sample that caused it:
   start of the bridge cycle that wrote it, as seen by the device (PLC: the cycle's read-back
   of the set-point tag; feeder: the cycle's register read).
 
-Neither bridge writes on arrival: ``plc_bridge`` serves its commands every
-``command_period_s`` (0.1 s) and ``feeder_bridge`` writes in its poll cycle (0.1 s) after
-that cycle's read, so a command made from cycle i's value goes out with cycle i+1.  The wait
-for that schedule dominates the round trip; ``publish -> cycle`` is that wait (plus the DDS
-hop, which the devices cannot see apart), ``cycle -> write`` is the cycle's own I/O.
+Both bridges write on arrival (``write_on_command``, default true): a command wakes the
+bridge's command service at once (PLC: read-back of the set-point tag, then the write;
+feeder: a read of the set-point register, then the write), at most once per
+``min_command_interval_s`` (0.02 s), besides the 0.1 s cycle (``command_period_s``, the
+feeder's poll).  ``publish -> cycle`` is the time to the start of the service that wrote the
+command (the DDS hop, the hand-off to the I/O thread and any coalescing wait, which the
+devices cannot see apart), ``cycle -> write`` is that service's own I/O.  Before, neither
+bridge wrote on arrival and the wait for the 0.1 s schedule dominated the round trip (PLC p50
+13-45 ms, feeder p50 101 ms).
 
 ``--busy N`` starts N busy-loop processes (``while True: pass``) before the devices and stops
 them after the run, to measure on a loaded machine ("load 3": ``--busy 3`` on 2 cores).  The
@@ -340,11 +344,13 @@ def _p99_ms(x: list[float]) -> float:
 #: Per bridge: page title, command wave (base, step), how its schedule writes commands.
 _BRIDGES = {
     'plc': ('plc_bridge (OPC UA subscription, 100 ms publishing)', (BASE_N, STEP_N),
-            'command cycle every command_period_s = 0.1 s, not on arrival: read-back of the '
-            'set-point tag, then the write'),
+            'on arrival (write_on_command; at most every min_command_interval_s = 0.02 s) '
+            'and every command_period_s = 0.1 s: read-back of the set-point tag, then the '
+            'write'),
     'feeder': ('feeder_bridge (Modbus TCP, 10 Hz poll)', (BASE_FC, STEP_FC),
-               'writes in its 0.1 s poll cycle after that cycle\'s read: a command made from '
-               'cycle i\'s value goes out with cycle i+1'),
+               'on arrival (write_on_command; at most every min_command_interval_s = 0.02 s): '
+               'read of the set-point register, then the write; and in its 0.1 s poll '
+               'cycle'),
 }
 
 
@@ -375,12 +381,11 @@ def main(argv: list[str] | None = None) -> int:
              'received by the device (OPC UA server write callback on the set-point tag; '
              'Modbus set-point register write). Downward = ROS publish of the command -> that '
              'write, split at the start of the bridge cycle that wrote it as the device saw it '
-             '(PLC: read-back of the set-point tag; feeder: register read). Neither bridge '
-             'writes on arrival: the PLC bridge serves commands every 0.1 s (command_period_s), '
-             'the feeder bridge in its 0.1 s poll cycle after the read, so the wait for that '
-             'schedule dominates. CPU: bridge process user+system time over the window, % of '
-             'one core. Targets: added latency p99 < 20 ms, CPU < 10 % of one core per '
-             'bridge, sensor → actuator p99 < 10 ms (issue, at load 3).')
+             '(PLC: read-back of the set-point tag; feeder: register read). Both bridges '
+             'write on arrival (write_on_command, at most every min_command_interval_s = '
+             '0.02 s) besides their 0.1 s cycle. CPU: bridge process user+system time over '
+             'the window, % of one core. Targets: added latency p99 < 20 ms, CPU < 10 % of '
+             'one core per bridge, sensor → actuator p99 < 10 ms (issue, at load 3).')
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 

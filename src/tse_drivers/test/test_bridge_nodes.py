@@ -268,3 +268,59 @@ def test_plc_bridge_undoes_a_foreign_set_point_and_publishes_the_read_back(
     finally:
         ros.executor.remove_node(node)
         node.destroy_node()
+
+
+def test_bridges_declare_write_on_command_and_pass_it_to_their_links(ros, shared_plc,
+                                                                     feeder_device):
+    srv = feeder_device()
+    plc = PlcBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+        '--ros-args', '--params-file', str(CONFIG / 'plc_bridge.yaml'),
+        '-p', f'url:={shared_plc.url}', '-p', 'write_on_command:=false',
+        '-p', 'min_command_interval_s:=0.05'])
+    feeder = FeederBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+        '--ros-args', '--params-file', str(CONFIG / 'feeder_bridge.yaml'),
+        '-p', f'port:={srv.settings.port}', '-p', 'write_on_command:=false'])
+    try:
+        assert not plc.link.settings.write_on_command
+        assert plc.link.settings.min_command_interval_s == 0.05
+        assert not feeder.link.settings.write_on_command
+        assert feeder.link.settings.min_command_interval_s == 0.02
+        for node in (plc, feeder):
+            d = node.describe_parameter('write_on_command')
+            assert d.read_only and 'at once' in d.description, d.description
+            d = node.describe_parameter('min_command_interval_s')
+            assert d.read_only and 'coalesced' in d.description, d.description
+        rng = feeder.describe_parameter('min_command_interval_s').floating_point_range[0]
+        assert rng.from_value > 0.0
+    finally:
+        plc.destroy_node()
+        feeder.destroy_node()
+
+
+def test_plc_bridge_writes_a_command_on_arrival(ros, shared_plc):
+    """command_period_s 1 s: a command published 0.3 s after a cycle is in the tag within
+    0.25 s (the next cycle is 0.7 s away)."""
+    dev = shared_plc
+    topic = 'drive/screw_speed/command'
+    dev.call(dev.server.set_command(topic, 140.0))
+    node = PlcBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+        '--ros-args', '--params-file', str(CONFIG / 'plc_bridge.yaml'),
+        '-p', f'url:={dev.url}', '-p', 'command_period_s:=1.0'])
+    ros.executor.add_node(node)
+    try:
+        sp = ros.subscribe(Float64, '/tse/drive/screw_speed/setpoint')
+        cmd = ros.node.create_publisher(Float64, f'/tse/{topic}', 10)
+        ros.wait_until(lambda: node.link.snapshot()['commands'][topic]['output'] == 140.0, 20,
+                       'sync')
+        ros.wait_until(lambda: cmd.get_subscription_count() > 0, 5, 'command subscriber')
+        n = len(sp)
+        ros.wait_until(lambda: len(sp) > n, 3, 'a command cycle')
+        ros.spin(0.3)
+        t0 = time.monotonic()
+        cmd.publish(Float64(data=140.5))
+        ros.wait_until(lambda: dev.server.read_command(topic) == 140.5, 2, 'written')
+        took = time.monotonic() - t0
+        assert took < 0.25, took
+    finally:
+        ros.executor.remove_node(node)
+        node.destroy_node()

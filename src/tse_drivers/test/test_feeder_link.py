@@ -347,3 +347,176 @@ def test_set_point_read_back_is_published_at_every_poll(feeder_device, links, re
     assert all(s.value == 7.25 for s in sp)
     rate = np.median(np.diff([s.received_mono for s in sp]))
     assert rate == pytest.approx(0.1, abs=0.03)
+
+
+# -- commands on arrival (write_on_command) ---------------------------------------------------
+RTU_LINE = SerialLine(baudrate=115200, parity='N', stopbits=2)
+
+
+def _feeder_on(transport: str, feeder_device, links, register_map, request, setpoint: float,
+               **kwargs):
+    """A feeder and a link over TCP, or RTU over a socat pty pair (115200 baud)."""
+    if transport == 'tcp':
+        srv = feeder_device(setpoint=setpoint)
+        link, col = links(register_map, setpoints=True, port=srv.settings.port, **kwargs)
+    else:
+        dev_end, bridge_end = request.getfixturevalue('pty_pair')
+        srv = feeder_device(RegisterServerSettings(transport='rtu', serial_port=dev_end,
+                                                   baudrate=115200, parity='N', stopbits=2),
+                            setpoint=setpoint)
+        link, col = links(register_map, setpoints=True, transport='rtu',
+                          serial_port=bridge_end, timeout_s=0.05, line=RTU_LINE, **kwargs)
+    return srv, link, col
+
+
+def _after_a_poll(col: Collector, timeout_s: float = 5.0) -> None:
+    """Wait for a fresh set-point read-back: a poll cycle has just run."""
+    with col.lock:
+        n = len(col.setpoints)
+    wait_for(lambda: len(col.setpoints) > n, timeout_s, 'a poll cycle')
+
+
+def _time_to_reach(read, value: float, timeout_s: float) -> float | None:
+    """Seconds until ``read()`` is ``value`` (float32 register) (None: not within timeout)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if abs(read() - value) < 1e-5:
+            return time.monotonic() - t0
+        time.sleep(0.002)
+    return None
+
+
+@pytest.mark.parametrize('on_arrival', [True, False])
+def test_command_is_written_on_arrival_not_in_the_next_poll(feeder_device, links,
+                                                            register_map, on_arrival):
+    """poll_period_s = 1 s: on arrival the set-point register holds the command within
+    0.2 s of command(); with write_on_command false it waits for the next poll (0.7 s)."""
+    srv = feeder_device(setpoint=6.0)
+    link, col = links(register_map, setpoints=True, port=srv.settings.port,
+                      poll_period_s=1.0, write_on_command=on_arrival)
+    wait_for(lambda: link.snapshot()['command']['output'] == pytest.approx(6.0), 20, 'sync')
+    delays = []
+    for target in (6.05, 6.1):      # one step each (0.5 kg/h/s over max_step_dt_s 0.2 s)
+        _after_a_poll(col)
+        time.sleep(0.3)
+        assert link.command(FEED_CMD, target).accepted
+        got = _time_to_reach(lambda: srv.get_field('setpoint'), target, 2.5)
+        assert got is not None, f'{target} never written'
+        delays.append(got)
+    if on_arrival:
+        assert max(delays) < 0.2, delays
+    else:
+        assert min(delays) > 0.4, delays
+    assert link.counters.get('readback_mismatches') == 0
+
+
+@pytest.mark.parametrize('transport', ['tcp', 'rtu'])
+def test_a_command_flood_is_coalesced_and_the_latest_value_is_written(
+        transport, feeder_device, links, register_map, request):
+    """200 commands in 0.2 s: at most one on-arrival service (set-point read + write) per
+    min_command_interval_s, one request at a time on the line (no CRC error on RTU), and
+    the last command is the value in the register."""
+    srv, link, col = _feeder_on(transport, feeder_device, links, register_map, request, 6.0,
+                                poll_period_s=1.0)
+    wait_for(lambda: link.snapshot()['command']['output'] == pytest.approx(6.0), 20, 'sync')
+    _after_a_poll(col)
+    c0 = link.counters.snapshot()
+    t0 = time.monotonic()
+    values = 6.0 + 0.0001 * np.arange(1, 201)       # 0.1 kg/h/s: inside the rate limit
+    for i, v in enumerate(values):
+        link.command(FEED_CMD, float(v))
+        delay = t0 + 0.001 * (i + 1) - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    t_end = time.monotonic()
+    got = _time_to_reach(lambda: srv.get_field('setpoint'), float(values[-1]), 0.5)
+    assert got is not None and got < 0.1, got
+    # The link books the write when the response is back, a little after the register.
+    wait_for(lambda: link.snapshot()['command']['last_written'] == pytest.approx(values[-1]),
+             1, 'write acknowledged')
+    span = time.monotonic() - t0
+    c1 = link.counters.snapshot()
+    writes = c1['writes'] - c0['writes']
+    transactions = c1['transactions'] - c0['transactions']
+    allowed = span / 0.02 + 3                        # + the poll's write and slack
+    assert 3 <= writes <= allowed, (writes, span)
+    # Per service one read and one write; a poll (at most one here) reads its blocks too.
+    assert transactions <= 2 * allowed + len(link.blocks) + 2 * (c1['retries'] - c0['retries'])
+    assert c1.get('crc_errors', 0) == c0.get('crc_errors', 0)
+    assert c1.get('failed_transactions', 0) == c0.get('failed_transactions', 0)
+    print(f'\n{transport} flood: 200 commands in {t_end - t0:.3f} s -> {writes} writes, '
+          f'{transactions} transactions; last value in the register {got * 1e3:.0f} ms after')
+
+
+def test_rate_limit_holds_in_the_register_under_a_1_khz_command_stream(
+        feeder_device, links, register_map, device_sampler, rate_limited):
+    """A 1 kHz stream of a far command (50 kg/h, clamped to 12): served on arrival, the
+    register still moves at most 0.5 kg/h/s (plus one capped step), as sampled."""
+    srv = feeder_device(setpoint=6.0)
+    link, col = links(register_map, port=srv.settings.port)
+    wait_for(lambda: link.snapshot()['command']['output'] == pytest.approx(6.0), 20, 'sync')
+    w0 = link.counters.get('writes')
+    stop = threading.Event()
+
+    def flood() -> None:
+        while not stop.is_set():
+            link.command(FEED_CMD, 50.0)
+            time.sleep(0.001)
+
+    th = threading.Thread(target=flood)
+    sampler = device_sampler(lambda: srv.get_field('setpoint'), period_s=0.005)
+    wait_for(lambda: sampler.last() is not None, 2, 'sampling')
+    t_start = time.monotonic()
+    th.start()
+    try:
+        time.sleep(2.5)
+    finally:
+        stop.set()
+        th.join()
+        sampler.stop()
+    span = time.monotonic() - t_start
+    writes = link.counters.get('writes') - w0
+    t0, y, t1 = sampler.arrays()
+    assert y.max() <= 12.0
+    worst = rate_limited(t0, y, t1, 0.5, 0.5 * 0.2)
+    assert y[-1] - 6.0 >= 0.5, 'it ramped'
+    assert writes > 1.5 * span / 0.1, (writes, span)
+    assert writes <= span / 0.02 + span / 0.1 + 3, (writes, span)
+    print(f'\nModbus 1 kHz stream: {writes} writes in {span:.2f} s, fastest mean rate over '
+          f'>= 2 s {worst:.3f} kg/h/s')
+
+
+def test_a_foreign_value_just_before_a_command_is_seen_by_the_on_arrival_service(
+        feeder_device, links, register_map, device_sampler, rate_limited):
+    """poll_period_s = 1 s: a second master writes 8 kg/h, the controller's 6 kg/h command
+    follows at once; the on-arrival read of the set-point register sees the foreign value
+    (long before the next poll) and the register ramps back at 0.5 kg/h/s, no step."""
+    srv = feeder_device(setpoint=6.0)
+    link, col = links(register_map, setpoints=True, port=srv.settings.port,
+                      poll_period_s=1.0)
+    wait_for(lambda: link.snapshot()['command']['output'] == pytest.approx(6.0), 20, 'sync')
+    link.command(FEED_CMD, 6.0)
+    wait_for(lambda: link.snapshot()['command']['last_written'] == pytest.approx(6.0), 3,
+             'in control')
+    _after_a_poll(col)
+    sampler = device_sampler(lambda: srv.get_field('setpoint'), period_s=0.005)
+    second_master_write(srv.settings.port, register_map, 8.0)
+    t_cmd = time.monotonic()
+    link.command(FEED_CMD, 6.0)
+    seen_s = wait_for(lambda: link.snapshot()['command']['foreign_episodes'] == 1, 2,
+                      'foreign value seen')
+    assert seen_s < 0.5, 'seen by the on-arrival service, not the next poll'
+
+    def back() -> bool:
+        link.command(FEED_CMD, 6.0)
+        return sampler.last() == pytest.approx(6.0)
+
+    wait_for(back, 12, 'back at the command')
+    sampler.stop()
+    t0, y, t1 = sampler.arrays(since=t_cmd)
+    assert y.max() <= 8.0 + 1e-6 and np.all(np.diff(y) <= 1e-6), 'straight back down'
+    rate_limited(t0, y, t1, 0.5, 0.5 * 0.2)
+    ramp_s = t1[np.argmax(y <= 6.0 + 1e-6)] - t0[0]
+    assert ramp_s >= 2.0 / 0.5 - 0.4, ramp_s          # 2 kg/h at 0.5 kg/h/s, no step
+    errors = [m for lvl, m in col.logs if lvl == 'error']
+    assert len(errors) == 1 and 'holds 8 kg/h' in errors[0]

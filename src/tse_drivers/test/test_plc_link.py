@@ -458,3 +458,167 @@ def test_link_settings_are_validated():
         PlcLinkSettings(url='http://127.0.0.1:4840')
     with pytest.raises(DriverConfigError, match="acquisition must be"):
         PlcLinkSettings(url='opc.tcp://127.0.0.1:4840', acquisition='push')
+
+
+# -- commands on arrival (write_on_command) ---------------------------------------------------
+def _after_a_cycle(col: Collector, timeout_s: float = 5.0) -> None:
+    """Wait for a fresh set-point read-back: a command cycle has just run."""
+    n = len(col.setpoints)
+    wait_for(lambda: len(col.setpoints) > n, timeout_s, 'a command cycle')
+
+
+def _tag_reader(dev):
+    return lambda: dev.server.read_command(SPEED_CMD)
+
+
+def _time_to_reach(read, value: float, timeout_s: float) -> float | None:
+    """Seconds until ``read()`` equals ``value`` (None: not within ``timeout_s``)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if read() == pytest.approx(value, abs=1e-9):
+            return time.monotonic() - t0
+        time.sleep(0.002)
+    return None
+
+
+@pytest.mark.parametrize('on_arrival', [True, False])
+def test_command_is_written_on_arrival_not_at_the_next_period(shared_plc, links, tag_table,
+                                                              on_arrival):
+    """command_period_s = 1 s: on arrival the write reaches the tag within 0.2 s of
+    command(); with write_on_command false it waits for the next cycle (0.7 s later).
+
+    The command comes 0.3 s after a cycle, so the guard may take the whole 0.5 rpm step at
+    once (10 rpm/s over the 0.2 s max_step_dt_s); right after a step it could move less."""
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 140.0))
+    link, col = links(tag_table, dev.url, setpoints=True, command_period_s=1.0,
+                      write_on_command=on_arrival)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 140.0, 20, 'sync')
+    read = _tag_reader(dev)
+    delays = []
+    for target in (140.5, 141.0):                   # one rate-limited step each (0.5 rpm)
+        _after_a_cycle(col)
+        time.sleep(0.3)
+        assert link.command(SPEED_CMD, target).accepted
+        got = _time_to_reach(read, target, 2.5)
+        assert got is not None, f'{target} never written'
+        delays.append(got)
+    if on_arrival:
+        assert max(delays) < 0.2, delays
+    else:
+        assert min(delays) > 0.4, delays            # the next cycle, about 0.7 s later
+    assert link.counters.get('readback_mismatches') == 0
+
+
+def test_a_command_flood_is_coalesced_and_the_latest_value_is_written(shared_plc, links,
+                                                                      tag_table):
+    """200 commands in 0.2 s (1 kHz): at most one on-arrival service per
+    min_command_interval_s (0.02 s), and the last command is the value in the tag."""
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 140.0))
+    link, col = links(tag_table, dev.url, setpoints=True, command_period_s=1.0)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 140.0, 20, 'sync')
+    _after_a_cycle(col)
+    w0 = link.counters.get('writes')
+    r0 = len(col.setpoints)                          # one read-back per service
+    t0 = time.monotonic()
+    values = 140.0 + 0.001 * np.arange(1, 201)       # 1 rpm/s: inside the rate limit
+    for i, v in enumerate(values):
+        link.command(SPEED_CMD, float(v))
+        delay = t0 + 0.001 * (i + 1) - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    t_end = time.monotonic()
+    got = _time_to_reach(_tag_reader(dev), float(values[-1]), 0.5)
+    assert got is not None and got < 0.1, got        # served at the next allowed instant
+    # The link books the write when the response is back, a little after the tag.
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] == values[-1], 1,
+             'write acknowledged')
+    span = time.monotonic() - t0
+    writes = link.counters.get('writes') - w0
+    services = len(col.setpoints) - r0
+    allowed = span / 0.02 + 3                         # + the period's service and slack
+    assert 3 <= writes <= allowed, (writes, span)
+    assert services <= allowed, (services, span)
+    c = link.snapshot()['commands'][SPEED_CMD]
+    assert c['guard_accepted'] >= 200
+    print(f'\nOPC UA flood: 200 commands in {t_end - t0:.3f} s -> {writes} writes, '
+          f'{services} services; last value in the tag {got * 1e3:.0f} ms after the flood')
+
+
+def test_rate_limit_holds_in_the_tag_under_a_1_khz_command_stream(
+        shared_plc, links, tag_table, device_sampler, rate_limited):
+    """A 1 kHz stream of a far command (500 rpm, clamped to 200): served on arrival every
+    0.02 s, the tag still moves at most 10 rpm/s (plus one capped step), as sampled."""
+    dev = shared_plc
+    dev.call(dev.server.set_command(SPEED_CMD, 139.0))
+    link, col = links(tag_table, dev.url)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 139.0, 20, 'sync')
+    w0 = link.counters.get('writes')
+    stop = threading.Event()
+
+    def flood() -> None:
+        while not stop.is_set():
+            link.command(SPEED_CMD, 500.0)
+            time.sleep(0.001)
+
+    th = threading.Thread(target=flood)
+    sampler = device_sampler(_tag_reader(dev), period_s=0.005)
+    wait_for(lambda: sampler.last() is not None, 2, 'sampling')
+    t_start = time.monotonic()
+    th.start()
+    try:
+        time.sleep(2.5)
+    finally:
+        stop.set()
+        th.join()
+        sampler.stop()
+    span = time.monotonic() - t_start
+    writes = link.counters.get('writes') - w0
+    t0, y, t1 = sampler.arrays()
+    assert y.max() <= 200.0
+    worst = rate_limited(t0, y, t1, 10.0, 10.0 * 0.2)
+    assert y[-1] - 139.0 >= 10.0, 'it ramped'
+    # Served on arrival (about 50 writes/s), not at the 10 Hz period only.
+    assert writes > 1.5 * span / 0.1, (writes, span)
+    assert writes <= span / 0.02 + span / 0.1 + 3, (writes, span)
+    print(f'\nOPC UA 1 kHz stream: {writes} writes in {span:.2f} s, fastest mean rate over '
+          f'>= 2 s {worst:.2f} rpm/s')
+
+
+def test_a_foreign_value_just_before_a_command_is_seen_by_the_on_arrival_service(
+        shared_plc, links, tag_table, device_sampler, rate_limited):
+    """command_period_s = 1 s: another client writes 160 rpm into the tag, the controller's
+    140 rpm command follows at once; the on-arrival read-back sees the foreign value (long
+    before the next cycle) and the tag ramps back at 10 rpm/s, not stepping to 140."""
+    dev = shared_plc
+    node_id = str(tag_table.command(SPEED_CMD).node_id)
+    dev.call(dev.server.set_command(SPEED_CMD, 140.0))
+    link, col = links(tag_table, dev.url, setpoints=True, command_period_s=1.0)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['output'] == 140.0, 20, 'sync')
+    link.command(SPEED_CMD, 140.0)
+    wait_for(lambda: link.snapshot()['commands'][SPEED_CMD]['last_written'] == 140.0, 3,
+             'in control')
+    _after_a_cycle(col)
+    sampler = device_sampler(_tag_reader(dev), period_s=0.005)
+    dev.call(second_client_write(dev.url, node_id, 160.0))
+    t_cmd = time.monotonic()
+    link.command(SPEED_CMD, 140.0)
+    t_seen = t_cmd + wait_for(
+        lambda: link.snapshot()['commands'][SPEED_CMD]['foreign_episodes'] == 1, 2,
+        'foreign value seen')
+    assert t_seen - t_cmd < 0.5, 'seen by the on-arrival service, not the next cycle'
+    # Keep commanding, as a controller does, until the tag is back at 140 rpm.
+    def back() -> bool:
+        link.command(SPEED_CMD, 140.0)
+        return sampler.last() == 140.0
+
+    wait_for(back, 10, 'back at the command')
+    sampler.stop()
+    t0, y, t1 = sampler.arrays(since=t_cmd)
+    assert y.max() <= 160.0 and np.all(np.diff(y) <= 1e-9), 'straight back down'
+    rate_limited(t0, y, t1, 10.0, 10.0 * 0.2)
+    ramp_s = t1[np.argmax(y <= 140.0)] - t0[0]
+    assert ramp_s >= 20.0 / 10.0 - 0.4, ramp_s        # 20 rpm at 10 rpm/s, no step
+    errors = [m for lvl, m in col.logs if lvl == 'error']
+    assert len(errors) == 1 and 'holds 160 rpm' in errors[0]

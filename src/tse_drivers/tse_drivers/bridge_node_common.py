@@ -26,7 +26,8 @@ from tse_drivers.command_guard import CommandVerdict
 from tse_drivers.device_link import DeviceLink, Sample
 from tse_drivers.setup_node import SetupNode
 
-__all__ = ['Handoff', 'RECONNECT_SPECS', 'COMMAND_MODE_SPEC', 'backoff_from', 'format_value',
+__all__ = ['Handoff', 'RECONNECT_SPECS', 'COMMAND_MODE_SPEC', 'COMMAND_WAKE_SPECS',
+           'command_wake_from', 'backoff_from', 'format_value',
            'connection_status', 'channels_status', 'command_status', 'counters_status',
            'on_command', 'CounterDelta', 'BridgeNode']
 
@@ -34,6 +35,24 @@ COMMAND_MODE_SPEC = ParamSpec(
     'command_mode', 'remote', "'remote': commands are written through the guard; 'local': "
     'nothing is written and the guard tracks the device (bumpless return to remote)',
     choices=('remote', 'local'))
+
+#: The on-arrival command service of both links (``write_on_command``,
+#: ``min_command_interval_s`` of their settings; defaults of the settings dataclasses).
+COMMAND_WAKE_SPECS = (
+    ParamSpec('write_on_command', True, 'serve an accepted command at once (read-back of the '
+              'set-point, then the guarded write) instead of at the next command/poll cycle '
+              'only; false: only the cycle writes', read_only=True),
+    ParamSpec('min_command_interval_s', 0.02, 'shortest time between two on-arrival command '
+              'services; commands arriving faster are coalesced (the latest wins)', 's',
+              0.001, 1.0, read_only=True),
+)
+
+
+def command_wake_from(params: Mapping[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of a link's settings from the :data:`COMMAND_WAKE_SPECS` parameters."""
+    return {'write_on_command': params['write_on_command'],
+            'min_command_interval_s': params['min_command_interval_s']}
+
 
 #: ``reconnect.<field>`` parameter of each BackoffSettings field: description, unit, range.
 _RECONNECT_FIELDS = {

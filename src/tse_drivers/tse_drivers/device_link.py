@@ -11,12 +11,33 @@ the next attempt.  The first failure of a series is logged once (warn), every lo
 diagnostics, and delivers accepted :class:`Sample` s to ``on_sample`` in the I/O thread.
 
 :class:`PeriodicSchedule` / :func:`run_periodic` are the links' fixed-rate cycles (polls,
-command service).  Nothing here imports rclpy.
+command service).
+
+Commands on arrival (``settings.write_on_command``): a link's ``command()`` (any thread)
+marks one pending wake-up after the guard accepted a command (:meth:`DeviceLink._wake_needed`)
+and, only when none was pending yet, hands ``event.set`` to the I/O loop
+(:meth:`DeviceLink._wake_for_command`, ``call_soon_threadsafe``), so a flood of commands
+costs one cross-thread call per service, not one per command.  The link's cycle task waits
+for its next deadline *or* that wake-up (:meth:`DeviceLink._wait_command_wake`) and runs its
+own command service (the same read-back-then-write as the cycle) in the same task, so a
+wake-up never runs concurrently with a cycle.  Two on-arrival services are at least
+``settings.min_command_interval_s`` apart; commands arriving faster are coalesced (the guard
+keeps the latest, served at the next allowed instant, or by the cycle when its deadline comes
+first).  Every command service starts with :meth:`DeviceLink._take_command_wake`: what was
+accepted until then is served by it.
+
+The guard integrates its rate limit over the time since its previous step, whenever that
+step runs (capped at ``max_step_dt_s``), so extra services in between only split the same
+movement into smaller steps: between any two writes the output moves at most the rate limit
+times the time between their steps.  What the device receives can lead that by the rate
+limit times one write's latency (the step is computed before the write goes out), as with
+the cycle alone; more frequent service does not add to it.  Nothing here imports rclpy.
 """
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 import time
 from collections.abc import Awaitable, Callable, Iterable, Mapping
@@ -98,6 +119,12 @@ class LinkSettings(Protocol):
     @property
     def backoff(self) -> BackoffSettings: ...
 
+    @property
+    def write_on_command(self) -> bool: ...
+
+    @property
+    def min_command_interval_s(self) -> float: ...
+
 
 class LinkOptions(TypedDict, total=False):
     """The optional keyword arguments of every link (see :class:`DeviceLink`)."""
@@ -113,7 +140,9 @@ class DeviceLink:
     Parameters
     ----------
     settings : LinkSettings
-        The link's settings (``settings.backoff``: the reconnect schedule).
+        The link's settings (``settings.backoff``: the reconnect schedule;
+        ``settings.write_on_command``, ``settings.min_command_interval_s``: the on-arrival
+        command service, module docstring).
     on_sample : callable
         ``on_sample(Sample)``, called in the I/O thread for every accepted value.
     stale_timeouts : mapping
@@ -157,6 +186,9 @@ class DeviceLink:
         self._task: Any = None
         self._stop_event = asyncio.Event()  # loop-bound on first use (Python >= 3.10)
         self._stopped = False
+        self._wake_event = asyncio.Event()  # I/O thread only; set through call_soon
+        self._wake_pending = False          # guarded by self._lock
+        self._t_wake_service = -math.inf    # start of the last on-arrival service, monotonic s
 
     # -- what a link adds --------------------------------------------------------------------
     def _label(self) -> str:
@@ -198,6 +230,7 @@ class DeviceLink:
         self._stopped = True
         if self._thread.alive:
             self._thread.call_soon(self._stop_event.set)
+            self._thread.call_soon(self._wake_event.set)  # ends a wait for a command
         if self._task is not None:
             try:
                 self._task.result(timeout=timeout_s)
@@ -218,7 +251,65 @@ class DeviceLink:
                     'rate_hz': self._rates[t].rate_hz(now), 'value': self._last_value.get(t)}
                 for t in self._rates}
 
+    def _wake_needed(self) -> bool:
+        """Lock held, after the guard accepted a command: whether to wake the I/O thread
+        (on-arrival service enabled and no wake-up pending yet); marks one pending."""
+        if not self.settings.write_on_command or self._wake_pending:
+            return False
+        self._wake_pending = True
+        return True
+
+    def _wake_for_command(self) -> None:
+        """Any thread, lock not held, when :meth:`_wake_needed` said so: wake the I/O thread's
+        command service."""
+        try:
+            self._thread.call_soon(self._wake_event.set)
+        except RuntimeError:  # the loop is closed (link stopped): nothing to serve
+            pass
+
     # -- I/O thread ------------------------------------------------------------------------
+    def _take_command_wake(self) -> None:
+        """At the start of every command service (cycle or on arrival), before the guard is
+        stepped: the service serves every command accepted so far; a later one wakes again."""
+        with self._lock:
+            self._wake_pending = False
+        self._wake_event.clear()
+
+    async def _wait_command_wake(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (the cycle's next deadline) for a command to serve.
+
+        True: an on-arrival service is due now (at least ``min_command_interval_s`` after the
+        previous one).  False: the deadline came first, or stop() was called (the caller's
+        cycle runs, or ends).
+        """
+        if timeout_s <= 0.0:
+            await asyncio.sleep(0)
+            return False
+        deadline = time.monotonic() + timeout_s
+        # asyncio.wait, not wait_for: on Python < 3.12 wait_for loses a cancellation that
+        # arrives together with the event (stop() sets both), and the task would never end.
+        waiter = asyncio.ensure_future(self._wake_event.wait())
+        try:
+            done, _ = await asyncio.wait({waiter}, timeout=timeout_s)
+        finally:
+            if not waiter.done():
+                waiter.cancel()
+        if not done:
+            return False
+        if self._stop_event.is_set():
+            return False
+        now = time.monotonic()
+        earliest = self._t_wake_service + self.settings.min_command_interval_s
+        if earliest >= deadline:  # the cycle comes first and serves it
+            await asyncio.sleep(max(deadline - now, 0.0))
+            return False
+        if earliest > now:        # coalesce: the latest command is served at `earliest`
+            await asyncio.sleep(earliest - now)
+        if self._stop_event.is_set():
+            return False
+        self._t_wake_service = time.monotonic()
+        return True
+
     def _default_log(self, level: str, msg: str) -> None:
         getattr(self._logger, {'warn': 'warning'}.get(level, level))('%s', msg)
 

@@ -3,8 +3,10 @@
 A thin adapter around :class:`tse_drivers.feeder_link.FeederLink` (pymodbus client in its own
 thread): the actual feed rate is published on ``feeder/feed_rate`` (``std_msgs/Float64``,
 kg/h; nothing when the value is invalid or stale), commands on ``feeder/feed_rate/command``
-go through the link's guard (bounds, rate limit, watchdog) to the set-point register, the
-set-point register as read at every poll (10 Hz) is published on ``feeder/feed_rate/setpoint``
+go through the link's guard (bounds, rate limit, watchdog) to the set-point register (on
+arrival with ``write_on_command``, at most every ``min_command_interval_s``, and in every
+poll), the set-point register as read at every poll (10 Hz) and on-arrival service is
+published on ``feeder/feed_rate/setpoint``
 (kg/h, the register map's ``setpoint_topic``), and ``/diagnostics`` reports the connection,
 the topic's age and rate, the Modbus error counters (timeouts, CRC errors, exception codes,
 retries), the feeder's status and alarm bits and the command guard (ERROR while a foreign
@@ -22,8 +24,8 @@ from tse_bringup.base_node import DiagLevel, ParamSpec
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, backoff_from, channels_status,
-    command_status, connection_status, counters_status)
+    COMMAND_MODE_SPEC, COMMAND_WAKE_SPECS, BridgeNode, RECONNECT_SPECS, backoff_from,
+    channels_status, command_status, command_wake_from, connection_status, counters_status)
 from tse_drivers.feeder_link import FeederLink, FeederLinkSettings
 from tse_drivers.registers import load_register_map
 from tse_drivers.rtu_timing import SerialLine
@@ -58,6 +60,7 @@ _SPECS = (
     ParamSpec('reconnect_after_failures', 5, 'failed transactions in a row that re-open the '
               'connection', '', 1, 1000, read_only=True),
     COMMAND_MODE_SPEC,
+    *COMMAND_WAKE_SPECS,
     *RECONNECT_SPECS,
 )
 
@@ -84,7 +87,8 @@ class FeederBridgeNode(BridgeNode):
             poll_period_s=p['poll_period_s'], timeout_s=p['timeout_s'], retries=p['retries'],
             request_spacing_s=p['request_spacing_s'], turnaround_s=p['turnaround_s'],
             reconnect_after_failures=p['reconnect_after_failures'],
-            remote=p['command_mode'] == 'remote', backoff=backoff_from(p))
+            remote=p['command_mode'] == 'remote', backoff=backoff_from(p),
+            **command_wake_from(p))
         self._pubs = {f.topic: self.create_publisher(Float64, f.topic, 10)
                       for f in self.rmap.topic_fields}
         cmd = self.rmap.command

@@ -8,6 +8,15 @@ command's ``setpoint_topic``), hands the set-point to the feed-rate
 into the guard's bounds at once and ramped back) and writes the guard's output when it is
 due, in the same cycle.
 
+On arrival (``write_on_command``, default): a command the guard accepts also wakes a command
+service between two polls, in the same task as the poll cycle (so only one request is on the
+line at a time: one RTU master, and ``_transact``'s spacing holds for every request): it
+reads just the set-point register(s) (read-back and foreign-value detection, as the cycle
+does; nothing is written when that read fails), then writes the guard's output when due.  At
+most one such service per ``min_command_interval_s``; commands arriving faster are coalesced
+(the latest wins).  A command made from cycle i's value thus reaches the feeder two
+transactions after it arrived, not with cycle i+1.
+
 Transactions are spaced by at least ``request_spacing_s`` (and, on RTU, by the 3.5-character
 silent interval of the line, :class:`~tse_drivers.rtu_timing.SerialLine`), time out after
 ``timeout_s`` (which must cover the frames on the wire at the configured baud rate) and are
@@ -76,6 +85,12 @@ class FeederLinkSettings:
         Failed transactions in a row that close and re-open the connection (>= 1).
     remote : bool
         Start in remote mode (set-point written) or local mode (set-point tracked).
+    write_on_command : bool
+        Serve an accepted command at once (read of the set-point register(s), then the
+        guarded write) instead of in the next poll cycle only.
+    min_command_interval_s : float
+        Shortest time between two on-arrival services, s (> 0); faster commands are
+        coalesced (the latest wins).
     backoff : BackoffSettings
         Reconnect schedule.
     """
@@ -92,6 +107,8 @@ class FeederLinkSettings:
     turnaround_s: float = 0.02
     reconnect_after_failures: int = 5
     remote: bool = True
+    write_on_command: bool = True
+    min_command_interval_s: float = 0.02
     backoff: BackoffSettings = field(default_factory=BackoffSettings)
 
     def __post_init__(self) -> None:
@@ -101,7 +118,7 @@ class FeederLinkSettings:
             raise DriverConfigError('transport rtu needs serial_port')
         if self.transport == 'tcp' and not 1 <= self.port <= 65535:
             raise DriverConfigError(f'port must be in 1..65535, got {self.port}')
-        for name in ('poll_period_s', 'timeout_s'):
+        for name in ('poll_period_s', 'timeout_s', 'min_command_interval_s'):
             if not getattr(self, name) > 0.0:
                 raise DriverConfigError(f'{name} must be > 0, got {getattr(self, name)}')
         for name in ('request_spacing_s', 'turnaround_s'):
@@ -192,7 +209,11 @@ class FeederLink(DeviceLink):
         with self._lock:
             if self._channel is None or self.rmap.command.topic != topic:
                 return CommandVerdict(False, None, f'no command for {topic}')
-            return self._channel.guard.command(value, time.monotonic())
+            verdict = self._channel.guard.command(value, time.monotonic())
+            wake = verdict.accepted and self._wake_needed()
+        if wake:
+            self._wake_for_command()
+        return verdict
 
     def set_remote(self, remote: bool) -> None:
         with self._lock:
@@ -256,7 +277,9 @@ class FeederLink(DeviceLink):
                     self._log('info', f'{self._label()}: connected')
                     first = False
                 self.cycle_latency.add(time.monotonic() - t0)
-                await self._wait_unless_stopped(schedule.next_delay())
+                t_due = time.monotonic() + schedule.next_delay()
+                while await self._wait_command_wake(t_due - time.monotonic()):
+                    await self._serve_on_arrival(client)
         finally:
             client.close()
 
@@ -359,8 +382,31 @@ class FeederLink(DeviceLink):
                 with self._lock:
                     self._extra[f.name] = value
 
+    async def _serve_on_arrival(self, client: Any) -> None:
+        """A command arrived: read the set-point register(s), then the cycle's own service."""
+        self._take_command_wake()  # a failed read leaves it to the next cycle
+        cmd = self.rmap.command
+        if cmd is None:
+            return
+        f = cmd.field
+        fn = (client.read_holding_registers if f.table == 'holding'
+              else client.read_input_registers)
+        try:
+            rr = await self._transact(
+                f'read {f.name}',
+                lambda: fn(f.address, count=f.count, device_id=self.rmap.device_id),
+                read_response_bytes(f.count))
+        except DeviceIOError as exc:  # no read-back, no write: the next cycle serves it
+            self._log_once_error(str(exc))
+            return
+        if len(rr.registers) != f.count:
+            self.counters.incr('short_responses')
+            return
+        await self._service_command(client, {f.name: f.decode(rr.registers)})
+
     async def _service_command(self, client: Any, values: dict[str, Any]) -> None:
         """Read-back of this cycle's set-point register -> channel; write the guard's output."""
+        self._take_command_wake()
         ch = self._channel
         if ch is None:
             return

@@ -3,8 +3,10 @@
 A thin adapter around :class:`tse_drivers.plc_link.PlcLink` (which runs the asyncua client in
 its own thread): accepted PLC values are published as ``std_msgs/Float64`` on the tag table's
 topics (nothing is published for a dropped or stale value: the topic stops), commands on
-``drive/screw_speed/command`` go to the link's guard, the set-point tag as read back at every
-command cycle (10 Hz; one-way: the last value written) is published on
+``drive/screw_speed/command`` go to the link's guard and are written on arrival
+(``write_on_command``, at most every ``min_command_interval_s``) and at every command cycle,
+the set-point tag as read back at every command service (10 Hz and on arrival; one-way: the
+last value written) is published on
 ``drive/screw_speed/setpoint`` (rpm, the tag table's ``setpoint_topic``), and ``/diagnostics``
 reports connection state and outages, the age and rate of every topic, error counters, the
 command guard (ERROR while a foreign set-point is undone) and latencies.
@@ -24,8 +26,8 @@ from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_PUB_QOS
 from tse_drivers.bridge_node_common import (
-    COMMAND_MODE_SPEC, BridgeNode, RECONNECT_SPECS, backoff_from, channels_status,
-    command_status, connection_status, counters_status)
+    COMMAND_MODE_SPEC, COMMAND_WAKE_SPECS, BridgeNode, RECONNECT_SPECS, backoff_from,
+    channels_status, command_status, command_wake_from, connection_status, counters_status)
 from tse_drivers.opcua_security import MODES, POLICIES, SecuritySettings
 from tse_drivers.plc_link import PlcLink, PlcLinkSettings
 from tse_drivers.sample_screen import ScreenSettings
@@ -58,6 +60,7 @@ _SPECS = (
     ParamSpec('one_way', False, 'DAC-like command path: no read-back of the set-point tag, '
               'the guard starts from the measured tag', read_only=True),
     COMMAND_MODE_SPEC,
+    *COMMAND_WAKE_SPECS,
     ParamSpec('max_clock_skew_s', 1.0, 'source timestamps may lead the bridge clock by this',
               's', 0.0, 3600.0, read_only=True),
     ParamSpec('max_age_s', 2.0, 'values older than this at arrival are dropped', 's', 0.01,
@@ -112,6 +115,7 @@ class PlcBridgeNode(BridgeNode):
             request_timeout_s=p['request_timeout_s'], connect_timeout_s=p['connect_timeout_s'],
             health_check_s=p['health_check_s'], command_period_s=p['command_period_s'],
             one_way=p['one_way'], remote=p['command_mode'] == 'remote',
+            **command_wake_from(p),
             screen=ScreenSettings(max_clock_skew_s=p['max_clock_skew_s'],
                                   max_age_s=p['max_age_s'],
                                   require_source_timestamp=p['require_source_timestamp'],

@@ -17,6 +17,13 @@ and talks to the PLC through OPC UA:
   output is written when it changed (and re-written every ``command_refresh_s``); in one-way
   mode (the thesis's DAC path) nothing is read back, the guard starts from the measured tag
   and the last value written is published;
+- on arrival (``write_on_command``, default): a command the guard accepts also wakes that
+  same service at once, between two periodic ones in the same task (never concurrently with
+  one), at most once per ``min_command_interval_s`` (faster commands are coalesced: the
+  latest wins); so a command reaches the PLC a read-back and a write after it arrived, not at
+  the next period.  The guard integrates its rate limit over the time since its previous
+  step, whenever that step runs, so serving at arbitrary instants moves the output no faster
+  (:class:`~tse_drivers.device_link.DeviceLink` has the wake-up);
 - the connection: on loss (socket closed, failed health probe, request error) the session is
   torn down and re-opened after an exponential backoff (:class:`~tse_drivers.backoff.Backoff`);
   the subscription is re-created on the new session and the guards re-synchronised to the
@@ -39,7 +46,8 @@ from typing import Any, Unpack
 from tse_drivers.backoff import Backoff, BackoffSettings
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict, GuardState
-from tse_drivers.device_link import DeviceLink, LinkOptions, Sample, run_periodic
+from tse_drivers.device_link import (
+    DeviceLink, LinkOptions, PeriodicSchedule, Sample, run_periodic)
 from tse_drivers.interface import DriverConfigError
 from tse_drivers.opcua_security import SecuritySettings
 from tse_drivers.sample_screen import ScreenSettings, screen_value
@@ -73,6 +81,12 @@ class PlcLinkSettings:
         Period of the guard step and command write, s.
     command_refresh_s : float
         An unchanged command is written again after this long, s.
+    write_on_command : bool
+        Serve an accepted command at once (read-back, then the guarded write) instead of at
+        the next command period only.
+    min_command_interval_s : float
+        Shortest time between two on-arrival services, s (> 0); faster commands are
+        coalesced (the latest wins).
     one_way : bool
         DAC-like command path: no read-back, the guard starts from the measured tag.
     remote : bool
@@ -95,6 +109,8 @@ class PlcLinkSettings:
     health_check_s: float = 1.0
     command_period_s: float = 0.1
     command_refresh_s: float = 1.0
+    write_on_command: bool = True
+    min_command_interval_s: float = 0.02
     one_way: bool = False
     remote: bool = True
     screen: ScreenSettings = field(default_factory=ScreenSettings)
@@ -109,7 +125,7 @@ class PlcLinkSettings:
                 f"acquisition must be 'subscription' or 'poll', got {self.acquisition!r}")
         for name in ('publishing_interval_ms', 'sampling_interval_ms', 'poll_period_s',
                      'request_timeout_s', 'connect_timeout_s', 'health_check_s',
-                     'command_period_s', 'command_refresh_s'):
+                     'command_period_s', 'command_refresh_s', 'min_command_interval_s'):
             v = getattr(self, name)
             if not v > 0.0:
                 raise DriverConfigError(f'{name} must be > 0, got {v}')
@@ -190,12 +206,17 @@ class PlcLink(DeviceLink):
 
     # -- ROS-side API (any thread) -------------------------------------------------------
     def command(self, topic: str, value: float) -> CommandVerdict:
-        """Offer a command for ``topic``; the I/O thread writes it through the guard."""
+        """Offer a command for ``topic``; the I/O thread writes it through the guard (at once
+        with ``write_on_command``, else at the next command period)."""
         with self._lock:
             ch = self._commands.get(topic)
             if ch is None:
                 return CommandVerdict(False, None, f'no command tag for {topic}')
-            return ch.guard.command(value, time.monotonic())
+            verdict = ch.guard.command(value, time.monotonic())
+            wake = verdict.accepted and self._wake_needed()
+        if wake:
+            self._wake_for_command()
+        return verdict
 
     def set_remote(self, remote: bool) -> None:
         """Switch every command between remote and local mode (bumpless)."""
@@ -391,11 +412,18 @@ class PlcLink(DeviceLink):
 
     # -- commands ----------------------------------------------------------------------------
     async def _command_loop(self, client: Any) -> None:
+        """Every channel every ``command_period_s``, and on a command's arrival in between."""
         async def serve_all() -> None:
+            self._take_command_wake()
             for ch in self._commands.values():
                 await self._service_command(client, ch)
 
-        await run_periodic(self.settings.command_period_s, serve_all)
+        schedule = PeriodicSchedule(self.settings.command_period_s)
+        while True:
+            await serve_all()
+            t_due = time.monotonic() + schedule.next_delay()
+            while await self._wait_command_wake(t_due - time.monotonic()):
+                await serve_all()
 
     async def _read_eng(self, client: Any, node_id: str, scale: Any
                         ) -> tuple[float, float | None] | None:

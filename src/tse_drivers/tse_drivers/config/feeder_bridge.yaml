@@ -18,6 +18,8 @@
     turnaround_s: 0.02
     reconnect_after_failures: 5
     command_mode: remote
+    write_on_command: true
+    min_command_interval_s: 0.02
     reconnect.initial_s: 0.5
     reconnect.factor: 2.0
     reconnect.max_s: 2.0

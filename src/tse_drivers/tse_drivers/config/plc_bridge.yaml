@@ -14,6 +14,8 @@
     command_period_s: 0.1
     one_way: false
     command_mode: remote
+    write_on_command: true
+    min_command_interval_s: 0.02
     max_clock_skew_s: 1.0
     max_age_s: 2.0
     require_source_timestamp: true
