@@ -15,8 +15,11 @@ nodes:
     start_mode: manual
     # bench/bench_multimodel_speed_range.py --controllers nmpc_global reads these parameters;
     # see the README (speed_range) for how they were chosen
+    # global_solver: the bounded Gauss-Newton plans as trf does at about half the compute
+    # (docs/multimodel.md)
     parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,
-                 input_weight: 0.01, disturbance_noise_ratio: 0.2}
+                 input_weight: 0.01, disturbance_noise_ratio: 0.2,
+                 global_solver: gauss_newton}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node
