@@ -386,7 +386,10 @@ def speed_range_report(run) -> dict:
     The noise band is 2 sigma of T_m around its 10 s moving average
     before the first set-point change. ``compute``: p50 / p99 / max of the controller's
     ``<controller>/step_time`` (ms) when recorded, and the steps longer than the sample's
-    wall time (``ts_s`` / real-time factor). Writes ``speed_range_<controller>.png``.
+    wall time (``ts_s`` / real-time factor). A controller that left AUTO (tracking: the
+    drive did not follow) sends no more commands: the metrics then take the measured N, and
+    the target ``in_auto_to_the_end`` fails (``commands_end_s`` says when). Writes
+    ``speed_range_<controller>.png``.
     """
     import re
 
@@ -413,11 +416,15 @@ def speed_range_report(run) -> dict:
             changes.append((float(a['t_s']), float(m.group(1))))
     if t_enable is None or not changes:
         raise RuntimeError('speed_range: no enable action or no set-point in the actions')
-    t_end = min(s[t][0][-1] for t in need)
+    # the run ends with the measurements; a controller that left AUTO (tracking) sent its
+    # last command earlier, and from then on N is what the drive did
+    t_end = min(s[t][0][-1] for t in need[:2])
+    t_cmd_end = float(s['drive/screw_speed/command'][0][-1])
     grid = np.arange(t_enable, t_end, 0.1)
     y = _zoh(*s['die/melt_temperature'], grid)
     n = _zoh(*s['drive/screw_speed'], grid)
     u = _zoh(*s['drive/screw_speed/command'], grid)
+    u[grid > t_cmd_end + 1.0] = np.nan
     u = np.where(np.isfinite(u), u, n)
     mem = thesis_ch7_memberships()
     if all(f'scheduler/weight/{k}' in s for k in names):
@@ -458,12 +465,15 @@ def speed_range_report(run) -> dict:
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
+    commands_to_the_end = bool(t_cmd_end >= t_end - 2.0 * (run.controller_period_s or 4.0))
     return {'controller': ctrl, 'noise_band_c': band, **row, 'compute': compute,
+            'commands_end_s': t_cmd_end - t_enable,
             'command_checks': checks['command'], 'actuator_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
                        'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
                        'weight_change': st.weight_change}
                       for st in met.steps],
             'targets_met': {'zero_violations': row['violations'] == 0,
+                            'in_auto_to_the_end': commands_to_the_end,
                             'no_kick_beyond_noise_band':
                                 bool(met.worst_crossing_overshoot_c <= band)}}
