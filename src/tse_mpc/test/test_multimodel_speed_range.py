@@ -153,7 +153,8 @@ def test_report_from_run_series(monkeypatch, tmp_path) -> None:
     monkeypatch.setattr(sr, 'load_run_series', lambda run, topics: series)
     run = types.SimpleNamespace(
         bag_path=tmp_path / 'bag', run_dir=tmp_path, seed=0, figures=[],
-        scenario=types.SimpleNamespace(controller='nmpc', name='speed_range'),
+        scenario=types.SimpleNamespace(controller='nmpc', name='speed_range',
+                                       real_time_factor=20.0),
         actions_done=[{'t_s': 5.0, 'action': 'set nmpc.setpoint.melt_temperature=210.32'},
                       {'t_s': 5.0, 'action': 'call nmpc/enable data=True'},
                       {'t_s': 305.0, 'action': 'set nmpc.setpoint.melt_temperature=208.3'}])
@@ -164,3 +165,13 @@ def test_report_from_run_series(monkeypatch, tmp_path) -> None:
     assert out['targets_met']['zero_violations']
     assert [s['setpoint_c'] for s in out['steps']] == [210.32, 208.3]
     assert run.figures and run.figures[0].is_file()
+    assert out['targets_met']['in_auto_to_the_end'] and out['compute'] == {}
+    # the controller left AUTO at 400 s (tracking): no commands after it; the run is still
+    # reported to its end, on the measured N from then on, and says so
+    cut = t <= 400.0
+    series['drive/screw_speed/command'] = (t[cut], rec.command_rpm[cut])
+    series['nmpc/step_time'] = (t[cut][::40], np.full(cut[::40].sum(), 3.0))
+    out = speed_range_report(run)
+    assert not out['targets_met']['in_auto_to_the_end']
+    assert out['commands_end_s'] == pytest.approx(395.0, abs=0.2)
+    assert out['compute']['n'] == cut[::40].sum() and out['compute']['p99_ms'] == 3.0
