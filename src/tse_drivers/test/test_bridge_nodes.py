@@ -192,8 +192,11 @@ def _check_foreign_episode(ros, pub, sp_topic, make_sampler, foreign, component,
     back_s = time.monotonic() - t_w
     t0, y, t1 = dev.arrays(since=t_w)
     assert y.min() >= commanded - 1e-9 and y.max() <= foreign_value + 1e-9
-    k = int(np.argmax(y >= foreign_value - 1e-9))    # from the foreign value on (no step back)
-    assert y[k] == pytest.approx(foreign_value)
+    # from the highest value the sampler saw on (no step back): the foreign value itself, or
+    # the guard's first step back from it when a command arrived and was served at once
+    # (write on arrival: the foreign value may stay in the device for a few ms only)
+    k = int(np.argmax(y))
+    assert y[k] == pytest.approx(foreign_value, abs=rate * 0.2)
     rate_limited(t0[k:], y[k:], t1[k:], rate, rate * 0.2)
     levels = [lvl for lvl, _ in seen]
     first_error = levels.index(b'\x02')
