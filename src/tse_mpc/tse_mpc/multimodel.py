@@ -32,9 +32,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from tse_mpc.file_fields import load_checked_yaml
 from tse_mpc.memberships import MembershipSettings, RegimeMemberships
 
 __all__ = ['MultimodelError', 'LocalArmax', 'PiTuning', 'Regime', 'MultimodelSpec',
@@ -308,15 +308,7 @@ def load_multimodel(path: str | Path | None = None) -> MultimodelSpec:
     path = Path(path)
     if not path.is_file():
         raise MultimodelError(f'multimodel file not found: {path}')
-    try:
-        with path.open(encoding='utf-8') as fh:
-            doc = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise MultimodelError(f'{path}: not valid YAML: {exc}') from None
-    try:
-        return parse_multimodel(doc)
-    except MultimodelError as exc:
-        raise MultimodelError(f'{path}: {exc}') from None
+    return load_checked_yaml(path, parse_multimodel, MultimodelError)
 
 
 def thesis_ch7_spec() -> MultimodelSpec:
