@@ -17,7 +17,8 @@ from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_I
                                     LAB_RESULT_LABEL, LAB_RESULT_TOPIC, TRUE_MELT_INDEX_TOPIC,
                                     TRUE_VISCOSITY_TOPIC, LabResult)
 from tse_bringup.middleware import configure_middleware
-from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
+from tse_bringup.testing.ros_processes import (NodeSubprocess, TestNode, claim_domain_id,
+                                               wait_until)
 from tse_sim.profile import TOPICS
 
 configure_middleware()
@@ -106,6 +107,45 @@ def test_bad_profile_or_unknown_parameter_is_a_configuration_error(context):
         SimNode(context=context, parameter_overrides=[Parameter('profile', value='nope')])
     with pytest.raises(ParamFileError, match=r"unknown parameter\(s\) \['bogus'\]"):
         SimNode(context=context, parameter_overrides=[Parameter('bogus', value=1.0)])
+
+
+def test_a_plant_step_applies_every_waiting_command_in_order(context):
+    """Commands queued while the simulator is busy reach the plant at its next step.
+
+    No executor spins the node: only the step itself can take them (the executor takes one
+    message per wait, and a simulator behind schedule has its timer ready on every wait).
+    """
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from tse_bringup.qos import COMMAND_QOS
+    from tse_sim.sim_node import SimNode
+    node = SimNode(context=context, parameter_overrides=[Parameter('noise', value=False)])
+    talker = rclpy.create_node('command_burst', context=context)
+    try:
+        pub = talker.create_publisher(Float64, 'feeder/feed_rate/command', COMMAND_QOS)
+        sub = node._command_subs[1]
+        wait_until(lambda: pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0,
+                   10.0, what='command topic matched')
+        sent = [10.0 + 0.01 * i for i in range(80)]      # within COMMAND_QOS depth 100
+        for v in sent:
+            pub.publish(Float64(data=v))
+        held, taken = [], []
+        on_feed = sub.callback
+        sub.callback = lambda msg: (taken.append(msg.data), on_feed(msg))
+        t0 = node.plant.time_s
+
+        def stepped() -> bool:
+            node._step()
+            held.append(node.plant.held_commands.feed_rate_kg_h)
+            return held[-1] == sent[-1]
+        wait_until(stepped, 10.0, what='the last command held')
+        assert taken == sent                              # none dropped, none twice
+        assert np.all(np.diff(held) >= 0.0)               # never an older one after a newer
+        assert node.plant.time_s > t0
+    finally:
+        talker.destroy_node()
+        node.destroy_node()
 
 
 def _clock_s(msg: Clock) -> float:

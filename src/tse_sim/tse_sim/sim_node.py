@@ -8,7 +8,9 @@ Time
     ``_MAX_BURST`` per tick; the rest is dropped and shows as ``late_steps`` in diagnostics),
     and publishes the plant time on ``/clock`` (``rosgraph_msgs/Clock``) after every step.
     Other nodes run with ``use_sim_time``.  Sim time starts at 0 and is 0.1 s at the first
-    sample.  ``start_paused: true`` holds the plant (it then republishes its last sample and
+    sample.  Before every step the node takes every command waiting in its subscriptions
+    (oldest first, the newest wins), so a command reaches the plant at the next step even
+    while the simulator runs behind and its timer is ready on every wait of the executor.  ``start_paused: true`` holds the plant (it then republishes its last sample and
     the clock twice a second of wall time, so a launcher sees the topics); setting it to
     false, live, starts or resumes the run.
 
@@ -92,6 +94,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from tse_bringup.qos import COMMAND_QOS, LATCHED_QOS, MEASUREMENT_PUB_QOS
@@ -230,9 +233,11 @@ class SimNode(TseNode):
         self._events_pub = self.create_publisher(String, 'events', QoSProfile(
             depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
-        self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed,
-                                 COMMAND_QOS)
-        self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed, COMMAND_QOS)
+        self._command_subs = [
+            self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed,
+                                     COMMAND_QOS),
+            self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed,
+                                     COMMAND_QOS)]
         for kind in EVENT_KINDS:
             self.create_service(Trigger, f'~/event/{kind}',
                                 lambda req, res, kind=kind: self._on_event(kind, res))
@@ -282,7 +287,8 @@ class SimNode(TseNode):
                                                    MEASUREMENT_PUB_QOS)
         self._lab_pub = self.create_publisher(Float64MultiArray, LAB_RESULT_TOPIC, LATCHED_QOS)
         self._lab_mi_pub = self.create_publisher(Float64, LAB_MELT_INDEX_TOPIC, LATCHED_QOS)
-        self.create_subscription(Float64, BLEND_COMMAND_TOPIC, self._on_blend, COMMAND_QOS)
+        self._command_subs.append(self.create_subscription(
+            Float64, BLEND_COMMAND_TOPIC, self._on_blend, COMMAND_QOS))
         seed = p['lab.seed'] if p['lab.seed'] >= 0 else [p['seed'], _LAB_STREAM]
         self.lab = LabSampler(p['lab.interval_s'], p['lab.delay_s'], p['lab.container_s'],
                               p['lab.repeatability_pct'], p['lab.viscosity_repeatability_pct'],
@@ -327,7 +333,31 @@ class SimNode(TseNode):
         for _ in range(due):
             self._step()
 
+    def _take_commands(self) -> int:
+        """Take every command waiting in the subscriptions' queues, oldest first; how many.
+
+        The executor takes one message per subscription and wait, and the pacing timer is
+        ready on every wait once the simulator runs behind: commands then queued up and
+        reached the plant ever later (at x50 under load the held speed lagged the command
+        stream by over 13 s of sim time). Taking them before every plant step bounds the
+        delivery delay by one step plus the transport.
+        """
+        n = 0
+        for sub in self._command_subs:
+            while True:
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                except InvalidHandle:       # destroyed while shutting down
+                    got = None
+                if got is None:
+                    break
+                sub.callback(got[0])
+                n += 1
+        return n
+
     def _step(self) -> None:
+        self._take_commands()
         cmd = None
         if (self._new_speed is not None or self._new_feed is not None
                 or self._new_blend is not None):
