@@ -156,6 +156,23 @@ def test_recorder_holds_messages_until_the_clock_starts(tmp_path):
     assert sorted(rows) == [('/a', 5_000, 2.0), ('/a', 5_000, 3.0), ('/b', 5_000, 7.0)]
 
 
+def test_held_messages_go_at_the_clock_start_when_a_later_stamp_comes_first(tmp_path):
+    w = BagWriter(tmp_path / 'b').open()
+    rec = BagRecorder(w, monotonic=FakeClock())
+    a = rec.add_topic('/a', F64)
+    b = rec.add_topic('/b', F64)
+    rec.record(a, f64(1.0), 0)                # the state at sim start, held
+    rec.clock_seen(0)                         # not started yet: ignored
+    rec.clock_seen(100_000_000)               # the clock starts at 0.1 s
+    rec.clock_seen(200_000_000)
+    rec.record(b, f64(9.0), 200_000_000)      # /b's 0.2 s sample is recorded first
+    rec.record(a, f64(2.0), 100_000_000)      # then /a's 0.1 s one
+    rec.close()
+    with AnyReader([tmp_path / 'b']) as r:
+        stamps = [t for c, t, _ in r.messages() if c.topic == '/a']
+    assert stamps == [100_000_000, 100_000_000]    # not 0.2 s then 0.1 s
+
+
 def test_recorder_writes_held_messages_at_zero_when_the_clock_never_started(tmp_path):
     w = BagWriter(tmp_path / 'b').open()
     rec = BagRecorder(w, monotonic=FakeClock())

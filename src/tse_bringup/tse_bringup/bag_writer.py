@@ -498,6 +498,10 @@ class BagRecorder:
     <= 0 means the simulated clock has not started: such a message is held (only the latest
     per topic, the state at sim start) and written with the first positive stamp seen, so the
     bag has no duplicate stamps at its start and no stamp 0 before a clock that starts high.
+    When the caller reports the clock (:meth:`clock_seen`), the held messages are written at
+    the clock's first positive time instead if that is earlier: a message stamped later can
+    be recorded before one stamped earlier of another topic (at x50 the first 0.2 s message
+    came before the 0.1 s ones, and every topic's stamps then went back by 0.1 s).
     """
 
     def __init__(self, writer: BagWriter, *, flush_period_s: float = 0.5,
@@ -510,6 +514,7 @@ class BagRecorder:
         self.counters: list[TopicCounters] = []
         self._sequences: list[SequenceTracker] = []
         self._held: dict[int, bytes | memoryview] = {}
+        self._clock_start_ns: int | None = None
         self.flushes = 0
         self._last_flush = monotonic()
 
@@ -571,7 +576,15 @@ class BagRecorder:
         c.messages += 1
         c.bytes += len(data)
 
+    def clock_seen(self, sim_ns: int) -> None:
+        """The simulated clock showed ``sim_ns`` (ns); its first positive value is kept."""
+        if self._clock_start_ns is None and sim_ns > 0:
+            self._clock_start_ns = int(sim_ns)
+
     def _release(self, stamp_ns: int) -> None:
+        start = self._clock_start_ns
+        if start is not None and 0 < start < stamp_ns:
+            stamp_ns = start
         held, self._held = self._held, {}
         for handle, data in sorted(held.items()):
             self.writer.write(handle, stamp_ns, data)

@@ -484,6 +484,7 @@ class RecorderNode(TseNode):
             if last is not None and sim_ns < last - int(CLOCK_BACK_TOLERANCE_S * 1e9):
                 self._clock_went_back(last, sim_ns)
             self._last_clock_ns = sim_ns
+            self.recorder.clock_seen(sim_ns)
             if stamper is not None:
                 stamper.clock(info.get('source_timestamp') or time.time_ns(), sim_ns)
             if handle is not None:
