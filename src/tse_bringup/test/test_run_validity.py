@@ -220,3 +220,58 @@ def test_sim_final_from_log(tmp_path):
                    'measurements 118378; counters {}\n')
     assert sim_final_from_log(log) == (910.6, 118378)
     assert sim_final_from_log(tmp_path / 'none.log') is None
+
+
+def test_command_delivery_measures_how_late_the_plant_held_each_command():
+    from tse_bringup.run_validity import DELIVERY_LIMIT_S, command_delivery_check
+    held_t = np.round(np.arange(1, 201) * 0.1, 1)            # one read-back per plant step
+    cmd_t = np.array([1.0, 2.0, 2.02, 5.0, 5.0, 9.0])
+    cmd_v = np.array([141.0, 142.0, 142.5, 143.0, 143.0, 144.0])
+
+    def held_after(delays):
+        v = np.full(held_t.size, 140.0)
+        for t, x, d in zip(cmd_t, cmd_v, delays):
+            v[held_t >= t + d - 1e-9] = x
+        return v
+    # applied at the next step; 142.0 overtaken within its step; 143.0 sent twice
+    ok = command_delivery_check('drive/screw_speed', cmd_t, cmd_v, held_t,
+                                held_after([0.1, 0.1, 0.08, 0.1, 0.1, 0.1]))
+    assert ok.passed, ok.describe()
+    assert ok.figures['coalesced'] == 1 and ok.figures['unmatched'] == 0
+    assert ok.figures['held_changes'] == 4 and ok.figures['delay_max_s'] == pytest.approx(0.1)
+    # the last command reached the plant 3 s late: the run did not test the loop it claims
+    late = command_delivery_check('drive/screw_speed', cmd_t, cmd_v, held_t,
+                                  held_after([0.1, 0.1, 0.08, 0.1, 0.1, 3.0]))
+    assert late.passed is False and late.figures['late'] == 1
+    assert late.figures['delay_max_s'] == pytest.approx(3.0) and 3.0 > DELIVERY_LIMIT_S
+    # a clamp of the plant explains a held value no command had
+    clamped = held_after([0.1, 0.1, 0.08, 0.1, 0.1, 0.1])
+    clamped[held_t >= 9.1] = 300.0
+    c = command_delivery_check('drive/screw_speed', cmd_t, cmd_v, held_t, clamped)
+    assert c.figures['unmatched'] == 1 and c.figures['coalesced'] == 2
+    # nothing commanded: nothing to deliver
+    none = command_delivery_check('feeder/feed_rate', [], [], held_t, np.full(held_t.size, 6.0))
+    assert none.passed is True
+
+
+def test_a_backlogged_simulator_fails_command_delivery_in_the_bag(tmp_path):
+    def bag(delay_s, path):
+        w = BagWriter(path, fsync=False).open()
+        cmd = w.add_topic(f'{NS}/drive/screw_speed/command', F64)
+        held = w.add_topic(f'{NS}/drive/screw_speed/setpoint', F64)
+        value = 140.0
+        for k in range(1, 1001):
+            t = k / 10
+            if k % 40 == 0:                               # a command every 4 s
+                w.write(cmd, round(t * S), f64(140.0 + k / 40))
+            sent = (k - round(delay_s * 10)) // 40 * 40
+            if sent >= 40:
+                value = 140.0 + sent / 40
+            w.write(held, round(t * S), f64(value))
+        w.close()
+        return path
+    for delay, ok in ((0.1, True), (12.0, False)):
+        checks = check_run_bag(bag(delay, tmp_path / f'd{delay}'), NS, has_simulator=True)
+        d = checks.as_dict()['command_delivery drive/screw_speed']
+        assert d['passed'] is ok, d
+        assert d['figures']['delay_max_s'] == pytest.approx(delay)

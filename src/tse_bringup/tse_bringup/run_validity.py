@@ -26,6 +26,11 @@ simulator and the runner report) and say pass or fail with their figures:
 ``stamp_order``
     No measurement topic's stamps go backwards in write order and the recorder marked no clock
     discontinuity (two episodes in one bag).
+``command_delivery <actuator>``
+    Every change of the set-point the simulated actuator holds (its read-back topic) against
+    the command it came from (the command topic, stamped with its publication time): how long
+    after publication the plant applied it, and how many command changes never showed (a
+    newer one arrived in the same plant step).
 
 Each threshold is a module constant with the reason next to it. No ROS import.
 """
@@ -47,7 +52,8 @@ __all__ = ['Check', 'RunChecks', 'MEASUREMENT_TOPICS', 'STEP_COUNT_TOLERANCE',
            'REPEATED_STAMP_RUN', 'RECORDED_LOSS_TOLERANCE', 'END_TOLERANCE_S',
            'SHUTDOWN_WALL_S', 'controller_steps_check', 'sampling_check',
            'published_vs_recorded_check', 'recorder_lost_check', 'recorder_end_check',
-           'stamp_order_check', 'sim_final_from_log', 'check_run_bag']
+           'DELIVERY_LIMIT_S', 'ACTUATOR_TOPICS', 'stamp_order_check', 'command_delivery_check',
+           'sim_final_from_log', 'check_run_bag']
 
 # The simulator's measurement topics (tse_sim.plant.measurement_topics, relative), 10 Hz each.
 MEASUREMENT_TOPICS = (
@@ -82,6 +88,13 @@ END_TOLERANCE_S = 1.0
 # SIGINT reaches the simulator and the recorder together; the simulator may run on for up to
 # this much wall time before its handler runs (times the real-time factor in sim time).
 SHUTDOWN_WALL_S = 0.5
+# The simulator applies a command at its next 0.1 s step; transport adds some ms of wall time
+# (0.5 s of sim time at 50x for 10 ms). A command applied 1 s (10 plant steps) late lengthened
+# the loop's dead time beyond the plant's: the run no longer tests the controller on the plant.
+DELIVERY_LIMIT_S = 1.0
+# The actuators of the simulator: command topic and the read-back of the set-point it holds.
+ACTUATOR_TOPICS = (('drive/screw_speed/command', 'drive/screw_speed/setpoint'),
+                   ('feeder/feed_rate/command', 'feeder/feed_rate/setpoint'))
 
 
 @dataclass(frozen=True)
@@ -272,6 +285,65 @@ def stamp_order_check(reversals: Mapping[str, Any], discontinuities: int) -> Che
                  'a restarted clock interleaves two episodes in one bag')
 
 
+def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.ndarray,
+                           held_t_s: np.ndarray, held_v: np.ndarray,
+                           limit_s: float = DELIVERY_LIMIT_S) -> Check:
+    """How late the plant applied each command (sim time, s), from the bag's two streams.
+
+    Parameters
+    ----------
+    name : str
+        Actuator, for the check's name (``drive/screw_speed``).
+    command_t_s, command_v : ndarray
+        The command topic: publication stamps (s of sim time) and values, in time order.
+    held_t_s, held_v : ndarray
+        The read-back of the set-point the actuator holds, one per plant step.
+    limit_s : float
+        Largest delay of a passing run.
+
+    Every change of the held value is matched with the latest command of that value published
+    at or before it (exact: the simulator holds the double it received); its delay is the
+    difference of the stamps. A change no command explains (a clamp of an out-of-range
+    command) is counted as unmatched, a change of the command stream never held as
+    coalesced (a newer command reached the same step). Fails when a delay exceeds
+    ``limit_s``; passes with no command at all (nothing to deliver).
+    """
+    ct = np.asarray(command_t_s, dtype=float)
+    cv = np.asarray(command_v, dtype=float)
+    ht = np.asarray(held_t_s, dtype=float)
+    hv = np.asarray(held_v, dtype=float)
+    thr = f'every command held within {limit_s:g} s of sim time of its publication'
+    why = ('the simulator applies a command at its next 0.1 s step; a later one lengthens the '
+           "loop's dead time beyond the plant's")
+    if ct.size == 0 or hv.size < 2:
+        return Check(f'command_delivery {name}', True if ct.size == 0 else None,
+                     {'commands': int(ct.size), 'held_changes': 0}, thr,
+                     why if ct.size == 0 else 'no read-back of the held set-point in the bag')
+    change = np.flatnonzero(np.diff(hv) != 0.0) + 1
+    delays: list[float] = []
+    unmatched = 0
+    for i in change:
+        same = np.flatnonzero((cv == hv[i]) & (ct <= ht[i] + 1e-9))
+        if same.size == 0:
+            unmatched += 1
+            continue
+        delays.append(float(ht[i] - ct[same[-1]]))
+    new_values = np.concatenate(([True], np.diff(cv) != 0.0))
+    held_set = set(hv[change].tolist()) | {float(hv[0])}
+    coalesced = int(sum(1 for v in cv[new_values] if float(v) not in held_set))
+    d = np.asarray(delays)
+    figures: dict[str, Any] = {
+        'commands': int(ct.size), 'command_changes': int(new_values.sum()),
+        'held_changes': int(change.size), 'coalesced': coalesced, 'unmatched': unmatched}
+    if d.size:
+        figures.update({'delay_p50_s': _round(float(np.percentile(d, 50))),
+                        'delay_p99_s': _round(float(np.percentile(d, 99))),
+                        'delay_max_s': _round(float(d.max())),
+                        'late': int((d > limit_s).sum())})
+    ok = not d.size or float(d.max()) <= limit_s
+    return Check(f'command_delivery {name}', bool(ok), figures, thr, why)
+
+
 _SIM_FINAL = re.compile(r'stopping at sim time ([0-9.]+) s; published measurements (\d+)')
 
 
@@ -360,6 +432,7 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
             out.checks.append(controller_steps_check(t, start, end, period, found[1]))
     if not has_simulator:
         return out
+    out.checks.extend(_delivery_checks(bag_path, namespace))
     if start is None or end is None or end <= start:
         out.checks.append(Check('sampling', False, {'topics_with_samples': len(present)},
                                 'samples on every measurement topic',
@@ -394,3 +467,18 @@ def check_run_bag(bag_path: str | Path, namespace: str, *, run_start_s: float | 
     n_jumps = sum(len(v[0]) for v in jumps.values())
     out.checks.append(stamp_order_check(reversals, n_jumps))
     return out
+
+
+def _delivery_checks(bag_path: str | Path, namespace: str) -> list[Check]:
+    """``command_delivery`` of each simulated actuator whose read-back the bag holds."""
+    pairs = [(_abs(namespace, c), _abs(namespace, h)) for c, h in ACTUATOR_TOPICS]
+    streams = read_bag_series(bag_path, [t for pair in pairs for t in pair])
+    checks = []
+    for (cmd, held), (rel, _) in zip(pairs, ACTUATOR_TOPICS):
+        if held not in streams:
+            continue
+        ct, cv = streams.get(cmd, (np.zeros(0, dtype=np.int64), np.zeros(0)))
+        ht, hv = streams[held]
+        checks.append(command_delivery_check(rel.rsplit('/', 1)[0], ct * 1e-9, cv,
+                                             ht * 1e-9, hv))
+    return checks
