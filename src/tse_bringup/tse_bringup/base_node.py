@@ -28,7 +28,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-__all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status']
+__all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status',
+           'realtime_priority_spec']
 
 
 class DiagLevel:
@@ -160,6 +161,16 @@ class ParamSpec:
         if self.validator is not None:
             return self.validator(value)
         return None
+
+
+def realtime_priority_spec(threads: str = 'the thread that runs the control steps'
+                           ) -> ParamSpec:
+    """The read-only ``realtime_priority`` parameter (:meth:`TseNode.apply_realtime_priority`);
+    ``threads`` says which threads it schedules."""
+    from tse_bringup.realtime import MAX_PRIORITY
+    return ParamSpec('realtime_priority', 0, f'SCHED_FIFO priority of {threads} (0: normal '
+                     'scheduling; needs CAP_SYS_NICE or an rtprio limit, else a warning and '
+                     'normal scheduling)', '', 0, MAX_PRIORITY, read_only=True)
 
 
 def diag_status(name: str, level: int, message: str, hardware_id: str = '',
@@ -348,6 +359,22 @@ class TseNode(Node):
     def episode_active(self, key: str) -> bool:
         """Whether ``key`` has an open episode."""
         return key in self._once.active
+
+    def apply_realtime_priority(self) -> Any:
+        """Schedule the calling (executor) thread by the ``realtime_priority`` parameter.
+
+        Call at the end of the constructor, which runs on the executor thread. Logs what was
+        granted, or why not (the node runs on at the normal policy); returns the
+        :class:`~tse_bringup.realtime.SchedulingOutcome`, also kept as :attr:`scheduling`.
+        """
+        from tse_bringup.realtime import set_thread_priority
+        outcome = set_thread_priority(self.params['realtime_priority'])
+        self.scheduling = outcome
+        if outcome.refused:
+            self.get_logger().warn(outcome.message)
+        elif outcome.realtime:
+            self.get_logger().info(outcome.message)
+        return outcome
 
     # -- diagnostics ------------------------------------------------------------------------
     def diagnostics(self) -> list[DiagnosticStatus]:

@@ -300,6 +300,55 @@ def test_bridges_declare_write_on_command_and_pass_it_to_their_links(ros, shared
         feeder.destroy_node()
 
 
+def _policy(native_id: int) -> tuple[int, int]:
+    """(policy, rt priority) of a thread of this process: 0 SCHED_OTHER, 1 SCHED_FIFO."""
+    fields = Path(f'/proc/self/task/{native_id}/stat').read_text().rsplit(')', 1)[1].split()
+    return int(fields[38]), int(fields[37])        # stat fields 41 and 40
+
+
+def _can_fifo() -> bool:
+    import os
+    import threading
+    got = []
+
+    def probe():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            got.append(True)
+        except OSError:
+            got.append(False)
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return got[0]
+
+
+@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
+def test_realtime_priority_schedules_the_io_thread_and_the_command_thread(ros, shared_plc):
+    import threading
+    built = {}
+
+    def build():            # on its own thread: the node schedules the thread that builds it
+        built['node'] = PlcBridgeNode(context=ros.context, namespace='/tse', cli_args=[
+            '--ros-args', '-p', f'url:={shared_plc.url}', '-p', 'realtime_priority:=12'])
+        built['policy'] = _policy(threading.get_native_id())
+    t = threading.Thread(target=build)
+    t.start()
+    t.join(30.0)
+    node = built['node']
+    try:
+        assert built['policy'] == (1, 12)                         # the command thread
+        assert node.link.io_scheduling.realtime
+        assert _policy(node.link._thread._thread.native_id) == (1, 12)   # the I/O thread
+        assert _policy(threading.get_native_id()) == (0, 0)       # nothing else
+        d = node.describe_parameter('realtime_priority')
+        assert d.read_only and 'SCHED_FIFO' in d.description
+        assert node.set_parameters([Parameter('realtime_priority', value=20)])[0].successful \
+            is False
+    finally:
+        node.destroy_node()
+
+
 def test_plc_bridge_writes_a_command_on_arrival(ros, shared_plc):
     """command_period_s 1 s: a command published 0.3 s after a cycle is in the tag within
     0.25 s (the next cycle is 0.7 s away)."""

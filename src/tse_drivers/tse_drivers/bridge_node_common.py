@@ -19,7 +19,7 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
 from tse_drivers.backoff import BackoffSettings
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict
@@ -45,6 +45,7 @@ COMMAND_WAKE_SPECS = (
     ParamSpec('min_command_interval_s', 0.02, 'shortest time between two on-arrival command '
               'services; commands arriving faster are coalesced (the latest wins)', 's',
               0.001, 1.0, read_only=True),
+    realtime_priority_spec('the I/O thread and of the thread that takes the commands'),
 )
 
 
@@ -288,7 +289,14 @@ class BridgeNode(SetupNode):
             self.create_subscription(Float64, topic, partial(self._on_command, topic), 10)
         self._stale_timer = self.create_timer(
             0.1, self._check_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.link.set_io_priority(self.params['realtime_priority'])
         self.link.start()
+        io = self.link.io_scheduling
+        if io is not None and io.refused:
+            self.get_logger().warn(f'I/O thread: {io.message}')
+        elif io is not None and io.realtime:
+            self.get_logger().info(f'I/O thread: {io.message}')
+        self.apply_realtime_priority()
 
     def _publish(self, s: Sample) -> None:
         self._pubs[s.topic].publish(Float64(data=s.value))

@@ -6,6 +6,8 @@ ramped commands within bounds and rate, stale T_m hold, wrongly labelled weights
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,12 @@ class FakePlant:
         self.w.publish(msg)
 
 
+def _thread_policy(pid: int, tid: int) -> tuple[int, int]:
+    """(policy, rt priority) of one thread from /proc: 0 SCHED_OTHER, 1 SCHED_FIFO."""
+    fields = Path(f'/proc/{pid}/task/{tid}/stat').read_text().rsplit(')', 1)[1].split()
+    return int(fields[38]), int(fields[37])        # stat fields 41 and 40
+
+
 def _status(diags: list, name: str):
     for arr in reversed(diags):
         for st in arr.status:
@@ -74,6 +82,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     if kind == 'nmpc_global':
         # its horizon must cover the local time constants (about 50 s): 300 s at 1 s
         params.update(variant='global', ts_s=1.0, horizon=300, control_horizon=6)
+        params['realtime_priority'] = 10       # the control thread under SCHED_FIFO
     proc = NodeSubprocess(module, domain, namespace=NS, params=params)
     client = TestNode(domain)
     plant = FakePlant(client)
@@ -84,6 +93,17 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     fqn = f'{NS}/{name}'
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
+        if 'realtime_priority' in params:
+            # the main thread (which runs the executor) only; a refusal is a warning
+            policy, priority = _thread_policy(proc.pid, proc.pid)
+            if 'refused' in proc.output():
+                assert policy == 0, proc.output()
+            else:
+                assert (policy, priority) == (1, 10)          # SCHED_FIFO, 10
+                others = [_thread_policy(proc.pid, int(t.name))[0]
+                          for t in Path(f'/proc/{proc.pid}/task').iterdir()
+                          if int(t.name) != proc.pid]
+                assert others and all(p == 0 for p in others)   # DDS threads: SCHED_OTHER
         res = None
 
         def enabled() -> bool:

@@ -65,7 +65,7 @@ import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import SetBool, Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import (FEED_RATE, SCREW_SPEED, ActuatorChannel, actuator_specs,
@@ -88,7 +88,7 @@ ACTUATORS = (SCREW_SPEED, FEED_RATE)
 
 def common_specs() -> list[ParamSpec]:
     """Parameters shared by the ``mpc`` and ``pi_controller`` nodes."""
-    return actuator_specs(ACTUATORS) + [
+    return actuator_specs(ACTUATORS) + [realtime_priority_spec(),
         ParamSpec('model_file', 'thesis_ch6', "tse-model/1 file ('thesis_ch6' or a path)",
                   read_only=True),
         ParamSpec('ts_s', 1.0, 'controller sample time (ROS time)', 's', 0.05, 60.0,
@@ -181,6 +181,7 @@ class ControllerNodeBase(TseNode):
         self.last_move: ControlMove | None = None
         self.steps = 0
         self._timer = self.create_timer(p['ts_s'], self._on_step)
+        self.apply_realtime_priority()
 
     # -- subclass interface -----------------------------------------------------------------
     def make_controller(self, p: dict[str, Any]):

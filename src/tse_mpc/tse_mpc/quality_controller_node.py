@@ -44,7 +44,7 @@ from typing import Any
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
 from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, MELT_INDEX_TOPIC,
                                     QUALITY_STATUS_TOPIC, SOFT_SENSOR_STATUS_TOPIC)
 from tse_bringup.node_main import run_node
@@ -66,7 +66,7 @@ PROGRESS_TOPIC = 'quality/grade_change/progress'
 
 
 def _specs() -> list[ParamSpec]:
-    return [
+    return [realtime_priority_spec(),
         ParamSpec('setpoint.melt_index', 1.83, 'melt-index set-point at the die (must lie '
                   'within what the blend reaches: 1.2-4.9 with the default model and bounds)',
                   'g/10 min', 0.1, 100.0),
@@ -183,6 +183,7 @@ class QualityControllerNode(TseNode):
             f'set-point {self.controller.setpoint:g} g/10 min, '
             f'{"auto" if p["start_auto"] else "manual"} start')
         self._timer = self.create_timer(p['ts_s'], self._on_step)
+        self.apply_realtime_priority()
 
     # -- parameters -------------------------------------------------------------------------
     def validate_parameters(self, proposed: dict[str, Any]) -> str | None:

@@ -1,0 +1,68 @@
+"""Real-time scheduling of a control thread (tse_bringup.realtime), on threads of this process
+so that the test runner keeps its own policy."""
+from __future__ import annotations
+
+import gc
+import os
+import threading
+
+import pytest
+
+from tse_bringup.realtime import MAX_PRIORITY, set_thread_priority
+
+
+def _in_thread(fn):
+    out = {}
+
+    def run():
+        out['outcome'] = fn()
+        out['policy'] = os.sched_getscheduler(0)
+        out['priority'] = os.sched_getparam(0).sched_priority
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(10.0)
+    return out
+
+
+def _can_fifo() -> bool:
+    got = _in_thread(lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1)))
+    return got.get('policy') == os.SCHED_FIFO
+
+
+def test_zero_leaves_the_thread_at_the_normal_policy():
+    got = _in_thread(lambda: set_thread_priority(0, freeze_gc=False))
+    assert got['policy'] == os.SCHED_OTHER
+    assert not got['outcome'].realtime and not got['outcome'].refused
+
+
+@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
+def test_a_priority_puts_only_the_calling_thread_under_sched_fifo():
+    got = _in_thread(lambda: set_thread_priority(20, freeze_gc=False))
+    assert got['outcome'].realtime and got['outcome'].priority == 20
+    assert (got['policy'], got['priority']) == (os.SCHED_FIFO, 20)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER          # this thread untouched
+
+
+def test_a_refusal_is_reported_and_the_thread_runs_on(monkeypatch):
+    # a mock for what this machine (root, CAP_SYS_NICE) cannot show: a user without the right
+    def refuse(*_):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
+    out = set_thread_priority(50, freeze_gc=False)
+    assert out.refused and not out.realtime
+    assert 'CAP_SYS_NICE' in out.message and 'normal scheduling' in out.message
+
+
+@pytest.mark.parametrize('bad', [-1, MAX_PRIORITY + 1])
+def test_a_priority_outside_the_range_is_refused_with_the_range(bad):
+    with pytest.raises(ValueError, match=r'\[0, 98\]'):
+        set_thread_priority(bad, freeze_gc=False)
+
+
+def test_start_up_objects_are_frozen_out_of_the_collector():
+    gc.unfreeze()
+    try:
+        set_thread_priority(0)
+        assert gc.get_freeze_count() > 1000
+    finally:
+        gc.unfreeze()

@@ -1,0 +1,75 @@
+"""Scheduling of a controller's executor thread: real-time priority, no start-up garbage scans.
+
+On two cores a controller step shares the processor with the simulator, the filters, the
+recorder and whatever else runs: the global n-MPC's step took 3.22 ms p99 in the pure loop and
+34 ms p99 inside the graph at 20x, the difference being time spent preempted. A control
+thread on a real line runs at a real-time priority for the same reason (ros2_control's
+controller manager asks for ``SCHED_FIFO`` 50); ``realtime_priority`` asks for it here, for
+the thread that runs the node's timers (the executor thread, which builds the node). The DDS
+threads started before keep the normal policy.
+
+A refusal (no ``CAP_SYS_NICE``, no ``rtprio`` limit) is reported and the node runs on at the
+normal policy: a controller must not refuse to start for want of a priority.
+
+Plain module (no ROS import).
+"""
+from __future__ import annotations
+
+import gc
+import os
+from dataclasses import dataclass
+
+__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority']
+
+# 99 is left to the kernel's own watchdog threads; a controller below them.
+MAX_PRIORITY = 98
+
+
+@dataclass(frozen=True)
+class SchedulingOutcome:
+    """What :func:`set_thread_priority` got: the policy in force and why."""
+
+    realtime: bool
+    priority: int
+    message: str
+    refused: bool = False
+
+
+def set_thread_priority(priority: int, *, freeze_gc: bool = True) -> SchedulingOutcome:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (0: leave it as it is).
+
+    Parameters
+    ----------
+    priority : int
+        1..:data:`MAX_PRIORITY` for ``SCHED_FIFO``; 0 keeps the normal policy.
+    freeze_gc : bool
+        Move every object alive now (modules, models, the node) out of the cyclic garbage
+        collector's reach (:func:`gc.freeze`): a full collection then scans only what the
+        steps allocate, not the whole start-up heap.
+
+    Returns
+    -------
+    SchedulingOutcome
+        ``refused`` True when the system said no (the thread keeps its policy).
+    """
+    p = int(priority)
+    if not 0 <= p <= MAX_PRIORITY:
+        raise ValueError(f'realtime_priority: must be in [0, {MAX_PRIORITY}], got {priority!r}')
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+    if p == 0:
+        return SchedulingOutcome(False, 0, 'normal scheduling (realtime_priority 0)')
+    if not hasattr(os, 'sched_setscheduler'):
+        return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} not available on this system: '
+                                 'normal scheduling', refused=True)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))   # 0: the calling thread
+    except PermissionError:
+        return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} refused (needs CAP_SYS_NICE or an '
+                                 "'rtprio' limit for this user): normal scheduling",
+                                 refused=True)
+    except OSError as exc:
+        return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} refused ({exc}): normal '
+                                 'scheduling', refused=True)
+    return SchedulingOutcome(True, p, f'SCHED_FIFO priority {p} for the executor thread')
