@@ -51,7 +51,15 @@ the window (sampled from ``/proc/loadavg`` every 0.5 s) are reported with the fi
 Targets: added latency p99 < 20 ms at 10 Hz, CPU < 10 % of one core per bridge; sensor ->
 actuator p99 < 10 ms through each bridge (issue: "at load 3").
 
-Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20] [--busy N] [--results-dir DIR]``
+``--realtime-priority P`` sets the bridges' ``realtime_priority`` (their I/O thread and the
+thread that takes the commands under ``SCHED_FIFO`` P) and puts the bench's device thread and
+its controller thread at the same priority: in production the devices are hardware that the
+computer's load does not slow, and the controller node has its own ``realtime_priority``.
+The busy loops stay at the normal policy. Without it (0, the default) every thread competes
+with the busy loops on equal terms.
+
+Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20] [--busy N]
+[--realtime-priority P] [--results-dir DIR]``
 
 With ``--results-dir docs/results`` it also writes ``drivers.md`` and ``drivers.json`` there
 (:mod:`tse_bringup.results_page`).
@@ -73,6 +81,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from tse_bringup.realtime import set_thread_priority
 from tse_bringup.results_page import ResultsPage
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
 from tse_drivers.loop_thread import LoopThread
@@ -201,10 +210,10 @@ class RunQueueSampler:
 class Devices:
     """OPC UA + Modbus TCP devices updated at 10 Hz, with send-time and write records."""
 
-    def __init__(self) -> None:
+    def __init__(self, priority: int = 0) -> None:
         self.table = load_tag_table()
         self.rmap = load_register_map()
-        self.loop = LoopThread('bench_devices')
+        self.loop = LoopThread('bench_devices', priority)
         self.plc = TagServer(self.table, TagServerSettings(port=free_tcp_port()))
         self.feeder = RegisterServer(self.rmap, RegisterServerSettings(port=free_tcp_port()),
                                      on_write=self._feeder_written)
@@ -362,9 +371,14 @@ def main(argv: list[str] | None = None) -> int:
                          '3 for "load 3" on 2 cores (default 0)')
     ap.add_argument('--results-dir', default='',
                     help="write drivers.md/.json here (e.g. docs/results; '' = do not)")
+    ap.add_argument('--realtime-priority', type=int, default=0, metavar='P',
+                    help='SCHED_FIFO priority of the bridges (their realtime_priority), of '
+                         "the bench's devices and of its controller (default 0: none)")
     a = ap.parse_args(argv)
     if a.busy < 0:
         ap.error(f'--busy must be >= 0, got {a.busy}')
+    if not 0 <= a.realtime_priority <= 98:
+        ap.error(f'--realtime-priority must be in [0, 98], got {a.realtime_priority}')
     page = ResultsPage(
         'drivers', 'Field bridges: added latency, sensor → actuator and CPU at 10 Hz',
         note=f'One run of {a.seconds:g} s with {a.busy} busy-loop process(es) beside it: the '
@@ -385,12 +399,16 @@ def main(argv: list[str] | None = None) -> int:
              'write on arrival (write_on_command, at most every min_command_interval_s = '
              '0.02 s) besides their 0.1 s cycle. CPU: bridge process user+system time over '
              'the window, % of one core. Targets: added latency p99 < 20 ms, CPU < 10 % of '
-             'one core per bridge, sensor → actuator p99 < 10 ms (issue, at load 3).')
+             'one core per bridge, sensor → actuator p99 < 10 ms (issue, at load 3). '
+             'Realtime priority P > 0: the bridges run with realtime_priority P (I/O and '
+             'command threads under SCHED_FIFO), the bench\'s devices (hardware in '
+             'production) and controller thread at P too; the busy loops at the normal '
+             'policy.')
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
     sampler = RunQueueSampler()
-    dev = Devices()
+    dev = Devices(a.realtime_priority)
     # (arrival, value, command index c, command publish time) per sample in the window
     arrivals: dict[str, list[tuple[float, float, int, float]]] = {'plc': [], 'feeder': []}
     with contextlib.ExitStack() as stack:
@@ -401,11 +419,13 @@ def main(argv: list[str] | None = None) -> int:
         stack.callback(lease.release)
         d = lease.domain_id
         plc = NodeSubprocess('tse_drivers.plc_bridge_node', d, namespace='/tse',
-                             params={'url': dev.plc.url, 'command_mode': 'remote'})
+                             params={'url': dev.plc.url, 'command_mode': 'remote',
+                                     'realtime_priority': a.realtime_priority})
         stack.callback(plc.stop)
         feeder = NodeSubprocess('tse_drivers.feeder_bridge_node', d, namespace='/tse',
                                 params={'port': dev.feeder.settings.port,
-                                        'command_mode': 'remote'})
+                                        'command_mode': 'remote',
+                                        'realtime_priority': a.realtime_priority})
         stack.callback(feeder.stop)
         tn = TestNode(d, name='bench_drivers')
         stack.callback(tn.close)
@@ -430,6 +450,11 @@ def main(argv: list[str] | None = None) -> int:
         tn.node.create_subscription(Float64, '/tse/feeder/feed_rate',
                                     lambda m: controller('feeder', m), 1000)
         diags = tn.subscribe(DiagnosticArray, '/diagnostics')
+        # only now, after every process was started (a child inherits the policy) and the
+        # test node's DDS threads exist: this thread runs the controller
+        controller_scheduling = set_thread_priority(a.realtime_priority, freeze_gc=False)
+        if controller_scheduling.refused:
+            print(f'bench_drivers: controller thread: {controller_scheduling.message}')
 
         def commands_arrive() -> bool:
             with dev.lock:
@@ -506,11 +531,14 @@ def main(argv: list[str] | None = None) -> int:
         return '-'
 
     print(f'bench_drivers: {a.seconds:.0f} s at 10 Hz on {os.cpu_count()} cores, '
-          f'load average {os.getloadavg()[0]:.2f}; {a.busy} busy-loop process(es); during '
+          f'load average {os.getloadavg()[0]:.2f}; {a.busy} busy-loop process(es); '
+          f'realtime priority {a.realtime_priority} (bench controller: '
+          f'{controller_scheduling.message}); during '
           f'the window: 1-min load average {load_window:.2f} at its end, {run_queue:.1f} other '
           'runnable tasks (mean)')
     lat_rows, s2a_rows, cpu_rows = [], [], []
-    data = {'seconds': a.seconds, 'busy': a.busy, 'load_average_1min_window_end': load_window,
+    data = {'seconds': a.seconds, 'busy': a.busy, 'realtime_priority': a.realtime_priority,
+            'load_average_1min_window_end': load_window,
             'runnable_tasks_mean': run_queue, 'bridges': {}}
 
     def cells(s: dict | None) -> list[str]:
@@ -565,9 +593,12 @@ def main(argv: list[str] | None = None) -> int:
             'latency_target_met': bool(lat_ok), 'cpu_target_met': bool(cpu_ok),
             'sensor_to_actuator_target_met': bool(s2a_ok)}
     if a.results_dir:
-        page.table(['busy-loop processes', '1-min load average at the window\'s end',
+        page.table(['busy-loop processes', 'realtime priority (bridges, devices, controller)',
+                    '1-min load average at the window\'s end',
                     'other runnable tasks during the window (mean)'],
-                   [[str(a.busy), f'{load_window:.2f}', f'{run_queue:.1f}']],
+                   [[str(a.busy), str(a.realtime_priority) if controller_scheduling.realtime
+                     else f'{a.realtime_priority} ({controller_scheduling.message})',
+                     f'{load_window:.2f}', f'{run_queue:.1f}']],
                    caption='Load during the window.')
         page.table(['bridge', 'latency', 'n', 'p50 ms', 'p99 ms', 'max ms',
                     'target p99 < 20 ms'], lat_rows, caption='Latency.')

@@ -30,6 +30,7 @@ PNGs next to them (``multimodel_speed_range_overview.png``, ``multimodel_speed_r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -149,7 +150,8 @@ def global_settings(args: argparse.Namespace) -> dict:
     ``--global-set key=value`` overrides one (keys of :class:`NmpcSettings`)."""
     graph = GraphDescription.load(GLOBAL_GRAPH)
     node = next(n for n in graph.nodes if n.module == 'tse_mpc.nmpc_node')
-    params = {k: v for k, v in node.parameters.items() if k != 'variant'}
+    fields = {f.name for f in dataclasses.fields(NmpcSettings)}
+    params = {k: v for k, v in node.parameters.items() if k in fields and k != 'variant'}
     return {**params, **_key_values(args.global_set)}
 
 
