@@ -66,3 +66,27 @@ def test_start_up_objects_are_frozen_out_of_the_collector():
         assert gc.get_freeze_count() > 1000
     finally:
         gc.unfreeze()
+
+
+@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
+def test_whole_process_reaches_threads_started_before_and_after():
+    import subprocess
+    import sys
+    code = (
+        'import os, threading, time\n'
+        'from tse_bringup.realtime import set_thread_priority\n'
+        'ev = threading.Event()\n'
+        'before = threading.Thread(target=ev.wait); before.start()\n'
+        'out = set_thread_priority(7, freeze_gc=False, whole_process=True)\n'
+        'after = threading.Thread(target=ev.wait); after.start()\n'
+        'pol = set()\n'
+        'for t in os.listdir("/proc/self/task"):\n'
+        '    f = open(f"/proc/self/task/{t}/stat").read().rsplit(")", 1)[1].split()\n'
+        '    pol.add((int(f[38]), int(f[37])))\n'
+        'ev.set(); print(len(os.listdir("/proc/self/task")), sorted(pol), out.message)\n')
+    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    n, _, rest = res.stdout.partition(' ')
+    assert int(n) >= 3 and rest.startswith('[(1, 7)]'), res.stdout     # all SCHED_FIFO 7
+    assert 'threads of the process' in rest

@@ -168,7 +168,8 @@ def realtime_priority_spec(threads: str = 'the thread that runs the control step
     """The read-only ``realtime_priority`` parameter (:meth:`TseNode.apply_realtime_priority`);
     ``threads`` says which threads it schedules."""
     from tse_bringup.realtime import MAX_PRIORITY
-    return ParamSpec('realtime_priority', 0, f'SCHED_FIFO priority of {threads} (0: normal '
+    return ParamSpec('realtime_priority', 0, f'SCHED_FIFO priority of {threads} and of the '
+                     'middleware threads of the process (0: normal '
                      'scheduling; needs CAP_SYS_NICE or an rtprio limit, else a warning and '
                      'normal scheduling)', '', 0, MAX_PRIORITY, read_only=True)
 
@@ -361,14 +362,15 @@ class TseNode(Node):
         return key in self._once.active
 
     def apply_realtime_priority(self) -> Any:
-        """Schedule the calling (executor) thread by the ``realtime_priority`` parameter.
+        """Schedule every thread of the process by the ``realtime_priority`` parameter.
 
-        Call at the end of the constructor, which runs on the executor thread. Logs what was
-        granted, or why not (the node runs on at the normal policy); returns the
+        Call at the end of the constructor: the executor thread (which builds the node) and
+        the middleware's threads exist by then. Logs what was granted, or why not (the node
+        runs on at the normal policy); returns the
         :class:`~tse_bringup.realtime.SchedulingOutcome`, also kept as :attr:`scheduling`.
         """
         from tse_bringup.realtime import set_thread_priority
-        outcome = set_thread_priority(self.params['realtime_priority'])
+        outcome = set_thread_priority(self.params['realtime_priority'], whole_process=True)
         self.scheduling = outcome
         if outcome.refused:
             self.get_logger().warn(outcome.message)

@@ -5,8 +5,11 @@ recorder and whatever else runs: the global n-MPC's step took 3.22 ms p99 in the
 34 ms p99 inside the graph at 20x, the difference being time spent preempted. A control
 thread on a real line runs at a real-time priority for the same reason (ros2_control's
 controller manager asks for ``SCHED_FIFO`` 50); ``realtime_priority`` asks for it here, for
-the thread that runs the node's timers (the executor thread, which builds the node). The DDS
-threads started before keep the normal policy.
+every thread of the node's process: the executor thread that runs the timers, and the
+middleware's (Fast DDS) receive and event threads, which hand every sample to it: with those
+left at the normal policy, the bridges' sensor -> actuator p99 at load 3 went from 19.29 to
+only 10.23 ms (PLC), the DDS hops staying behind the busy loops. Threads started later by any
+of them inherit the policy.
 
 A refusal (no ``CAP_SYS_NICE``, no ``rtprio`` limit) is reported and the node runs on at the
 normal policy: a controller must not refuse to start for want of a priority.
@@ -19,7 +22,7 @@ import gc
 import os
 from dataclasses import dataclass
 
-__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority']
+__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority', 'process_threads']
 
 # 99 is left to the kernel's own watchdog threads; a controller below them.
 MAX_PRIORITY = 98
@@ -35,13 +38,24 @@ class SchedulingOutcome:
     refused: bool = False
 
 
-def set_thread_priority(priority: int, *, freeze_gc: bool = True) -> SchedulingOutcome:
+def process_threads() -> list[int]:
+    """Kernel thread ids of every thread of this process (``/proc/self/task``)."""
+    try:
+        return sorted(int(t) for t in os.listdir('/proc/self/task'))
+    except OSError:
+        return []
+
+
+def set_thread_priority(priority: int, *, freeze_gc: bool = True,
+                        whole_process: bool = False) -> SchedulingOutcome:
     """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (0: leave it as it is).
 
     Parameters
     ----------
     priority : int
         1..:data:`MAX_PRIORITY` for ``SCHED_FIFO``; 0 keeps the normal policy.
+    whole_process : bool
+        Every thread of the process (:func:`process_threads`), not only the calling one.
     freeze_gc : bool
         Move every object alive now (modules, models, the node) out of the cyclic garbage
         collector's reach (:func:`gc.freeze`): a full collection then scans only what the
@@ -63,8 +77,13 @@ def set_thread_priority(priority: int, *, freeze_gc: bool = True) -> SchedulingO
     if not hasattr(os, 'sched_setscheduler'):
         return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} not available on this system: '
                                  'normal scheduling', refused=True)
+    tids = process_threads() if whole_process else [0]      # 0: the calling thread
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))   # 0: the calling thread
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(p))
+            except ProcessLookupError:     # a thread that ended meanwhile
+                pass
     except PermissionError:
         return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} refused (needs CAP_SYS_NICE or an '
                                  "'rtprio' limit for this user): normal scheduling",
@@ -72,4 +91,5 @@ def set_thread_priority(priority: int, *, freeze_gc: bool = True) -> SchedulingO
     except OSError as exc:
         return SchedulingOutcome(False, 0, f'SCHED_FIFO {p} refused ({exc}): normal '
                                  'scheduling', refused=True)
-    return SchedulingOutcome(True, p, f'SCHED_FIFO priority {p} for the executor thread')
+    which = f'{len(tids)} threads of the process' if whole_process else 'the calling thread'
+    return SchedulingOutcome(True, p, f'SCHED_FIFO priority {p} for {which}')

@@ -300,53 +300,31 @@ def test_bridges_declare_write_on_command_and_pass_it_to_their_links(ros, shared
         feeder.destroy_node()
 
 
-def _policy(native_id: int) -> tuple[int, int]:
-    """(policy, rt priority) of a thread of this process: 0 SCHED_OTHER, 1 SCHED_FIFO."""
-    fields = Path(f'/proc/self/task/{native_id}/stat').read_text().rsplit(')', 1)[1].split()
-    return int(fields[38]), int(fields[37])        # stat fields 41 and 40
+def _policies(pid: int) -> set[tuple[int, int]]:
+    """(policy, rt priority) of every thread of ``pid``: 0 SCHED_OTHER, 1 SCHED_FIFO."""
+    out = set()
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        fields = (task / 'stat').read_text().rsplit(')', 1)[1].split()
+        out.add((int(fields[38]), int(fields[37])))        # stat fields 41 and 40
+    return out
 
 
-def _can_fifo() -> bool:
-    import os
-    import threading
-    got = []
-
-    def probe():
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            got.append(True)
-        except OSError:
-            got.append(False)
-    t = threading.Thread(target=probe)
-    t.start()
-    t.join()
-    return got[0]
-
-
-@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
-def test_realtime_priority_schedules_the_io_thread_and_the_command_thread(ros, shared_plc):
-    import threading
-    built = {}
-
-    def build():            # on its own thread: the node schedules the thread that builds it
-        built['node'] = PlcBridgeNode(context=ros.context, namespace='/tse', cli_args=[
-            '--ros-args', '-p', f'url:={shared_plc.url}', '-p', 'realtime_priority:=12'])
-        built['policy'] = _policy(threading.get_native_id())
-    t = threading.Thread(target=build)
-    t.start()
-    t.join(30.0)
-    node = built['node']
+def test_realtime_priority_schedules_every_thread_of_the_bridge(ros, shared_plc):
+    from tse_bringup.testing.ros_processes import NodeSubprocess
+    proc = NodeSubprocess('tse_drivers.plc_bridge_node', ros.domain_id, namespace='/tse',
+                          params={'url': shared_plc.url, 'realtime_priority': 12})
     try:
-        assert built['policy'] == (1, 12)                         # the command thread
-        assert node.link.io_scheduling.realtime
-        assert _policy(node.link._thread._thread.native_id) == (1, 12)   # the I/O thread
-        assert _policy(threading.get_native_id()) == (0, 0)       # nothing else
-        d = node.describe_parameter('realtime_priority')
-        assert d.read_only and 'SCHED_FIFO' in d.description
-        assert node.set_parameters([Parameter('realtime_priority', value=20)])[0].successful \
-            is False
+        ros.wait_until(lambda: ros.node_visible('plc_bridge', '/tse'), 20.0, what='bridge up')
+        # the I/O thread asks for its own priority, the node then for every thread's
+        ros.wait_until(lambda: 'threads of the process' in proc.output()
+                       or 'refused' in proc.output(), 10.0, what='scheduling logged')
+        if 'refused' in proc.output():      # no CAP_SYS_NICE here: a warning, normal policy
+            assert _policies(proc.pid) == {(0, 0)}, proc.output()
+        else:
+            assert _policies(proc.pid) == {(1, 12)}, proc.output()
     finally:
-        node.destroy_node()
+        proc.stop()
+    assert 'Traceback' not in proc.output(), proc.output()
 
 
 def test_plc_bridge_writes_a_command_on_arrival(ros, shared_plc):

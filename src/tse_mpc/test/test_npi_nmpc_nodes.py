@@ -94,16 +94,14 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
         if 'realtime_priority' in params:
-            # the main thread (which runs the executor) only; a refusal is a warning
-            policy, priority = _thread_policy(proc.pid, proc.pid)
+            # every thread: the executor (main) thread and the DDS threads; a refusal is a
+            # warning and the normal policy
+            threads = [int(t.name) for t in Path(f'/proc/{proc.pid}/task').iterdir()]
+            policies = {_thread_policy(proc.pid, tid) for tid in threads}
             if 'refused' in proc.output():
-                assert policy == 0, proc.output()
+                assert policies == {(0, 0)}, proc.output()
             else:
-                assert (policy, priority) == (1, 10)          # SCHED_FIFO, 10
-                others = [_thread_policy(proc.pid, int(t.name))[0]
-                          for t in Path(f'/proc/{proc.pid}/task').iterdir()
-                          if int(t.name) != proc.pid]
-                assert others and all(p == 0 for p in others)   # DDS threads: SCHED_OTHER
+                assert len(threads) > 3 and policies == {(1, 10)}, policies   # SCHED_FIFO 10
         res = None
 
         def enabled() -> bool:

@@ -179,6 +179,7 @@ class TestNode:
         from tse_bringup.middleware import configure_middleware
         configure_middleware()
         self._rclpy = rclpy
+        self.domain_id = domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         overrides = [Parameter('use_sim_time', value=True)] if use_sim_time else []
