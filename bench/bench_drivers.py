@@ -51,12 +51,12 @@ the window (sampled from ``/proc/loadavg`` every 0.5 s) are reported with the fi
 Targets: added latency p99 < 20 ms at 10 Hz, CPU < 10 % of one core per bridge; sensor ->
 actuator p99 < 10 ms through each bridge (issue: "at load 3").
 
-``--realtime-priority P`` sets the bridges' ``realtime_priority`` (their I/O thread and the
-thread that takes the commands under ``SCHED_FIFO`` P) and puts the bench's device thread and
-its controller thread at the same priority: in production the devices are hardware that the
-computer's load does not slow, and the controller node has its own ``realtime_priority``.
-The busy loops stay at the normal policy. Without it (0, the default) every thread competes
-with the busy loops on equal terms.
+``--realtime-priority P`` sets the bridges' ``realtime_priority`` (every thread of each bridge
+process under ``SCHED_FIFO`` P: I/O, executor, DDS) and puts every thread of the bench process
+(devices, controller, its DDS threads) at the same priority: in production the devices are
+hardware that the computer's load does not slow, and the controller node has its own
+``realtime_priority``. The busy loops stay at the normal policy. Without it (0, the default)
+every thread competes with the busy loops on equal terms.
 
 Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20] [--busy N]
 [--realtime-priority P] [--results-dir DIR]``
@@ -400,10 +400,10 @@ def main(argv: list[str] | None = None) -> int:
              '0.02 s) besides their 0.1 s cycle. CPU: bridge process user+system time over '
              'the window, % of one core. Targets: added latency p99 < 20 ms, CPU < 10 % of '
              'one core per bridge, sensor → actuator p99 < 10 ms (issue, at load 3). '
-             'Realtime priority P > 0: the bridges run with realtime_priority P (I/O and '
-             'command threads under SCHED_FIFO), the bench\'s devices (hardware in '
-             'production) and controller thread at P too; the busy loops at the normal '
-             'policy.')
+             'Realtime priority P > 0: the bridges run with realtime_priority P (every '
+             'thread of the bridge process under SCHED_FIFO P), every thread of the bench '
+             '(its devices, hardware in production; its controller; their DDS threads) at '
+             'P too; the busy loops at the normal policy.')
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
@@ -450,9 +450,11 @@ def main(argv: list[str] | None = None) -> int:
         tn.node.create_subscription(Float64, '/tse/feeder/feed_rate',
                                     lambda m: controller('feeder', m), 1000)
         diags = tn.subscribe(DiagnosticArray, '/diagnostics')
-        # only now, after every process was started (a child inherits the policy) and the
-        # test node's DDS threads exist: this thread runs the controller
-        controller_scheduling = set_thread_priority(a.realtime_priority, freeze_gc=False)
+        # only now, after every process was started (a child inherits the policy) and once
+        # the test node's DDS threads exist: every thread of the bench (devices, controller,
+        # the DDS hops to and from the bridges), as realtime_priority does in a node
+        controller_scheduling = set_thread_priority(a.realtime_priority, freeze_gc=False,
+                                                    whole_process=True)
         if controller_scheduling.refused:
             print(f'bench_drivers: controller thread: {controller_scheduling.message}')
 
