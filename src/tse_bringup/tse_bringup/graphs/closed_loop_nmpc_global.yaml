@@ -17,9 +17,12 @@ nodes:
     # see the README (speed_range) for how they were chosen
     # global_solver: the bounded Gauss-Newton plans as trf does at about half the compute
     # (docs/multimodel.md)
+    # realtime_priority: every thread of the controller under SCHED_FIFO 20, so that the
+    # simulator and the recorder beside it on 2 cores do not stretch a step (a warning and
+    # normal scheduling where the system refuses it)
     parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,
                  input_weight: 0.01, disturbance_noise_ratio: 0.2,
-                 global_solver: gauss_newton}
+                 global_solver: gauss_newton, realtime_priority: 20}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node
