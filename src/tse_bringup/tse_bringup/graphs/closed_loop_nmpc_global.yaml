@@ -17,12 +17,12 @@ nodes:
     # see the README (speed_range) for how they were chosen
     # global_solver: the bounded Gauss-Newton plans as trf does at about half the compute
     # (docs/multimodel.md)
-    # realtime_priority: every thread of the controller under SCHED_FIFO 20, so that the
-    # simulator and the recorder beside it on 2 cores do not stretch a step (a warning and
-    # normal scheduling where the system refuses it)
+    # not realtime_priority here: under SCHED_FIFO beside a simulator at x50 and two busy
+    # loops the controller's 500 Hz (wall) of sim-time traffic starved the simulator and the
+    # runs went invalid (docs/design-notes/2026-12-24-realtime-priority.md)
     parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,
                  input_weight: 0.01, disturbance_noise_ratio: 0.2,
-                 global_solver: gauss_newton, realtime_priority: 20}
+                 global_solver: gauss_newton}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node
