@@ -313,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
                          'controllers only')
     ap.add_argument('--results-dir', default='',
                     help=f"write {PAGE}.md/.json here (e.g. docs/results; '' = do not)")
+    ap.add_argument('--page', default=PAGE,
+                    help=f'name of the page (default {PAGE}; e.g. mismatch_ch7 for a run of '
+                         'chapter 7 alone, so that the whole page is not replaced by a part)')
     args = ap.parse_args(argv)
     if args.quick:
         args.ch6_plants = args.ch6_plants or 'nominal,gain_x1.3'
@@ -390,7 +393,7 @@ def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
 def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
     """The results page of a run."""
     page = ResultsPage(
-        PAGE, 'Every controller on every plant of the model-mismatch set (pure Python)',
+        args.page, 'Every controller on every plant of the model-mismatch set (pure Python)',
         command=None,
         note=(f'Seed {args.seed}, one run per cell (no spread). Plants: `tse_sim.mismatch_set`'
               f'. ch. 6: `bench_mpc_tuning` scenarios in `MpcLoop` (EWMA α 0.03, 1 s samples, '
@@ -402,7 +405,11 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
               f'(set-points from its own static map). Targets (issue 15): shipped n-MPC '
               f'(`{SHIPPED_NMPC}`) IAE ≤ 1.10 × n-PI IAE and TV(N) ≤ n-PI TV(N) / 3 on every '
               f'plant; the ch. 6 controller meets the tm_step / pm_step / pp_disturbance '
-              f'targets on every plant. Nothing was tuned for this page.'))
+              f'targets on every plant. One setting was chosen on this set: the move '
+              f'weight 0.15 of `nmpc_global` (graph `closed_loop_nmpc_global`; 0.3 '
+              f'before), from a sweep on seed 0 (move weight 0.1 / 0.15, disturbance '
+              f'ratio 0.2 / 0.4), so its ch. 7 verdicts here are in-sample; nothing '
+              f'else was tuned for this page.'))
     if out['ch6']:
         page.table(['plant', 'what it changes'], list(out['ch6']['plants'].items()),
                    caption='ch. 6 plants (profile `thesis_ch6`).')

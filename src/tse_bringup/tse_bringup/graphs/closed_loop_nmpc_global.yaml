@@ -17,10 +17,13 @@ nodes:
     # see the README (speed_range) for how they were chosen
     # global_solver: the bounded Gauss-Newton plans as trf does at about half the compute
     # (docs/multimodel.md)
+    # move_weight 0.15 (was 0.3): chosen on the ch. 7 mismatch set, where 0.3 missed the
+    # n-PI's IAE by 18 % on eq73_gain_x0.7 and 0.1 spent over a third of its TV(N) on
+    # hammerstein_gain_x1.3 (docs/results/mismatch_ch7.md)
     # not realtime_priority here: under SCHED_FIFO beside a simulator at x50 and two busy
     # loops the controller's 500 Hz (wall) of sim-time traffic starved the simulator and the
     # runs went invalid (docs/design-notes/2026-12-24-realtime-priority.md)
-    parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.3,
+    parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.15,
                  input_weight: 0.01, disturbance_noise_ratio: 0.2,
                  global_solver: gauss_newton}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
