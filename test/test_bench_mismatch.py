@@ -33,7 +33,7 @@ def bench():
 def _args(**kw) -> argparse.Namespace:
     base = dict(seed=0, ch6_plants='gain_x1.3', ch7_plants='hammerstein',
                 ch6_controllers='mpc_tuned', ch7_controllers='npi,nmpc_global',
-                ch6_scenarios='pm_step', hold=50.0, settle=50.0)
+                ch6_scenarios='pm_step', hold=50.0, settle=50.0, page='mismatch')
     return argparse.Namespace(**{**base, **kw})
 
 

@@ -20,6 +20,9 @@
     command_mode: remote
     write_on_command: true
     min_command_interval_s: 0.02
+    # SCHED_FIFO priority of every thread of the bridge (0: normal); 20 took the sensor ->
+    # actuator p99 at load 3 below 10 ms (docs/drivers.md#latency); needs CAP_SYS_NICE
+    realtime_priority: 0
     reconnect.initial_s: 0.5
     reconnect.factor: 2.0
     reconnect.max_s: 2.0
