@@ -1,18 +1,20 @@
-"""Scheduling of a controller's executor thread: real-time priority, no start-up garbage scans.
+"""Scheduling of a node's threads: real-time priority, no start-up garbage scans.
 
-On two cores a controller step shares the processor with the simulator, the filters, the
-recorder and whatever else runs: the global n-MPC's step took 3.22 ms p99 in the pure loop and
-34 ms p99 inside the graph at 20x, the difference being time spent preempted. A control
-thread on a real line runs at a real-time priority for the same reason (ros2_control's
-controller manager asks for ``SCHED_FIFO`` 50); ``realtime_priority`` asks for it here, for
-every thread of the node's process: the executor thread that runs the timers, and the
-middleware's (Fast DDS) receive and event threads, which hand every sample to it: with those
-left at the normal policy, the bridges' sensor -> actuator p99 at load 3 went from 19.29 to
-only 10.23 ms (PLC), the DDS hops staying behind the busy loops. Threads started later by any
-of them inherit the policy.
+On two cores a controller step or a bridge's round trip shares the processor with the
+simulator, the filters, the recorder and whatever else runs. A control thread on a real line
+runs at a real-time priority for that reason (ros2_control's controller manager asks for
+``SCHED_FIFO`` 50); ``realtime_priority`` asks for it here, for every thread of the node's
+process: the executor thread that runs the timers, and the middleware's (Fast DDS) receive
+and event threads, which hand every sample to it. With those left at the normal policy the
+PLC bridge's sensor -> actuator p99 at load 3 went from 19.29 ms only to 10.23 ms; with every
+thread, 6.44-8.47 ms. Threads started later by any of them inherit the policy.
+
+Beside an accelerated simulator it did harm: with the global n-MPC at priority 20 a 20x run
+and two 50x runs beside busy loops went invalid (docs/design-notes/
+2026-12-24-realtime-priority.md), so the shipped simulated graphs leave it at 0.
 
 A refusal (no ``CAP_SYS_NICE``, no ``rtprio`` limit) is reported and the node runs on at the
-normal policy: a controller must not refuse to start for want of a priority.
+normal policy: a node must not refuse to start for want of a priority.
 
 Plain module (no ROS import).
 """

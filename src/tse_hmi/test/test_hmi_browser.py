@@ -286,7 +286,9 @@ def test_quality_faceplate_switch_reset_and_lab_point_at_sample_time(browser, qu
                   "document.getElementById('window').dispatchEvent(new Event('change'))")
     page.wait_for('window.__hmi.charts.mi && window.__hmi.lastMessage.frame.t > 60', 20.0)
     now = page.evaluate('window.__hmi.lastMessage.frame.t')
-    start, end, mi = now - 50.0, now - 40.0, 2.468
+    # the window's middle off the frames' 0.1 s grid: on it, the inserted x could be a frame's
+    # own x and the joined-series check below would see that frame's value
+    start, end, mi = now - 50.03, now - 40.0, 2.468
     mid = 0.5 * (start + end)
     pub = line.test.node.create_publisher(Float64MultiArray, '/tse/quality/lab/result',
                                           LATCHED_QOS)

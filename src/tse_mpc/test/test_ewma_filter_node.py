@@ -24,8 +24,12 @@ def rig(domain):
     pubs = {RAW: client.node.create_publisher(Float64, RAW, 10),
             TEMP: client.node.create_publisher(Float64, TEMP, 10)}
     try:
+        # both directions matched: a graph-level publisher count does not mean that this
+        # client's reader has matched the node's writer (the first output was lost so once)
+        readers = [sub for sub in client.node.subscriptions if sub.topic_name in (OUT, TEMP_OUT)]
+        assert len(readers) == 2
         client.wait_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
-                          and client.node.count_publishers(OUT) > 0, 40.0,
+                          and all(r.get_publisher_count() > 0 for r in readers), 40.0,
                           what='ewma_filter discovered')
         yield proc, client, pubs, out, temp_out, diags
     finally:
