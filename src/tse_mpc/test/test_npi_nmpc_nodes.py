@@ -95,7 +95,9 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
         if 'realtime_priority' in params:
             # every thread: the executor (main) thread and the DDS threads; a refusal is a
-            # warning and the normal policy
+            # warning and the normal policy (the node is visible before it asked)
+            client.wait_until(lambda: 'threads of the process' in proc.output()
+                              or 'refused' in proc.output(), 10.0, what='scheduling logged')
             threads = [int(t.name) for t in Path(f'/proc/{proc.pid}/task').iterdir()]
             policies = {_thread_policy(proc.pid, tid) for tid in threads}
             if 'refused' in proc.output():
