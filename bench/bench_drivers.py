@@ -210,10 +210,10 @@ class RunQueueSampler:
 class Devices:
     """OPC UA + Modbus TCP devices updated at 10 Hz, with send-time and write records."""
 
-    def __init__(self, priority: int = 0) -> None:
+    def __init__(self) -> None:
         self.table = load_tag_table()
         self.rmap = load_register_map()
-        self.loop = LoopThread('bench_devices', priority)
+        self.loop = LoopThread('bench_devices')
         self.plc = TagServer(self.table, TagServerSettings(port=free_tcp_port()))
         self.feeder = RegisterServer(self.rmap, RegisterServerSettings(port=free_tcp_port()),
                                      on_write=self._feeder_written)
@@ -408,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     from std_msgs.msg import Float64
 
     sampler = RunQueueSampler()
-    dev = Devices(a.realtime_priority)
+    dev = Devices()
     # (arrival, value, command index c, command publish time) per sample in the window
     arrivals: dict[str, list[tuple[float, float, int, float]]] = {'plc': [], 'feeder': []}
     with contextlib.ExitStack() as stack:

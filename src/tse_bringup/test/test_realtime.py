@@ -79,11 +79,9 @@ def test_whole_process_reaches_threads_started_before_and_after():
         'before = threading.Thread(target=ev.wait); before.start()\n'
         'out = set_thread_priority(7, freeze_gc=False, whole_process=True)\n'
         'after = threading.Thread(target=ev.wait); after.start()\n'
-        'pol = set()\n'
-        'for t in os.listdir("/proc/self/task"):\n'
-        '    f = open(f"/proc/self/task/{t}/stat").read().rsplit(")", 1)[1].split()\n'
-        '    pol.add((int(f[38]), int(f[37])))\n'
-        'ev.set(); print(len(os.listdir("/proc/self/task")), sorted(pol), out.message)\n')
+        'from tse_bringup.realtime import thread_policies\n'
+        'pol, n = thread_policies(), len(os.listdir("/proc/self/task"))\n'
+        'ev.set(); print(n, sorted(pol), out.message)\n')   # counted while all three live
     res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 0, res.stderr

@@ -24,7 +24,8 @@ import gc
 import os
 from dataclasses import dataclass
 
-__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority', 'process_threads']
+__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority', 'process_threads',
+           'thread_policies']
 
 # 99 is left to the kernel's own watchdog threads; a controller below them.
 MAX_PRIORITY = 98
@@ -46,6 +47,18 @@ def process_threads() -> list[int]:
         return sorted(int(t) for t in os.listdir('/proc/self/task'))
     except OSError:
         return []
+
+
+def thread_policies(pid: int | str = 'self') -> set[tuple[int, int]]:
+    """``(policy, rt priority)`` of every thread of process ``pid``, from ``/proc``: policy 0
+    is ``SCHED_OTHER``, 1 ``SCHED_FIFO`` (fields 41 and 40 of ``/proc/<pid>/task/<tid>/stat``).
+    """
+    out = set()
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{tid}/stat', encoding='utf-8', errors='replace') as fh:
+            fields = fh.read().rsplit(')', 1)[1].split()     # after the name: field 3 on
+        out.add((int(fields[38]), int(fields[37])))
+    return out
 
 
 def set_thread_priority(priority: int, *, freeze_gc: bool = True,

@@ -300,28 +300,20 @@ def test_bridges_declare_write_on_command_and_pass_it_to_their_links(ros, shared
         feeder.destroy_node()
 
 
-def _policies(pid: int) -> set[tuple[int, int]]:
-    """(policy, rt priority) of every thread of ``pid``: 0 SCHED_OTHER, 1 SCHED_FIFO."""
-    out = set()
-    for task in Path(f'/proc/{pid}/task').iterdir():
-        fields = (task / 'stat').read_text().rsplit(')', 1)[1].split()
-        out.add((int(fields[38]), int(fields[37])))        # stat fields 41 and 40
-    return out
-
-
 def test_realtime_priority_schedules_every_thread_of_the_bridge(ros, shared_plc):
+    from tse_bringup.realtime import thread_policies
     from tse_bringup.testing.ros_processes import NodeSubprocess
     proc = NodeSubprocess('tse_drivers.plc_bridge_node', ros.domain_id, namespace='/tse',
                           params={'url': shared_plc.url, 'realtime_priority': 12})
     try:
         ros.wait_until(lambda: ros.node_visible('plc_bridge', '/tse'), 20.0, what='bridge up')
-        # the I/O thread asks for its own priority, the node then for every thread's
+        # the node asks for every thread's priority once its link (I/O thread) started
         ros.wait_until(lambda: 'threads of the process' in proc.output()
                        or 'refused' in proc.output(), 10.0, what='scheduling logged')
         if 'refused' in proc.output():      # no CAP_SYS_NICE here: a warning, normal policy
-            assert _policies(proc.pid) == {(0, 0)}, proc.output()
+            assert thread_policies(proc.pid) == {(0, 0)}, proc.output()
         else:
-            assert _policies(proc.pid) == {(1, 12)}, proc.output()
+            assert thread_policies(proc.pid) == {(1, 12)}, proc.output()
     finally:
         proc.stop()
     assert 'Traceback' not in proc.output(), proc.output()

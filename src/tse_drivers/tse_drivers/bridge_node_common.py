@@ -289,14 +289,8 @@ class BridgeNode(SetupNode):
             self.create_subscription(Float64, topic, partial(self._on_command, topic), 10)
         self._stale_timer = self.create_timer(
             0.1, self._check_stale, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.link.set_io_priority(self.params['realtime_priority'])
         self.link.start()
-        io = self.link.io_scheduling
-        if io is not None and io.refused:
-            self.get_logger().warn(f'I/O thread: {io.message}')
-        elif io is not None and io.realtime:
-            self.get_logger().info(f'I/O thread: {io.message}')
-        self.apply_realtime_priority()
+        self.apply_realtime_priority()     # every thread, the I/O thread started just now too
 
     def _publish(self, s: Sample) -> None:
         self._pubs[s.topic].publish(Float64(data=s.value))

@@ -190,17 +190,6 @@ class DeviceLink:
         self._wake_pending = False          # guarded by self._lock
         self._t_wake_service = -math.inf    # start of the last on-arrival service, monotonic s
 
-    def set_io_priority(self, priority: int) -> None:
-        """``SCHED_FIFO`` priority of the I/O thread (0: normal), before :meth:`start`; what
-        the thread got is ``io_scheduling`` after it."""
-        self._thread.priority = int(priority)
-
-    @property
-    def io_scheduling(self) -> Any:
-        """The I/O thread's :class:`~tse_bringup.realtime.SchedulingOutcome` (None before
-        :meth:`start`)."""
-        return self._thread.scheduling
-
     # -- what a link adds --------------------------------------------------------------------
     def _label(self) -> str:
         """The device in log lines, e.g. ``'PLC opc.tcp://...'``."""

@@ -17,26 +17,14 @@ class LoopThread:
     ----------
     name : str
         Thread name (shown by debuggers and ``py-spy``).
-    priority : int
-        ``SCHED_FIFO`` priority of the thread (0: normal scheduling), asked for by the thread
-        itself when it starts (:func:`tse_bringup.realtime.set_thread_priority`); what it got
-        is :attr:`scheduling` once :meth:`start` returned.
     """
 
-    def __init__(self, name: str, priority: int = 0) -> None:
+    def __init__(self, name: str) -> None:
         self.loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._started = False
-        self.priority = int(priority)
-        self.scheduling: Any = None
-        self._scheduled = threading.Event()
 
     def _run(self) -> None:
-        from tse_bringup.realtime import set_thread_priority
-        try:
-            self.scheduling = set_thread_priority(self.priority, freeze_gc=False)
-        finally:
-            self._scheduled.set()
         asyncio.set_event_loop(self.loop)
         try:
             self.loop.run_forever()
@@ -53,7 +41,6 @@ class LoopThread:
         if not self._started:
             self._started = True
             self._thread.start()
-            self._scheduled.wait(5.0)
 
     @property
     def alive(self) -> bool:

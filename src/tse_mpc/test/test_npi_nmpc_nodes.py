@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tse_bringup.realtime import thread_policies
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
@@ -55,12 +56,6 @@ class FakePlant:
         self.w.publish(msg)
 
 
-def _thread_policy(pid: int, tid: int) -> tuple[int, int]:
-    """(policy, rt priority) of one thread from /proc: 0 SCHED_OTHER, 1 SCHED_FIFO."""
-    fields = Path(f'/proc/{pid}/task/{tid}/stat').read_text().rsplit(')', 1)[1].split()
-    return int(fields[38]), int(fields[37])        # stat fields 41 and 40
-
-
 def _status(diags: list, name: str):
     for arr in reversed(diags):
         for st in arr.status:
@@ -99,7 +94,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
             client.wait_until(lambda: 'threads of the process' in proc.output()
                               or 'refused' in proc.output(), 10.0, what='scheduling logged')
             threads = [int(t.name) for t in Path(f'/proc/{proc.pid}/task').iterdir()]
-            policies = {_thread_policy(proc.pid, tid) for tid in threads}
+            policies = thread_policies(proc.pid)
             if 'refused' in proc.output():
                 assert policies == {(0, 0)}, proc.output()
             else:

@@ -456,17 +456,16 @@ def speed_range_report(run) -> dict:
     row = met.row()
     row['violations'] = checks['bound_violations'] + checks['rate_violations']
     row['max|dN/dt| rpm/s'] = checks['max_move_per_period']
+    ts_s = getattr(run, 'controller_period_s', None) or 4.0
     compute = {}
     if f'{ctrl}/step_time' in s:
         # a step is late when it computes longer than its sample lasts in wall time
-        ts_s = getattr(run, 'controller_period_s', None) or 4.0
         compute = percentiles_ms(s[f'{ctrl}/step_time'][1],
                                  deadline_ms=1e3 * ts_s / run.scenario.real_time_factor)
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
-    ts_cmd_s = getattr(run, 'controller_period_s', None) or 4.0
-    commands_to_the_end = bool(t_cmd_end >= t_end - 2.0 * ts_cmd_s)
+    commands_to_the_end = bool(t_cmd_end >= t_end - 2.0 * ts_s)
     return {'controller': ctrl, 'noise_band_c': band, **row, 'compute': compute,
             'commands_end_s': t_cmd_end - t_enable,
             'command_checks': checks['command'], 'actuator_checks': checks,
