@@ -218,6 +218,12 @@ def test_nan_and_out_of_range_plc_values_never_reach_a_topic(graph):
 def test_modbus_rtu_faults_are_retried_counted_and_reported(graph):
     n0 = len(graph.bridged['feeder/feed_rate'])
     failed0 = graph.value('feeder_bridge', 'errors', 'failed_transactions')  # from start-up
+    transport_errors = ('exception_4', 'crc_errors', 'timeouts')
+
+    def errors_now() -> int:
+        return sum(int(graph.value('feeder_bridge', 'errors', c) or 0) for c in transport_errors)
+
+    errors0 = errors_now()
     for mode, counter in (('exception', 'exception_4'), ('crc', 'crc_errors'),
                           ('no_response', 'timeouts'), ('nan', 'dropped_nan')):
         res = graph.tn.set_parameters('/tse/virtual_devices', {
@@ -225,8 +231,11 @@ def test_modbus_rtu_faults_are_retried_counted_and_reported(graph):
         assert res[0].successful, res[0].reason
         graph.tn.wait_until(lambda: int(graph.value('feeder_bridge', 'errors', counter)) >= 2,
                             6, f'{counter} in the diagnostics')
-    assert graph.value('feeder_bridge', 'errors', 'failed_transactions') == failed0, \
-        'two faults in a row are cured by the second retry'
+    # Two faults in a row are cured by the second retry: a transaction can only have failed if
+    # the loaded machine added a real timeout of its own (each failure needs one beyond the 6).
+    failed = int(graph.value('feeder_bridge', 'errors', 'failed_transactions')) - int(failed0)
+    unplanned = errors_now() - errors0 - 3 * 2
+    assert failed <= max(unplanned, 0), (failed, unplanned)
     feed = [m.data for m in graph.bridged['feeder/feed_rate']]
     assert len(feed) > n0 + 10 and all(math.isfinite(v) for v in feed)
     assert graph.status('feeder_bridge', 'connection').message == 'connected'

@@ -316,7 +316,9 @@ def test_out_of_bounds_foreign_set_point_is_clamped_at_once_and_ramped_back(
     # The out-of-bounds value stays at most about one poll (0.1 s) plus a transaction.
     oob_s = (t1[out[-1]] - t_w0) if len(out) else 0.0
     assert oob_s < 0.4, oob_s
-    after = slice(out[-1] + 1 if len(out) else 0, None)
+    # A read begun before the foreign write returned may still see the old 10 kg/h.
+    first = max(out[-1] + 1 if len(out) else 0, int(np.searchsorted(t0, t_w1)))
+    after = slice(first, None)
     ta0, ya, ta1 = t0[after], y[after], t1[after]
     assert ya.max() <= 12.0 and ya[0] >= 12.0 - 0.5 * 0.2 - 1e-6, 'clamped to 12 at once'
     assert np.all(np.diff(ya) <= 1e-6), 'straight back down, no overshoot'
