@@ -206,3 +206,26 @@ def test_path_sensitivity_is_the_derivative_of_the_prediction() -> None:
         numeric[:, k] = (g.predict(u + e) - g.predict(u - e)) / 2e-5
     np.testing.assert_allclose(jac, numeric, rtol=0, atol=1e-7)
     assert np.allclose(np.triu(jac, 1), 0.0)          # causal: no effect before the move
+
+
+@pytest.mark.parametrize('shape', ['triangular', 'gaussian'])
+def test_block_prediction_is_the_full_path_prediction_of_the_held_path(shape: str) -> None:
+    """predict_blocks on (v, blocks) = predict / predict_with_sensitivity on the expanded path
+    (the Jacobian times the expansion), from a state off steady state, for values in and
+    beyond the centres; and it refuses a wrong number of values or non-finite ones."""
+    g = GlobalModel(SPEC, memberships=thesis_ch7_memberships(shape))
+    g.reset(118.0)
+    for u in (121.0, 127.0, 133.0):
+        g.step(u)
+    blocks = (1, 2, 4, 8, 16, 69)
+    expand = np.repeat(np.eye(len(blocks)), blocks, axis=0)
+    rng = np.random.default_rng(4)
+    for v in [rng.uniform(90.0, 170.0, len(blocks)) for _ in range(20)] + [np.full(6, 110.0)]:
+        y, jac = g.predict_with_sensitivity(expand @ v)
+        yb, jb = g.predict_blocks(v, blocks)
+        np.testing.assert_allclose(yb, y, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(jb, jac @ expand, rtol=0, atol=1e-10)
+    with pytest.raises(MultimodelError, match='6 finite block values'):
+        g.predict_blocks(np.full(5, 120.0), blocks)
+    with pytest.raises(MultimodelError, match='6 finite block values'):
+        g.predict_blocks(np.r_[np.full(5, 120.0), np.nan], blocks)

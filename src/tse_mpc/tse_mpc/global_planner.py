@@ -183,8 +183,7 @@ class GlobalPlanner:
         self.ts_s = ts_s
         self._sqrt_len = np.sqrt(np.asarray(self.blocks, dtype=float))
         n_b = len(self.blocks)
-        # constant parts of the Jacobian: path = expand @ blocks, the moves, the input weight
-        self._expand = np.repeat(np.eye(n_b), self.blocks, axis=0)          # (P, M)
+        # constant parts of the Jacobian: the moves and the input weight
         self._move_jac = move_weight * (np.eye(n_b) - np.eye(n_b, k=-1))
         self._input_jac = input_weight * np.diag(self._sqrt_len)
         self._last: NDArray[np.float64] | None = None
@@ -222,16 +221,27 @@ class GlobalPlanner:
                                                  lim.u_min_rpm + off, lim.u_max_rpm + off) - off
         r_eff = setpoint_c - disturbance_c
 
+        # Both solvers ask for the Jacobian at points whose residuals they have just had, and
+        # the block prediction gives both at once: keep the last one.
+        last: dict[bytes, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+        def predicted(v: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                       NDArray[np.float64]]:
+            key = np.asarray(v, dtype=float).tobytes()
+            if key not in last:
+                last.clear()
+                last[key] = self.model.predict_blocks(np.asarray(v, dtype=float) + off,
+                                                      self.blocks)
+            return last[key]
+
         def residuals(v: NDArray[np.float64]) -> NDArray[np.float64]:
-            y = self.model.predict(self.path(v) + off)
+            y = predicted(v)[0]
             dv = np.diff(np.r_[u_prev, v])
             return np.r_[self.wy * (r_eff - y), self.wdu * dv,
                          self.wu * self._sqrt_len * (v - target)]
 
         def jacobian(v: NDArray[np.float64]) -> NDArray[np.float64]:
-            _, dy_du = self.model.predict_with_sensitivity(self.path(v) + off)
-            return np.vstack([-self.wy * dy_du @ self._expand, self._move_jac,
-                              self._input_jac])
+            return np.vstack([-self.wy * predicted(v)[1], self._move_jac, self._input_jac])
 
         starts = [np.full(n_b, target)]
         if self._last is not None and self._last.size == n_b:
@@ -263,6 +273,5 @@ class GlobalPlanner:
         v = np.clip(np.asarray(best.x, dtype=float), lb, ub)
         self._last = v
         path = self.path(v)
-        return GlobalPlan(blocks=v, path=path, predicted=self.model.predict(path + off)
-                          + disturbance_c, cost=float(best.cost), status=self.last_status,
+        return GlobalPlan(blocks=v, path=path, predicted=predicted(v)[0] + disturbance_c, cost=float(best.cost), status=self.last_status,
                           evaluations=evaluations, target_rpm=target)

@@ -380,6 +380,7 @@ class GlobalModel:
         self._x = np.zeros(len(spec.regimes))
         self._z = float(self._u0[len(self._u0) // 2])
         self._conv_cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+        self._block_cache: dict[tuple[int, ...], tuple[NDArray[np.float64], ...]] = {}
         self._inverse_grid: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     @property
@@ -454,6 +455,47 @@ class GlobalModel:
         dh = (self.memberships.weights(u + eps) - self.memberships.weights(u - eps)) / (2 * eps)
         jac[np.diag_indices(u.size)] += np.sum(dh * (x + self._y0), axis=1)
         return y, jac
+
+    def predict_blocks(self, values: ArrayLike, blocks: Sequence[int]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`predict_with_sensitivity` for a piecewise-constant path, on the blocks.
+
+        The input is ``values[b]`` (rpm) held over ``blocks[b]`` samples (the planner's move
+        blocks), P = sum(blocks). Returns y_m (degC) at the end of each of the P steps, shape
+        (P,), and dy(k+j)/dvalues[b], shape (P, len(blocks)): the same numbers as the full-path
+        methods times the block expansion, to rounding. Held inputs make it cheaper: each
+        local convolution is summed over the blocks once (cached per ``blocks``) and the
+        weights h_i and their slopes are needed at the block values only, so one evaluation
+        costs O(M P n_blocks) instead of O(M P^2).
+        """
+        v = np.asarray(values, dtype=float).reshape(-1)
+        key = tuple(int(b) for b in blocks)
+        if v.size != len(key) or not np.all(np.isfinite(v)):
+            raise MultimodelError(f'values: need {len(key)} finite block values, got {values!r}')
+        powers, conv_blocks, conv_rows, index = self._blocks(key)
+        # x_i(j) = a_i^j x_i(0) + sum_b C_i[j, b] v_b - u0_i sum_k conv_i[j, k]
+        x = powers * self._x + (conv_blocks @ v).T - conv_rows.T * self._u0
+        eps = 1e-4
+        hw = self.memberships.weights(np.concatenate([v, v + eps, v - eps]))
+        n_b = v.size
+        h_b, dh_b = hw[:n_b], (hw[n_b:2 * n_b] - hw[2 * n_b:]) / (2 * eps)
+        h, dh = h_b[index], dh_b[index]                                     # (P, M)
+        y = np.sum(h * (x + self._y0), axis=1)
+        jac = np.einsum('ji,ijb->jb', h, conv_blocks)
+        jac[np.arange(index.size), index] += np.sum(dh * (x + self._y0), axis=1)
+        return y, jac
+
+    def _blocks(self, key: tuple[int, ...]) -> tuple[NDArray[np.float64], ...]:
+        cached = self._block_cache.get(key)
+        if cached is None:
+            if not key or min(key) < 1:
+                raise MultimodelError(f'blocks: need positive lengths, got {key}')
+            n = sum(key)
+            powers, conv = self._convolution(n)
+            expand = np.repeat(np.eye(len(key)), key, axis=0)                # (P, n_b)
+            index = np.repeat(np.arange(len(key)), key)
+            cached = self._block_cache[key] = (powers, conv @ expand, conv.sum(axis=2), index)
+        return cached
 
     def _path(self, u_path: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                  NDArray[np.float64], NDArray[np.float64]]:
