@@ -186,3 +186,44 @@ def test_the_gauss_newton_plan_is_as_good_as_scipys(n0: float, setpoint: float) 
     assert abs(gn.path[0] - n0) <= 0.5 * 4.0 + 1e-9
     with pytest.raises(ValueError, match='solver'):
         GlobalPlanner(GlobalModel(SPEC), 100, 6, 1.0, 0.3, 0.01, lim, 4.0, solver='newton')
+
+
+def test_the_flat_start_runs_on_a_new_target_or_where_it_starts_below_the_warm_plan(
+        monkeypatch) -> None:
+    """Starts the solver is given: the first solve has only the flat path; an unchanged
+    problem only the shifted plan (its flat start's cost is checked, not solved from); a
+    set-point change both; a warm plan stuck far from the target loses to the flat start."""
+    import tse_mpc.global_planner as gp
+    seen: list[np.ndarray] = []
+    real = gp.bounded_gauss_newton
+
+    def spy(fun, jac, x0, lb, ub, **kw):
+        seen.append(np.array(x0))
+        return real(fun, jac, x0, lb, ub, **kw)
+
+    monkeypatch.setattr(gp, 'bounded_gauss_newton', spy)
+    lim = SpeedLimits(95.0, 165.0, 0.5)
+    g = GlobalModel(SPEC)
+    g.reset(130.0)
+    planner = GlobalPlanner(g, 100, 6, 1.0, 0.3, 0.01, lim, 4.0, solver='gauss_newton')
+
+    def starts(setpoint: float) -> int:
+        seen.clear()
+        plan = planner.solve(setpoint, 0.0, 130.0)
+        assert plan is not None
+        return len(seen)
+
+    assert starts(g.steady_state(130.0)) == 1          # no previous plan: the flat one
+    assert starts(g.steady_state(130.0)) == 1          # same problem: the shifted plan only
+    assert starts(211.0) == 2                          # new target: both
+    # the shifted plan stuck where it started (no iteration allowed) at the upper bound, the
+    # target unchanged: the flat path starts below it, so it is solved from, and wins
+    planner._last = np.full(6, 165.0)
+    seen.clear()
+    monkeypatch.setattr(gp, 'bounded_gauss_newton', lambda fun, jac, x0, lb, ub, **kw: (
+        seen.append(np.array(x0)), real(fun, jac, x0, lb, ub,
+                                        max_iter=0 if len(seen) == 1 else 50))[1])
+    plan = planner.solve(211.0, 0.0, 130.0)
+    assert len(seen) == 2 and plan is not None
+    assert seen[1][-1] == pytest.approx(plan.target_rpm)       # the flat start
+    assert plan.blocks[-1] < 160.0

@@ -17,9 +17,14 @@ Cost (MATLAB-style weights w, squared), over P samples and M move blocks:
 v_b the screw speed held over block b (v_{-1} the applied command), block lengths L_b = 1, 2,
 4, ... samples with the last stretched to P, d the output disturbance estimate, N_ss the
 steady-state target (the static map's inverse at r - d). Bounds: N within the limits, the first
-move within the rate limit. The cost is not convex (the inverse response), so it is solved
+move within the rate limit. The cost is not convex (the inverse response), so it may be solved
 from two starts, the previous plan shifted by one sample and the flat path at N_ss, and the
-better result is kept. scipy's bounded trust-region least squares (``trf``) does the solving
+better result is kept. The flat start is solved from when there is no previous plan, when N_ss
+moved more than :data:`RESTART_TARGET_MOVE_RPM` since the previous solve (a set-point change),
+or when its own cost is already below the shifted plan's solution; otherwise one evaluation
+decides it is not needed. On the pure speed_range (1724 solves) the two starts reached the same
+minimum to 5e-12 relative in 90 % of the solves and differed by more than 0.1 % in three, two
+of them at set-point changes: the rule halves the evaluations (10.0 -> 5.9 a step). scipy's bounded trust-region least squares (``trf``) does the solving
 with the exact Jacobian of :meth:`tse_mpc.multimodel.GlobalModel.predict_with_sensitivity`:
 M is small (6) and the residuals are cheap, so a general NLP solver buys nothing.
 
@@ -47,6 +52,10 @@ __all__ = ['move_blocks', 'GlobalPlan', 'GlobalPlanner', 'SOLVERS', 'BoundedSolu
 #: Solvers of :class:`GlobalPlanner`: scipy's ``least_squares(method='trf')`` or
 #: :func:`bounded_gauss_newton`.
 SOLVERS = ('trf', 'gauss_newton')
+
+#: A steady-state target (rpm) that moved more than this since the previous solve (a set-point
+#: change, a jump of the disturbance estimate) makes the planner solve from the flat start too.
+RESTART_TARGET_MOVE_RPM = 1.0
 
 
 def move_blocks(horizon: int, n_blocks: int) -> tuple[int, ...]:
@@ -187,12 +196,14 @@ class GlobalPlanner:
         self._move_jac = move_weight * (np.eye(n_b) - np.eye(n_b, k=-1))
         self._input_jac = input_weight * np.diag(self._sqrt_len)
         self._last: NDArray[np.float64] | None = None
+        self._last_target: float | None = None
         self.last_status = 'none'
         self.last_iterations = 0
 
     def reset(self) -> None:
         """Forget the previous plan (warm start)."""
         self._last = None
+        self._last_target = None
 
     def path(self, blocks: NDArray[np.float64]) -> NDArray[np.float64]:
         """N over the P samples (rpm) from the block values."""
@@ -243,14 +254,24 @@ class GlobalPlanner:
         def jacobian(v: NDArray[np.float64]) -> NDArray[np.float64]:
             return np.vstack([-self.wy * predicted(v)[1], self._move_jac, self._input_jac])
 
-        starts = [np.full(n_b, target)]
+        flat = np.full(n_b, target)
+        starts = [flat]
         if self._last is not None and self._last.size == n_b:
             starts.insert(0, np.r_[self._last[1:], self._last[-1]])
+        retarget = (self._last_target is None
+                    or abs(target - self._last_target) > RESTART_TARGET_MOVE_RPM)
+        self._last_target = target
         best = None
         evaluations = 0
         error = ''
-        for s0 in starts:
+        for i, s0 in enumerate(starts):
             x0 = np.clip(s0, lb, ub)
+            if i == 1 and best is not None and not retarget:
+                # The flat start runs only where it can pay (see the module docstring).
+                r0 = residuals(x0)
+                evaluations += 1
+                if 0.5 * float(r0 @ r0) >= best.cost:
+                    continue
             try:
                 if self.solver == 'trf':
                     sol = least_squares(residuals, x0, jac=jacobian, bounds=(lb, ub),
