@@ -169,7 +169,8 @@ def graph_controller_factory(scenario: Any) -> tuple[Any, str]:
     if node.module != 'tse_mpc.mpc_node':
         raise ValueError(f'--robustness runs mpc-node controllers (mpc, mpc_tuned, ...) and the '
                          f'pi; {scenario.controller} is a {node.module} node (the ch. 7 '
-                         'controllers need plants drawn over the speed range: not built)')
+                         'controllers on plants drawn from Table 7.1: '
+                         'bench/bench_robustness_ch7.py)')
     from tse_mpc.mpc_node import mpc_from_parameters
 
     params = node.effective_parameters()
