@@ -58,8 +58,14 @@ hardware that the computer's load does not slow, and the controller node has its
 ``realtime_priority``. The busy loops stay at the normal policy. Without it (0, the default)
 every thread competes with the busy loops on equal terms.
 
+``--switch-interval-ms`` (default 0.5) is the bench process's ``sys.setswitchinterval``: its
+devices, controller and ROS node are threads of one interpreter, and with CPython's 5 ms a
+device's answer could wait for the lock held by another of them (one 60 s run at load 3 and
+priority 20: feeder sensor -> actuator p99 101.61 ms at 5 ms, 4.63 ms at 0.5 ms, the
+downward path 4.59 / 2.80 ms). The bridges keep the interpreter's default.
+
 Usage: ``.venv/bin/python bench/bench_drivers.py [--seconds 20] [--busy N]
-[--realtime-priority P] [--results-dir DIR]``
+[--realtime-priority P] [--switch-interval-ms 0.5] [--results-dir DIR]``
 
 With ``--results-dir docs/results`` it also writes ``drivers.md`` and ``drivers.json`` there
 (:mod:`tse_bringup.results_page`).
@@ -374,7 +380,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--realtime-priority', type=int, default=0, metavar='P',
                     help='SCHED_FIFO priority of the bridges (their realtime_priority), of '
                          "the bench's devices and of its controller (default 0: none)")
+    ap.add_argument('--switch-interval-ms', type=float, default=0.5, metavar='MS',
+                    help="the bench process's Python thread switch interval "
+                         '(sys.setswitchinterval; default 0.5 ms, CPython\'s own is 5 ms): its '
+                         'two devices, its controller and its ROS node share one interpreter')
     a = ap.parse_args(argv)
+    if not 0.01 <= a.switch_interval_ms <= 100.0:
+        ap.error(f'--switch-interval-ms must be in [0.01, 100], got {a.switch_interval_ms}')
+    # The devices stand for hardware, each with its own processor; here they are threads of
+    # one interpreter, and a thread that wants the interpreter lock waits up to one switch
+    # interval for the one holding it. With CPython's 5 ms the bench's own threads put
+    # 100 ms samples into the feeder's sensor -> actuator tail at load 3 (module docstring);
+    # the bridges keep the interpreter's default.
+    sys.setswitchinterval(a.switch_interval_ms / 1e3)
     if a.busy < 0:
         ap.error(f'--busy must be >= 0, got {a.busy}')
     if not 0 <= a.realtime_priority <= 98:
@@ -400,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
              '0.02 s) besides their 0.1 s cycle. CPU: bridge process user+system time over '
              'the window, % of one core. Targets: added latency p99 < 20 ms, CPU < 10 % of '
              'one core per bridge, sensor → actuator p99 < 10 ms (issue, at load 3). '
+             f'The bench process runs with a Python thread switch interval of '
+             f'{a.switch_interval_ms:g} ms (its devices, controller and node share one '
+             'interpreter; the bridges keep the default 5 ms). '
              'Realtime priority P > 0: the bridges run with realtime_priority P (every '
              'thread of the bridge process under SCHED_FIFO P), every thread of the bench '
              '(its devices, hardware in production; its controller; their DDS threads) at '
