@@ -23,6 +23,7 @@ Parameters (besides the common ones of :func:`tse_mpc.multimodel_node.common_spe
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from tse_bringup.base_node import ParamSpec
@@ -30,43 +31,90 @@ from tse_bringup.node_main import run_node
 from tse_mpc.global_planner import SOLVERS
 from tse_mpc.loop_controllers import NmpcLoopController
 from tse_mpc.memberships import SHAPES
-from tse_mpc.multimodel import MultimodelSpec
-from tse_mpc.multimodel_node import MultimodelControllerNode
+from tse_mpc.multimodel import MultimodelSpec, load_multimodel
+from tse_mpc.multimodel_node import (MultimodelControllerNode, common_specs,
+                                     parameters_with_defaults, speed_limits)
 from tse_mpc.nmpc_control import VARIANTS, MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits
 from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
-__all__ = ['NmpcNode', 'main']
+__all__ = ['NmpcNode', 'nmpc_specs', 'nmpc_spec_for', 'nmpc_from_parameters', 'nmpc_factory',
+           'main']
+
+
+def nmpc_specs() -> list[ParamSpec]:
+    """The ``nmpc_controller`` node's own parameters (besides :func:`common_specs`)."""
+    return [
+        ParamSpec('variant', 'fused', 'fused (local moves fused), blended (one scheduled '
+                  'model) or global (nonlinear MPC on eq. 7.3)', choices=VARIANTS,
+                  read_only=True),
+        ParamSpec('regimes', [''], 'regimes to use (empty: all; one: a linear MPC)',
+                  read_only=True),
+        ParamSpec('horizon', 10, 'prediction horizon P', 'samples', 1, 1000,
+                  read_only=True),
+        ParamSpec('control_horizon', 1, 'control horizon M (global: number of move '
+                  'blocks 1, 2, 4, ... samples)', 'samples', 1, 100, read_only=True),
+        ParamSpec('output_weight', 1.0, 'weight on T_m (MATLAB-style, squared in the cost)',
+                  '1/degC', 1e-6, 1e6, read_only=True),
+        ParamSpec('move_weight', 1.0, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
+        ParamSpec('input_weight', 0.01, 'weight on N - regime centre', '1/rpm', 0.0, 1e6,
+                  read_only=True),
+        ParamSpec('disturbance_noise_ratio', 1.0, 'output-disturbance / measurement noise '
+                  'std of the Kalman design', '', 1e-6, 1e6, read_only=True),
+        ParamSpec('membership_shape', 'triangular', 'membership shape the global variant '
+                  "predicts the weights with (set it to the scheduler's shape)",
+                  choices=SHAPES, read_only=True),
+        ParamSpec('global_solver', 'trf', "solver of the global variant's move plan: "
+                  "scipy's trf, or gauss_newton (a bounded Levenberg-Marquardt, faster; "
+                  'docs/control.md)', choices=SOLVERS, read_only=True),
+    ]
+
+
+def nmpc_spec_for(p: dict[str, Any], spec: MultimodelSpec) -> MultimodelSpec:
+    """``spec`` reduced to the ``regimes`` parameter's regimes (all when it is empty)."""
+    chosen = [r for r in p['regimes'] if r]
+    if not chosen:
+        return spec
+    unknown = [r for r in chosen if r not in spec.names]
+    if unknown:
+        raise ValueError(f'regimes: {unknown} not in the model file regimes '
+                         f'{list(spec.names)}')
+    return MultimodelSpec(name=spec.name, regimes=tuple(r for r in spec.regimes
+                                                        if r.name in chosen),
+                          description=spec.description,
+                          scheduling_variable=spec.scheduling_variable, ts_s=spec.ts_s)
+
+
+def nmpc_from_parameters(p: dict[str, Any], spec: MultimodelSpec, limits: SpeedLimits
+                         ) -> NmpcLoopController:
+    """The controller the node runs, from its full parameter set ``p`` (defaults included)
+    and the model file's ``spec`` (already reduced by :func:`nmpc_spec_for`)."""
+    settings = NmpcSettings(
+        variant=p['variant'], ts_s=p['ts_s'], horizon=p['horizon'],
+        control_horizon=p['control_horizon'], output_weight=p['output_weight'],
+        move_weight=p['move_weight'], input_weight=p['input_weight'], limits=limits,
+        disturbance_noise_ratio=p['disturbance_noise_ratio'],
+        plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
+        fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'],
+        tm_checks=MELT_TEMPERATURE.checks(p), global_solver=p['global_solver'])
+    return NmpcLoopController(MultimodelMpc(spec, settings))
+
+
+def nmpc_factory(overrides: dict[str, Any]) -> Callable[[], NmpcLoopController]:
+    """A maker of fresh controllers as an ``nmpc`` node with ``overrides`` (a graph's or params
+    file's values) builds them; raises ValueError on an unknown or refused parameter."""
+    p = parameters_with_defaults(overrides, common_specs() + nmpc_specs(), 'nmpc')
+    spec = nmpc_spec_for(p, load_multimodel(p['model_file']))
+    limits = speed_limits(p)
+    nmpc_from_parameters(p, spec, limits)                 # refuse a bad configuration now
+    return lambda: nmpc_from_parameters(p, spec, limits)
 
 
 class NmpcNode(MultimodelControllerNode):
     """The ``nmpc_controller`` node."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('nmpc_controller', [
-            ParamSpec('variant', 'fused', 'fused (local moves fused), blended (one scheduled '
-                      'model) or global (nonlinear MPC on eq. 7.3)', choices=VARIANTS,
-                      read_only=True),
-            ParamSpec('regimes', [''], 'regimes to use (empty: all; one: a linear MPC)',
-                      read_only=True),
-            ParamSpec('horizon', 10, 'prediction horizon P', 'samples', 1, 1000,
-                      read_only=True),
-            ParamSpec('control_horizon', 1, 'control horizon M (global: number of move '
-                      'blocks 1, 2, 4, ... samples)', 'samples', 1, 100, read_only=True),
-            ParamSpec('output_weight', 1.0, 'weight on T_m (MATLAB-style, squared in the cost)',
-                      '1/degC', 1e-6, 1e6, read_only=True),
-            ParamSpec('move_weight', 1.0, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
-            ParamSpec('input_weight', 0.01, 'weight on N - regime centre', '1/rpm', 0.0, 1e6,
-                      read_only=True),
-            ParamSpec('disturbance_noise_ratio', 1.0, 'output-disturbance / measurement noise '
-                      'std of the Kalman design', '', 1e-6, 1e6, read_only=True),
-            ParamSpec('membership_shape', 'triangular', 'membership shape the global variant '
-                      "predicts the weights with (set it to the scheduler's shape)",
-                      choices=SHAPES, read_only=True),
-            ParamSpec('global_solver', 'trf', "solver of the global variant's move plan: "
-                      "scipy's trf, or gauss_newton (a bounded Levenberg-Marquardt, faster; "
-                      'docs/control.md)', choices=SOLVERS, read_only=True),
-        ], **kwargs)
+        super().__init__('nmpc_controller', nmpc_specs(), **kwargs)
         p = self.params
         slowest = max(m.time_constant_s for m in self.spec.models)
         if p['variant'] == 'global' and p['horizon'] * p['ts_s'] < 3.0 * slowest:
@@ -80,29 +128,11 @@ class NmpcNode(MultimodelControllerNode):
 
     def make_controller(self, limits: SpeedLimits) -> NmpcLoopController:
         p = self.params
-        chosen = [r for r in p['regimes'] if r]
-        if chosen:
-            unknown = [r for r in chosen if r not in self.spec.names]
-            if unknown:
-                raise ValueError(f'regimes: {unknown} not in the model file regimes '
-                                 f'{list(self.spec.names)}')
-            self.spec = MultimodelSpec(
-                name=self.spec.name, regimes=tuple(r for r in self.spec.regimes
-                                                   if r.name in chosen),
-                description=self.spec.description,
-                scheduling_variable=self.spec.scheduling_variable, ts_s=self.spec.ts_s)
+        self.spec = nmpc_spec_for(p, self.spec)
         if abs(p['ts_s'] - self.spec.ts_s) > 1e-9:
             self.get_logger().warn(f'ts_s {p["ts_s"]} s differs from the models\' '
                                    f'{self.spec.ts_s} s: the local models are re-sampled')
-        settings = NmpcSettings(
-            variant=p['variant'], ts_s=p['ts_s'], horizon=p['horizon'],
-            control_horizon=p['control_horizon'], output_weight=p['output_weight'],
-            move_weight=p['move_weight'], input_weight=p['input_weight'], limits=limits,
-            disturbance_noise_ratio=p['disturbance_noise_ratio'],
-            plausible_range_c=(p['tm_plausible_min'], p['tm_plausible_max']),
-            fault_timeout_s=p['fault_timeout_s'], membership_shape=p['membership_shape'],
-            tm_checks=self.tm_checks(), global_solver=p['global_solver'])
-        self.controller = NmpcLoopController(MultimodelMpc(self.spec, settings))
+        self.controller = nmpc_from_parameters(p, self.spec, limits)
         return self.controller
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:

@@ -15,44 +15,66 @@ Parameters (n-PI)
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from tse_bringup.base_node import ParamSpec
 from tse_bringup.node_main import run_node
 from tse_mpc.loop_controllers import NpiLoopController, melt_temperature_guard
 from tse_mpc.measurement_guard import MeasurementGuard
-from tse_mpc.multimodel_node import MultimodelControllerNode
+from tse_mpc.multimodel import MultimodelSpec, load_multimodel
+from tse_mpc.multimodel_node import (MultimodelControllerNode, common_specs,
+                                     parameters_with_defaults, speed_limits)
 from tse_mpc.npi_control import NonlinearPi, NpiSettings, SpeedLimits
 from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
-__all__ = ['NpiNode', 'main']
+__all__ = ['NpiNode', 'npi_specs', 'npi_guard', 'npi_from_parameters', 'npi_factory', 'main']
+
+
+def npi_specs() -> list[ParamSpec]:
+    """The ``npi_controller`` node's own parameters (besides :func:`common_specs`)."""
+    return [ParamSpec('setpoint_weight', 1.0, 'b of the proportional error b r - y (1: thesis, '
+                      '0: no set-point kick)', '', 0.0, 1.0)]
+
+
+def npi_guard(p: dict[str, Any]) -> MeasurementGuard:
+    """The T_m guard of the n-PI from its parameters."""
+    return melt_temperature_guard((p['tm_plausible_min'], p['tm_plausible_max']),
+                                  p['fault_timeout_s'], MELT_TEMPERATURE.checks(p))
+
+
+def npi_from_parameters(p: dict[str, Any], spec: MultimodelSpec, limits: SpeedLimits
+                        ) -> NpiLoopController:
+    """The controller the node runs, from its full parameter set ``p`` (defaults included)
+    and the model file's ``spec``."""
+    return NpiLoopController(
+        NonlinearPi(NpiSettings.from_spec(spec, ts_s=p['ts_s'], limits=limits,
+                                          setpoint_weight=p['setpoint_weight'])),
+        spec.names, npi_guard(p))
+
+
+def npi_factory(overrides: dict[str, Any]) -> Callable[[], NpiLoopController]:
+    """A maker of fresh controllers as an ``npi`` node with ``overrides`` builds them; raises
+    ValueError on an unknown or refused parameter."""
+    p = parameters_with_defaults(overrides, common_specs() + npi_specs(), 'npi')
+    spec, limits = load_multimodel(p['model_file']), speed_limits(p)
+    npi_from_parameters(p, spec, limits)                  # refuse a bad configuration now
+    return lambda: npi_from_parameters(p, spec, limits)
 
 
 class NpiNode(MultimodelControllerNode):
     """The ``npi_controller`` node."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('npi_controller', [
-            ParamSpec('setpoint_weight', 1.0, 'b of the proportional error b r - y (1: thesis, '
-                      '0: no set-point kick)', '', 0.0, 1.0),
-        ], **kwargs)
+        super().__init__('npi_controller', npi_specs(), **kwargs)
         self.get_logger().info(
             f'n-PI over {list(self.spec.names)} (K_c '
             f'{self.controller.pi.settings.kc.round(2).tolist()} rpm/degC), '
             f't_s {self.params["ts_s"]} s')
 
     def make_controller(self, limits: SpeedLimits) -> NpiLoopController:
-        self.controller = NpiLoopController(
-            NonlinearPi(NpiSettings.from_spec(
-                self.spec, ts_s=self.params['ts_s'], limits=limits,
-                setpoint_weight=self.params['setpoint_weight'])),
-            self.spec.names, self._make_guard())
+        self.controller = npi_from_parameters(self.params, self.spec, limits)
         return self.controller
-
-    def _make_guard(self) -> MeasurementGuard:
-        p = self.params
-        return melt_temperature_guard((p['tm_plausible_min'], p['tm_plausible_max']),
-                                      p['fault_timeout_s'], self.tm_checks())
 
     def on_parameters_changed(self, changed: dict[str, Any]) -> None:
         super().on_parameters_changed(changed)
@@ -60,7 +82,7 @@ class NpiNode(MultimodelControllerNode):
             self.controller.set_setpoint_weight(self.params['setpoint_weight'])
         if ({'tm_plausible_min', 'tm_plausible_max', 'fault_timeout_s'}
                 | MELT_TEMPERATURE.keys()) & set(changed):
-            self.controller.set_guard(self._make_guard())
+            self.controller.set_guard(npi_guard(self.params))
 
 
 def main(args: list[str] | None = None) -> int:
