@@ -65,10 +65,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'robustness (Monte Carlo, no ROS)',
         'With --robustness N the scenario is not run on the node graph: N plants are drawn '
         'from the identified parameter covariance, each run in the pure-Python ch. 6 loop '
-        '(tse_mpc.robustness) with the controller on its nominal model; prints a line per '
-        'draw and the fraction of draws meeting each target, writes robustness.json under '
-        '--out and, with --results-dir, robustness_<name>_<controller>.md/.json. --seed '
-        'seeds the draws, --duration shortens the runs, --controller picks mpc or pi. '
+        '(tse_mpc.robustness) with the controller on its nominal model; for speed_range and '
+        'the ch. 7 controllers (npi, nmpc_global, ...) the local models of Table 7.1 are drawn '
+        'and every draw runs the controller and the n-PI (tse_bringup.robustness_ch7). Prints '
+        'a line per draw and the fraction of draws meeting each target, writes '
+        'robustness.json under --out and, with --results-dir, '
+        'robustness_<name>_<controller>.md/.json. --seed seeds the draws, --duration shortens '
+        'the runs, --controller picks the graph controller. '
         + EXIT_ROBUSTNESS)
     g.add_argument('--robustness', type=int, metavar='N',
                    help='run N Monte-Carlo draws instead of the graph')

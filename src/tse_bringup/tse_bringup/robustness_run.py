@@ -168,9 +168,9 @@ def graph_controller_factory(scenario: Any) -> tuple[Any, str]:
         raise ValueError(f'graph {graph.name} has no node {scenario.controller!r}')
     if node.module != 'tse_mpc.mpc_node':
         raise ValueError(f'--robustness runs mpc-node controllers (mpc, mpc_tuned, ...) and the '
-                         f'pi; {scenario.controller} is a {node.module} node (the ch. 7 '
-                         'controllers on plants drawn from Table 7.1: '
-                         'bench/bench_robustness_ch7.py)')
+                         f'pi, and the n-PI and n-MPC nodes of ch. 7 '
+                         f'(tse_bringup.robustness_ch7); {scenario.controller} is a '
+                         f'{node.module} node')
     from tse_mpc.mpc_node import mpc_from_parameters
 
     params = node.effective_parameters()
@@ -186,6 +186,10 @@ def run(args: Any, scenario: Any, root: Path) -> int:
     from tse_mpc.model_file import load_model_file
     from tse_mpc.robustness import load_uncertainty, run_robustness
 
+    from tse_bringup import robustness_ch7
+
+    if robustness_ch7.is_ch7_controller(scenario):
+        return robustness_ch7.run(args, scenario, root)
     n = int(args.robustness)
     controller = scenario.controller or 'mpc'
     try:
