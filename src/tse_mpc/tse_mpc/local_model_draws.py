@@ -11,7 +11,7 @@ constants by 5-8 %. A draw whose local model is
 not stable and non-oscillating (-1 < beta < 0) or whose gamma changed sign is rejected and
 counted, with the reason, never dropped silently.
 
-A draw is a plant for the robustness bench of ch. 7 (``bench/bench_robustness_ch7.py``): the
+A draw is a plant of the ch. 7 Monte Carlo (:mod:`tse_bringup.robustness_ch7`): the
 simulator's eq. 7.3 with the drawn local models, the controllers on the nominal ones.
 
 Plain module (no ROS, no simulator).
