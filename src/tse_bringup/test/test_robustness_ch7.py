@@ -110,6 +110,8 @@ def test_a_failed_run_is_reported_and_the_exit_code_says_so(tmp_path, monkeypatc
 @pytest.mark.parametrize('extra, message', [
     (['--robustness', '0'], 'must be >= 1'),
     (['--robustness', '2', '--model', 'x.json'], '--model is for the ch. 6 channels'),
+    (['--robustness', '2', '--no-noise'], '--no-noise and --nominal-model are for the ch. 6'),
+    (['--robustness', '2', '--nominal-model', 'thesis_ch6_coupled'], 'for the ch. 6 loop'),
 ])
 def test_bad_arguments_are_exit_2(tmp_path, capsys, extra, message) -> None:
     rc = main(['scenario', 'speed_range', '--controller', 'npi', *extra, '--out',

@@ -211,6 +211,9 @@ def run(args: Any, scenario: Any, root: Path) -> int:
         if args.model:
             raise ValueError('--model is for the ch. 6 channels; the ch. 7 draws come from '
                              "the controller's model_file (its std entries)")
+        if args.no_noise or args.nominal_model != 'thesis_ch6':
+            raise ValueError('--no-noise and --nominal-model are for the ch. 6 loop; the ch. 7 '
+                             'plant is the simulator\'s thesis_ch7 with its noise')
         stair = staircase_of(scenario)
         setup = controller_setup(scenario.graph, scenario.controller)
         setups = {setup.name: setup}
