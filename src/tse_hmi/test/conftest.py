@@ -124,3 +124,19 @@ def quality_line(line, users):
 
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+
+@pytest.fixture(scope='module')
+def ros_context():
+    """An rclpy context of its own (own domain id) for the node-building tests of a module."""
+    import rclpy
+    from rclpy.context import Context
+
+    from tse_bringup.middleware import configure_middleware
+    from tse_bringup.testing.ros_processes import claim_domain_id
+    configure_middleware()
+    with claim_domain_id(90, 101) as lease:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=lease.domain_id)
+        yield ctx
+        rclpy.try_shutdown(context=ctx)

@@ -31,21 +31,6 @@ def test_tls_files_checked(tmp_path):
                  tls_key=str(tmp_path / 'k.pem')).check()
 
 
-@pytest.fixture
-def ros_context():
-    import rclpy
-    from rclpy.context import Context
-
-    from tse_bringup.middleware import configure_middleware
-    from tse_bringup.testing.ros_processes import claim_domain_id
-    configure_middleware()
-    with claim_domain_id(90, 101) as lease:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=lease.domain_id)
-        yield ctx
-        rclpy.try_shutdown(context=ctx)
-
-
 def test_users_file_must_exist_and_hold_a_user(ros_context, tmp_path):
     from rclpy.parameter import Parameter
 

@@ -23,21 +23,6 @@ RCLPY_OWN = {'use_sim_time', 'start_type_description_service'}
 NUMERIC = (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER)
 
 
-@pytest.fixture(scope='module')
-def ros_context():
-    import rclpy
-    from rclpy.context import Context
-
-    from tse_bringup.middleware import configure_middleware
-    from tse_bringup.testing.ros_processes import claim_domain_id
-    configure_middleware()
-    with claim_domain_id(90, 101) as lease:
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=lease.domain_id)
-        yield ctx
-        rclpy.try_shutdown(context=ctx)
-
-
 def declared(ros_context, kind: str) -> dict[str, object]:
     """Name -> ``ParameterDescriptor`` of every parameter the node of ``kind`` declares."""
     cls = getattr(importlib.import_module(KIND_MODULES[kind]), NODE_CLASSES[kind])
