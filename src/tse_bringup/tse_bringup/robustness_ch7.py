@@ -82,19 +82,16 @@ def is_ch7_controller(scenario: Any) -> bool:
 def controller_setup(graph_name: str, node_name: str | None = None) -> ControllerSetup:
     """The controller of ``node_name`` (default: the graph's n-PI/n-MPC node) as built from
     its graph's parameters; ValueError on a bad configuration."""
-    from tse_mpc.multimodel_node import common_specs, parameters_with_defaults, speed_limits
-    from tse_mpc.nmpc_node import nmpc_factory, nmpc_specs
-    from tse_mpc.npi_node import npi_factory, npi_specs
+    from tse_mpc.multimodel_node import speed_limits
+    from tse_mpc.nmpc_node import nmpc_factory
+    from tse_mpc.npi_node import npi_factory
 
     graph, node = _graph_node(graph_name, node_name)
     if node.module not in CH7_MODULES:
         raise ValueError(f'{node.name} of graph {graph.name} is a {node.module} node, not an '
                          f'n-PI or n-MPC')
     overrides = node.effective_parameters()
-    is_npi = node.module == 'tse_mpc.npi_node'
-    specs = common_specs() + (npi_specs() if is_npi else nmpc_specs())
-    p = parameters_with_defaults(overrides, specs, node.name)
-    factory = (npi_factory if is_npi else nmpc_factory)(overrides)
+    factory, p = (npi_factory if node.module == 'tse_mpc.npi_node' else nmpc_factory)(overrides)
     return ControllerSetup(node.name, graph.name, factory, speed_limits(p), float(p['ts_s']),
                            str(p['model_file']), overrides)
 

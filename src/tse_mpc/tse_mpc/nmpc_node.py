@@ -100,14 +100,16 @@ def nmpc_from_parameters(p: dict[str, Any], spec: MultimodelSpec, limits: SpeedL
     return NmpcLoopController(MultimodelMpc(spec, settings))
 
 
-def nmpc_factory(overrides: dict[str, Any]) -> Callable[[], NmpcLoopController]:
+def nmpc_factory(overrides: dict[str, Any]
+                 ) -> tuple[Callable[[], NmpcLoopController], dict[str, Any]]:
     """A maker of fresh controllers as an ``nmpc`` node with ``overrides`` (a graph's or params
-    file's values) builds them; raises ValueError on an unknown or refused parameter."""
+    file's values) builds them, and the node's full parameter set; raises ValueError on an
+    unknown or refused parameter."""
     p = parameters_with_defaults(overrides, common_specs() + nmpc_specs(), 'nmpc')
     spec = nmpc_spec_for(p, load_multimodel(p['model_file']))
     limits = speed_limits(p)
     nmpc_from_parameters(p, spec, limits)                 # refuse a bad configuration now
-    return lambda: nmpc_from_parameters(p, spec, limits)
+    return (lambda: nmpc_from_parameters(p, spec, limits)), p
 
 
 class NmpcNode(MultimodelControllerNode):

@@ -53,13 +53,14 @@ def npi_from_parameters(p: dict[str, Any], spec: MultimodelSpec, limits: SpeedLi
         spec.names, npi_guard(p))
 
 
-def npi_factory(overrides: dict[str, Any]) -> Callable[[], NpiLoopController]:
-    """A maker of fresh controllers as an ``npi`` node with ``overrides`` builds them; raises
-    ValueError on an unknown or refused parameter."""
+def npi_factory(overrides: dict[str, Any]
+                ) -> tuple[Callable[[], NpiLoopController], dict[str, Any]]:
+    """A maker of fresh controllers as an ``npi`` node with ``overrides`` builds them, and the
+    node's full parameter set; raises ValueError on an unknown or refused parameter."""
     p = parameters_with_defaults(overrides, common_specs() + npi_specs(), 'npi')
     spec, limits = load_multimodel(p['model_file']), speed_limits(p)
     npi_from_parameters(p, spec, limits)                  # refuse a bad configuration now
-    return lambda: npi_from_parameters(p, spec, limits)
+    return (lambda: npi_from_parameters(p, spec, limits)), p
 
 
 class NpiNode(MultimodelControllerNode):
