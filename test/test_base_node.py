@@ -61,6 +61,27 @@ def test_diagnostics_published_about_once_a_second(publisher, test_node):
     assert {kv.key for kv in status.values} == {'sent'}
 
 
+def test_links_status_follows_the_matched_subscriptions(publisher, test_node):
+    """``/tse/pub: links`` counts the subscriptions its publisher of /tse/a has matched: one
+    while the test node subscribes, none after it unsubscribes."""
+    from std_msgs.msg import Float64
+    box = test_node.subscribe(DiagnosticArray, '/diagnostics')
+
+    def matched() -> str | None:
+        for m in reversed(box):
+            for s in m.status:
+                if s.name == '/tse/pub: links':
+                    assert s.level == bytes([0])
+                    return {kv.key: kv.value for kv in s.values}.get('publisher /tse/a')
+        return None
+
+    test_node.wait_until(lambda: matched() == '0', 20.0, what='links with no subscriber')
+    sub = test_node.node.create_subscription(Float64, '/tse/a', lambda m: None, 10)
+    test_node.wait_until(lambda: matched() == '1', 20.0, what='links with one subscriber')
+    test_node.node.destroy_subscription(sub)
+    test_node.wait_until(lambda: matched() == '0', 20.0, what='links after unsubscribing')
+
+
 @pytest.mark.parametrize('content, needle', [
     ('pub:\n  ros__parameters:\n    bogus_key: 1\n', "unknown parameter(s) ['bogus_key']"),
     ('pub:\n  ros__parameters:\n    rate_hz: 50000.0\n', 'rate_hz'),

@@ -5,7 +5,12 @@ A node lists its tunables as :class:`ParamSpec` rows. :class:`TseNode` declares 
 fails its type, range, choices or validator with a reason (``SetParametersResult``), refuses a
 params-file key that no spec declares (rclpy would silently ignore it), and publishes
 ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` about once a second of wall time (so
-diagnostics keep flowing when sim time is paused or accelerated).
+diagnostics keep flowing when sim time is paused or accelerated). Beside the node's own
+statuses the array carries ``<node>: links`` (always OK): for every publisher the number of
+subscriptions it has matched (``publisher <topic>``), for every subscription the number of
+publishers (``subscription <topic>``). Only the node itself knows which endpoints it has
+matched; a start script waits on these before it starts the clock (discovery takes 0.02-3 s,
+and a sample published before the match is lost).
 
 An integer given for a double parameter (``rate: 10`` in a params file, ``-p rate:=10``,
 ``tse up --set node.rate=10``) is taken as that double, as users type it; likewise an integer
@@ -27,6 +32,8 @@ from rcl_interfaces.msg import (
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from tse_bringup.graph_links import LINKS_COMPONENT
 
 __all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status',
            'realtime_priority_spec']
@@ -390,12 +397,27 @@ class TseNode(Node):
         return diag_status(name, level, message, hardware_id=self.get_namespace(),
                            values=values)
 
+    def links_status(self) -> DiagnosticStatus:
+        """``<node>: links``: matched subscriptions of each publisher, matched publishers of
+        each subscription (keys ``publisher <topic>`` / ``subscription <topic>``), level OK."""
+        values: dict[str, Any] = {}
+        for pub in self.publishers:
+            values[f'publisher {pub.topic_name}'] = pub.get_subscription_count()
+        for sub in self.subscriptions:
+            values[f'subscription {sub.topic_name}'] = sub.get_publisher_count()
+        return self.make_status(DiagLevel.OK, f'{len(values)} endpoints', values,
+                                component=LINKS_COMPONENT)
+
     def publish_diagnostics(self) -> None:
-        """Publish :meth:`diagnostics` as one ``DiagnosticArray``."""
+        """Publish :meth:`diagnostics` and :meth:`links_status` as one ``DiagnosticArray``."""
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         try:
             msg.status = list(self.diagnostics())
         except Exception as exc:  # a broken report must not kill the node
             msg.status = [self.make_status(DiagLevel.ERROR, f'diagnostics failed: {exc}')]
+        try:
+            msg.status.append(self.links_status())
+        except Exception as exc:  # noqa: BLE001 - a destroyed endpoint during shutdown
+            self.log_once('links', f'links status failed: {exc}')
         self._diag_pub.publish(msg)

@@ -1,7 +1,11 @@
 """Run a scenario on the full node graph: every node its own process, accelerated sim time.
 
 Sequence: start the graph with the simulator paused, wait until every node is discoverable,
-every sim topic has delivered and the recorder subscribes to it, un-pause the simulator, play
+every sim topic has delivered and the recorder subscribes to it, and every node reports each
+of its publishers and subscriptions matched to all the peers the runner sees
+(:mod:`tse_bringup.graph_links`: a controller whose subscription matched the simulator's
+publisher late missed the run's first seconds and refused the scenario's enable), un-pause
+the simulator, play
 the timed actions in sim time (showing progress), stop the graph (the recorder closes its
 bag), then call the scenario's report function on the bag and write ``metrics.json``.
 
@@ -50,6 +54,7 @@ class ScenarioRun:
     controller_period_s: float | None = None     # the controller's ts_s, asked while it ran
     run_checks: dict[str, Any] = field(default_factory=dict)
     valid: bool = True
+    links_wait_s: float | None = None     # wall time waited for the graph's links to match
 
     @property
     def failed_checks(self) -> list[dict[str, Any]]:
@@ -69,6 +74,38 @@ class _Operator:
         self.client = TestNode(domain_id, name='scenario_operator', use_sim_time=True)
         self.ns = namespace.rstrip('/')
         self._pubs: dict[str, Any] = {}
+        self.links: dict[str, Any] = {}
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.client.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                             self._on_diagnostics, 100)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        from tse_bringup.graph_links import links_of_status
+        for st in msg.status:
+            found = links_of_status(st.name, {kv.key: kv.value for kv in st.values})
+            if found is not None:
+                self.links[found[0]] = found[1]
+
+    def unmatched_links(self, nodes: tuple[str, ...]) -> list[str]:
+        """The endpoints of ``nodes`` (fully qualified names) not yet matched to every peer
+        this node sees (:func:`tse_bringup.graph_links.unmatched_links`)."""
+        from tse_bringup.graph_links import unmatched_links
+        node = self.client.node
+        own = {f'{node.get_namespace().rstrip("/")}/{node.get_name()}'}
+        return unmatched_links({k: v for k, v in self.links.items() if k not in own}, nodes,
+                               node.count_subscribers, node.count_publishers)
+
+    def wait_links_matched(self, nodes: tuple[str, ...], timeout_s: float) -> float:
+        """Wait until :meth:`unmatched_links` is empty; raise naming what is left."""
+        t0 = time.monotonic()
+        while True:
+            left = self.unmatched_links(nodes)
+            if not left:
+                return time.monotonic() - t0
+            if time.monotonic() - t0 > timeout_s:
+                raise TimeoutError(f'graph links not matched within {timeout_s} s: '
+                                   + '; '.join(left[:8]) + (' ...' if len(left) > 8 else ''))
+            self.client.spin(0.05)
 
     def abs(self, name: str) -> str:
         return name if name.startswith('/') else f'{self.ns}/{name}'
@@ -150,6 +187,7 @@ def run_summary(run: ScenarioRun) -> dict[str, Any]:
     return {'scenario': run.scenario.name, 'controller': run.scenario.controller,
             'seed': run.seed, 'sim_time_s': round(run.sim_time_s, 1),
             'wall_time_s': round(run.wall_time_s, 1), 'bag': str(run.bag_path),
+            'links_wait_s': None if run.links_wait_s is None else round(run.links_wait_s, 2),
             'figures': [str(f) for f in run.figures], 'actions': run.actions_done,
             'valid': run.valid,
             # the verdict that counts: an invalid run meets no target, whatever its report
@@ -241,6 +279,9 @@ def run_scenario(scenario: Scenario, run_dir: Path, *, domain_id: int, seed: int
             client.wait_until(lambda: operator.recorder_subscribed(SIM_TOPICS, published),
                               scenario.ready_timeout_s, what='recorder subscribed')
         operator.prepare(scenario.actions, scenario.ready_timeout_s)
+        run.links_wait_s = operator.wait_links_matched(tuple(
+            f"{(n.namespace or graph.namespace).rstrip('/')}/{n.name}" for n in graph.nodes),
+            scenario.ready_timeout_s)
         if graph.controllers:
             ts = operator.get_param(graph.controllers[0].name, 'ts_s')
             if isinstance(ts, (int, float)) and not isinstance(ts, bool) and ts > 0:

@@ -454,7 +454,8 @@ class HmiNode(TseNode):
                 node = st.name.split(':')[0]
                 cname = node.rsplit('/', 1)[-1]
                 c = line.controllers.get(cname)
-                if c is not None and node == line.path(cname):
+                # the node's own status, not a component of it (``<node>: links``)
+                if c is not None and node == line.path(cname) and st.name == node:
                     c.mode = values.get('mode', c.mode)
                     c.level = SEVERITIES[level]
                     if CONTROLLER_KINDS[cname] not in STATUS_TOPICS:
