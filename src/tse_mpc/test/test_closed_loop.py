@@ -170,6 +170,27 @@ def test_ramp_ticks_closer_than_the_period_move_by_the_time_that_passed() -> Non
     assert loop.ramp(DT, 10.1) == pytest.approx(131.5)  # a new AUTO: the full first step
 
 
+def test_moved_outputs_are_sent_at_once_and_an_unchanged_one_every_refresh_period() -> None:
+    """The ramp's values while it moves are all sent; at the target only one a second (the
+    refresh), the first after a new AUTO at once."""
+    loop = MultimodelLoop(_npi(), LIM)
+    loop.engage(0.0, 210.0, 210.0, 130.0, MEM.weights(130.0), 210.0)
+    loop.target = 131.0                                  # two ticks of ramp, then flat
+    sent = []
+    for k in range(1, 36):
+        t = round(0.1 * k, 9)
+        out = loop.ramp(DT, t)
+        if loop.send_due(out, t, 1.0):
+            sent.append((t, out))
+    assert sent == [(0.1, 130.5), (0.2, 131.0), (1.2, 131.0), (2.2, 131.0), (3.2, 131.0)]
+    loop.disengage()
+    loop.engage(10.0, 210.0, 210.0, 131.0, MEM.weights(131.0), 210.0)
+    out = loop.ramp(DT, 10.1)
+    assert loop.send_due(out, 10.1, 1.0)                 # unchanged, but a new AUTO
+    assert not loop.send_due(out, 10.2, 1.0)
+    assert loop.send_due(out, 5.0, 1.0)                  # the clock went back: send
+
+
 def test_run_on_the_simulated_extruder() -> None:
     plant_mod = pytest.importorskip('tse_sim.plant')
     profile = pytest.importorskip('tse_sim.profile')

@@ -71,7 +71,8 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     from std_srvs.srv import SetBool
     module, name = NODES[kind]
     params = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
-              'weights_timeout_s': 0.5, 'tm_flatline_timeout_s': 0.0}    # noise-free plant
+              'weights_timeout_s': 0.5, 'tm_flatline_timeout_s': 0.0,    # noise-free plant
+              'command_refresh_s': 0.5}
     if kind.startswith('nmpc'):
         params['move_weight'] = 0.05           # fast enough to see moves in a few samples
     if kind == 'nmpc_global':
@@ -134,9 +135,10 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         client.spin(params['stale_timeout_s'] + params['fault_timeout_s']
                     + 2 * params['ts_s'] + 1.0)
         n0 = len(cmds)
-        client.spin(1.0)
+        client.spin(2.0)
         held = np.array([m.data for m in cmds[n0:]])
-        assert held.size > 5 and np.ptp(held) < 1e-9
+        # unchanged: sent again every command_refresh_s (0.5 s), not every publish period
+        assert 3 <= held.size <= 5 and np.ptp(held) < 1e-9, held
         # diagnostics go out once per wall second: poll for the one that reports the hold
         client.wait_until(lambda: (st := _status(diags, name)) is not None
                           and st.level[0] >= 1 and 'hold' in st.message.lower(), 5.0,
@@ -152,7 +154,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         assert res.success
         client.spin(0.3)
         n1 = len(cmds)
-        client.spin(0.7)
+        client.spin(1.5)                       # three refresh periods: AUTO would send
         assert len(cmds) == n1
     finally:
         client.close()

@@ -40,8 +40,12 @@ def line(request, domain):
     started = []
 
     def make(plant_values=None, follow=True, **params):
+        # an unchanged command is sent every publish period here (command_refresh_s 0.1 s),
+        # so each touch point sees a command stream; the refresh itself is tested in
+        # test_npi_nmpc_nodes.py
         base = {'ts_s': 0.3, 'stale_timeout_s': 0.5, 'fault_timeout_s': 0.6,
-                'weights_timeout_s': 0.5, 'tm_flatline_timeout_s': 0.0}
+                'weights_timeout_s': 0.5, 'tm_flatline_timeout_s': 0.0,
+                'command_refresh_s': 0.1}
         if request.param == 'nmpc':
             base['move_weight'] = 0.05
         proc = NodeSubprocess(module, domain, namespace=NS, params={**base, **params})

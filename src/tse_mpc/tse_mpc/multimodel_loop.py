@@ -4,7 +4,9 @@
 screw-speed limits and the loop state: initialised or not, AUTO or MANUAL, the controller's
 latest command (the *target*, taken every t_s) and the command sent to the drive (the
 *output*, moved towards the target within the rate limit every publish period, so the
-actuator never jumps and a bridge's command watchdog stays fed).
+actuator never jumps). :meth:`MultimodelLoop.send_due` decides which outputs are sent: each
+one that moved, and an unchanged one at least every refresh period, so a bridge's command
+watchdog stays fed without ten identical commands a second.
 :class:`tse_mpc.multimodel_node.MultimodelControllerNode` calls it from its timers and
 services; :class:`tse_mpc.closed_loop.ClosedLoop` calls it at the plant rate.
 """
@@ -51,6 +53,7 @@ class MultimodelLoop:
         self.target: float | None = None
         self.output: float | None = None
         self._t_ramp_s: float | None = None      # clock time of the last ramp tick (s)
+        self._sent: tuple[float, float] | None = None    # (value rpm, clock s) last sent
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -84,10 +87,12 @@ class MultimodelLoop:
             self.controller.track(now_s, y, u, h, r, speed_rpm)
         self.target = self.output = u
         self.auto = True
+        self._sent = None
 
     def disengage(self) -> None:
         """MANUAL: no output; the controller tracks the applied command from now on."""
         self.auto = False
+        self._sent = None
 
     def track(self, now_s: float, y: float, u: float, h: NDArray[np.float64] | None,
               r: float | None, speed_rpm: float = math.nan) -> None:
@@ -124,7 +129,7 @@ class MultimodelLoop:
         """
         if not self.auto or self.target is None or self.output is None \
                 or not math.isfinite(self.target):
-            self._t_ramp_s = None
+            self._t_ramp_s = self._sent = None
             return None
         dt = period_s
         if now_s is not None:
@@ -133,3 +138,17 @@ class MultimodelLoop:
                 dt = min(period_s, now_s - last)
         self.output, _ = self.limits.apply(self.output, self.target, dt)
         return self.output
+
+    def send_due(self, output: float, now_s: float, refresh_s: float) -> bool:
+        """Whether the ramped ``output`` (rpm) is to be sent at ``now_s`` (clock s).
+
+        True for the first output of an AUTO period, for one that differs from the last
+        sent, and for an unchanged one ``refresh_s`` (s) or more after the last send (or
+        when the clock went back); the caller sends every output this says True for.
+        """
+        last = self._sent
+        if (last is None or output != last[0] or now_s < last[1]
+                or now_s - last[1] >= refresh_s - 1e-9):
+            self._sent = (output, now_s)
+            return True
+        return False

@@ -16,9 +16,11 @@ Topics (relative; namespace ``/tse``)
     command`` (the operator's command in MANUAL, also a start; a foreign writer's in AUTO),
     ``weights_topic`` (``scheduler/weights``,
     ``std_msgs/Float64MultiArray`` labelled with the regime names; matched by name).
-    Published: ``drive/screw_speed/command`` (rpm) in AUTO only, every ``publish_period_s``,
-    moving towards the controller's latest command within the rate limit (the actuator never
-    jumps, and a bridge's command watchdog stays fed). The feed rate is not touched (F stays
+    Published: ``drive/screw_speed/command`` (rpm) in AUTO only, ramped every
+    ``publish_period_s`` towards the controller's latest command within the rate limit (the
+    actuator never jumps): each value that moved, an unchanged one again every
+    ``command_refresh_s`` (a bridge's command watchdog stays fed). The feed rate is not
+    touched (F stays
     at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
     step that computed a move (wall clock; what a scenario report takes percentiles of).
     ``<node name>/status`` (``std_msgs/String``): ``status`` or ``status: message`` at every
@@ -46,7 +48,7 @@ Parameters (common)
     ``setpoint.melt_temperature`` (live, degC; 0 = hold the first valid T_m), ``start_auto``
     (read-only), the topics (read-only), the timeouts, ``screw_speed.min_rpm/max_rpm/
     rate_rpm_s`` (live), ``tm_plausible_min/max`` (live), the T_m checks ``tm_*`` (live),
-    ``publish_period_s`` (read-only).
+    ``publish_period_s``, ``command_refresh_s`` (read-only).
 """
 from __future__ import annotations
 
@@ -112,6 +114,9 @@ def common_specs() -> list[ParamSpec]:
         ParamSpec('screw_speed.rate_rpm_s', 5.0, 'largest |dN/dt| of the command', 'rpm/s',
                   0.01, 100.0),
         ParamSpec('publish_period_s', 0.1, 'command publication period (ramped)', 's', 0.01,
+                  10.0, read_only=True),
+        ParamSpec('command_refresh_s', 1.0, 'an unchanged command is sent again after this '
+                  '(keep below the bridge\'s watchdog_timeout_s, 3 s shipped)', 's', 0.01,
                   10.0, read_only=True),
     ]
 
@@ -432,8 +437,9 @@ class MultimodelControllerNode(TseNode):
         if why:
             self._drop_to_tracking(why)
             return
-        out = self.loop.ramp(self.params['publish_period_s'], self.now_s())
-        if out is not None:
+        now = self.now_s()
+        out = self.loop.ramp(self.params['publish_period_s'], now)
+        if out is not None and self.loop.send_due(out, now, self.params['command_refresh_s']):
             self.actuator.publish(out)
 
     def _drop_to_tracking(self, why: str) -> None:
