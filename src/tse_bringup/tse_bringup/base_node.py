@@ -36,7 +36,7 @@ from rclpy.parameter import Parameter
 from tse_bringup.graph_links import LINKS_COMPONENT
 
 __all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status',
-           'realtime_priority_spec']
+           'realtime_priority_spec', 'parameters_with_defaults']
 
 
 class DiagLevel:
@@ -168,6 +168,30 @@ class ParamSpec:
         if self.validator is not None:
             return self.validator(value)
         return None
+
+
+def parameters_with_defaults(overrides: dict[str, Any], specs: Sequence[ParamSpec], kind: str,
+                             ignored: Iterable[str] = ('use_sim_time',)) -> dict[str, Any]:
+    """A node's full parameter set without the node: the ``specs``' defaults, then
+    ``overrides`` (name -> value, as a graph or params file gives them), each checked by its
+    spec as the node checks it (an integer for a double taken as that double). ValueError
+    naming an unknown parameter (``ignored`` names are dropped) or a value the spec refuses."""
+    by_name = {s.name: s for s in specs}
+    unknown = sorted(set(overrides) - set(by_name) - set(ignored))
+    if unknown:
+        raise ValueError(f'unknown {kind} parameter(s) {unknown}')
+    p = {name: spec.default for name, spec in by_name.items()}
+    for name, value in overrides.items():
+        if name in by_name:
+            default = by_name[name].default
+            if isinstance(default, float) and isinstance(value, int) \
+                    and not isinstance(value, bool):
+                value = float(value)
+            reason = by_name[name].check(value)
+            if reason:
+                raise ValueError(f'{kind} parameter {name}: {reason}')
+            p[name] = value
+    return p
 
 
 def realtime_priority_spec(threads: str = 'the thread that runs the control steps'

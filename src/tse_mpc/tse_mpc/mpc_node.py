@@ -65,7 +65,8 @@ import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import SetBool, Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
+from tse_bringup.base_node import (DiagLevel, ParamSpec, TseNode, parameters_with_defaults,
+                                   realtime_priority_spec)
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import (FEED_RATE, SCREW_SPEED, ActuatorChannel, actuator_specs,
@@ -532,12 +533,7 @@ def mpc_from_parameters(overrides: dict[str, Any]) -> MpcController:
     """The controller an ``mpc`` node builds from its defaults and ``overrides`` (name -> value,
     as a params file or graph gives them); raises ValueError on an unknown parameter or a
     value the node would refuse."""
-    specs = {s.name: s for s in common_specs() + mpc_specs()}
-    unknown = sorted(set(overrides) - set(specs) - {'use_sim_time', 'start_auto'})
-    if unknown:
-        raise ValueError(f'unknown mpc parameter(s) {unknown}')
-    p = {name: spec.default for name, spec in specs.items()}
-    p.update({k: v for k, v in overrides.items() if k in specs})
+    p = parameters_with_defaults(overrides, common_specs() + mpc_specs(), 'mpc')
     spec, settings = load_model_file(p['model_file']), MpcNode.settings_from(p)
     settings.limits.validate_for(spec, settings.ts)        # as the node's check_settings
     return MpcController(spec, settings, minimal=p['realisation'])

@@ -71,8 +71,7 @@ from tse_mpc.multimodel_loop import MultimodelLoop
 from tse_mpc.npi_control import SpeedLimits
 from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
-__all__ = ['MultimodelControllerNode', 'common_specs', 'map_weights', 'parameters_with_defaults',
-           'speed_limits']
+__all__ = ['MultimodelControllerNode', 'common_specs', 'map_weights', 'speed_limits']
 
 
 def _setpoint_reason(value: float) -> str | None:
@@ -119,25 +118,6 @@ def common_specs() -> list[ParamSpec]:
                   '(keep below the bridge\'s watchdog_timeout_s, 3 s shipped)', 's', 0.01,
                   10.0, read_only=True),
     ]
-
-
-def parameters_with_defaults(overrides: dict[str, Any], specs: list[ParamSpec], kind: str
-                             ) -> dict[str, Any]:
-    """A node's full parameter set: the ``specs``' defaults, then ``overrides`` (as a graph or
-    params file gives them). ValueError on an unknown name or a value its spec refuses."""
-    by_name = {s.name: s for s in specs}
-    unknown = sorted(set(overrides) - set(by_name) - {'use_sim_time'})
-    if unknown:
-        raise ValueError(f'unknown {kind} parameter(s) {unknown}')
-    p = {name: spec.default for name, spec in by_name.items()}
-    for name, value in overrides.items():
-        if name in by_name:
-            reason = by_name[name].check(value)
-            if reason:
-                raise ValueError(f'{kind} parameter {name}: {reason}')
-            default = by_name[name].default
-            p[name] = float(value) if isinstance(default, float) else value
-    return p
 
 
 def speed_limits(p: dict[str, Any]) -> SpeedLimits:

@@ -18,13 +18,12 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from tse_bringup.base_node import ParamSpec
+from tse_bringup.base_node import ParamSpec, parameters_with_defaults
 from tse_bringup.node_main import run_node
 from tse_mpc.loop_controllers import NpiLoopController, melt_temperature_guard
 from tse_mpc.measurement_guard import MeasurementGuard
 from tse_mpc.multimodel import MultimodelSpec, load_multimodel
-from tse_mpc.multimodel_node import (MultimodelControllerNode, common_specs,
-                                     parameters_with_defaults, speed_limits)
+from tse_mpc.multimodel_node import MultimodelControllerNode, common_specs, speed_limits
 from tse_mpc.npi_control import NonlinearPi, NpiSettings, SpeedLimits
 from tse_mpc.signal_check_params import MELT_TEMPERATURE
 
