@@ -166,12 +166,15 @@ def test_report_from_run_series(monkeypatch, tmp_path) -> None:
     assert [s['setpoint_c'] for s in out['steps']] == [210.32, 208.3]
     assert run.figures and run.figures[0].is_file()
     assert out['targets_met']['in_auto_to_the_end'] and out['compute'] == {}
+    assert out['compute_cpu'] == {}
     # the controller left AUTO at 400 s (tracking): no commands after it; the run is still
     # reported to its end, on the measured N from then on, and says so
     cut = t <= 400.0
     series['drive/screw_speed/command'] = (t[cut], rec.command_rpm[cut])
     series['nmpc/step_time'] = (t[cut][::40], np.full(cut[::40].sum(), 3.0))
+    series['nmpc/step_cpu_time'] = (t[cut][::40], np.full(cut[::40].sum(), 1.5))
     out = speed_range_report(run)
     assert not out['targets_met']['in_auto_to_the_end']
     assert out['commands_end_s'] == pytest.approx(395.0, abs=0.2)
     assert out['compute']['n'] == cut[::40].sum() and out['compute']['p99_ms'] == 3.0
+    assert out['compute_cpu']['n'] == cut[::40].sum() and out['compute_cpu']['p99_ms'] == 1.5

@@ -253,3 +253,23 @@ def test_bad_calls_are_rejected() -> None:
 def test_bad_settings_name_the_field(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         NmpcSettings(**kwargs)
+
+
+def test_a_step_reports_its_wall_and_its_cpu_time() -> None:
+    """Both clocks over the same step: the CPU time is positive and, on one thread, not
+    above the wall time beyond the thread clock's resolution; a wait inside the step (a
+    sleep, as a step descheduled for a core) shows on the wall clock only."""
+    import time
+    c = MultimodelMpc(SPEC, NmpcSettings(**GLOBAL))
+    c.initialise(209.5, 130.0)
+    m = c.step(209.5, 211.0, [0.0, 1.0, 0.0], 4.0)
+    assert 0.0 < m.step_cpu_time_s <= m.step_time_s + 1e-3
+    real_solve = c.global_planner.solve
+
+    def slow_solve(*a, **k):
+        time.sleep(0.05)
+        return real_solve(*a, **k)
+    c.global_planner.solve = slow_solve
+    m = c.step(209.5, 211.0, [0.0, 1.0, 0.0], 8.0)
+    assert m.step_time_s >= 0.05 and m.step_cpu_time_s < 0.04, (m.step_time_s,
+                                                                 m.step_cpu_time_s)

@@ -85,6 +85,7 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     cmds = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
     diags = client.subscribe(DiagnosticArray, '/diagnostics')
     step_times = client.subscribe(Float64, f'{NS}/{name}/step_time')
+    step_cpu = client.subscribe(Float64, f'{NS}/{name}/step_cpu_time')
     statuses = client.subscribe(String, f'{NS}/{name}/status')
     fqn = f'{NS}/{name}'
     try:
@@ -128,6 +129,12 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
             client.wait_until(lambda: len(step_times) >= 3, 10.0, what='step times')
             ms = np.array([m.data for m in step_times])
             assert np.all(np.isfinite(ms)) and np.all(ms > 0.0) and np.all(ms < 5e3)
+            # and the thread's CPU time over the same steps: positive, not above the wall
+            # time beyond the resolution of the thread clock
+            client.wait_until(lambda: len(step_cpu) >= 3, 10.0, what='step CPU times')
+            cpu = np.array([m.data for m in step_cpu])
+            assert np.all(np.isfinite(cpu)) and np.all(cpu > 0.0)
+            assert np.median(cpu) <= np.median(ms) + 1.0, (cpu, ms)
         # stale T_m: the command is held, the diagnostics say why
         plant.send_tm = False
         # stale after 0.5 s, then up to 0.6 s on the prediction (one more sample), then the

@@ -70,6 +70,9 @@ class ControlMove:
         Estimated output disturbance (engineering units of the outputs).
     step_time_s : float
         Wall time of the whole step (validation, estimator, QP, clamp), s.
+    step_cpu_time_s : float
+        CPU time of the calling thread over the same span, s (where measured, else 0): the
+        wall time less what the step spent waiting for a core.
     """
 
     commands: np.ndarray
@@ -88,3 +91,4 @@ class ControlMove:
     clamped: bool = False
     disturbance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     step_time_s: float = 0.0
+    step_cpu_time_s: float = 0.0

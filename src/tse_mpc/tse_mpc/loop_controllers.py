@@ -42,7 +42,9 @@ class SampleResult:
     details : dict or None
         Diagnostic key/values of the sample; None keeps the previous ones.
     step_time_s : float
-        Compute time of the controller's step (s), NaN when it does not measure it.
+        Compute time of the controller's step (s, wall clock), NaN when it does not measure it.
+    step_cpu_time_s : float
+        CPU time of the thread over the same step (s), NaN when not measured.
     """
 
     command: float
@@ -51,6 +53,7 @@ class SampleResult:
     message: str = ''
     details: dict[str, Any] | None = None
     step_time_s: float = math.nan
+    step_cpu_time_s: float = math.nan
 
 
 class LoopController(Protocol):
@@ -234,4 +237,4 @@ class NmpcLoopController:
                    'speed_offset_rpm': self.mpc.speed_offset_rpm,
                    **{f'du.{n}': v for n, v in zip(self.names, self.mpc.last_local_moves)}}
         return SampleResult(float(move.commands[0]), Level(move.level), move.status, message,
-                            details, move.step_time_s)
+                            details, move.step_time_s, move.step_cpu_time_s)

@@ -22,7 +22,9 @@ Topics (relative; namespace ``/tse``)
     ``command_refresh_s`` (a bridge's command watchdog stays fed). The feed rate is not
     touched (F stays
     at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
-    step that computed a move (wall clock; what a scenario report takes percentiles of).
+    step that computed a move (wall clock; what a scenario report takes percentiles of);
+    ``<node name>/step_cpu_time`` (ms): the CPU time of the control thread over the same step
+    (the n-MPC; the difference is time spent waiting for a core).
     ``<node name>/status`` (``std_msgs/String``): ``status`` or ``status: message`` at every
     controller tick, in MANUAL too (a run checks its steps on it, like ``mpc/status``).
 
@@ -181,6 +183,8 @@ class MultimodelControllerNode(TseNode):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._step_time_pub = self.create_publisher(Float64, f'{self.get_name()}/step_time', 10)
+        self._step_cpu_pub = self.create_publisher(Float64, f'{self.get_name()}/step_cpu_time',
+                                                   10)
         self._status_pub = self.create_publisher(String, f'{self.get_name()}/status', 10)
         self._want_auto = bool(p['start_auto'])
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
@@ -395,6 +399,8 @@ class MultimodelControllerNode(TseNode):
             self.details = res.details
         if math.isfinite(res.step_time_s):
             self._step_time_pub.publish(Float64(data=1e3 * res.step_time_s))
+        if math.isfinite(res.step_cpu_time_s):
+            self._step_cpu_pub.publish(Float64(data=1e3 * res.step_cpu_time_s))
         level, status, message = int(res.level), res.status, res.message
         foreign = self.actuator.foreign_alarm()
         if foreign and level < DiagLevel.ERROR:

@@ -339,6 +339,7 @@ class MultimodelMpc:
         self.guard = self._make_guard()
         self._l_d = _scalar_disturbance_gain(self.settings.disturbance_noise_ratio)
         self._d_global = 0.0
+        self._cpu0 = 0.0          # thread CPU time at the start of the current step (s)
         self._d_pending: tuple[float, NDArray[np.float64]] | None = None
         self._u: float | None = None
         # measured - commanded speed (rpm); primed with 0 (no offset until measured)
@@ -523,6 +524,7 @@ class MultimodelMpc:
             A non-finite set-point, or no command to start from (call :meth:`initialise`).
         """
         t0 = time.perf_counter()
+        self._cpu0 = time.thread_time()
         r = float(setpoint)
         if not math.isfinite(r):
             raise ControllerInputError(f'setpoint must be finite, got {setpoint!r}')
@@ -635,7 +637,8 @@ class MultimodelMpc:
             planned_inputs=(np.array([[u]]) if plan is None
                             else np.asarray(plan, float).reshape(-1, 1)),
             valid_outputs=np.array([valid]), clamped=clamped, disturbance=np.array([d]),
-            step_time_s=0.0 if t0 is None else time.perf_counter() - t0)
+            step_time_s=0.0 if t0 is None else time.perf_counter() - t0,
+            step_cpu_time_s=0.0 if t0 is None else time.thread_time() - self._cpu0)
 
 
 def linear_mpc(spec: MultimodelSpec, regime: str | int = 'regime2',

@@ -386,9 +386,10 @@ def speed_range_report(run) -> dict:
     The noise band is 2 sigma of T_m around its 10 s moving average
     before the first set-point change. ``compute``: p50 / p99 / max of the controller's
     ``<controller>/step_time`` (ms) when recorded, and the steps longer than the sample's
-    wall time (``ts_s`` / real-time factor). A controller that left AUTO (tracking: the
-    drive did not follow) sends no more commands: the metrics then take the measured N, and
-    the target ``in_auto_to_the_end`` fails (``commands_end_s`` says when). Writes
+    wall time (``ts_s`` / real-time factor); ``compute_cpu`` the same of
+    ``<controller>/step_cpu_time`` (the thread's CPU time over each step). A controller that
+    left AUTO (tracking: the drive did not follow) sends no more commands: the metrics then
+    take the measured N, and the target ``in_auto_to_the_end`` fails (``commands_end_s`` says when). Writes
     ``speed_range_<controller>.png``.
     """
     import re
@@ -401,7 +402,7 @@ def speed_range_report(run) -> dict:
     ctrl = run.scenario.controller
     topics = ('die/melt_temperature', 'drive/screw_speed', 'drive/screw_speed/command',
               *(f'scheduler/weight/{n}' for n in names), 'drive/screw_speed/setpoint',
-              f'{ctrl}/step_time')
+              f'{ctrl}/step_time', f'{ctrl}/step_cpu_time')
     s = load_run_series(run, topics)
     need = topics[:3]
     missing = [t for t in need if t not in s]
@@ -462,11 +463,17 @@ def speed_range_report(run) -> dict:
         # a step is late when it computes longer than its sample lasts in wall time
         compute = percentiles_ms(s[f'{ctrl}/step_time'][1],
                                  deadline_ms=1e3 * ts_s / run.scenario.real_time_factor)
+    compute_cpu = {}
+    if f'{ctrl}/step_cpu_time' in s:
+        # the same steps on the thread's CPU clock: the wall time less the waits for a core
+        compute_cpu = percentiles_ms(s[f'{ctrl}/step_cpu_time'][1],
+                                     deadline_ms=1e3 * ts_s / run.scenario.real_time_factor)
     fig = plot_speed_range(rec, band, run.run_dir / f'speed_range_{ctrl}.png', names,
                            f'speed_range with {ctrl} (seed {run.seed})')
     run.figures.append(fig)
     commands_to_the_end = bool(t_cmd_end >= t_end - 2.0 * ts_s)
     return {'controller': ctrl, 'noise_band_c': band, **row, 'compute': compute,
+            'compute_cpu': compute_cpu,
             'commands_end_s': t_cmd_end - t_enable,
             'command_checks': checks['command'], 'actuator_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
