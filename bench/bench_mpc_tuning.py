@@ -9,9 +9,9 @@ controller at 1 s on the latest values. The metrics are the scenario report's
 time on; settling/recovery on a 10 s moving average; steady-state error over the last 60 s.
 
 Each tuning is given as ``name:key=value,key=value`` with keys ``q_tm``, ``q_pm``, ``r_u1``,
-``r_f``, ``P``, ``M``, ``d_tm``, ``d_pm`` (estimator disturbance ratios), ``w_u1``, ``w_f`` (input noise
-ratios), ``rate_n`` (rpm/s), ``model``
-(a model file name). ``pi`` is the PI baseline. Prints one line per (tuning, scenario) with the mean
+``r_f``, ``P``, ``M``, ``d_tm``, ``d_pm`` (estimator disturbance ratios), ``w_u1``, ``w_f``
+(input noise ratios), ``rate_n`` (rpm/s), ``sp_tm``, ``sp_pm`` (set-point filter time
+constants, s), ``model`` (a model file name). ``pi`` is the PI baseline. Prints one line per (tuning, scenario) with the mean
 over the seeds and the spread (min..max), then the wins against the PI.
 
 Usage::
@@ -68,6 +68,8 @@ def make_controller(tuning: dict[str, str]):
         output_weights=(float(tuning.get('q_tm', 3.0)), float(tuning.get('q_pm', 1.0))),
         move_weights=(float(tuning.get('r_u1', 0.01)), float(tuning.get('r_f', 0.1))),
         limits=InputLimits(max_rate=(float(tuning.get('rate_n', 5.0)), 0.1)),
+        setpoint_time_constant_s=(float(tuning.get('sp_tm', 0.0)),
+                                  float(tuning.get('sp_pm', 0.0))),
         estimator=EstimatorSettings((float(tuning.get('d_tm', 1.0)),
                                      float(tuning.get('d_pm', 1.0))),
                                     (float(tuning.get('w_u1', 0.0)),

@@ -227,6 +227,43 @@ def test_offset_free_under_constant_output_disturbance(model):
     np.testing.assert_allclose(plant.y(), Y_NOM, atol=2e-3)
 
 
+def test_setpoint_filter_shapes_a_setpoint_change_and_not_a_disturbance(model):
+    """A 1 degC step of the T_m set-point is approached as sp + a^k (w0 - sp), a =
+    exp(-ts/tau); an output disturbance with the set-point unchanged gets the same moves as
+    without the filter; in MANUAL the filtered set-point follows the measured T_m."""
+    tau = 120.0
+    a = np.exp(-1.0 / tau)
+    filt, plain = make(model, setpoint_time_constant_s=(tau, 0.0)), make(model)
+    plants = [Plant(model), Plant(model)]
+    t = [start_auto(c, p) for c, p in zip((filt, plain), plants)]
+    np.testing.assert_array_equal(filt.active_setpoint, Y_NOM)   # MANUAL: measured = nominal
+    # a disturbance alone: every move as without the filter
+    for p in plants:
+        p.d = np.array([-0.7, 12.0])
+    m_f = run(filt, plants[0], t[0], 60)
+    m_p = run(plain, plants[1], t[1], 60)
+    np.testing.assert_allclose([m.commands for m in m_f], [m.commands for m in m_p],
+                               rtol=0, atol=1e-9)
+    # a set-point change: the filtered set-point, and a slower first move than without it
+    sp = Y_NOM + np.array([1.0, 0.0])
+    for c in (filt, plain):
+        c.set_setpoint(sp)
+    k0 = t[0] + 60
+    first_f = filt.step(plants[0].y(), k0).commands - m_f[-1].commands
+    first_p = plain.step(plants[1].y(), k0).commands - m_p[-1].commands
+    np.testing.assert_allclose(filt.active_setpoint, [sp[0] - a, sp[1]], atol=1e-12)
+    assert 0.0 < first_f[0] < first_p[0]
+    for k in range(1, 120):
+        filt.step(plants[0].y(), k0 + k)
+    np.testing.assert_allclose(filt.active_setpoint[0], sp[0] - a ** 120, atol=1e-9)
+    # MANUAL: the filtered T_m set-point is the measured T_m, so AUTO starts from it
+    filt.set_auto(False)
+    y = plants[0].y() + np.array([2.5, 0.0])
+    filt.step(y, k0 + 200, U_NOM)
+    np.testing.assert_allclose(filt.active_setpoint, [y[0], sp[1]], atol=1e-12)
+    assert plain.active_setpoint.tolist() == sp.tolist()          # no filter: the set-point
+
+
 def _mismatched_plant_spec():
     """g11 gain +20 %, g22 gain -20 %, plus the N -> P_m path (eq. 6.6) linearised into u1:
     du2/du1 = -(1/9) N^-2 at 140 rpm."""
@@ -522,6 +559,7 @@ def test_polish_qp_handles_a_degenerate_active_set():
     (dict(move_weights=(0.0, 0.1)), r'move_weights: must be > 0'),
     (dict(output_min=(200.0, 400.0), output_max=(220.0, 300.0)), 'need output_min < output_max'),
     (dict(reference_time_constant_s=(-1.0, 0.0)), 'reference_time_constant_s: must be >= 0'),
+    (dict(setpoint_time_constant_s=(0.0, -5.0)), 'setpoint_time_constant_s: must be >= 0'),
     (dict(ts=0.0), 'ts: must be a positive number'),
     (dict(move_weights=(0.01, float('nan'))), 'move_weights: expected finite numbers'),
 ])

@@ -88,7 +88,13 @@ class MpcSettings:
         the penalty exact for small violations.
     reference_time_constant_s : tuple of float
         First-order reference trajectory per output: ``r(k+j) = sp - a^j (sp - y(k))`` with
-        ``a = exp(-ts/tau)``; 0 gives a step to the set-point.
+        ``a = exp(-ts/tau)``; 0 gives a step to the set-point. It starts from the measured
+        output, so it slows the rejection of a disturbance as much as a set-point change.
+    setpoint_time_constant_s : tuple of float
+        First-order filter per output on the set-point itself (s; 0 = none): the controller
+        aims at ``w(k) = sp + a (w(k-1) - sp)``, ``a = exp(-ts/tau)``, and in MANUAL ``w``
+        follows the measured output. It shapes the response to a set-point change only (a
+        two-degree-of-freedom design): a disturbance is rejected as fast as without it.
     estimator : EstimatorSettings
         Noise ratios of the offset-free Kalman filter.
     guard : GuardSettings
@@ -114,6 +120,7 @@ class MpcSettings:
     soft_weight: float = 1.0e3
     soft_linear_weight: float = 1.0e3
     reference_time_constant_s: tuple[float, ...] = (0.0, 0.0)
+    setpoint_time_constant_s: tuple[float, ...] = (0.0, 0.0)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
     solver_eps: float = 1.0e-6
@@ -157,6 +164,10 @@ class MpcSettings:
         if any(v < 0 for v in tau):
             raise ValueError(f'reference_time_constant_s: must be >= 0, got {tau}')
         object.__setattr__(self, 'reference_time_constant_s', tau)
+        tau_sp = _floats('setpoint_time_constant_s', self.setpoint_time_constant_s)
+        if any(v < 0 for v in tau_sp):
+            raise ValueError(f'setpoint_time_constant_s: must be >= 0, got {tau_sp}')
+        object.__setattr__(self, 'setpoint_time_constant_s', tau_sp)
         if not isinstance(self.estimator, EstimatorSettings):
             raise ValueError('estimator: expected an EstimatorSettings')
         if not isinstance(self.guard, GuardSettings):
@@ -171,7 +182,7 @@ class MpcSettings:
     def check_dimensions(self, n_outputs: int, n_inputs: int) -> None:
         """Raise ValueError when a per-output or per-input tuple has the wrong length."""
         for name, n in (('output_weights', n_outputs), ('reference_time_constant_s', n_outputs),
-                        ('move_weights', n_inputs)):
+                        ('setpoint_time_constant_s', n_outputs), ('move_weights', n_inputs)):
             if len(getattr(self, name)) != n:
                 raise ValueError(f'{name}: {len(getattr(self, name))} entries for a model '
                                  f'with {n}')
@@ -378,6 +389,7 @@ class MpcController:
         self.ny, self.nu = model.n_outputs, model.n_inputs
         self._y_nom = self.spec.output_nominal()
         self.setpoint = self._y_nom.copy()
+        self._sp_active: np.ndarray | None = None     # the filtered set-point (eng. units)
         self.mode = Mode.MANUAL
         self._prev_cmd: np.ndarray | None = None
         self._t_cmd_s: float | None = None     # time of the last AUTO command (s)
@@ -465,6 +477,9 @@ class MpcController:
         tau = np.asarray(s.reference_time_constant_s)
         a = np.where(tau > 0, np.exp(-s.ts / np.where(tau > 0, tau, 1.0)), 0.0)
         self._ref_pow = a[None, :] ** np.arange(1, P + 1)[:, None]          # (P, ny)
+        tau_sp = np.asarray(s.setpoint_time_constant_s)
+        self._sp_pole = np.where(tau_sp > 0, np.exp(-s.ts / np.where(tau_sp > 0, tau_sp, 1.0)),
+                                 0.0)
         self._last_dU = np.zeros(M * nu)
 
     def update_settings(self, settings: MpcSettings) -> None:
@@ -559,8 +574,25 @@ class MpcController:
         self._last_dU = np.zeros_like(self._last_dU)
 
     # ----------------------------------------------------------------- step
+    @property
+    def active_setpoint(self) -> np.ndarray:
+        """The set-point the controller aims at now (engineering units): :attr:`setpoint`
+        through the set-point filter (``setpoint_time_constant_s``)."""
+        return self.setpoint.copy() if self._sp_active is None else self._sp_active.copy()
+
+    def _advance_setpoint_filter(self, y: np.ndarray, valid: np.ndarray, auto: bool) -> None:
+        """One sample of the set-point filter: towards the set-point in AUTO, on the valid
+        measured outputs in MANUAL (so AUTO starts from where the process is)."""
+        a, sp = self._sp_pole, self.setpoint
+        w = sp if self._sp_active is None else self._sp_active
+        if auto:
+            w = sp + a * (w - sp)                      # a = 0: the set-point itself
+        else:
+            w = np.where(a > 0, np.where(valid, y, w), sp)
+        self._sp_active = np.asarray(w, dtype=float)
+
     def _reference(self, y_dev_now: np.ndarray) -> np.ndarray:
-        sp = self.setpoint - self._y_nom
+        sp = self.active_setpoint - self._y_nom
         return (sp[None, :] + self._ref_pow * (y_dev_now - sp)[None, :]).reshape(-1)
 
     def step(self, measurement: np.ndarray, time_s: float,
@@ -592,6 +624,7 @@ class MpcController:
         self._last_guard = guard
         y_dev = np.where(guard.valid, y - self._y_nom, np.nan)
         auto = self.mode is Mode.AUTO
+        self._advance_setpoint_filter(y, guard.valid, auto)
         applied = self._prev_cmd if auto else self._last_measured
         est = self._estimator
         if not est.initialised:

@@ -50,7 +50,8 @@ Parameters
     ``realisation`` (``check`` | ``reduce``), ``start_auto``, the topics.
     Live: ``setpoint.melt_temperature`` (degC), ``setpoint.melt_pressure`` (psi),
     ``weights.*``, ``screw_speed.*``, ``feed_rate.*``, ``soft.*`` (0 = no bound),
-    ``reference_time_constant.*``, ``estimator.*``, the plausibility bands and timeouts.
+    ``reference_time_constant.*``, ``setpoint_filter.*`` (a filter on set-point changes
+    only), ``estimator.*``, the plausibility bands and timeouts.
     Defaults are the thesis's (Q = diag(3, 1), R = diag(0.01, 0.1) on [u1 = N^1.8, F],
     P = 70, M = 1, N 110-170 rpm at 5 rpm/s, F 2-10 kg/h at 0.1 kg/h/s).
 """
@@ -449,6 +450,11 @@ def mpc_specs() -> list[ParamSpec]:
                   'reference trajectory of T_m (0 = step)', 's', 0.0, 3600.0),
         ParamSpec('reference_time_constant.melt_pressure_s', 0.0, 'first-order reference '
                   'trajectory of P_m (0 = step)', 's', 0.0, 3600.0),
+        ParamSpec('setpoint_filter.melt_temperature_s', 0.0, 'first-order filter of T_m '
+                  'set-point changes (0 = none; disturbances are rejected as without it)', 's',
+                  0.0, 3600.0),
+        ParamSpec('setpoint_filter.melt_pressure_s', 0.0, 'first-order filter of P_m '
+                  'set-point changes (0 = none)', 's', 0.0, 3600.0),
         ParamSpec('estimator.disturbance_ratio.melt_temperature', 1.0, 'Kalman: output '
                   'disturbance / measurement noise std of T_m (MATLAB default 1)', '',
                   1e-6, 1e6),
@@ -489,6 +495,8 @@ class MpcNode(ControllerNodeBase):
             soft_weight=p['soft.weight'], soft_linear_weight=p['soft.weight'],
             reference_time_constant_s=(p['reference_time_constant.melt_temperature_s'],
                                        p['reference_time_constant.melt_pressure_s']),
+            setpoint_time_constant_s=(p['setpoint_filter.melt_temperature_s'],
+                                      p['setpoint_filter.melt_pressure_s']),
             estimator=EstimatorSettings((p['estimator.disturbance_ratio.melt_temperature'],
                                          p['estimator.disturbance_ratio.melt_pressure'])),
             guard=ControllerNodeBase.guard_from(p))
