@@ -7,7 +7,8 @@ runs the controllers on the plants of :mod:`tse_sim.mismatch_set` instead:
 
 - ch. 6: ``mpc`` (thesis tuning, model ``thesis_ch6``), ``mpc_tuned`` (the project tuning of
   graph ``closed_loop_mpc_tuned``, model ``thesis_ch6_coupled``) and ``pi`` (SIMC on
-  ``thesis_ch6``), built by ``bench_mpc_tuning.make_controller``, on the scenarios
+  ``thesis_ch6``), built by ``bench_mpc_tuning.make_controller``, and ``mpc_robust``, built
+  from graph ``closed_loop_mpc_robust``'s node parameters (``mpc_from_parameters``), on the scenarios
   ``tm_step``, ``pm_step`` and ``pp_disturbance`` of ``bench_mpc_tuning.SCENARIOS``, in
   :class:`tse_mpc.mpc_loop.MpcLoop` (EWMA of P_m, a sample every 1 s, AUTO at 5 s bumpless
   from the held commands, as the node). Targets of the scenario report
@@ -82,6 +83,8 @@ CH6_CONTROLLERS = {
     'mpc_tuned': {'model': 'thesis_ch6_coupled', 'q_tm': '3.0', 'q_pm': '0.001',
                   'r_u1': '0.0001', 'r_f': '0.1'},
     'pi': {'kind': 'pi'},
+    # built from its graph's node configuration, exactly as it ships
+    'mpc_robust': {'graph': 'closed_loop_mpc_robust'},
 }
 #: ch. 7 controllers: name -> (builder name in bench_multimodel_speed_range, move weight)
 CH7_CONTROLLERS = {
@@ -98,6 +101,20 @@ CH7_LIMITS = SpeedLimits(95.0, 165.0, 5.0)
 
 # --------------------------------------------------------------------------- ch. 6
 
+def ch6_controller(controller: str):
+    """A fresh ch. 6 controller: from its graph's node parameters (``{'graph': name}``, the
+    node named like the controller, as ``tse scenario --robustness`` builds it) or from a
+    ``bench_mpc_tuning`` tuning dictionary."""
+    tuning = CH6_CONTROLLERS[controller]
+    if 'graph' in tuning:
+        from tse_bringup.graph_description import GraphDescription
+        from tse_mpc.mpc_node import mpc_from_parameters
+        graph = GraphDescription.load(tuning['graph'])
+        node = next(n for n in graph.nodes if n.name == controller)
+        return mpc_from_parameters(node.effective_parameters())
+    return ch6_bench.make_controller(tuning)
+
+
 def run_ch6(controller: str, plant_variant: PlantVariant, scenario: str, seed: int = 0,
             extra_overrides: dict | None = None) -> dict:
     """One ch. 6 closed loop; the scenario report's metrics and target checks."""
@@ -105,7 +122,7 @@ def run_ch6(controller: str, plant_variant: PlantVariant, scenario: str, seed: i
     plant = plant_variant.build(seed, DT, extra_overrides)
     plant.reset()
     held0 = plant.held_commands
-    loop = MpcLoop(ch6_bench.make_controller(CH6_CONTROLLERS[controller]),
+    loop = MpcLoop(ch6_controller(controller),
                    [held0.screw_speed_rpm, held0.feed_rate_kg_h], ts_s=1.0, dt_s=DT,
                    pm_alpha=0.03, enable_at_s=T_ENABLE_S, start_from_commands=True)
     sp = np.array([NOMINAL['T_m'], NOMINAL['P_m']])

@@ -111,8 +111,9 @@ def main() -> None:
              'the time the process waited for a core) per step, in ms; build = constructing '
              'the controller. Cases: P = 70 with M = 1 (the thesis), 5 and 10; M = 1 with soft '
              'P_m bounds 320–380 psi; the project tuning (Q = diag(3, 0.001), '
-             'R = diag(0.0001, 0.1)) on `thesis_ch6_coupled`. Target: p99 below 5 ms at '
-             'P = 70, M = 1.')
+             'R = diag(0.0001, 0.1)) on `thesis_ch6_coupled`; the robust tuning of graph '
+             '`closed_loop_mpc_robust` (P = 300, its node parameters). Target: p99 below 5 ms '
+             'at P = 70, M = 1.')
     print(f'load average before: {os.getloadavg()}, cores: {os.cpu_count()}')
     base = MpcSettings()
     cases = [('P=70 M=1 (thesis)', base),
@@ -128,6 +129,17 @@ def main() -> None:
                             MpcSettings(output_weights=(3.0, 0.001), move_weights=(0.0001, 0.1)),
                             args.steps, np.random.default_rng(args.seed),
                             model_file='thesis_ch6_coupled'))
+    # the robust tuning, as graph closed_loop_mpc_robust configures its node
+    from tse_bringup.base_node import parameters_with_defaults
+    from tse_bringup.graph_description import GraphDescription
+    from tse_mpc.mpc_node import MpcNode, common_specs, mpc_specs
+    node = next(n for n in GraphDescription.load('closed_loop_mpc_robust').nodes
+                if n.name == 'mpc_robust')
+    robust = parameters_with_defaults(node.effective_parameters(),
+                                      common_specs() + mpc_specs(), 'mpc')
+    results.append(run_case('P=300 M=1 robust tuning', MpcNode.settings_from(robust),
+                            args.steps, np.random.default_rng(args.seed),
+                            model_file=robust['model_file']))
     print(f'load average after: {os.getloadavg()}')
     if args.results_dir:
         page.table(['case', 'build ms', 'wall p50 ms', 'wall p99 ms', 'wall max ms',

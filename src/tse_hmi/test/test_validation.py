@@ -213,6 +213,7 @@ def test_tables_cover_every_kind():
 @pytest.mark.parametrize('controller, name', [
     ('mpc', 'weights.melt_temperature'), ('mpc', 'soft.melt_pressure_max_psi'),
     ('mpc_tuned', 'reference_time_constant.melt_temperature_s'),
+    ('mpc_robust', 'setpoint_filter.melt_temperature_s'),
     ('mpc', 'estimator.disturbance_ratio.melt_pressure'), ('mpc', 'feed_rate.rate_kg_h_s'),
     ('mpc', 'pm_flatline_band_psi'), ('mpc', 'actuator_check.feed_rate.timeout_s'),
     ('pi_controller', 'tau_c.melt_temperature_s'), ('pi', 'tau_c.melt_pressure_s'),

@@ -52,7 +52,7 @@ MAX_ABS_VALUE = 1e6
 #: Controller node name -> its kind: each node's default name (``ros2 run``, the node tests)
 #: and the names the shipped graphs give it (``tse_bringup/graphs``; a test checks them).
 CONTROLLER_KINDS = {
-    'mpc': 'mpc', 'mpc_tuned': 'mpc',
+    'mpc': 'mpc', 'mpc_tuned': 'mpc', 'mpc_robust': 'mpc',
     'pi_controller': 'pi', 'pi': 'pi',
     'npi_controller': 'npi', 'npi': 'npi',
     'nmpc_controller': 'nmpc', 'nmpc': 'nmpc', 'nmpc_blended': 'nmpc', 'nmpc_global': 'nmpc',
@@ -137,6 +137,7 @@ _TUNING_MPC = (
     'weights.feed_rate_move', 'soft.melt_temperature_min_c', 'soft.melt_temperature_max_c',
     'soft.melt_pressure_min_psi', 'soft.melt_pressure_max_psi', 'soft.weight',
     'reference_time_constant.melt_temperature_s', 'reference_time_constant.melt_pressure_s',
+    'setpoint_filter.melt_temperature_s', 'setpoint_filter.melt_pressure_s',
     'estimator.disturbance_ratio.melt_temperature', 'estimator.disturbance_ratio.melt_pressure')
 QUALITY_TUNING_PARAMS = (
     'blend.min', 'blend.max', 'blend.rate_per_s', 'tuning.tau_c_s', 'tuning.kc',

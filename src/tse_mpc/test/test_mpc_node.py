@@ -190,3 +190,26 @@ def test_shipped_tuned_params_file_starts_the_node_with_the_project_tuning(domai
     finally:
         client.close()
         proc.stop()
+
+
+def test_shipped_robust_params_file_starts_the_node_with_the_robust_tuning(domain):
+    """``config/mpc_node.robust.params.yaml`` (graph closed_loop_mpc_robust) names only
+    declared parameters, and the node runs with its horizon, weights and set-point filter."""
+    from importlib.resources import files
+    path = files('tse_mpc').joinpath('config/mpc_node.robust.params.yaml')
+    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name='mpc_robust',
+                          params_file=str(path))
+    client = TestNode(domain)
+    try:
+        fqn = f'{NS}/mpc_robust'
+        client.wait_until(lambda: client.node_visible('mpc_robust', NS), 60.0,
+                          what='mpc_robust visible')
+        got = client.get_parameters(fqn, ['model_file', 'prediction_horizon',
+                                          'weights.melt_pressure',
+                                          'setpoint_filter.melt_temperature_s'])
+        assert got == ['thesis_ch6_coupled', 300, 0.05, 120.0], proc.output()
+        assert proc.popen.poll() is None, proc.output()
+        assert 'P=300, M=1' in proc.output()
+    finally:
+        client.close()
+        proc.stop()

@@ -2,7 +2,7 @@ scenario: pm_step
 description: P_m set-point 350 -> 370 psi after 2 min (thesis Fig. 6.7); T_m held at 211 degC.
 graph: closed_loop_{controller}
 controller: mpc
-controllers: [mpc, mpc_tuned, pi]
+controllers: [mpc, mpc_tuned, mpc_robust, pi]
 duration_s: 900.0
 real_time_factor: 20.0
 actions:

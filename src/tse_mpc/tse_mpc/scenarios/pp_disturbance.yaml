@@ -4,7 +4,7 @@ description: >-
   Fig. 6.5): T_m falls, P_m rises; the controller brings both back.
 graph: closed_loop_{controller}
 controller: mpc
-controllers: [mpc, mpc_tuned, pi]
+controllers: [mpc, mpc_tuned, mpc_robust, pi]
 duration_s: 1200.0
 real_time_factor: 20.0
 actions:

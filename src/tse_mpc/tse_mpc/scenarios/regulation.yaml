@@ -4,7 +4,7 @@ description: >-
   and the plant's noise (thesis Fig. 6.4); manual -> auto transfer at 5 s.
 graph: closed_loop_{controller}
 controller: mpc
-controllers: [mpc, mpc_tuned, pi]
+controllers: [mpc, mpc_tuned, mpc_robust, pi]
 duration_s: 1200.0
 real_time_factor: 20.0
 actions:

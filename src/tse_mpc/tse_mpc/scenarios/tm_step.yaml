@@ -2,7 +2,7 @@ scenario: tm_step
 description: T_m set-point 211 -> 212 degC after 2 min (thesis Fig. 6.6); P_m held at 350 psi.
 graph: closed_loop_{controller}
 controller: mpc
-controllers: [mpc, mpc_tuned, pi]
+controllers: [mpc, mpc_tuned, mpc_robust, pi]
 duration_s: 900.0
 real_time_factor: 20.0
 actions:
