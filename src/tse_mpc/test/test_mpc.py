@@ -560,12 +560,23 @@ def test_polish_qp_handles_a_degenerate_active_set():
     (dict(output_min=(200.0, 400.0), output_max=(220.0, 300.0)), 'need output_min < output_max'),
     (dict(reference_time_constant_s=(-1.0, 0.0)), 'reference_time_constant_s: must be >= 0'),
     (dict(setpoint_time_constant_s=(0.0, -5.0)), 'setpoint_time_constant_s: must be >= 0'),
+    (dict(setpoint_time_constant_s=(0.0, float('nan'))), 'setpoint_time_constant_s: expected'),
     (dict(ts=0.0), 'ts: must be a positive number'),
     (dict(move_weights=(0.01, float('nan'))), 'move_weights: expected finite numbers'),
 ])
 def test_settings_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MpcSettings(**kwargs)
+
+
+def test_setpoint_filter_default_fits_any_number_of_outputs(model):
+    """The empty default means no filter on a 2x2 and on a single-output controller; a
+    filter with the wrong number of entries is refused naming it."""
+    assert MpcSettings().setpoint_time_constant_s == ()
+    np.testing.assert_array_equal(make(model).active_setpoint, Y_NOM)
+    with pytest.raises(ValueError, match='setpoint_time_constant_s: 1 entries for a model '
+                                         'with 2'):
+        make(model, setpoint_time_constant_s=(60.0,))
 
 
 def test_settings_checked_against_the_model(model):

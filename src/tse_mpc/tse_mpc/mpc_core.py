@@ -91,7 +91,8 @@ class MpcSettings:
         ``a = exp(-ts/tau)``; 0 gives a step to the set-point. It starts from the measured
         output, so it slows the rejection of a disturbance as much as a set-point change.
     setpoint_time_constant_s : tuple of float
-        First-order filter per output on the set-point itself (s; 0 = none): the controller
+        First-order filter per output on the set-point itself (s; 0 = none, and the empty
+        default none on every output): the controller
         aims at ``w(k) = sp + a (w(k-1) - sp)``, ``a = exp(-ts/tau)``, and in MANUAL ``w``
         follows the measured output. It shapes the response to a set-point change only (a
         two-degree-of-freedom design): a disturbance is rejected as fast as without it.
@@ -120,7 +121,7 @@ class MpcSettings:
     soft_weight: float = 1.0e3
     soft_linear_weight: float = 1.0e3
     reference_time_constant_s: tuple[float, ...] = (0.0, 0.0)
-    setpoint_time_constant_s: tuple[float, ...] = (0.0, 0.0)
+    setpoint_time_constant_s: tuple[float, ...] = ()
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     guard: GuardSettings = field(default_factory=GuardSettings)
     solver_eps: float = 1.0e-6
@@ -164,7 +165,8 @@ class MpcSettings:
         if any(v < 0 for v in tau):
             raise ValueError(f'reference_time_constant_s: must be >= 0, got {tau}')
         object.__setattr__(self, 'reference_time_constant_s', tau)
-        tau_sp = _floats('setpoint_time_constant_s', self.setpoint_time_constant_s)
+        tau_sp = (_floats('setpoint_time_constant_s', self.setpoint_time_constant_s)
+                  if len(self.setpoint_time_constant_s) else ())
         if any(v < 0 for v in tau_sp):
             raise ValueError(f'setpoint_time_constant_s: must be >= 0, got {tau_sp}')
         object.__setattr__(self, 'setpoint_time_constant_s', tau_sp)
@@ -181,8 +183,11 @@ class MpcSettings:
 
     def check_dimensions(self, n_outputs: int, n_inputs: int) -> None:
         """Raise ValueError when a per-output or per-input tuple has the wrong length."""
+        if len(self.setpoint_time_constant_s) not in (0, n_outputs):
+            raise ValueError(f'setpoint_time_constant_s: {len(self.setpoint_time_constant_s)} '
+                             f'entries for a model with {n_outputs}')
         for name, n in (('output_weights', n_outputs), ('reference_time_constant_s', n_outputs),
-                        ('setpoint_time_constant_s', n_outputs), ('move_weights', n_inputs)):
+                        ('move_weights', n_inputs)):
             if len(getattr(self, name)) != n:
                 raise ValueError(f'{name}: {len(getattr(self, name))} entries for a model '
                                  f'with {n}')
@@ -477,7 +482,7 @@ class MpcController:
         tau = np.asarray(s.reference_time_constant_s)
         a = np.where(tau > 0, np.exp(-s.ts / np.where(tau > 0, tau, 1.0)), 0.0)
         self._ref_pow = a[None, :] ** np.arange(1, P + 1)[:, None]          # (P, ny)
-        tau_sp = np.asarray(s.setpoint_time_constant_s)
+        tau_sp = np.asarray(s.setpoint_time_constant_s or (0.0,) * self.ny)
         self._sp_pole = np.where(tau_sp > 0, np.exp(-s.ts / np.where(tau_sp > 0, tau_sp, 1.0)),
                                  0.0)
         self._last_dU = np.zeros(M * nu)
