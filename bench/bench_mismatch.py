@@ -422,11 +422,13 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
               f'(set-points from its own static map). Targets (issue 15): shipped n-MPC '
               f'(`{SHIPPED_NMPC}`) IAE ≤ 1.10 × n-PI IAE and TV(N) ≤ n-PI TV(N) / 3 on every '
               f'plant; the ch. 6 controller meets the tm_step / pm_step / pp_disturbance '
-              f'targets on every plant. One setting was chosen on this set: the move '
-              f'weight 0.15 of `nmpc_global` (graph `closed_loop_nmpc_global`; 0.3 '
-              f'before), from a sweep on seed 0 (move weight 0.1 / 0.15, disturbance '
-              f'ratio 0.2 / 0.4), so its ch. 7 verdicts here are in-sample; nothing '
-              f'else was tuned for this page.'))
+              f'targets on every plant. Two settings were chosen on this set, so their '
+              f'verdicts here are in-sample: the move weight 0.15 of `nmpc_global` (graph '
+              f'`closed_loop_nmpc_global`; 0.3 before), from a sweep on seed 0 (move weight '
+              f'0.1 / 0.15, disturbance ratio 0.2 / 0.4), and the whole tuning of '
+              f'`mpc_robust` (graph `closed_loop_mpc_robust`, from a sweep on seed 0 checked '
+              f'on seeds 1 and 2: design note 2026-12-25-ch6-robust-tuning); nothing else '
+              f'was tuned for this page.'))
     if out['ch6']:
         page.table(['plant', 'what it changes'], list(out['ch6']['plants'].items()),
                    caption='ch. 6 plants (profile `thesis_ch6`).')

@@ -170,46 +170,31 @@ def test_bad_model_file_exits_with_the_reason(domain):
     assert "model file '/nonexistent/model.yaml' not found" in proc.output()
 
 
-def test_shipped_tuned_params_file_starts_the_node_with_the_project_tuning(domain):
-    """``config/mpc_node.tuned.params.yaml`` (graph closed_loop_mpc_tuned) names only declared
-    parameters, and the node runs with its model and weights."""
+@pytest.mark.parametrize('config, name, params, expected, needle', [
+    # the project tuning: 62 states of thesis_ch6 + the third-order g21
+    ('mpc_node.tuned.params.yaml', 'mpc_tuned',
+     ['model_file', 'weights.melt_pressure', 'weights.screw_speed_move', 'prediction_horizon'],
+     ['thesis_ch6_coupled', 0.001, 0.0001, 70], '65 states'),
+    ('mpc_node.robust.params.yaml', 'mpc_robust',
+     ['model_file', 'prediction_horizon', 'weights.melt_pressure',
+      'setpoint_filter.melt_temperature_s'],
+     ['thesis_ch6_coupled', 300, 0.05, 120.0], 'P=300, M=1'),
+])
+def test_shipped_params_files_start_the_node_with_their_tuning(domain, config, name, params,
+                                                              expected, needle):
+    """``config/mpc_node.tuned.params.yaml`` (graph closed_loop_mpc_tuned) and
+    ``config/mpc_node.robust.params.yaml`` (closed_loop_mpc_robust) name only declared
+    parameters, and the node runs with their model, horizon, weights and filter."""
     from importlib.resources import files
-    path = files('tse_mpc').joinpath('config/mpc_node.tuned.params.yaml')
-    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name='mpc_tuned',
+    path = files('tse_mpc').joinpath(f'config/{config}')
+    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name=name,
                           params_file=str(path))
     client = TestNode(domain)
     try:
-        fqn = f'{NS}/mpc_tuned'
-        client.wait_until(lambda: client.node_visible('mpc_tuned', NS), 60.0,
-                          what='mpc_tuned visible')
-        got = client.get_parameters(fqn, ['model_file', 'weights.melt_pressure',
-                                          'weights.screw_speed_move', 'prediction_horizon'])
-        assert got == ['thesis_ch6_coupled', 0.001, 0.0001, 70], proc.output()
+        client.wait_until(lambda: client.node_visible(name, NS), 60.0, what=f'{name} visible')
+        assert client.get_parameters(f'{NS}/{name}', params) == expected, proc.output()
         assert proc.popen.poll() is None, proc.output()
-        assert '65 states' in proc.output()      # 62 of thesis_ch6 + the third-order g21
-    finally:
-        client.close()
-        proc.stop()
-
-
-def test_shipped_robust_params_file_starts_the_node_with_the_robust_tuning(domain):
-    """``config/mpc_node.robust.params.yaml`` (graph closed_loop_mpc_robust) names only
-    declared parameters, and the node runs with its horizon, weights and set-point filter."""
-    from importlib.resources import files
-    path = files('tse_mpc').joinpath('config/mpc_node.robust.params.yaml')
-    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name='mpc_robust',
-                          params_file=str(path))
-    client = TestNode(domain)
-    try:
-        fqn = f'{NS}/mpc_robust'
-        client.wait_until(lambda: client.node_visible('mpc_robust', NS), 60.0,
-                          what='mpc_robust visible')
-        got = client.get_parameters(fqn, ['model_file', 'prediction_horizon',
-                                          'weights.melt_pressure',
-                                          'setpoint_filter.melt_temperature_s'])
-        assert got == ['thesis_ch6_coupled', 300, 0.05, 120.0], proc.output()
-        assert proc.popen.poll() is None, proc.output()
-        assert 'P=300, M=1' in proc.output()
+        assert needle in proc.output()
     finally:
         client.close()
         proc.stop()
