@@ -5,9 +5,9 @@ every sim topic has delivered and the recorder subscribes to it, and every node 
 of its publishers and subscriptions matched to all the peers the runner sees
 (:mod:`tse_bringup.graph_links`: a controller whose subscription matched the simulator's
 publisher late missed the run's first seconds and refused the scenario's enable), un-pause
-the simulator, play
-the timed actions in sim time (showing progress), stop the graph (the recorder closes its
-bag), then call the scenario's report function on the bag and write ``metrics.json``.
+the simulator, play the timed actions in sim time (showing progress), stop the graph (the
+recorder closes its bag), then call the scenario's report function on the bag and write
+``metrics.json``.
 
 The run then checks itself (:mod:`tse_bringup.run_validity`): controller steps against sim
 time, every measurement in time, recorded against published counts, the recorder's end against
