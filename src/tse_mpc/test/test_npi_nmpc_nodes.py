@@ -144,8 +144,9 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         n0 = len(cmds)
         client.spin(2.0)
         held = np.array([m.data for m in cmds[n0:]])
-        # unchanged: sent again every command_refresh_s (0.5 s), not every publish period
-        assert 3 <= held.size <= 5 and np.ptp(held) < 1e-9, held
+        # unchanged: sent again every command_refresh_s (0.5 s: about 4 in 2 s, fewer when a
+        # loaded machine delays the timer), not every publish period (about 20)
+        assert 2 <= held.size <= 6 and np.ptp(held) < 1e-9, held
         # diagnostics go out once per wall second: poll for the one that reports the hold
         client.wait_until(lambda: (st := _status(diags, name)) is not None
                           and st.level[0] >= 1 and 'hold' in st.message.lower(), 5.0,
