@@ -130,13 +130,11 @@ def main() -> None:
                             args.steps, np.random.default_rng(args.seed),
                             model_file='thesis_ch6_coupled'))
     # the robust tuning, as graph closed_loop_mpc_robust configures its node
-    from tse_bringup.base_node import parameters_with_defaults
     from tse_bringup.graph_description import GraphDescription
-    from tse_mpc.mpc_node import MpcNode, common_specs, mpc_specs
+    from tse_mpc.mpc_node import MpcNode, mpc_parameters
     node = next(n for n in GraphDescription.load('closed_loop_mpc_robust').nodes
                 if n.name == 'mpc_robust')
-    robust = parameters_with_defaults(node.effective_parameters(),
-                                      common_specs() + mpc_specs(), 'mpc')
+    robust = mpc_parameters(node.effective_parameters())
     results.append(run_case('P=300 M=1 robust tuning', MpcNode.settings_from(robust),
                             args.steps, np.random.default_rng(args.seed),
                             model_file=robust['model_file']))

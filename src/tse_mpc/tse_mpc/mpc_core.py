@@ -62,6 +62,12 @@ def _floats(name: str, values, *, allow_inf: bool = False) -> tuple[float, ...]:
     return out
 
 
+def _first_order_pole(tau_s, ts: float) -> np.ndarray:
+    """``exp(-ts/tau)`` per entry of ``tau_s`` (s), 0 where tau is 0 (no filter)."""
+    tau = np.asarray(tau_s, dtype=float)
+    return np.where(tau > 0, np.exp(-ts / np.where(tau > 0, tau, 1.0)), 0.0)
+
+
 @dataclass(frozen=True)
 class MpcSettings:
     """MPC tuning; defaults are the thesis's (ch. 6, eq. 6.12 and 6.14).
@@ -479,12 +485,9 @@ class MpcController:
         self._solver = osqp.OSQP()
         self._solver.setup(sps.triu(sps.csc_matrix(p_full), format='csc'), self._q,
                            sps.csc_matrix(a_full), self._l, self._u, **options)
-        tau = np.asarray(s.reference_time_constant_s)
-        a = np.where(tau > 0, np.exp(-s.ts / np.where(tau > 0, tau, 1.0)), 0.0)
+        a = _first_order_pole(s.reference_time_constant_s, s.ts)
         self._ref_pow = a[None, :] ** np.arange(1, P + 1)[:, None]          # (P, ny)
-        tau_sp = np.asarray(s.setpoint_time_constant_s or (0.0,) * self.ny)
-        self._sp_pole = np.where(tau_sp > 0, np.exp(-s.ts / np.where(tau_sp > 0, tau_sp, 1.0)),
-                                 0.0)
+        self._sp_pole = _first_order_pole(s.setpoint_time_constant_s or (0.0,) * self.ny, s.ts)
         self._last_dU = np.zeros(M * nu)
 
     def update_settings(self, settings: MpcSettings) -> None:

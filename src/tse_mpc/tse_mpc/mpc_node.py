@@ -81,7 +81,7 @@ from tse_mpc.signal_check_params import MELT_PRESSURE, MELT_TEMPERATURE
 from tse_mpc.mpc_core import MpcController, MpcSettings
 
 __all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_array',
-           'mpc_specs', 'mpc_from_parameters']
+           'mpc_specs', 'mpc_parameters', 'mpc_from_parameters']
 
 OUTPUTS = ('melt_temperature', 'melt_pressure')
 INPUTS = ('screw_speed', 'feed_rate')
@@ -537,11 +537,17 @@ class MpcNode(ControllerNodeBase):
 
 
 
-def mpc_from_parameters(overrides: dict[str, Any]) -> MpcController:
-    """The controller an ``mpc`` node builds from its defaults and ``overrides`` (name -> value,
+def mpc_parameters(overrides: dict[str, Any]) -> dict[str, Any]:
+    """An ``mpc`` node's full parameter set: its defaults, then ``overrides`` (name -> value,
     as a params file or graph gives them); raises ValueError on an unknown parameter or a
     value the node would refuse."""
-    p = parameters_with_defaults(overrides, common_specs() + mpc_specs(), 'mpc')
+    return parameters_with_defaults(overrides, common_specs() + mpc_specs(), 'mpc')
+
+
+def mpc_from_parameters(overrides: dict[str, Any]) -> MpcController:
+    """The controller an ``mpc`` node builds from :func:`mpc_parameters` of ``overrides``;
+    raises ValueError on an unknown parameter or a value the node would refuse."""
+    p = mpc_parameters(overrides)
     spec, settings = load_model_file(p['model_file']), MpcNode.settings_from(p)
     settings.limits.validate_for(spec, settings.ts)        # as the node's check_settings
     return MpcController(spec, settings, minimal=p['realisation'])

@@ -20,8 +20,7 @@ Topics (relative; namespace ``/tse``)
     ``publish_period_s`` towards the controller's latest command within the rate limit (the
     actuator never jumps): each value that moved, an unchanged one again every
     ``command_refresh_s`` (a bridge's command watchdog stays fed). The feed rate is not
-    touched (F stays
-    at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
+    touched (F stays at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
     step that computed a move (wall clock; what a scenario report takes percentiles of);
     ``<node name>/step_cpu_time`` (ms): the CPU time of the control thread over the same step
     (the n-MPC; the difference is time spent waiting for a core).
