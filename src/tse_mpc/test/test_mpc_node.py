@@ -173,22 +173,30 @@ def test_bad_model_file_exits_with_the_reason(domain):
 @pytest.mark.parametrize('config, name, params, expected, needle', [
     # the project tuning: 62 states of thesis_ch6 + the third-order g21
     ('mpc_node.tuned.params.yaml', 'mpc_tuned',
-     ['model_file', 'weights.melt_pressure', 'weights.screw_speed_move', 'prediction_horizon'],
-     ['thesis_ch6_coupled', 0.001, 0.0001, 70], '65 states'),
-    ('mpc_node.robust.params.yaml', 'mpc_robust',
-     ['model_file', 'prediction_horizon', 'weights.melt_pressure',
+     ['model_file', 'weights.melt_pressure', 'weights.screw_speed_move', 'prediction_horizon',
       'setpoint_filter.melt_temperature_s'],
-     ['thesis_ch6_coupled', 300, 0.05, 120.0], 'P=300, M=1'),
+     ['thesis_ch6_coupled', 0.001, 0.0001, 70, 0.0], '65 states'),
+    # the thesis's tuning (closed_loop_mpc): 62 states, no N -> P_m path
+    ('mpc_node.thesis.params.yaml', 'mpc',
+     ['model_file', 'prediction_horizon', 'weights.melt_pressure', 'weights.screw_speed_move',
+      'setpoint_filter.melt_temperature_s'],
+     ['thesis_ch6', 70, 1.0, 0.01, 0.0], '62 states, P=70, M=1'),
+    # no file: the node's defaults are the robust tuning (closed_loop_mpc_robust)
+    (None, 'mpc_robust',
+     ['model_file', 'prediction_horizon', 'weights.melt_pressure', 'weights.screw_speed_move',
+      'setpoint_filter.melt_temperature_s'],
+     ['thesis_ch6_coupled', 300, 0.05, 0.001, 120.0], '65 states, P=300, M=1'),
 ])
 def test_shipped_params_files_start_the_node_with_their_tuning(domain, config, name, params,
                                                               expected, needle):
     """``config/mpc_node.tuned.params.yaml`` (graph closed_loop_mpc_tuned) and
-    ``config/mpc_node.robust.params.yaml`` (closed_loop_mpc_robust) name only declared
-    parameters, and the node runs with their model, horizon, weights and filter."""
+    ``config/mpc_node.thesis.params.yaml`` (closed_loop_mpc) name only declared parameters,
+    and the node runs with their model, horizon, weights and filter; without a file it runs
+    the robust tuning (closed_loop_mpc_robust)."""
     from importlib.resources import files
-    path = files('tse_mpc').joinpath(f'config/{config}')
+    path = None if config is None else str(files('tse_mpc').joinpath(f'config/{config}'))
     proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, name=name,
-                          params_file=str(path))
+                          params_file=path)
     client = TestNode(domain)
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 60.0, what=f'{name} visible')

@@ -52,8 +52,13 @@ Parameters
     ``weights.*``, ``screw_speed.*``, ``feed_rate.*``, ``soft.*`` (0 = no bound),
     ``reference_time_constant.*``, ``setpoint_filter.*`` (a filter on set-point changes
     only), ``estimator.*``, the plausibility bands and timeouts.
-    Defaults are the thesis's (Q = diag(3, 1), R = diag(0.01, 0.1) on [u1 = N^1.8, F],
-    P = 70, M = 1, N 110-170 rpm at 5 rpm/s, F 2-10 kg/h at 0.1 kg/h/s).
+    Defaults are the robust tuning, chosen on the model-mismatch set (bench/bench_mismatch.py:
+    every tm_step, pm_step and pp_disturbance target on every plant of the set): model
+    ``thesis_ch6_coupled``, P = 300, M = 1, Q = diag(3, 0.05), R = diag(0.001, 0.1) on
+    [u1 = N^1.8, F], a 120 s filter on T_m set-point changes; N 110-170 rpm at 5 rpm/s,
+    F 2-10 kg/h at 0.1 kg/h/s. The thesis's own tuning (model ``thesis_ch6``, P = 70,
+    Q = diag(3, 1), R = diag(0.01, 0.1)) is ``tse_mpc/config/mpc_node.thesis.params.yaml``
+    (graph ``closed_loop_mpc``, the ch. 6 reproduction).
 """
 from __future__ import annotations
 
@@ -67,7 +72,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import (DiagLevel, ParamSpec, TseNode, parameters_with_defaults,
-                                   realtime_priority_spec)
+                                   scheduling_specs)
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import (FEED_RATE, SCREW_SPEED, ActuatorChannel, actuator_specs,
@@ -80,19 +85,24 @@ from tse_mpc.model_file import load_model_file, ModelSpec
 from tse_mpc.signal_check_params import MELT_PRESSURE, MELT_TEMPERATURE
 from tse_mpc.mpc_core import MpcController, MpcSettings
 
-__all__ = ['ControllerNodeBase', 'MpcNode', 'main', 'common_specs', 'labelled_array',
-           'mpc_specs', 'mpc_parameters', 'mpc_from_parameters']
+__all__ = ['ControllerNodeBase', 'MpcNode', 'MPC_MODEL_FILE', 'main', 'common_specs',
+           'labelled_array', 'mpc_specs', 'mpc_parameters', 'mpc_from_parameters']
+
+#: The ``mpc`` node's default model: the thesis's, with the N -> P_m path it drops (eq. 6.6)
+#: kept, so that the controller knows a speed move pushes P_m and weighs it.
+MPC_MODEL_FILE = 'thesis_ch6_coupled'
 
 OUTPUTS = ('melt_temperature', 'melt_pressure')
 INPUTS = ('screw_speed', 'feed_rate')
 ACTUATORS = (SCREW_SPEED, FEED_RATE)
 
 
-def common_specs() -> list[ParamSpec]:
-    """Parameters shared by the ``mpc`` and ``pi_controller`` nodes."""
-    return actuator_specs(ACTUATORS) + [realtime_priority_spec(),
-        ParamSpec('model_file', 'thesis_ch6', "tse-model/1 file ('thesis_ch6' or a path)",
-                  read_only=True),
+def common_specs(model_file: str = 'thesis_ch6') -> list[ParamSpec]:
+    """Parameters shared by the ``mpc`` and ``pi_controller`` nodes; ``model_file`` is the
+    default model (the ``mpc`` node's is :data:`MPC_MODEL_FILE`)."""
+    return actuator_specs(ACTUATORS) + [*scheduling_specs(),
+        ParamSpec('model_file', model_file, "tse-model/1 file ('thesis_ch6', "
+                  "'thesis_ch6_coupled' or a path)", read_only=True),
         ParamSpec('ts_s', 1.0, 'controller sample time (ROS time)', 's', 0.05, 60.0,
                   read_only=True),
         ParamSpec('start_auto', False, 'go to AUTO as soon as possible (else MANUAL until '
@@ -151,9 +161,13 @@ class ControllerNodeBase(TseNode):
 
     status_topic = 'controller/status'
 
+    #: default ``model_file`` of the node
+    default_model_file = 'thesis_ch6'
+
     def __init__(self, node_name: str, extra_specs: list[ParamSpec], **kwargs: Any) -> None:
         self.controller = None
-        super().__init__(node_name, param_specs=common_specs() + extra_specs, **kwargs)
+        super().__init__(node_name, param_specs=common_specs(self.default_model_file)
+                         + extra_specs, **kwargs)
         p = self.params
         reason = self.validate_parameters(p)
         if reason:
@@ -422,8 +436,15 @@ def mpc_specs() -> list[ParamSpec]:
     Module level so that a run without the node (``tse scenario --robustness``) builds
     the controller from exactly the parameters a graph gives the node.
     """
+    # The defaults are the robust tuning (module docstring); why each value:
+    # P 300: the feed's effect on T_m (56 s dead time, a 99 s lag) lies inside the horizon; at
+    # the thesis's 70 the controller did not see it and, with a real P_m weight, held T_m off
+    # its set-point. R of u1 10x lighter than the thesis's: the polypropylene's T_m dip is back
+    # within 0.2 degC in about 250 s (thesis tuning: 308-456 s on the set). The 120 s T_m
+    # set-point filter moves N slowly enough for P_m to stay inside its noise; disturbances
+    # are rejected as fast as without it.
     return [
-        ParamSpec('prediction_horizon', 70, 'prediction horizon P', 'samples', 1, 1000,
+        ParamSpec('prediction_horizon', 300, 'prediction horizon P', 'samples', 1, 1000,
                   read_only=True),
         ParamSpec('control_horizon', 1, 'control horizon M', 'samples', 1, 50,
                   read_only=True),
@@ -431,8 +452,8 @@ def mpc_specs() -> list[ParamSpec]:
                   "it, 'reduce' removes the redundant states (channels sharing poles)",
                   read_only=True, choices=('check', 'reduce')),
         ParamSpec('weights.melt_temperature', 3.0, 'Q weight of T_m', '1/degC^2', 0.0, 1e6),
-        ParamSpec('weights.melt_pressure', 1.0, 'Q weight of P_m', '1/psi^2', 0.0, 1e6),
-        ParamSpec('weights.screw_speed_move', 0.01, 'R weight of a move of u1 = N^1.8',
+        ParamSpec('weights.melt_pressure', 0.05, 'Q weight of P_m', '1/psi^2', 0.0, 1e6),
+        ParamSpec('weights.screw_speed_move', 0.001, 'R weight of a move of u1 = N^1.8',
                   '1/(rpm^1.8)^2', 1e-12, 1e6),
         ParamSpec('weights.feed_rate_move', 0.1, 'R weight of a feed-rate move',
                   '1/(kg/h)^2', 1e-12, 1e6),
@@ -450,7 +471,7 @@ def mpc_specs() -> list[ParamSpec]:
                   'reference trajectory of T_m (0 = step)', 's', 0.0, 3600.0),
         ParamSpec('reference_time_constant.melt_pressure_s', 0.0, 'first-order reference '
                   'trajectory of P_m (0 = step)', 's', 0.0, 3600.0),
-        ParamSpec('setpoint_filter.melt_temperature_s', 0.0, 'first-order filter of T_m '
+        ParamSpec('setpoint_filter.melt_temperature_s', 120.0, 'first-order filter of T_m '
                   'set-point changes (0 = none; disturbances are rejected as without it)', 's',
                   0.0, 3600.0),
         ParamSpec('setpoint_filter.melt_pressure_s', 0.0, 'first-order filter of P_m '
@@ -467,6 +488,7 @@ class MpcNode(ControllerNodeBase):
     """The ``mpc`` node."""
 
     status_topic = 'mpc/status'
+    default_model_file = MPC_MODEL_FILE
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('mpc', mpc_specs(), **kwargs)
@@ -541,7 +563,7 @@ def mpc_parameters(overrides: dict[str, Any]) -> dict[str, Any]:
     """An ``mpc`` node's full parameter set: its defaults, then ``overrides`` (name -> value,
     as a params file or graph gives them); raises ValueError on an unknown parameter or a
     value the node would refuse."""
-    return parameters_with_defaults(overrides, common_specs() + mpc_specs(), 'mpc')
+    return parameters_with_defaults(overrides, common_specs(MPC_MODEL_FILE) + mpc_specs(), 'mpc')
 
 
 def mpc_from_parameters(overrides: dict[str, Any]) -> MpcController:

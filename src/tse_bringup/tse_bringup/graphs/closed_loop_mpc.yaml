@@ -1,5 +1,5 @@
 graph: closed_loop_mpc
-description: Simulated extruder, EWMA filter, 2x2 MPC and recorder (thesis ch. 6).
+description: Simulated extruder, EWMA filter, 2x2 MPC with the thesis tuning and recorder (thesis ch. 6).
 namespace: tse
 nodes:
   - name: extruder_sim
@@ -13,6 +13,7 @@ nodes:
   - name: mpc
     module: tse_mpc.mpc_node
     start_mode: manual
+    params_files: ['tse_mpc:config/mpc_node.thesis.params.yaml']
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
   - name: recorder
     module: tse_bringup.recorder_node

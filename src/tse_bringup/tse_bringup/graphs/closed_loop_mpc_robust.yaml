@@ -1,5 +1,5 @@
 graph: closed_loop_mpc_robust
-description: Simulated extruder, EWMA filter, the 2x2 MPC with the robust tuning (coupled model, long horizon, T_m set-point filter; every ch. 6 target on every plant of the mismatch set), recorder.
+description: Simulated extruder, EWMA filter, the 2x2 MPC with its default tuning, the robust one (coupled model, long horizon, T_m set-point filter; every ch. 6 target on every plant of the mismatch set), recorder.
 namespace: tse
 nodes:
   - name: extruder_sim
@@ -13,7 +13,6 @@ nodes:
   - name: mpc_robust
     module: tse_mpc.mpc_node
     start_mode: manual
-    params_files: ['tse_mpc:config/mpc_node.robust.params.yaml']
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
   - name: recorder
     module: tse_bringup.recorder_node

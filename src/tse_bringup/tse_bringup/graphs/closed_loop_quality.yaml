@@ -15,6 +15,7 @@ nodes:
   - name: mpc
     module: tse_mpc.mpc_node
     start_mode: manual
+    params_files: ['tse_mpc:config/mpc_node.thesis.params.yaml']
     wait_for_subscriptions: [die/melt_temperature, die/melt_pressure/filtered, drive/screw_speed, feeder/feed_rate]
   - name: soft_sensor
     module: tse_mpc.soft_sensor_node

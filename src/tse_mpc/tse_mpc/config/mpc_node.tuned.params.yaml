@@ -1,6 +1,6 @@
 # The project's tuning of the 2x2 MPC (graph closed_loop_mpc_tuned, `--controller mpc_tuned`).
-# The node's own defaults stay the thesis's (Q = diag(3, 1), R = diag(0.01, 0.1), P = 70,
-# M = 1, model thesis_ch6). Chosen with bench/bench_mpc_tuning.py (5 seeds, the scenario
+# It sets every value in which it differs from the node's defaults (the robust tuning,
+# tse_mpc.mpc_node). Chosen with bench/bench_mpc_tuning.py (5 seeds, the scenario
 # metrics) so that the MPC beats the SIMC PI baseline on the IAE of both controlled variables
 # in regulation, tm_step, pm_step and pp_disturbance; see the README's MPC section.
 /**:
@@ -20,3 +20,5 @@
     weights.feed_rate_move: 0.1
     prediction_horizon: 70
     control_horizon: 1
+    # set-point steps unfiltered (the node's default filters T_m set-point changes, 120 s)
+    setpoint_filter.melt_temperature_s: 0.0
