@@ -88,3 +88,56 @@ def test_whole_process_reaches_threads_started_before_and_after():
     n, _, rest = res.stdout.partition(' ')
     assert int(n) >= 3 and rest.startswith('[(1, 7)]'), res.stdout     # all SCHED_FIFO 7
     assert 'threads of the process' in rest
+
+
+def _nice_in_child(nice: int) -> list[str]:
+    """``set_thread_nice(nice)`` for the whole process of a child interpreter, with a thread
+    started before and one after; what it printed: thread count, nice values, message."""
+    import subprocess
+    import sys
+    code = (
+        'import os, sys, threading\n'
+        'from tse_bringup.realtime import set_thread_nice, thread_nice_values\n'
+        'ev = threading.Event()\n'
+        'before = threading.Thread(target=ev.wait); before.start()\n'
+        f'out = set_thread_nice({nice})\n'
+        'after = threading.Thread(target=ev.wait); after.start()\n'
+        'vals, n = thread_nice_values(), len(os.listdir("/proc/self/task"))\n'
+        'ev.set(); print(n, sorted(vals), out.refused, out.message, sep="|")\n')
+    res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    return res.stdout.strip().split('|')
+
+
+def test_nice_reaches_every_thread_started_before_and_after():
+    # raising the nice value is allowed to anyone: this runs on any machine
+    n, vals, refused, message = _nice_in_child(7)
+    assert int(n) >= 3 and vals == '[7]' and refused == 'False', (n, vals, message)
+    assert 'nice 7 for' in message and 'threads of the process' in message
+
+
+def test_a_negative_nice_is_granted_or_refused_with_the_reason():
+    n, vals, refused, message = _nice_in_child(-5)
+    if refused == 'True':          # no CAP_SYS_NICE: the threads keep nice 0
+        assert vals == '[0]' and 'CAP_SYS_NICE' in message, message
+    else:
+        assert vals == '[-5]', (vals, message)
+
+
+def test_a_nice_refusal_is_reported_and_the_thread_runs_on(monkeypatch):
+    # a mock for what this machine (root) cannot show: a user without the right
+    from tse_bringup.realtime import set_thread_nice
+
+    def refuse(*_):
+        raise PermissionError(13, 'Permission denied')
+    monkeypatch.setattr(os, 'setpriority', refuse)
+    out = set_thread_nice(-10)
+    assert out.refused and 'CAP_SYS_NICE' in out.message and out.message.endswith('nice 0')
+
+
+@pytest.mark.parametrize('bad', [-21, 20])
+def test_a_nice_outside_the_range_is_refused_with_the_range(bad):
+    from tse_bringup.realtime import set_thread_nice
+    with pytest.raises(ValueError, match=r'\[-20, 19\]'):
+        set_thread_nice(bad)

@@ -36,7 +36,8 @@ from rclpy.parameter import Parameter
 from tse_bringup.graph_links import LINKS_COMPONENT
 
 __all__ = ['ParamSpec', 'ParamFileError', 'TseNode', 'DiagLevel', 'diag_status',
-           'realtime_priority_spec', 'parameters_with_defaults']
+           'realtime_priority_spec', 'nice_spec', 'scheduling_specs',
+           'parameters_with_defaults']
 
 
 class DiagLevel:
@@ -203,6 +204,22 @@ def realtime_priority_spec(threads: str = 'the thread that runs the control step
                      'middleware threads of the process (0: normal '
                      'scheduling; needs CAP_SYS_NICE or an rtprio limit, else a warning and '
                      'normal scheduling)', '', 0, MAX_PRIORITY, read_only=True)
+
+
+def nice_spec(threads: str = 'the thread that runs the control steps') -> ParamSpec:
+    """The read-only ``nice`` parameter (:meth:`TseNode.apply_realtime_priority`): a larger
+    share of the processor under the normal policy, which cannot starve other processes."""
+    from tse_bringup.realtime import NICE_RANGE
+    return ParamSpec('nice', 0, f'nice value of {threads} and of the middleware threads of '
+                     'the process (-20 most favoured, 0 normal; below 0 needs CAP_SYS_NICE or '
+                     "a 'nice' limit, else a warning and nice 0; no effect under "
+                     'realtime_priority)', '', NICE_RANGE[0], NICE_RANGE[1], read_only=True)
+
+
+def scheduling_specs(threads: str = 'the thread that runs the control steps'
+                     ) -> list[ParamSpec]:
+    """``realtime_priority`` and ``nice`` (:meth:`TseNode.apply_realtime_priority`)."""
+    return [realtime_priority_spec(threads), nice_spec(threads)]
 
 
 def diag_status(name: str, level: int, message: str, hardware_id: str = '',
@@ -393,15 +410,23 @@ class TseNode(Node):
         return key in self._once.active
 
     def apply_realtime_priority(self) -> Any:
-        """Schedule every thread of the process by the ``realtime_priority`` parameter.
+        """Schedule every thread of the process by the ``realtime_priority`` parameter, and
+        give them the ``nice`` value where the node declares one.
 
         Call at the end of the constructor: the executor thread (which builds the node) and
         the middleware's threads exist by then. Logs what was granted, or why not (the node
         runs on at the normal policy); returns the
         :class:`~tse_bringup.realtime.SchedulingOutcome`, also kept as :attr:`scheduling`.
         """
-        from tse_bringup.realtime import set_thread_priority
+        from tse_bringup.realtime import set_thread_nice, set_thread_priority
         outcome = set_thread_priority(self.params['realtime_priority'], whole_process=True)
+        nice = self.params.get('nice', 0)
+        if nice:
+            niced = set_thread_nice(nice, whole_process=True)
+            if niced.refused:
+                self.get_logger().warn(niced.message)
+            else:
+                self.get_logger().info(niced.message)
         self.scheduling = outcome
         if outcome.refused:
             self.get_logger().warn(outcome.message)

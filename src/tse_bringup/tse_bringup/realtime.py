@@ -16,19 +16,28 @@ and two 50x runs beside busy loops went invalid (docs/design-notes/
 A refusal (no ``CAP_SYS_NICE``, no ``rtprio`` limit) is reported and the node runs on at the
 normal policy: a node must not refuse to start for want of a priority.
 
+``nice`` is the middle way: the threads stay under the normal policy with a larger share of
+the processor (nice -10 weighs about 9x a nice-0 thread in the kernel's fair scheduler), so a
+waking control step gets a core sooner, yet an overloaded machine still gives every other
+process its share: a niced controller cannot starve the simulator that feeds it, as a
+``SCHED_FIFO`` one did.
+
 Plain module (no ROS import).
 """
 from __future__ import annotations
 
 import gc
 import os
+import threading
 from dataclasses import dataclass
 
-__all__ = ['MAX_PRIORITY', 'SchedulingOutcome', 'set_thread_priority', 'process_threads',
-           'thread_policies']
+__all__ = ['MAX_PRIORITY', 'NICE_RANGE', 'SchedulingOutcome', 'set_thread_priority',
+           'set_thread_nice', 'process_threads', 'thread_policies', 'thread_nice_values']
 
 # 99 is left to the kernel's own watchdog threads; a controller below them.
 MAX_PRIORITY = 98
+#: nice values of Linux, most favoured first
+NICE_RANGE = (-20, 19)
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,45 @@ def thread_policies(pid: int | str = 'self') -> set[tuple[int, int]]:
             fields = fh.read().rsplit(')', 1)[1].split()     # after the name: field 3 on
         out.add((int(fields[38]), int(fields[37])))
     return out
+
+
+def thread_nice_values(pid: int | str = 'self') -> set[int]:
+    """The nice value of every thread of process ``pid`` (field 19 of
+    ``/proc/<pid>/task/<tid>/stat``)."""
+    out = set()
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{tid}/stat', encoding='utf-8', errors='replace') as fh:
+            fields = fh.read().rsplit(')', 1)[1].split()
+        out.add(int(fields[16]))
+    return out
+
+
+def set_thread_nice(nice: int, *, whole_process: bool = True) -> SchedulingOutcome:
+    """Give the calling thread (or every thread of the process) the nice value ``nice``.
+
+    On Linux a nice value belongs to a thread (``setpriority(PRIO_PROCESS, tid)``), and
+    threads started later inherit it. Below 0 needs ``CAP_SYS_NICE`` or an ``RLIMIT_NICE``
+    (``nice`` in limits.conf); a refusal is reported (``refused``) and the threads keep
+    their value. 0 leaves them as they are.
+    """
+    n = int(nice)
+    lo, hi = NICE_RANGE
+    if not lo <= n <= hi:
+        raise ValueError(f'nice: must be in [{lo}, {hi}], got {nice!r}')
+    if n == 0:
+        return SchedulingOutcome(False, 0, 'nice 0')
+    tids = process_threads() if whole_process else [threading.get_native_id()]
+    try:
+        for tid in tids:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, n)
+            except ProcessLookupError:     # a thread that ended meanwhile
+                pass
+    except PermissionError:
+        return SchedulingOutcome(False, 0, f'nice {n} refused (below 0 needs CAP_SYS_NICE or '
+                                 "a 'nice' limit for this user): nice 0", refused=True)
+    which = f'{len(tids)} threads of the process' if whole_process else 'the calling thread'
+    return SchedulingOutcome(False, 0, f'nice {n} for {which}')
 
 
 def set_thread_priority(priority: int, *, freeze_gc: bool = True,

@@ -19,7 +19,7 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float64
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, scheduling_specs
 from tse_drivers.backoff import BackoffSettings
 from tse_drivers.bridge_stats import LatencyWindow
 from tse_drivers.command_guard import CommandVerdict
@@ -45,7 +45,7 @@ COMMAND_WAKE_SPECS = (
     ParamSpec('min_command_interval_s', 0.02, 'shortest time between two on-arrival command '
               'services; commands arriving faster are coalesced (the latest wins)', 's',
               0.001, 1.0, read_only=True),
-    realtime_priority_spec('the I/O thread and of the thread that takes the commands'),
+    *scheduling_specs('the I/O thread and of the thread that takes the commands'),
 )
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tse_bringup.realtime import thread_policies
+from tse_bringup.realtime import thread_nice_values, thread_policies
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
@@ -79,6 +79,8 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         # its horizon must cover the local time constants (about 50 s): 300 s at 1 s
         params.update(variant='global', ts_s=1.0, horizon=300, control_horizon=6)
         params['realtime_priority'] = 10       # the control thread under SCHED_FIFO
+    if kind == 'nmpc':
+        params['nice'] = 4                     # raising it is allowed to anyone
     proc = NodeSubprocess(module, domain, namespace=NS, params=params)
     client = TestNode(domain)
     plant = FakePlant(client)
@@ -101,6 +103,11 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
                 assert policies == {(0, 0)}, proc.output()
             else:
                 assert len(threads) > 3 and policies == {(1, 10)}, policies   # SCHED_FIFO 10
+        if 'nice' in params:
+            # every thread, the middleware's too; threads started later inherit it
+            client.wait_until(lambda: 'nice 4 for' in proc.output(), 10.0, what='nice logged')
+            assert thread_nice_values(proc.pid) == {4}, proc.output()
+            assert thread_policies(proc.pid) == {(0, 0)}         # still the normal policy
         res = None
 
         def enabled() -> bool:

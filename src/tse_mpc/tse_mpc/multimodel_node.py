@@ -61,7 +61,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, scheduling_specs
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import (SCREW_SPEED, ActuatorChannel, actuator_specs,
                                       live_limits_reason)
@@ -84,7 +84,7 @@ def _setpoint_reason(value: float) -> str | None:
 
 def common_specs() -> list[ParamSpec]:
     """Parameters shared by the n-PI and n-MPC nodes."""
-    return actuator_specs((SCREW_SPEED,)) + [realtime_priority_spec(),
+    return actuator_specs((SCREW_SPEED,)) + [*scheduling_specs(),
         ParamSpec('model_file', 'thesis_ch7', "tse-multimodel/1 file ('thesis_ch7' or a path)",
                   read_only=True),
         ParamSpec('ts_s', 4.0, 'controller sample time', 's', 0.1, 60.0, read_only=True),

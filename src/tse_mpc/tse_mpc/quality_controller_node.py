@@ -44,7 +44,7 @@ from typing import Any
 from std_msgs.msg import Float64, String
 from std_srvs.srv import SetBool, Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, realtime_priority_spec
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, scheduling_specs
 from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, MELT_INDEX_TOPIC,
                                     QUALITY_STATUS_TOPIC, SOFT_SENSOR_STATUS_TOPIC)
 from tse_bringup.node_main import run_node
@@ -66,7 +66,7 @@ PROGRESS_TOPIC = 'quality/grade_change/progress'
 
 
 def _specs() -> list[ParamSpec]:
-    return [realtime_priority_spec(),
+    return [*scheduling_specs(),
         ParamSpec('setpoint.melt_index', 1.83, 'melt-index set-point at the die (must lie '
                   'within what the blend reaches: 1.2-4.9 with the default model and bounds)',
                   'g/10 min', 0.1, 100.0),
