@@ -141,3 +141,54 @@ def test_a_nice_outside_the_range_is_refused_with_the_range(bad):
     from tse_bringup.realtime import set_thread_nice
     with pytest.raises(ValueError, match=r'\[-20, 19\]'):
         set_thread_nice(bad)
+
+
+@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
+def test_fifo_while_holds_the_priority_only_inside_the_block():
+    from tse_bringup.realtime import FifoWhile
+
+    def run():
+        fifo = FifoWhile(15)
+        inside = []
+        for _ in range(3):                        # one object, used at every step
+            with fifo:
+                inside.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+        return fifo.outcome, inside, os.sched_getscheduler(0)
+    got = _in_thread(run)
+    outcome, inside, after = got['outcome']
+    assert outcome.realtime and 'control steps only' in outcome.message
+    assert inside == [(os.SCHED_FIFO, 15)] * 3
+    assert after == os.SCHED_OTHER and got['policy'] == os.SCHED_OTHER
+
+
+@pytest.mark.skipif(not _can_fifo(), reason='this machine grants no SCHED_FIFO')
+def test_fifo_while_leaves_a_real_time_thread_as_it_is():
+    from tse_bringup.realtime import FifoWhile
+
+    def run():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(30))
+        with FifoWhile(15):
+            inside = os.sched_getparam(0).sched_priority
+        return inside, os.sched_getparam(0).sched_priority
+    assert _in_thread(run)['outcome'] == (30, 30)
+
+
+def test_fifo_while_refused_is_off_and_says_why(monkeypatch):
+    # a mock for what this machine (root) cannot show: a user without the right
+    from tse_bringup.realtime import FifoWhile
+
+    def refuse(*_):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
+    fifo = FifoWhile(20)
+    assert fifo.outcome.refused and fifo.priority == 0 and 'CAP_SYS_NICE' in fifo.outcome.message
+    with fifo:                                    # a no-op now, never raises
+        pass
+
+
+def test_fifo_while_zero_is_off_and_a_bad_priority_is_refused():
+    from tse_bringup.realtime import FifoWhile
+    off = FifoWhile(0)
+    assert not off.outcome.realtime and not off.outcome.refused
+    with pytest.raises(ValueError, match=r'step_priority: must be in \[0, 98\]'):
+        FifoWhile(99)

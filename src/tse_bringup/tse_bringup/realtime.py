@@ -16,6 +16,12 @@ and two 50x runs beside busy loops went invalid (docs/design-notes/
 A refusal (no ``CAP_SYS_NICE``, no ``rtprio`` limit) is reported and the node runs on at the
 normal policy: a node must not refuse to start for want of a priority.
 
+``step_priority`` (the multimodel controllers) is narrower still: ``SCHED_FIFO`` for the
+executor thread only while it computes a control step, the normal policy again between steps
+(:class:`FifoWhile`). The timers, the middleware and the 500 Hz (wall) of sim-time traffic of
+an accelerated run then never run above the simulator; what the priority can take from the
+rest is bounded by the steps' own CPU time.
+
 ``nice`` is the middle way: the threads stay under the normal policy with a larger share of
 the processor (nice -10 weighs about 9x a nice-0 thread in the kernel's fair scheduler), so a
 waking control step gets a core sooner, yet an overloaded machine still gives every other
@@ -31,7 +37,7 @@ import os
 import threading
 from dataclasses import dataclass
 
-__all__ = ['MAX_PRIORITY', 'NICE_RANGE', 'SchedulingOutcome', 'set_thread_priority',
+__all__ = ['MAX_PRIORITY', 'NICE_RANGE', 'FifoWhile', 'SchedulingOutcome', 'set_thread_priority',
            'set_thread_nice', 'process_threads', 'thread_policies', 'thread_nice_values']
 
 # 99 is left to the kernel's own watchdog threads; a controller below them.
@@ -156,3 +162,52 @@ def set_thread_priority(priority: int, *, freeze_gc: bool = True,
                                  'scheduling', refused=True)
     which = f'{len(tids)} threads of the process' if whole_process else 'the calling thread'
     return SchedulingOutcome(True, p, f'SCHED_FIFO priority {p} for {which}')
+
+
+class FifoWhile:
+    """``SCHED_FIFO`` at ``priority`` for the calling thread inside ``with``, its own policy
+    again after (two system calls a use).
+
+    Built once (it tries the priority at once and, refused, stays off with
+    :attr:`outcome` saying why); 0 is off. A thread already under a real-time policy is left
+    alone.
+    """
+
+    def __init__(self, priority: int) -> None:
+        p = int(priority)
+        if not 0 <= p <= MAX_PRIORITY:
+            raise ValueError(f'step_priority: must be in [0, {MAX_PRIORITY}], got {priority!r}')
+        self.priority = p
+        self.outcome = SchedulingOutcome(False, 0, 'step priority off (step_priority 0)')
+        if p and not hasattr(os, 'sched_setscheduler'):
+            self.outcome = SchedulingOutcome(False, 0, f'SCHED_FIFO {p} not available on this '
+                                             'system: steps at the normal policy', refused=True)
+            self.priority = 0
+        elif p:
+            try:
+                with self:
+                    pass
+            except PermissionError:
+                self.priority = 0
+                self.outcome = SchedulingOutcome(
+                    False, 0, f'SCHED_FIFO {p} for the control steps refused (needs '
+                    "CAP_SYS_NICE or an 'rtprio' limit): steps at the normal policy",
+                    refused=True)
+            else:
+                self.outcome = SchedulingOutcome(True, p, f'SCHED_FIFO priority {p} for the '
+                                                 'control steps only')
+        self._saved: tuple[int, int] | None = None
+
+    def __enter__(self) -> 'FifoWhile':
+        self._saved = None
+        if self.priority and os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
+            saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            self._saved = saved
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            policy, prio = self._saved
+            os.sched_setscheduler(0, policy, os.sched_param(prio))
+            self._saved = None

@@ -81,6 +81,8 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         params['realtime_priority'] = 10       # the control thread under SCHED_FIFO
     if kind == 'nmpc':
         params['nice'] = 4                     # raising it is allowed to anyone
+    if kind == 'npi':
+        params['step_priority'] = 12           # SCHED_FIFO inside the control steps only
     proc = NodeSubprocess(module, domain, namespace=NS, params=params)
     client = TestNode(domain)
     plant = FakePlant(client)
@@ -103,6 +105,12 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
                 assert policies == {(0, 0)}, proc.output()
             else:
                 assert len(threads) > 3 and policies == {(1, 10)}, policies   # SCHED_FIFO 10
+        if 'step_priority' in params:
+            client.wait_until(lambda: 'control steps only' in proc.output()
+                              or 'refused' in proc.output(), 10.0, what='step priority logged')
+            # between steps (about 1 ms of every 0.3 s) every thread is at the normal policy
+            client.wait_until(lambda: thread_policies(proc.pid) == {(0, 0)}, 5.0,
+                              what='normal policy between steps')
         if 'nice' in params:
             # every thread, the middleware's too; threads started later inherit it
             client.wait_until(lambda: 'nice 4 for' in proc.output(), 10.0, what='nice logged')

@@ -62,6 +62,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, scheduling_specs
+from tse_bringup.realtime import MAX_PRIORITY, FifoWhile
 from tse_bringup.qos import MEASUREMENT_SUB_QOS
 from tse_mpc.actuator_channel import (SCREW_SPEED, ActuatorChannel, actuator_specs,
                                       live_limits_reason)
@@ -115,6 +116,10 @@ def common_specs() -> list[ParamSpec]:
                   0.01, 100.0),
         ParamSpec('publish_period_s', 0.1, 'command publication period (ramped)', 's', 0.01,
                   10.0, read_only=True),
+        ParamSpec('step_priority', 0, 'SCHED_FIFO priority of the executor thread while it '
+                  'computes a control step only, the normal policy between steps (0: off; '
+                  'needs CAP_SYS_NICE or an rtprio limit, else a warning and off)', '', 0,
+                  MAX_PRIORITY, read_only=True),
         ParamSpec('command_refresh_s', 1.0, 'an unchanged command is sent again after this '
                   '(keep below the bridge\'s watchdog_timeout_s, 3 s shipped)', 's', 0.01,
                   10.0, read_only=True),
@@ -189,6 +194,11 @@ class MultimodelControllerNode(TseNode):
         self._control_timer = self.create_timer(p['ts_s'], self._on_control)
         self._publish_timer = self.create_timer(p['publish_period_s'], self._on_publish)
         self.apply_realtime_priority()
+        self._step_fifo = FifoWhile(p['step_priority'])
+        if self._step_fifo.outcome.refused:
+            self.get_logger().warn(self._step_fifo.outcome.message)
+        elif self._step_fifo.outcome.realtime:
+            self.get_logger().info(self._step_fifo.outcome.message)
 
     # -- subclass interface -----------------------------------------------------------------
     def make_controller(self, limits: SpeedLimits) -> LoopController:
@@ -392,8 +402,9 @@ class MultimodelControllerNode(TseNode):
         if r is None:
             self.level, self.status, self.message = DiagLevel.WARN, 'waiting', 'no set-point'
             return
-        res = loop.control(now, self._valid_y_or_nan(), r, h, self.measured_speed(),
-                           self.weights_reason())
+        with self._step_fifo:
+            res = loop.control(now, self._valid_y_or_nan(), r, h, self.measured_speed(),
+                               self.weights_reason())
         if res.details is not None:
             self.details = res.details
         if math.isfinite(res.step_time_s):
