@@ -22,10 +22,14 @@ nodes:
     # hammerstein_gain_x1.3 (docs/results/mismatch_ch7.md)
     # not realtime_priority here: under SCHED_FIFO beside a simulator at x50 and two busy
     # loops the controller's 500 Hz (wall) of sim-time traffic starved the simulator and the
-    # runs went invalid (docs/design-notes/2026-12-24-realtime-priority.md)
+    # runs went invalid (docs/design-notes/2026-12-24-realtime-priority.md). step_priority
+    # 20: SCHED_FIFO only while a step computes (at 20x step p99 4.6-8.5 ms against 10-21 ms
+    # at the normal policy); nice -10: the rest of the node's threads favoured without
+    # starving anyone (at 20x no held set-point jump at the drive in 3 of 3 seeds, against
+    # 1 of 3). Both fall back to the normal policy, with a warning, where not granted.
     parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.15,
                  input_weight: 0.01, disturbance_noise_ratio: 0.2,
-                 global_solver: gauss_newton}
+                 global_solver: gauss_newton, step_priority: 20, nice: -10}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node
