@@ -20,7 +20,8 @@ normal policy: a node must not refuse to start for want of a priority.
 executor thread only while it computes a control step, the normal policy again between steps
 (:class:`FifoWhile`). The timers, the middleware and the 500 Hz (wall) of sim-time traffic of
 an accelerated run then never run above the simulator; what the priority can take from the
-rest is bounded by the steps' own CPU time.
+rest is bounded by the steps' own CPU time. At 20x it took the global n-MPC's step p99 from
+10-21 ms to 4.6-8.5 ms (wall = CPU time); graph ``closed_loop_nmpc_global`` ships it.
 
 ``nice`` is the middle way: the threads stay under the normal policy with a larger share of
 the processor (nice -10 weighs about 9x a nice-0 thread in the kernel's fair scheduler), so a
