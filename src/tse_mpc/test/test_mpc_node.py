@@ -18,7 +18,11 @@ FQN = f'{NS}/mpc'
 
 @pytest.fixture(scope='module')
 def rig(domain):
-    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, params={
+    # the thesis tuning (graph closed_loop_mpc): P = 70 predictions, the moves these cases
+    # were written on; the default (robust) tuning is started below
+    from importlib.resources import files
+    thesis = str(files('tse_mpc').joinpath('config/mpc_node.thesis.params.yaml'))
+    proc = NodeSubprocess('tse_mpc.mpc_node', domain, namespace=NS, params_file=thesis, params={
         'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 3.0,
         # the rig's plant is noise-free: bit-identical values would read as a frozen sensor
         'tm_flatline_timeout_s': 0.0, 'pm_flatline_timeout_s': 0.0})
@@ -176,8 +180,9 @@ def test_bad_model_file_exits_with_the_reason(domain):
      ['model_file', 'weights.melt_pressure', 'weights.screw_speed_move', 'prediction_horizon',
       'setpoint_filter.melt_temperature_s'],
      ['thesis_ch6_coupled', 0.001, 0.0001, 70, 0.0], '65 states'),
-    # the thesis's tuning (closed_loop_mpc): 62 states, no N -> P_m path
-    ('mpc_node.thesis.params.yaml', 'mpc',
+    # the thesis's tuning (closed_loop_mpc): 62 states, no N -> P_m path; not named mpc,
+    # which the module's rig node is
+    ('mpc_node.thesis.params.yaml', 'mpc_thesis',
      ['model_file', 'prediction_horizon', 'weights.melt_pressure', 'weights.screw_speed_move',
       'setpoint_filter.melt_temperature_s'],
      ['thesis_ch6', 70, 1.0, 0.01, 0.0], '62 states, P=70, M=1'),

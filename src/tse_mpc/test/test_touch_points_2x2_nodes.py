@@ -7,6 +7,8 @@ test-owned /clock, t_s = 1 s).
 """
 from __future__ import annotations
 
+from importlib.resources import files
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,10 @@ from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 NS = '/tse'
 KINDS = {'mpc': ('tse_mpc.mpc_node', 'mpc', 'mpc/status'),
          'pi': ('tse_mpc.pi_node', 'pi_controller', 'pi/status')}
+# The MPC runs the thesis tuning here (graph closed_loop_mpc): it moves least in one sample,
+# so a start point off by a rpm stands out from the controller's own first move (the robust
+# default moves up to 0.6 rpm in its first sample on these rigs).
+THESIS_PARAMS = str(files('tse_mpc').joinpath('config/mpc_node.thesis.params.yaml'))
 RATE = np.array([5.0, 0.1])       # rpm and kg/h per 1 s sample
 
 
@@ -25,7 +31,8 @@ def _rig_factory(kind: str, domain: int):
     started: list[tuple[NodeSubprocess, TestNode]] = []
 
     def make(**params):
-        proc = NodeSubprocess(module, domain, namespace=NS, params={
+        proc = NodeSubprocess(module, domain, namespace=NS,
+                              params_file=THESIS_PARAMS if kind == 'mpc' else None, params={
             'use_sim_time': True, 'stale_timeout_s': 2.5, 'fault_timeout_s': 3.0,
             # the rig's plant is noise-free (bit-identical values read as frozen) unless a
             # test adds noise and switches the flat-line check on
