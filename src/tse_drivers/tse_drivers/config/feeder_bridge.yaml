@@ -23,6 +23,9 @@
     # SCHED_FIFO priority of every thread of the bridge (0: normal); 20 took the sensor ->
     # actuator p99 at load 3 below 10 ms (docs/drivers.md#latency); needs CAP_SYS_NICE
     realtime_priority: 0
+    # nice value of every thread (0: normal; below 0 favours the bridge without starving
+    # other processes, needs CAP_SYS_NICE; no effect under realtime_priority)
+    nice: 0
     reconnect.initial_s: 0.5
     reconnect.factor: 2.0
     reconnect.max_s: 2.0

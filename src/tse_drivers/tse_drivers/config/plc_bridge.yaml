@@ -19,6 +19,9 @@
     # SCHED_FIFO priority of every thread of the bridge (0: normal); 20 took the sensor ->
     # actuator p99 at load 3 below 10 ms (docs/drivers.md#latency); needs CAP_SYS_NICE
     realtime_priority: 0
+    # nice value of every thread (0: normal; below 0 favours the bridge without starving
+    # other processes, needs CAP_SYS_NICE; no effect under realtime_priority)
+    nice: 0
     max_clock_skew_s: 1.0
     max_age_s: 2.0
     require_source_timestamp: true
