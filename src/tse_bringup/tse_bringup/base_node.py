@@ -418,8 +418,20 @@ class TseNode(Node):
         runs on at the normal policy); returns the
         :class:`~tse_bringup.realtime.SchedulingOutcome`, also kept as :attr:`scheduling`.
         """
-        from tse_bringup.realtime import set_thread_nice, set_thread_priority
+        from tse_bringup.realtime import set_thread_priority
         outcome = set_thread_priority(self.params['realtime_priority'], whole_process=True)
+        self.apply_nice()
+        self.scheduling = outcome
+        if outcome.refused:
+            self.get_logger().warn(outcome.message)
+        elif outcome.realtime:
+            self.get_logger().info(outcome.message)
+        return outcome
+
+    def apply_nice(self) -> None:
+        """Give every thread of the process the ``nice`` parameter's value (where the node
+        declares it and it is not 0); logs what was granted, or why not."""
+        from tse_bringup.realtime import set_thread_nice
         nice = self.params.get('nice', 0)
         if nice:
             niced = set_thread_nice(nice, whole_process=True)
@@ -427,12 +439,6 @@ class TseNode(Node):
                 self.get_logger().warn(niced.message)
             else:
                 self.get_logger().info(niced.message)
-        self.scheduling = outcome
-        if outcome.refused:
-            self.get_logger().warn(outcome.message)
-        elif outcome.realtime:
-            self.get_logger().info(outcome.message)
-        return outcome
 
     # -- diagnostics ------------------------------------------------------------------------
     def diagnostics(self) -> list[DiagnosticStatus]:

@@ -31,8 +31,10 @@ RTF = 20.0
 @pytest.fixture(scope='module')
 def graph():
     with claim_domain_id(40, 49) as lease:
+        # nice 2: raising it is allowed to anyone (test_nice_reaches_every_thread)
         proc = NodeSubprocess('tse_sim.sim_node', lease.domain_id, namespace=NS,
-                              params={'real_time_factor': RTF, 'noise': False, 'seed': 3})
+                              params={'real_time_factor': RTF, 'noise': False, 'seed': 3,
+                                      'nice': 2})
         client = TestNode(lease.domain_id, name='sim_node_test')
         try:
             boxes = {t: client.subscribe(Float64, f'{NS}/{t}') for t in TOPICS}
@@ -44,6 +46,14 @@ def graph():
         finally:
             client.close()
             proc.stop()
+
+
+def test_nice_reaches_every_thread(graph):
+    from tse_bringup.realtime import thread_nice_values, thread_policies
+    proc, client, _ = graph
+    client.wait_until(lambda: 'nice 2 for' in proc.output(), 10.0, what='nice logged')
+    assert thread_nice_values(proc.pid) == {2}, proc.output()
+    assert thread_policies(proc.pid) == {(0, 0)}      # the normal policy: never SCHED_FIFO
 
 
 @pytest.fixture

@@ -75,6 +75,8 @@ Parameters
     ``publish_rate_hz`` (read-only, 10 Hz = the plant step);
     ``real_time_factor`` (live, 1-200); ``start_paused`` (live); ``drive.speed_offset_rpm``
     (live, default from the profile's +1 rpm: the thesis's uncorrected one-way DAC offset);
+    ``nice`` (read-only, -20-19, 0: every thread of the process at this nice value, the
+    normal policy kept; below 0 needs CAP_SYS_NICE, else a warning);
     the ``event.*`` parameters above (live); ``lab.interval_s`` (1800 s, 0 = on demand only),
     ``lab.delay_s`` (1200 s), ``lab.container_s`` (50 s), ``lab.repeatability_pct`` (+-3 %,
     a 2-sigma band), ``lab.viscosity_repeatability_pct`` (+-2 %), ``lab.seed`` (-1: derived
@@ -103,7 +105,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from tse_bringup.base_node import DiagLevel, ParamFileError, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamFileError, ParamSpec, TseNode, nice_spec
 from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_INDEX_TOPIC,
                                     LAB_RESULT_FIELDS, LAB_RESULT_LABEL, LAB_RESULT_TOPIC,
                                     TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LabResult)
@@ -171,6 +173,7 @@ def _param_specs() -> list[ParamSpec]:
         ParamSpec('drive.speed_offset_rpm', 1.0,
                   'actual screw speed minus commanded (one-way DAC path; default: the '
                   "profile's value)", 'rpm', -10.0, 10.0),
+        nice_spec('the thread that steps the plant'),
     ]
     for kind, fields in EVENT_PARAMS.items():
         for name, default, text, unit, lo, hi, choices in fields:
@@ -266,6 +269,7 @@ class SimNode(TseNode):
                                  f'{result.reason}')
         self._publish_sample(self.plant.reset())
         self._make_timer()
+        self.apply_nice()
         self.get_logger().info(
             f'profile {profile.name}, seed {p["seed"]}, noise {p["noise"]}, '
             f'x{p["real_time_factor"]:g} real time{" (paused)" if self._paused else ""}')
