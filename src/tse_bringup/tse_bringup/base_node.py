@@ -422,10 +422,7 @@ class TseNode(Node):
         outcome = set_thread_priority(self.params['realtime_priority'], whole_process=True)
         self.apply_nice()
         self.scheduling = outcome
-        if outcome.refused:
-            self.get_logger().warn(outcome.message)
-        elif outcome.realtime:
-            self.get_logger().info(outcome.message)
+        self.log_scheduling(outcome, granted=outcome.realtime)
         return outcome
 
     def apply_nice(self) -> None:
@@ -434,11 +431,15 @@ class TseNode(Node):
         from tse_bringup.realtime import set_thread_nice
         nice = self.params.get('nice', 0)
         if nice:
-            niced = set_thread_nice(nice, whole_process=True)
-            if niced.refused:
-                self.get_logger().warn(niced.message)
-            else:
-                self.get_logger().info(niced.message)
+            self.log_scheduling(set_thread_nice(nice, whole_process=True), granted=True)
+
+    def log_scheduling(self, outcome: Any, granted: bool) -> None:
+        """Log a :class:`~tse_bringup.realtime.SchedulingOutcome`: a refusal as a warning,
+        a granted setting as info, nothing when there was nothing to set."""
+        if outcome.refused:
+            self.get_logger().warn(outcome.message)
+        elif granted:
+            self.get_logger().info(outcome.message)
 
     # -- diagnostics ------------------------------------------------------------------------
     def diagnostics(self) -> list[DiagnosticStatus]:

@@ -38,8 +38,9 @@ import os
 import threading
 from dataclasses import dataclass
 
-__all__ = ['MAX_PRIORITY', 'NICE_RANGE', 'FifoWhile', 'SchedulingOutcome', 'set_thread_priority',
-           'set_thread_nice', 'process_threads', 'thread_policies', 'thread_nice_values']
+__all__ = ['MAX_PRIORITY', 'NICE_RANGE', 'FifoWhile', 'SchedulingOutcome',
+           'set_thread_priority', 'set_thread_nice', 'process_threads', 'thread_policies',
+           'thread_nice_values']
 
 # 99 is left to the kernel's own watchdog threads; a controller below them.
 MAX_PRIORITY = 98
@@ -65,27 +66,25 @@ def process_threads() -> list[int]:
         return []
 
 
+def _thread_stat_fields(pid: int | str):
+    """The fields after the name of ``/proc/<pid>/task/<tid>/stat``, for every thread (field
+    3 of the file is index 0)."""
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{tid}/stat', encoding='utf-8', errors='replace') as fh:
+            yield fh.read().rsplit(')', 1)[1].split()
+
+
 def thread_policies(pid: int | str = 'self') -> set[tuple[int, int]]:
     """``(policy, rt priority)`` of every thread of process ``pid``, from ``/proc``: policy 0
     is ``SCHED_OTHER``, 1 ``SCHED_FIFO`` (fields 41 and 40 of ``/proc/<pid>/task/<tid>/stat``).
     """
-    out = set()
-    for tid in os.listdir(f'/proc/{pid}/task'):
-        with open(f'/proc/{pid}/task/{tid}/stat', encoding='utf-8', errors='replace') as fh:
-            fields = fh.read().rsplit(')', 1)[1].split()     # after the name: field 3 on
-        out.add((int(fields[38]), int(fields[37])))
-    return out
+    return {(int(f[38]), int(f[37])) for f in _thread_stat_fields(pid)}
 
 
 def thread_nice_values(pid: int | str = 'self') -> set[int]:
     """The nice value of every thread of process ``pid`` (field 19 of
     ``/proc/<pid>/task/<tid>/stat``)."""
-    out = set()
-    for tid in os.listdir(f'/proc/{pid}/task'):
-        with open(f'/proc/{pid}/task/{tid}/stat', encoding='utf-8', errors='replace') as fh:
-            fields = fh.read().rsplit(')', 1)[1].split()
-        out.add(int(fields[16]))
-    return out
+    return {int(f[16]) for f in _thread_stat_fields(pid)}
 
 
 def set_thread_nice(nice: int, *, whole_process: bool = True) -> SchedulingOutcome:
@@ -201,10 +200,12 @@ class FifoWhile:
 
     def __enter__(self) -> 'FifoWhile':
         self._saved = None
-        if self.priority and os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
-            saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
-            self._saved = saved
+        if self.priority:
+            policy = os.sched_getscheduler(0)
+            if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+                saved = (policy, os.sched_getparam(0).sched_priority)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                self._saved = saved
         return self
 
     def __exit__(self, *exc) -> None:

@@ -20,8 +20,9 @@ Topics (relative; namespace ``/tse``)
     ``publish_period_s`` towards the controller's latest command within the rate limit (the
     actuator never jumps): each value that moved, an unchanged one again every
     ``command_refresh_s`` (a bridge's command watchdog stays fed). The feed rate is not
-    touched (F stays at its set-point). ``<node name>/step_time`` (ms): the compute time of every controller
-    step that computed a move (wall clock; what a scenario report takes percentiles of);
+    touched (F stays at its set-point). ``<node name>/step_time`` (ms): the compute time of
+    every controller step that computed a move (wall clock; what a scenario report takes
+    percentiles of);
     ``<node name>/step_cpu_time`` (ms): the CPU time of the control thread over the same step
     (the n-MPC; the difference is time spent waiting for a core).
     ``<node name>/status`` (``std_msgs/String``): ``status`` or ``status: message`` at every
@@ -195,10 +196,7 @@ class MultimodelControllerNode(TseNode):
         self._publish_timer = self.create_timer(p['publish_period_s'], self._on_publish)
         self.apply_realtime_priority()
         self._step_fifo = FifoWhile(p['step_priority'])
-        if self._step_fifo.outcome.refused:
-            self.get_logger().warn(self._step_fifo.outcome.message)
-        elif self._step_fifo.outcome.realtime:
-            self.get_logger().info(self._step_fifo.outcome.message)
+        self.log_scheduling(self._step_fifo.outcome, granted=self._step_fifo.outcome.realtime)
 
     # -- subclass interface -----------------------------------------------------------------
     def make_controller(self, limits: SpeedLimits) -> LoopController:
