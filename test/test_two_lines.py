@@ -96,9 +96,11 @@ def test_tse_up_gives_a_namespaced_line_its_own_clock(domain_id, test_node):
         own = test_node.subscribe(Clock, '/line2/tse/clock')
         test_node.wait_until(lambda: len(shared) > 5 and len(own) > 5, 30.0,
                              what='both clocks ticking')
-        assert _clock_publishers(test_node, '/clock') == {('/tse', 'extruder_sim')}
-        assert _clock_publishers(test_node, '/line2/tse/clock') == {
-            ('/line2/tse', 'extruder_sim')}
+        # an endpoint can be discovered before its node's name (_NODE_NAME_UNKNOWN_): poll
+        test_node.wait_until(lambda: _clock_publishers(test_node, '/clock') == {
+            ('/tse', 'extruder_sim')}, 10.0, what='/clock published by line 1 only')
+        test_node.wait_until(lambda: _clock_publishers(test_node, '/line2/tse/clock') == {
+            ('/line2/tse', 'extruder_sim')}, 10.0, what='/line2/tse/clock by line 2 only')
         stamps = [m.clock.sec + 1e-9 * m.clock.nanosec for m in list(shared)]
         assert all(b >= a for a, b in zip(stamps, stamps[1:])), 'one sim time on /clock'
     finally:
