@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from tse_bringup.base_node import parameters_with_defaults
 from tse_bringup.graph_description import GraphDescription
 from tse_bringup.results_page import ResultsPage
 from tse_mpc.closed_loop import ClosedLoop, run_closed_loop
@@ -55,7 +56,9 @@ from tse_mpc.model_file import model_from_dict
 from tse_mpc.mpc_core import MpcController, MpcSettings
 from tse_mpc.multimodel import local_tse_model, thesis_ch7_spec
 from tse_mpc.multimodel_loop import MultimodelLoop
+from tse_mpc.multimodel_node import common_specs
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
+from tse_mpc.nmpc_node import nmpc_specs
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
     ClosedLoopRecord, noise_band_c, plot_speed_range, speed_range_metrics,
@@ -146,12 +149,18 @@ def _key_values(items: list[str]) -> dict:
 
 
 def global_settings(args: argparse.Namespace) -> dict:
-    """``nmpc_global`` tuning: the parameters of graph ``closed_loop_nmpc_global`` unless
+    """``nmpc_global`` tuning: the n-MPC parameters graph ``closed_loop_nmpc_global`` starts its
+    node with (the node's defaults, its params files and inline values) unless
     ``--global-set key=value`` overrides one (keys of :class:`NmpcSettings`)."""
     graph = GraphDescription.load(GLOBAL_GRAPH)
     node = next(n for n in graph.nodes if n.module == 'tse_mpc.nmpc_node')
+    p = parameters_with_defaults(node.effective_parameters(), common_specs() + nmpc_specs(),
+                                 node.name)
+    if p['variant'] != 'global':
+        raise SystemExit(f'graph {GLOBAL_GRAPH} runs variant {p["variant"]!r}, not global')
     fields = {f.name for f in dataclasses.fields(NmpcSettings)}
-    params = {k: v for k, v in node.parameters.items() if k in fields and k != 'variant'}
+    params = {s.name: p[s.name] for s in nmpc_specs()
+              if s.name in fields and s.name != 'variant'}
     return {**params, **_key_values(args.global_set)}
 
 

@@ -50,7 +50,7 @@ class ControllerSetup:
     limits: Any
     ts_s: float
     model_file: str
-    parameters: dict[str, Any]
+    parameters: dict[str, Any]      # the node's full set: defaults, params files, inline values
 
 
 def _graph_node(graph_name: str, node_name: str | None = None) -> tuple[Any, Any]:
@@ -93,7 +93,7 @@ def controller_setup(graph_name: str, node_name: str | None = None) -> Controlle
     overrides = node.effective_parameters()
     factory, p = (npi_factory if node.module == 'tse_mpc.npi_node' else nmpc_factory)(overrides)
     return ControllerSetup(node.name, graph.name, factory, speed_limits(p), float(p['ts_s']),
-                           str(p['model_file']), overrides)
+                           str(p['model_file']), p)
 
 
 def staircase_of(scenario: Any) -> Any:

@@ -6,6 +6,7 @@ ramped commands within bounds and rate, stale T_m hold, wrongly labelled weights
 """
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,8 @@ from tse_bringup.realtime import thread_nice_values, thread_policies
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode
 
 NS = '/tse'
+# the fused n-MPC of the thesis; the node's defaults are the global n-MPC
+THESIS_NMPC = str(files('tse_mpc').joinpath('config/nmpc_node.thesis.params.yaml'))
 NODES = {'npi': ('tse_mpc.npi_node', 'npi_controller'),
          'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller'),
          'nmpc_global': ('tse_mpc.nmpc_node', 'nmpc_controller')}
@@ -83,7 +86,8 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
         params['nice'] = 4                     # raising it is allowed to anyone
     if kind == 'npi':
         params['step_priority'] = 12           # SCHED_FIFO inside the control steps only
-    proc = NodeSubprocess(module, domain, namespace=NS, params=params)
+    proc = NodeSubprocess(module, domain, namespace=NS, params=params,
+                          params_file=THESIS_NMPC if kind == 'nmpc' else None)
     client = TestNode(domain)
     plant = FakePlant(client)
     cmds = client.subscribe(Float64, f'{NS}/drive/screw_speed/command')
@@ -94,6 +98,12 @@ def test_controller_node_end_to_end(domain, kind: str) -> None:
     fqn = f'{NS}/{name}'
     try:
         client.wait_until(lambda: client.node_visible(name, NS), 20.0, what=f'{name} up')
+        if kind.startswith('nmpc'):
+            # the thesis file makes it the fused n-MPC; the global case relies on the defaults
+            # for everything it does not set (the solver)
+            variant, solver = client.get_parameters(fqn, ['variant', 'global_solver'])
+            assert (variant, solver) == (('fused', 'trf') if kind == 'nmpc'
+                                         else ('global', 'gauss_newton'))
         if 'realtime_priority' in params:
             # every thread: the executor (main) thread and the DDS threads; a refusal is a
             # warning and the normal policy (the node is visible before it asked)

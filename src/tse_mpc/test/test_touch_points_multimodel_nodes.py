@@ -7,6 +7,7 @@ the n-PI / n-MPC share the path (:class:`tse_mpc.multimodel_node.MultimodelContr
 from __future__ import annotations
 
 import importlib.util
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,8 @@ NS = '/tse'
 NODES = {'npi': ('tse_mpc.npi_node', 'npi_controller'),
          'nmpc': ('tse_mpc.nmpc_node', 'nmpc_controller')}
 RATE_RPM_S = 5.0
+# the fused n-MPC these cases were written on; the node's defaults are the global n-MPC
+THESIS_NMPC = str(files('tse_mpc').joinpath('config/nmpc_node.thesis.params.yaml'))
 
 
 def _fake_plant_class():
@@ -48,7 +51,8 @@ def line(request, domain):
                 'command_refresh_s': 0.1}
         if request.param == 'nmpc':
             base['move_weight'] = 0.05
-        proc = NodeSubprocess(module, domain, namespace=NS, params={**base, **params})
+        proc = NodeSubprocess(module, domain, namespace=NS, params={**base, **params},
+                              params_file=THESIS_NMPC if request.param == 'nmpc' else None)
         client = TestNode(domain)
         started.append((proc, client))
         plant = FakePlant(client)

@@ -6,19 +6,24 @@ per-sample controller is :class:`tse_mpc.loop_controllers.NmpcLoopController` ar
 :class:`tse_mpc.nmpc_control.MultimodelMpc`.
 
 Parameters (besides the common ones of :func:`tse_mpc.multimodel_node.common_specs`)
-    ``variant`` (read-only): ``fused`` (the thesis: local MPC moves fused with the weights;
-    default, see the README for the comparison), ``blended`` (one MPC on the blended local
-    models) or ``global`` (nonlinear MPC on the global model eq. 7.3; ``control_horizon`` is
-    then the number of move blocks, graph ``closed_loop_nmpc_global``); ``regimes``
-    (read-only, string array; empty = every regime of the model file, one
-    name = a single linear MPC on that local model, e.g. ``[regime2]`` = the 130 rpm design,
-    which then needs no scheduler); ``horizon``, ``control_horizon`` (read-only; thesis 10,
-    1); ``output_weight``, ``move_weight``, ``input_weight`` (read-only; MATLAB-style weights,
-    thesis 1, 1, 0.01); ``disturbance_noise_ratio`` (read-only, Kalman tuning, 1);
-    ``membership_shape`` (read-only, the shape the ``global`` variant predicts the weights
-    with along the horizon: set it to the scheduler's ``shape``); ``global_solver``
-    (read-only, ``trf`` or ``gauss_newton``: the ``global`` variant's move-plan solver, see
-    :mod:`tse_mpc.global_planner`).
+    All read-only. The defaults are the shipped n-MPC, chosen on the ch. 7 mismatch set
+    (``docs/results/mismatch_ch7.md``): the nonlinear MPC on the global model eq. 7.3 with the
+    Gauss-Newton planner, P 100 samples (400 s), 6 move blocks, move weight 0.15, input weight
+    0.01, disturbance/noise ratio 0.2 (graph ``closed_loop_nmpc_global`` adds only its
+    scheduling). The thesis's own n-MPC (fused, P 10, M 1, move weight 1, ratio 1) is
+    ``tse_mpc/config/nmpc_node.thesis.params.yaml``, loaded by the graphs that reproduce
+    ch. 7 (``closed_loop_nmpc``, ``_blended``, ``_tuned``, ``closed_loop_mpc130``).
+
+    ``variant``: ``global`` (nonlinear MPC on eq. 7.3; ``control_horizon`` is then the number
+    of move blocks), ``fused`` (the thesis: local MPC moves fused with the weights) or
+    ``blended`` (one MPC on the blended local models); ``regimes`` (string array; empty =
+    every regime of the model file, one name = a single linear MPC on that local model, e.g.
+    ``[regime2]`` = the 130 rpm design, which then needs no scheduler); ``horizon``,
+    ``control_horizon``; ``output_weight``, ``move_weight``, ``input_weight`` (MATLAB-style
+    weights); ``disturbance_noise_ratio`` (Kalman tuning); ``membership_shape`` (the shape the
+    ``global`` variant predicts the weights with along the horizon: set it to the scheduler's
+    ``shape``); ``global_solver`` (``gauss_newton`` or ``trf``: the ``global`` variant's
+    move-plan solver, see :mod:`tse_mpc.global_planner`).
 """
 from __future__ import annotations
 
@@ -42,30 +47,38 @@ __all__ = ['NmpcNode', 'nmpc_specs', 'nmpc_spec_for', 'nmpc_from_parameters', 'n
 
 
 def nmpc_specs() -> list[ParamSpec]:
-    """The ``nmpc_controller`` node's own parameters (besides :func:`common_specs`)."""
+    """The ``nmpc_controller`` node's own parameters (besides :func:`common_specs`).
+
+    Defaults: the shipped n-MPC (module docstring). Why each value: P 100 x 4 s covers three
+    local time constants, shorter plans first turn T_m the wrong way between the centres and
+    may not move at all; move weight 0.15 (not 0.3 or 0.1): 0.3 missed the n-PI's IAE by 18 %
+    on plant ``eq73_gain_x0.7``, 0.1 spent over a third of the n-PI's TV(N) on
+    ``hammerstein_gain_x1.3``; Gauss-Newton plans as trf does at about half the compute
+    (docs/multimodel.md).
+    """
     return [
-        ParamSpec('variant', 'fused', 'fused (local moves fused), blended (one scheduled '
-                  'model) or global (nonlinear MPC on eq. 7.3)', choices=VARIANTS,
-                  read_only=True),
+        ParamSpec('variant', 'global', 'global (nonlinear MPC on eq. 7.3), fused (local '
+                  'moves fused, the thesis) or blended (one scheduled model)',
+                  choices=VARIANTS, read_only=True),
         ParamSpec('regimes', [''], 'regimes to use (empty: all; one: a linear MPC)',
                   read_only=True),
-        ParamSpec('horizon', 10, 'prediction horizon P', 'samples', 1, 1000,
+        ParamSpec('horizon', 100, 'prediction horizon P', 'samples', 1, 1000,
                   read_only=True),
-        ParamSpec('control_horizon', 1, 'control horizon M (global: number of move '
+        ParamSpec('control_horizon', 6, 'control horizon M (global: number of move '
                   'blocks 1, 2, 4, ... samples)', 'samples', 1, 100, read_only=True),
         ParamSpec('output_weight', 1.0, 'weight on T_m (MATLAB-style, squared in the cost)',
                   '1/degC', 1e-6, 1e6, read_only=True),
-        ParamSpec('move_weight', 1.0, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
-        ParamSpec('input_weight', 0.01, 'weight on N - regime centre', '1/rpm', 0.0, 1e6,
-                  read_only=True),
-        ParamSpec('disturbance_noise_ratio', 1.0, 'output-disturbance / measurement noise '
+        ParamSpec('move_weight', 0.15, 'weight on dN', '1/rpm', 0.0, 1e6, read_only=True),
+        ParamSpec('input_weight', 0.01, 'weight on N - regime centre (global: towards the '
+                  'target)', '1/rpm', 0.0, 1e6, read_only=True),
+        ParamSpec('disturbance_noise_ratio', 0.2, 'output-disturbance / measurement noise '
                   'std of the Kalman design', '', 1e-6, 1e6, read_only=True),
         ParamSpec('membership_shape', 'triangular', 'membership shape the global variant '
                   "predicts the weights with (set it to the scheduler's shape)",
                   choices=SHAPES, read_only=True),
-        ParamSpec('global_solver', 'trf', "solver of the global variant's move plan: "
-                  "scipy's trf, or gauss_newton (a bounded Levenberg-Marquardt, faster; "
-                  'docs/control.md)', choices=SOLVERS, read_only=True),
+        ParamSpec('global_solver', 'gauss_newton', "solver of the global variant's move "
+                  "plan: gauss_newton (a bounded Levenberg-Marquardt) or scipy's trf "
+                  '(docs/control.md)', choices=SOLVERS, read_only=True),
     ]
 
 

@@ -12,6 +12,8 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc
     module: tse_mpc.nmpc_node
+    # the thesis's n-MPC tuning (the node's defaults are the shipped global n-MPC)
+    params_files: ['tse_mpc:config/nmpc_node.thesis.params.yaml']
     start_mode: manual
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder

@@ -13,13 +13,10 @@ nodes:
   - name: nmpc_global
     module: tse_mpc.nmpc_node
     start_mode: manual
-    # bench/bench_multimodel_speed_range.py --controllers nmpc_global reads these parameters;
-    # see the README (speed_range) for how they were chosen
-    # global_solver: the bounded Gauss-Newton plans as trf does at about half the compute
-    # (docs/multimodel.md)
-    # move_weight 0.15 (was 0.3): chosen on the ch. 7 mismatch set, where 0.3 missed the
-    # n-PI's IAE by 18 % on eq73_gain_x0.7 and 0.1 spent over a third of its TV(N) on
-    # hammerstein_gain_x1.3 (docs/results/mismatch_ch7.md)
+    # the node's defaults are this controller (global model eq. 7.3, Gauss-Newton planner,
+    # P 100, 6 move blocks, move weight 0.15, ratio 0.2: why, tse_mpc.nmpc_node.nmpc_specs);
+    # bench/bench_multimodel_speed_range.py --controllers nmpc_global builds it from this
+    # node's parameters.
     # not realtime_priority here: under SCHED_FIFO beside a simulator at x50 and two busy
     # loops the controller's 500 Hz (wall) of sim-time traffic starved the simulator and the
     # runs went invalid (docs/design-notes/2026-12-24-realtime-priority.md). step_priority
@@ -27,9 +24,7 @@ nodes:
     # at the normal policy); nice -10: the rest of the node's threads favoured without
     # starving anyone (at 20x no held set-point jump at the drive in 3 of 3 seeds, against
     # 1 of 3). Both fall back to the normal policy, with a warning, where not granted.
-    parameters: {variant: global, horizon: 100, control_horizon: 6, move_weight: 0.15,
-                 input_weight: 0.01, disturbance_noise_ratio: 0.2,
-                 global_solver: gauss_newton, step_priority: 20, nice: -10}
+    parameters: {step_priority: 20, nice: -10}
     wait_for_subscriptions: [die/melt_temperature, drive/screw_speed, scheduler/weights]
   - name: recorder
     module: tse_bringup.recorder_node

@@ -12,6 +12,8 @@ nodes:
     wait_for_topics: [scheduler/weights]
   - name: nmpc_tuned
     module: tse_mpc.nmpc_node
+    # the thesis's n-MPC tuning (the node's defaults are the shipped global n-MPC)
+    params_files: ['tse_mpc:config/nmpc_node.thesis.params.yaml']
     start_mode: manual
     # bench/bench_multimodel_speed_range.py --move-weight 0.5: lower IAE than the n-PI on
     # every seed with the hour-scale wander on (the thesis's 1.0 is not); see the README
