@@ -66,8 +66,8 @@ from tse_mpc.mpc_loop import MpcLoop  # noqa: E402
 from tse_mpc.multimodel import GlobalModel, thesis_ch7_spec  # noqa: E402
 from tse_mpc.multimodel_loop import MultimodelLoop  # noqa: E402
 from tse_mpc.npi_control import SpeedLimits  # noqa: E402
-from tse_mpc.speed_range import (Staircase, noise_band_c, speed_range_metrics,  # noqa: E402
-                                 speed_range_staircase)
+from tse_mpc.speed_range import (KICK_WINDOW_S, Staircase, noise_band_c,  # noqa: E402
+                                 speed_range_metrics, speed_range_staircase)
 from tse_sim.events import PolypropyleneAddition  # noqa: E402
 from tse_sim.mismatch_set import CH6_SET, CH7_SET, PlantVariant, variant  # noqa: E402
 from tse_sim.plant import Commands  # noqa: E402
@@ -276,18 +276,19 @@ def run_ch7(controller: str, plant_variant: PlantVariant, seed: int = 0,
     return {'iae': met.iae_c_s, 'tv_n': met.total_variation_rpm,
             'worst_dip': met.worst_crossing_dip_c,
             'worst_overshoot': met.worst_crossing_overshoot_c,
+            'worst_kick': met.worst_crossing_kick_c,
             'violations': met.bound_violations + met.rate_violations
             + met.measured_bound_violations,
             'setpoints_c': [s.setpoint_c for s in stair.steps], 'wall_s': wall}
 
 
 CH7_HEADER = ['controller', 'plant', 'IAE °C·s', 'TV(N) rpm', 'worst dip °C',
-              'worst kick (overshoot) °C', 'violations']
+              'worst kick °C', 'worst overshoot °C', 'violations']
 
 
 def ch7_row(controller: str, plant: str, r: dict) -> list:
     return [controller, plant, f'{r["iae"]:.1f}', f'{r["tv_n"]:.1f}', f'{r["worst_dip"]:.3f}',
-            f'{r["worst_overshoot"]:.3f}', str(r['violations'])]
+            f'{r["worst_kick"]:.3f}', f'{r["worst_overshoot"]:.3f}', str(r['violations'])]
 
 
 def ch7_verdict(results: dict, plant: str) -> tuple[bool | None, str]:
@@ -445,9 +446,10 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
         page.table(['plant', 'what it changes'], list(out['ch7']['plants'].items()),
                    caption='ch. 7 plants.')
         page.table(CH7_HEADER, out['ch7']['rows'],
-                   caption='ch. 7: controller × plant on speed_range. worst dip / kick: '
-                           'largest inverse-response dip and overshoot at treads where a '
-                           'weight changes by more than 0.25.')
+                   caption='ch. 7: controller × plant on speed_range. worst dip / kick / '
+                           'overshoot: largest inverse-response dip, overshoot within '
+                           f'{KICK_WINDOW_S:.0f} s of the step and overshoot over the whole '
+                           'tread, at treads where a weight changes by more than 0.25.')
         page.table(['plant', 'verdict', 'figures'], out['ch7']['verdicts'],
                    caption=f'ch. 7 per plant: `{SHIPPED_NMPC}` against `{NPI}`.')
     return page

@@ -61,7 +61,7 @@ from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.nmpc_node import nmpc_specs
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
-    ClosedLoopRecord, noise_band_c, plot_speed_range, speed_range_metrics,
+    KICK_WINDOW_S, ClosedLoopRecord, noise_band_c, plot_speed_range, speed_range_metrics,
     speed_range_staircase)
 from tse_sim.plant import ExtruderPlant
 from tse_sim.profile import load_profile
@@ -298,8 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{name}: compute per step p50 {t["p50"]:.2f} ms, p99 {t["p99"]:.2f} ms, '
                   f'max {t["max"]:.2f} ms')
             step_rows.append([name, f'{t["p50"]:.2f}', f'{t["p99"]:.2f}', f'{t["max"]:.2f}'])
-    print('per tread: set-point degC: dip/overshoot degC [dominant regimes visited, '
-          '* = crossing]')
+    print('per tread: set-point degC: dip/kick/overshoot degC @ when the overshoot peaked (s '
+          'after the step) [dominant regimes visited, * = crossing]')
     for name, res in results.items():
         print(f'  {name:<12} ' + ' '.join(_tread_cell(s, True) for s in res['steps'][1:]))
     (out / 'metrics.json').write_text(json.dumps(
@@ -317,8 +317,10 @@ def main(argv: list[str] | None = None) -> int:
                    [[f'{s["setpoint_c"]:.2f}', *(_tread_cell(res['steps'][1:][i], False)
                                                   for res in results.values())]
                     for i, s in enumerate(treads)],
-                   caption='Per tread: dip/overshoot °C [dominant regimes visited, * = '
-                           'crossing: a weight changes by more than 0.25].')
+                   caption='Per tread: dip/kick/overshoot °C @ when the overshoot peaked '
+                           f'(s after the step; the kick is the overshoot within '
+                           f'{KICK_WINDOW_S:.0f} s) [dominant regimes visited, * = crossing: a '
+                           'weight changes by more than 0.25].')
         if not args.no_plots:
             rdir.mkdir(parents=True, exist_ok=True)
             for name in ['overview', *results]:
@@ -331,9 +333,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _tread_cell(s: dict, with_setpoint: bool) -> str:
-    """One tread as the bench prints it: ``set-point: dip/overshoot[regimes*]``."""
+    """One tread as the bench prints it: ``set-point: dip/kick/overshoot@s[regimes*]``."""
     head = f'{s["setpoint_c"]:.2f}: ' if with_setpoint else ''
-    return (f'{head}{s["inverse_dip_c"]:.2f}/{s["overshoot_c"]:.2f}'
+    return (f'{head}{s["inverse_dip_c"]:.2f}/{s["kick_c"]:.2f}/{s["overshoot_c"]:.2f}'
+            f'@{s["overshoot_at_s"]:.0f}'
             f'[{"".join(str(v + 1) for v in s["regimes_crossed"])}'
             f'{"*" if s["weight_change"] > 0.25 else ""}]')
 
@@ -353,13 +356,14 @@ def _page_note(args: argparse.Namespace) -> str:
         f'{args.n_min:g}–{args.n_max:g} rpm at {args.rate:g} rpm/s'
         + (f'; plant changed: {", ".join(args.plant_set)}' if args.plant_set else '')
         + (f'; nmpc_global changed: {", ".join(args.global_set)}' if args.global_set else '')
-        + '. Metrics: IAE of T_m; worst dip and overshoot at treads where a weight changes by '
-        'more than 0.25; TV(N) = total variation of the N command; violations = bound and '
+        + '. Metrics: IAE of T_m; worst dip, kick (the overshoot within '
+        f'{KICK_WINDOW_S:.0f} s of the step) and overshoot (over the whole tread) at treads '
+        'where a weight changes by more than 0.25, on the 10 s moving average; TV(N) = total variation of the N command; violations = bound and '
         'rate violations of the N the plant applied (its held command at every 0.1 s step, '
         'the rate at that spacing) plus samples of the measured N outside the bounds by more '
         'than 1.5 rpm (drive offset and sensor noise). '
         'The bench prints no pass/fail; target: n-MPC below n-PI on IAE and TV, no kick '
-        'beyond the T_m noise band (2σ of the white noise and the surging; its value is in '
+        '(worst kick) beyond the T_m noise band (2σ of the white noise and the surging; its value is in '
         'the first line below).')
 
 

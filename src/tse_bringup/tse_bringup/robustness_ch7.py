@@ -150,6 +150,7 @@ def _one_run(setup: ControllerSetup, overrides: dict[str, Any], stair: Any, seed
             'violations': m.bound_violations + m.rate_violations + m.measured_bound_violations,
             'worst_dip_c': m.worst_crossing_dip_c,
             'worst_overshoot_c': m.worst_crossing_overshoot_c,
+            'worst_kick_c': m.worst_crossing_kick_c,
             'wall_s': wall, 'x_real_time': stair.duration_s / wall}
 
 

@@ -13,7 +13,7 @@ from tse_mpc.multimodel_loop import MultimodelLoop
 from tse_mpc.nmpc_control import MultimodelMpc, NmpcSettings
 from tse_mpc.npi_control import SpeedLimits, npi_from_spec
 from tse_mpc.speed_range import (
-    ClosedLoopRecord, SetpointStep, Staircase, moving_average, noise_band_c,
+    KICK_WINDOW_S, ClosedLoopRecord, SetpointStep, Staircase, moving_average, noise_band_c,
     speed_range_metrics, speed_range_staircase)
 
 SPEC = thesis_ch7_spec()
@@ -80,6 +80,25 @@ def test_metrics_on_known_signals() -> None:
                              st, MEM, LIM, 0.1, smooth_s=0.1)
     assert m2.steps[1].inverse_dip_c == pytest.approx(0.3)
     assert m2.worst_crossing_dip_c == 0.0 and m2.worst_crossing_overshoot_c == 0.0
+
+
+def test_a_kick_is_the_overshoot_soon_after_the_step_not_a_late_excursion() -> None:
+    dt = 0.1
+    t = np.arange(0.0, 1200.0, dt)
+    st = Staircase((SetpointStep(0.0, 210.0), SetpointStep(100.0, 211.0)), 1200.0)
+    r = st.setpoint_at(t)
+    n = np.where(t < 120, 115.0, 125.0)            # crosses the regime 1/2 boundary
+    late = np.where(t < 100.0, 210.0, 211.0)
+    late[(t >= 100.0 + KICK_WINDOW_S + 200.0) & (t < 100.0 + KICK_WINDOW_S + 260.0)] = 211.4
+    m = speed_range_metrics(_record(t, late, r, n, n.copy()), st, MEM, LIM, 0.1, smooth_s=0.1)
+    assert m.worst_crossing_overshoot_c == pytest.approx(0.4)
+    assert m.steps[1].overshoot_at_s == pytest.approx(KICK_WINDOW_S + 200.0)
+    assert m.worst_crossing_kick_c == 0.0          # the wander of the plant, not a kick
+    early = late.copy()
+    early[(t >= 160.0) & (t < 180.0)] = 211.3      # 60 s after the step
+    m = speed_range_metrics(_record(t, early, r, n, n.copy()), st, MEM, LIM, 0.1, smooth_s=0.1)
+    assert m.worst_crossing_kick_c == pytest.approx(0.3)
+    assert m.row()['worst kick degC'] == pytest.approx(0.3)
 
 
 def test_violations_are_counted() -> None:

@@ -10,7 +10,8 @@ than the local gains predict).
 :func:`speed_range_metrics` computes, from a closed-loop record (pure Python or a bag):
 IAE, the worst inverse-response dip and overshoot at set-point steps that cross regimes (some
 weight h_i changes by more than ``crossing_threshold``, default 0.25, during the tread: N
-passes a regime centre or boundary), total variation
+passes a regime centre or boundary), the worst kick (the overshoot within
+:data:`KICK_WINDOW_S` of such a step), total variation
 of N, the largest |dN| over one controller sample, and constraint violations, counted on what
 the plant received (its applied N when the record has it, and the measured N against the
 bounds widened by :data:`tse_mpc.loop_metrics.MEASURED_TOL`), not on the limiter's output.
@@ -33,9 +34,16 @@ from tse_mpc.memberships import RegimeMemberships
 from tse_mpc.npi_control import SpeedLimits
 
 __all__ = ['SetpointStep', 'Staircase', 'speed_range_staircase', 'scenario_actions',
-           'ClosedLoopRecord',
+           'ClosedLoopRecord', 'KICK_WINDOW_S',
            'StepMetrics', 'ScenarioMetrics', 'speed_range_metrics', 'moving_average',
            'noise_band_c', 'plot_speed_range', 'speed_range_report']
+
+# The kick of a set-point step is its overshoot within the first 300 s, a third of a 900 s
+# tread. The n-PI's kicks peak 71-76 s after the step and the n-MPC's step responses are over
+# within about 270 s; later excursions beyond the set-point are the plant's hour-scale
+# wander (the worst whole-tread overshoot of the global n-MPC came 518 / 894 / 883 s after
+# the step on seeds 0-2 of the pure bench), which the fast-noise band does not contain.
+KICK_WINDOW_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -212,6 +220,8 @@ class StepMetrics:
     inverse_dip_c: float        # largest move against the set-point direction (degC)
     overshoot_c: float          # largest excursion beyond the new set-point (degC)
     iae_c_s: float
+    overshoot_at_s: float = 0.0     # when the largest excursion was, after the step (s)
+    kick_c: float = 0.0             # largest excursion within the kick window (degC)
 
 
 @dataclass(frozen=True)
@@ -229,11 +239,13 @@ class ScenarioMetrics:
     noise_band_c: float
     steps: tuple[StepMetrics, ...] = field(default=())
     measured_bound_violations: int = 0   # measured N outside the bounds +- its tolerance
+    worst_crossing_kick_c: float = 0.0   # overshoot within KICK_WINDOW_S of a crossing step
 
     def row(self) -> dict[str, float]:
         """The table row (name -> value)."""
         return {'IAE degC*s': self.iae_c_s, 'worst dip degC': self.worst_crossing_dip_c,
                 'worst overshoot degC': self.worst_crossing_overshoot_c,
+                'worst kick degC': self.worst_crossing_kick_c,
                 'TV(N) rpm': self.total_variation_rpm, 'max|dN| rpm': self.max_abs_dn_rpm,
                 'max|dN/dt| rpm/s': self.max_rate_rpm_s,
                 'violations': self.bound_violations + self.rate_violations
@@ -244,7 +256,8 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
                         memberships: RegimeMemberships, limits: SpeedLimits,
                         noise_band: float, controller_ts_s: float = 4.0,
                         smooth_s: float = 10.0, crossing_threshold: float = 0.25,
-                        measured_tol_rpm: float = MEASURED_TOL['N']) -> ScenarioMetrics:
+                        measured_tol_rpm: float = MEASURED_TOL['N'],
+                        kick_window_s: float = KICK_WINDOW_S) -> ScenarioMetrics:
     """Metrics of one run (see module docstring).
 
     Parameters
@@ -274,6 +287,9 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
     measured_tol_rpm : float
         Tolerance of the measured N against the bounds (rpm): the drive offset and sensor
         noise (:data:`tse_mpc.loop_metrics.MEASURED_TOL`).
+    kick_window_s : float
+        The kick of a step is its overshoot within this time after it (s); the overshoot
+        over the whole tread is reported too (``overshoot_c``, ``overshoot_at_s``).
 
     Returns
     -------
@@ -297,17 +313,22 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
         y0 = y_s[i0]
         ys = y_s[sel]
         if direction == 0:
-            dip = over = 0.0
+            dip = over = kick = over_at = 0.0
         else:
             dip = max(0.0, float(np.max(-direction * (ys - y0))))
-            over = max(0.0, float(np.max(direction * (ys - st.setpoint_c))))
+            beyond = direction * (ys - st.setpoint_c)
+            k = int(np.argmax(beyond))
+            over, over_at = max(0.0, float(beyond[k])), float(t[sel][k] - start)
+            early = t[sel] < start + kick_window_s
+            kick = max(0.0, float(np.max(beyond[early])))
         visited = tuple(int(v) for v in np.unique(dom[sel]))
         w = rec.weights[sel]
         dw = float(np.max(np.abs(w - w[0]))) if w.size else 0.0
         steps.append(StepMetrics(label=st.label, start_s=start, setpoint_c=st.setpoint_c,
                                  direction=direction, regimes_crossed=visited,
                                  weight_change=dw, inverse_dip_c=dip, overshoot_c=over,
-                                 iae_c_s=float(np.sum(err[sel]) * dt)))
+                                 iae_c_s=float(np.sum(err[sel]) * dt),
+                                 overshoot_at_s=over_at, kick_c=kick))
         prev_sp = st.setpoint_c
     crossing = [s for s in steps if s.direction != 0 and s.weight_change > crossing_threshold]
     u = rec.command_rpm
@@ -327,7 +348,8 @@ def speed_range_metrics(rec: ClosedLoopRecord, staircase: Staircase,
         max_rate_rpm_s=float(np.max(np.abs(du) / np.diff(t))) if du.size else 0.0,
         bound_violations=applied['bound_violations'],
         rate_violations=applied['rate_violations'], noise_band_c=float(noise_band),
-        steps=tuple(steps), measured_bound_violations=measured['bound_violations'])
+        steps=tuple(steps), measured_bound_violations=measured['bound_violations'],
+        worst_crossing_kick_c=max((s.kick_c for s in crossing), default=0.0))
 
 
 def plot_speed_range(rec: ClosedLoopRecord, band: float, path, names: tuple[str, ...],
@@ -384,7 +406,8 @@ def speed_range_report(run) -> dict:
     (:func:`tse_mpc.loop_metrics.actuator_checks`): the command messages at their sim
     stamps, the held ``drive/screw_speed/setpoint`` when recorded and the measured N.
     The noise band is 2 sigma of T_m around its 10 s moving average
-    before the first set-point change. ``compute``: p50 / p99 / max of the controller's
+    before the first set-point change; ``no_kick_beyond_noise_band`` holds when the worst kick
+    (overshoot within :data:`KICK_WINDOW_S` of a crossing step) stays inside it. ``compute``: p50 / p99 / max of the controller's
     ``<controller>/step_time`` (ms) when recorded, and the steps longer than the sample's
     wall time (``ts_s`` / real-time factor); ``compute_cpu`` the same of
     ``<controller>/step_cpu_time`` (the thread's CPU time over each step). A controller that
@@ -477,10 +500,11 @@ def speed_range_report(run) -> dict:
             'commands_end_s': t_cmd_end - t_enable,
             'command_checks': checks['command'], 'actuator_checks': checks,
             'steps': [{'setpoint_c': st.setpoint_c, 'dip_c': st.inverse_dip_c,
-                       'overshoot_c': st.overshoot_c, 'regimes': list(st.regimes_crossed),
+                       'overshoot_c': st.overshoot_c, 'overshoot_at_s': st.overshoot_at_s,
+                       'kick_c': st.kick_c, 'regimes': list(st.regimes_crossed),
                        'weight_change': st.weight_change}
                       for st in met.steps],
             'targets_met': {'zero_violations': row['violations'] == 0,
                             'in_auto_to_the_end': commands_to_the_end,
                             'no_kick_beyond_noise_band':
-                                bool(met.worst_crossing_overshoot_c <= band)}}
+                                bool(met.worst_crossing_kick_c <= band)}}
