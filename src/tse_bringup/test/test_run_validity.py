@@ -275,3 +275,41 @@ def test_a_backlogged_simulator_fails_command_delivery_in_the_bag(tmp_path):
         d = checks.as_dict()['command_delivery drive/screw_speed']
         assert d['passed'] is ok, d
         assert d['figures']['delay_max_s'] == pytest.approx(delay)
+
+
+def test_late_commands_are_told_apart_by_the_simulators_pacing_stalls(tmp_path):
+    """A late command that waited across a ``pacing_stall`` of the simulator is counted as
+    such; one without a stall is not; the stall events come from the bag's events topic."""
+    import json
+    w = BagWriter(tmp_path / 'b', fsync=False).open()
+    cmd = w.add_topic(f'{NS}/drive/screw_speed/command', F64)
+    held = w.add_topic(f'{NS}/drive/screw_speed/setpoint', F64)
+    events = w.add_topic(f'{NS}/events', 'std_msgs/msg/String')
+    # commands at 4 s and 8 s, both held 1.5 s late; the simulator stalled at 4.0 s only
+    plan = {4.0: (141.0, 5.5), 8.0: (142.0, 9.5)}
+    for t_cmd, (v, _) in plan.items():
+        w.write(cmd, round(t_cmd * S), f64(v))
+    w.write(events, round(4.0 * S), encode_string(json.dumps(
+        {'time_s': 4.0, 'kind': 'pacing_stall',
+         'detail': {'wall_gap_ms': 31.0, 'sim_behind_s': 1.4, 'steal_ms': 20.0}})))
+    w.write(events, round(6.0 * S), encode_string('not json'))   # a broken record: no stall
+    value = 140.0
+    for k in range(1, 121):
+        t = k / 10
+        for v, t_held in plan.values():
+            if abs(t - t_held) < 1e-9:
+                value = v
+        w.write(held, round(t * S), f64(value))
+    w.close()
+    d = check_run_bag(tmp_path / 'b', NS, has_simulator=True).as_dict()[
+        'command_delivery drive/screw_speed']
+    assert d['passed'] is False and d['figures']['late'] == 2
+    assert d['figures']['simulator_stalls'] == 1
+    assert d['figures']['largest_stall_ms'] == pytest.approx(31.0)
+    assert d['figures']['late_across_a_stall'] == 1
+    # without an events topic nothing is claimed either way
+    from tse_bringup.run_validity import command_delivery_check
+    t = np.round(np.arange(1, 121) * 0.1, 1)
+    c = command_delivery_check('drive/screw_speed', np.array([4.0]), np.array([141.0]), t,
+                               np.where(t >= 5.5, 141.0, 140.0))
+    assert 'late_across_a_stall' not in c.figures and c.figures['late'] == 1

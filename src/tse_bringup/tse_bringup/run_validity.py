@@ -30,12 +30,16 @@ simulator and the runner report) and say pass or fail with their figures:
     Every change of the set-point the simulated actuator holds (its read-back topic) against
     the command it came from (the command topic, stamped with its publication time): how long
     after publication the plant applied it, and how many command changes never showed (a
-    newer one arrived in the same plant step).
+    newer one arrived in the same plant step). The simulator's ``pacing_stall`` events in the
+    bag (its process did not run; :mod:`tse_sim.pacing_stalls`) are counted beside it, and so
+    are the late commands that waited across one: a late command with a stall is the
+    machine's doing, one without it the transport's or the controller's.
 
 Each threshold is a module constant with the reason next to it. No ROS import.
 """
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -287,7 +291,8 @@ def stamp_order_check(reversals: Mapping[str, Any], discontinuities: int) -> Che
 
 def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.ndarray,
                            held_t_s: np.ndarray, held_v: np.ndarray,
-                           limit_s: float = DELIVERY_LIMIT_S) -> Check:
+                           limit_s: float = DELIVERY_LIMIT_S,
+                           stalls: Sequence[tuple[float, float]] | None = None) -> Check:
     """How late the plant applied each command (sim time, s), from the bag's two streams.
 
     Parameters
@@ -300,6 +305,8 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
         The read-back of the set-point the actuator holds, one per plant step.
     limit_s : float
         Largest delay of a passing run.
+    stalls : sequence of (sim time s, wall gap ms), optional
+        The simulator's pacing stalls (its ``pacing_stall`` events); None: not known.
 
     Every change of the held value is matched with the latest command of that value published
     at or before it (exact: the simulator holds the double it received); its delay is the
@@ -321,6 +328,7 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
                      why if ct.size == 0 else 'no read-back of the held set-point in the bag')
     change = np.flatnonzero(np.diff(hv) != 0.0) + 1
     delays: list[float] = []
+    spans: list[tuple[float, float]] = []       # (published, held) of each matched change
     unmatched = 0
     for i in change:
         same = np.flatnonzero((cv == hv[i]) & (ct <= ht[i] + 1e-9))
@@ -328,6 +336,7 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
             unmatched += 1
             continue
         delays.append(float(ht[i] - ct[same[-1]]))
+        spans.append((float(ct[same[-1]]), float(ht[i])))
     new_values = np.concatenate(([True], np.diff(cv) != 0.0))
     held_set = set(hv[change].tolist()) | {float(hv[0])}
     coalesced = int(sum(1 for v in cv[new_values] if float(v) not in held_set))
@@ -340,6 +349,16 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
                         'delay_p99_s': _round(float(np.percentile(d, 99))),
                         'delay_max_s': _round(float(d.max())),
                         'late': int((d > limit_s).sum())})
+    if stalls is not None:
+        stall_t = np.asarray([t for t, _ in stalls], dtype=float)
+        late_spans = [sp for sp, x in zip(spans, delays) if x > limit_s]
+        figures.update({
+            'simulator_stalls': int(stall_t.size),
+            'largest_stall_ms': _round(max((g for _, g in stalls), default=0.0)),
+            # a stall event is stamped where the plant stopped: inside [published, held]
+            'late_across_a_stall': int(sum(
+                1 for a, b in late_spans
+                if np.any((stall_t >= a - 1e-6) & (stall_t <= b + 1e-6))))})
     ok = not d.size or float(d.max()) <= limit_s
     return Check(f'command_delivery {name}', bool(ok), figures, thr, why)
 
@@ -473,6 +492,7 @@ def _delivery_checks(bag_path: str | Path, namespace: str) -> list[Check]:
     """``command_delivery`` of each simulated actuator whose read-back the bag holds."""
     pairs = [(_abs(namespace, c), _abs(namespace, h)) for c, h in ACTUATOR_TOPICS]
     streams = read_bag_series(bag_path, [t for pair in pairs for t in pair])
+    stalls = _pacing_stalls(bag_path, namespace)
     checks = []
     for (cmd, held), (rel, _) in zip(pairs, ACTUATOR_TOPICS):
         if held not in streams:
@@ -480,5 +500,23 @@ def _delivery_checks(bag_path: str | Path, namespace: str) -> list[Check]:
         ct, cv = streams.get(cmd, (np.zeros(0, dtype=np.int64), np.zeros(0)))
         ht, hv = streams[held]
         checks.append(command_delivery_check(rel.rsplit('/', 1)[0], ct * 1e-9, cv,
-                                             ht * 1e-9, hv))
+                                             ht * 1e-9, hv, stalls=stalls))
     return checks
+
+
+def _pacing_stalls(bag_path: str | Path, namespace: str) -> list[tuple[float, float]] | None:
+    """(sim time s, wall gap ms) of the simulator's ``pacing_stall`` events; None without
+    its events topic in the bag."""
+    topic = _abs(namespace, 'events')
+    texts = read_bag_strings(bag_path, [topic]).get(topic)
+    if texts is None:
+        return None
+    out = []
+    for text in texts[1]:
+        try:
+            d = json.loads(text)
+            if d.get('kind') == 'pacing_stall':
+                out.append((float(d['time_s']), float(d['detail']['wall_gap_ms'])))
+        except (ValueError, TypeError, KeyError):
+            continue                      # a broken record is not a stall
+    return out

@@ -264,6 +264,32 @@ def test_pause_holds_sim_time_but_keeps_topics_alive(graph):
     np.testing.assert_allclose(resumed[0], held[0] + 0.1, atol=1e-6)   # no jump
 
 
+def test_a_stopped_process_reports_its_pacing_stall_on_the_events_topic(graph):
+    """SIGSTOP for 0.3 s (several s of sim time): the simulator says on ``events`` how long
+    its pacing stood still and what it cost in sim time, and counts it in its diagnostics."""
+    import signal
+    import time
+    proc, client, boxes = graph
+    n0 = len(boxes['events'])
+    proc.signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.3)           # the stall itself, not a wait for discovery
+    finally:
+        proc.signal(signal.SIGCONT)
+
+    def stalls() -> list:
+        return [e for e in (json.loads(m.data) for m in boxes['events'][n0:])
+                if e['kind'] == 'pacing_stall']
+    client.wait_until(lambda: any(e['detail']['wall_gap_ms'] >= 250.0 for e in stalls()),
+                      10.0, what='pacing_stall event')
+    big = max(stalls(), key=lambda e: e['detail']['wall_gap_ms'])
+    rtf = client.get_parameters(FQN, ['real_time_factor'])[0]    # another case may set it
+    assert big['detail']['sim_behind_s'] == pytest.approx(
+        rtf * (big['detail']['wall_gap_ms'] / 1e3 - 0.1 / rtf), rel=1e-3)
+    assert big['time_s'] > 0.0
+    assert big['detail']['steal_ms'] is None or big['detail']['steal_ms'] >= 0.0
+
+
 def test_sigint_stops_the_node_cleanly(graph):
     proc, _, _ = graph
     assert proc.stop(timeout_s=10.0) == 0

@@ -25,7 +25,10 @@ Topics (relative, node run in namespace ``/tse``)
     rejection and clamping of bad commands), as a PLC or the feeder bridge reports them; the
     controllers start AUTO from them.  ``events`` (``std_msgs/String``): one JSON object
     ``{"time_s", "kind", "detail"}`` per plant event as it happens (injected events, their
-    ends, drive trips, bad commands, resets), so a recorder keeps them in the bag.
+    ends, drive trips, bad commands, resets), so a recorder keeps them in the bag; kind
+    ``pacing_stall`` is the node's own: its pacing timer did not run for at least 0.5 s of sim
+    time (``wall_gap_ms``, ``sim_behind_s``, the hypervisor's ``steal_ms`` across it;
+    :mod:`tse_sim.pacing_stalls`), after which the plant caught up in a burst.
     Subscribed, ``std_msgs/Float64``: ``drive/screw_speed/command`` (rpm) and
     ``feeder/feed_rate/command`` (kg/h).  A NaN/inf command is ignored (the previous one is
     held), an out-of-range one is clamped (profile ranges); both are counted, logged once per
@@ -112,6 +115,7 @@ from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_I
 from tse_bringup.node_main import run_node
 from tse_sim.events import EVENT_KINDS, SENSOR_FAULT_MODES, event_detail, event_from_dict
 from tse_sim.lab_samples import LabSample, LabSampler
+from tse_sim.pacing_stalls import StallWatch
 from tse_sim.plant import Commands, ExtruderPlant, Measurements, measurement_topics
 from tse_sim.profile import TOPICS, load_profile
 
@@ -255,6 +259,7 @@ class SimNode(TseNode):
         self._rtf_sim = self.sim_time_s
         self._rtf_achieved = 0.0
         self._last_paused_pub = -math.inf
+        self._stalls = StallWatch()
         # The offset parameter defaults to the profile's value; an explicit one wins.  The
         # plant is reset after, so that it starts at steady state with that offset.
         offset = p['drive.speed_offset_rpm']
@@ -314,6 +319,7 @@ class SimNode(TseNode):
             self.destroy_timer(self._timer)
         period = max(self._dt / self.params['real_time_factor'], _MIN_TICK_S)
         self._timer = self.create_timer(period, self._tick, clock=self._wall)
+        self._stalls.reset()
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -322,11 +328,16 @@ class SimNode(TseNode):
             self._anchor()
             return
         if self._paused:
+            self._stalls.reset()
             if now - self._last_paused_pub >= _PAUSED_REPUBLISH_S:
                 self._last_paused_pub = now
                 self._republish()
             return
-        target = self._sim0 + self.params['real_time_factor'] * (now - self._wall0)
+        rtf = self.params['real_time_factor']
+        stall = self._stalls.tick(now, rtf, max(self._dt / rtf, _MIN_TICK_S))
+        if stall is not None:         # in the bag with the plant's events: where time went
+            self._node_event('pacing_stall', stall.to_dict())
+        target = self._sim0 + rtf * (now - self._wall0)
         due = int((target - self.plant.time_s) / self._dt + 1e-6)
         if due > _MAX_BURST:
             self._late_steps += due - _MAX_BURST
@@ -570,6 +581,9 @@ class SimNode(TseNode):
         values = {'profile': plant.profile.name, 'seed': plant.seed, 'sim_time_s': sim,
                   'real_time_factor': rtf, 'real_time_factor_achieved': self._rtf_achieved,
                   'late_steps': self._late_steps, 'paused': self._paused,
+                  'pacing_stalls': self._stalls.stalls,
+                  'largest_pacing_gap_ms': round(self._stalls.largest_gap_ms, 3),
+                  'steal_s': self._stalls.steal_since_start_s(),
                   'published_measurements': self._published,
                   'drive_tripped': plant.drive_tripped,
                   'speed_command_rpm': plant.held_commands.screw_speed_rpm,
