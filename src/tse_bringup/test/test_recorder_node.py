@@ -76,13 +76,18 @@ def test_records_every_message_and_closes_on_sigterm(domain, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64, String
     topics = ['/tse/die/melt_temperature', '/tse/die/melt_pressure', '/tse/drive/screw_speed']
-    with TestNode(domain) as test, start_recorder(domain, tmp_path) as rec:
+    from tse_bringup.realtime import thread_nice_values
+    # nice 3: raising it is allowed to anyone; every thread has it, the recording one too
+    with TestNode(domain) as test, start_recorder(domain, tmp_path, nice=3) as rec:
         diags = test.subscribe(DiagnosticArray, '/diagnostics')
         pubs = [test.node.create_publisher(Float64, t, reliable()) for t in topics]
         events = test.node.create_publisher(String, '/tse/events', reliable())
         other = test.node.create_publisher(Float64, '/line2/die/melt_temperature', reliable())
         test.wait_until(lambda: all(p.get_subscription_count() for p in [*pubs, events]),
                         20.0, what='recorder subscribed')
+        # the recording thread (it subscribes) runs by now
+        assert 'nice 3 for' in rec.output()
+        assert thread_nice_values(rec.pid) == {3}, rec.output()
         t_start = time.time_ns()
         publish_paced(pubs, 200, 200.0)
         for k in range(5):

@@ -75,7 +75,7 @@ from tse_bringup.bag_writer import (CLOCK_TYPE, DEFAULT_TOPICS, STORAGES, BagExi
                                     RecorderStats, TopicSelection, decode_clock,
                                     default_bag_name, encode_string, subscription_qos,
                                     validate_bag_name)
-from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode, nice_spec
 from tse_bringup.node_main import run_node
 
 __all__ = ['RecorderNode', 'main', 'PARAM_SPECS', 'CLOCK_WAIT_S', 'CLOCK_BACK_TOLERANCE_S',
@@ -130,6 +130,7 @@ PARAM_SPECS = (
     ParamSpec('autostart', True, 'start recording into a new bag when the node starts; false: '
               'the node starts idle and records only after ~/start (~/start and ~/stop open '
               'and close bags at any time)', read_only=True),
+    nice_spec('the recording thread'),
 )
 
 
@@ -196,6 +197,7 @@ class RecorderNode(TseNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', param_specs=PARAM_SPECS, **kwargs)
+        self.apply_nice()        # before the recording thread starts: it inherits the value
         p = self.params
         self._selection = self._make_selection(p)
         self._sim_time = bool(self.get_parameter('use_sim_time').value)

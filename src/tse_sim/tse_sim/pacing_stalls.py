@@ -1,12 +1,15 @@
-"""Stalls of the simulator's pacing: wall-time gaps between its timer ticks that matter in sim
-time, with the hypervisor's steal time across each.
+"""Stalls of the simulator's pacing: wall time between the end of one timer tick and the start
+of the next that matters in sim time, with the hypervisor's steal time across each.
 
 The simulator paces the plant on wall time (:mod:`tse_sim.sim_node`). When its process does
 not run for a while (another process on the core, or the host running something else on the
 virtual CPU), the plant catches up in a burst afterwards and a command published meanwhile
 reaches the plant that much later in sim time: at 50x a 20 ms stall is 1 s of sim time, the
 run's command-delivery limit (:data:`tse_bringup.run_validity.DELIVERY_LIMIT_S`). Reporting
-each stall as it happens lets a run that turns out invalid say where the time went.
+each stall as it happens lets a run that turns out invalid say where the time went. A stall
+is counted from the end of a tick: a tick that steps a burst of plant steps takes commands
+before each of them (it is busy, not stalled), and its own length is reported apart
+(:attr:`StallWatch.longest_tick_ms`).
 
 Steal time is the ``steal`` column of ``/proc/stat`` (the time the hypervisor gave this
 machine's virtual CPUs to something else), counted in USER_HZ ticks (10 ms). No ROS here.
@@ -40,7 +43,7 @@ def read_steal_s() -> float | None:
 class PacingStall:
     """One stall: the wall gap between two ticks, what it cost in sim time, the steal in it."""
 
-    wall_gap_ms: float
+    wall_gap_ms: float           # from the end of the previous tick to the start of this one
     sim_behind_s: float          # (gap - tick period) x real-time factor
     steal_ms: float | None       # steal counted between the readings around the gap
 
@@ -53,6 +56,8 @@ class PacingStall:
 class StallWatch:
     """Watches the pacing timer's ticks for stalls of at least ``STALL_SIM_S`` of sim time.
 
+    Call :meth:`tick` when a tick starts and :meth:`tick_done` when it ends.
+
     Parameters
     ----------
     read_steal : callable
@@ -61,15 +66,17 @@ class StallWatch:
 
     def __init__(self, read_steal: Callable[[], float | None] = read_steal_s) -> None:
         self._read_steal = read_steal
-        self._last_tick: float | None = None
+        self._last_tick: float | None = None      # when the previous tick ended
+        self._tick_start: float | None = None
         self._steal_at: tuple[float, float | None] | None = None
         self.stalls = 0
         self.largest_gap_ms = 0.0
+        self.longest_tick_ms = 0.0
         self._steal_start = read_steal()
 
     def reset(self) -> None:
         """Forget the last tick (after a pause or a change of the timer)."""
-        self._last_tick = None
+        self._last_tick = self._tick_start = None
 
     def steal_since_start_s(self) -> float | None:
         """Steal time counted since this watch was made (s), None where none is counted."""
@@ -78,8 +85,8 @@ class StallWatch:
 
     def tick(self, now_s: float, real_time_factor: float, period_s: float
              ) -> PacingStall | None:
-        """A timer tick at wall time ``now_s``; the stall that ended with it, if any."""
-        last, self._last_tick = self._last_tick, now_s
+        """A timer tick starts at wall time ``now_s``; the stall that ended with it, if any."""
+        last, self._last_tick, self._tick_start = self._last_tick, None, now_s
         if self._steal_at is None or now_s - self._steal_at[0] >= STEAL_READ_PERIOD_S:
             before = self._steal_at
             self._steal_at = (now_s, self._read_steal())
@@ -97,3 +104,9 @@ class StallWatch:
         if before is not None and before[1] is not None and self._steal_at[1] is not None:
             steal = 1e3 * (self._steal_at[1] - before[1])
         return PacingStall(1e3 * gap, behind, steal)
+
+    def tick_done(self, now_s: float) -> None:
+        """The tick that started at the last :meth:`tick` ended at wall time ``now_s``."""
+        if self._tick_start is not None:
+            self.longest_tick_ms = max(self.longest_tick_ms, 1e3 * (now_s - self._tick_start))
+        self._last_tick = now_s

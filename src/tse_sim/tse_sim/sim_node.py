@@ -26,9 +26,10 @@ Topics (relative, node run in namespace ``/tse``)
     controllers start AUTO from them.  ``events`` (``std_msgs/String``): one JSON object
     ``{"time_s", "kind", "detail"}`` per plant event as it happens (injected events, their
     ends, drive trips, bad commands, resets), so a recorder keeps them in the bag; kind
-    ``pacing_stall`` is the node's own: its pacing timer did not run for at least 0.5 s of sim
-    time (``wall_gap_ms``, ``sim_behind_s``, the hypervisor's ``steal_ms`` across it;
-    :mod:`tse_sim.pacing_stalls`), after which the plant caught up in a burst.
+    ``pacing_stall`` is the node's own: from the end of one pacing tick to the start of the
+    next at least 0.5 s of sim time went by (``wall_gap_ms``, ``sim_behind_s``, the
+    hypervisor's ``steal_ms`` across it; :mod:`tse_sim.pacing_stalls`), after which the plant
+    caught up in a burst.
     Subscribed, ``std_msgs/Float64``: ``drive/screw_speed/command`` (rpm) and
     ``feeder/feed_rate/command`` (kg/h).  A NaN/inf command is ignored (the previous one is
     held), an out-of-range one is clamped (profile ranges); both are counted, logged once per
@@ -347,6 +348,7 @@ class SimNode(TseNode):
             self._sim0 = self.plant.time_s + due * self._dt
         for _ in range(due):
             self._step()
+        self._stalls.tick_done(time.monotonic())
 
     def _take_commands(self) -> int:
         """Take every command waiting in the subscriptions' queues, oldest first; how many.
@@ -583,6 +585,7 @@ class SimNode(TseNode):
                   'late_steps': self._late_steps, 'paused': self._paused,
                   'pacing_stalls': self._stalls.stalls,
                   'largest_pacing_gap_ms': round(self._stalls.largest_gap_ms, 3),
+                  'longest_tick_ms': round(self._stalls.longest_tick_ms, 3),
                   'steal_s': self._stalls.steal_since_start_s(),
                   'published_measurements': self._published,
                   'drive_tripped': plant.drive_tripped,
