@@ -293,6 +293,14 @@ def test_late_commands_are_told_apart_by_the_simulators_pacing_stalls(tmp_path):
         {'time_s': 4.0, 'kind': 'pacing_stall',
          'detail': {'wall_gap_ms': 31.0, 'sim_behind_s': 1.4, 'steal_ms': 20.0}})))
     w.write(events, round(6.0 * S), encode_string('not json'))   # a broken record: no stall
+    w.write(events, round(9.5 * S), encode_string(json.dumps(
+        {'time_s': 9.5, 'kind': 'late_command',
+         'detail': {'topic': f'{NS}/drive/screw_speed/command', 'transport_ms': 29.0,
+                    'queue_ms': 1.0, 'sim_late_s': 1.5}})))
+    w.write(events, round(9.6 * S), encode_string(json.dumps(      # another actuator's
+        {'time_s': 9.6, 'kind': 'late_command',
+         'detail': {'topic': f'{NS}/feeder/feed_rate/command', 'transport_ms': 1.0,
+                    'queue_ms': 40.0, 'sim_late_s': 2.0}})))
     value = 140.0
     for k in range(1, 121):
         t = k / 10
@@ -307,9 +315,13 @@ def test_late_commands_are_told_apart_by_the_simulators_pacing_stalls(tmp_path):
     assert d['figures']['simulator_stalls'] == 1
     assert d['figures']['largest_stall_ms'] == pytest.approx(31.0)
     assert d['figures']['late_across_a_stall'] == 1
+    assert d['figures']['reported_late'] == 1 and d['figures']['late_mostly_in_transport'] == 1
+    assert d['figures']['largest_transport_ms'] == pytest.approx(29.0)
+    assert d['figures']['largest_queue_ms'] == pytest.approx(1.0)
     # without an events topic nothing is claimed either way
     from tse_bringup.run_validity import command_delivery_check
     t = np.round(np.arange(1, 121) * 0.1, 1)
     c = command_delivery_check('drive/screw_speed', np.array([4.0]), np.array([141.0]), t,
                                np.where(t >= 5.5, 141.0, 140.0))
     assert 'late_across_a_stall' not in c.figures and c.figures['late'] == 1
+    assert 'reported_late' not in c.figures

@@ -32,8 +32,9 @@ simulator and the runner report) and say pass or fail with their figures:
     after publication the plant applied it, and how many command changes never showed (a
     newer one arrived in the same plant step). The simulator's ``pacing_stall`` events in the
     bag (its process did not run; :mod:`tse_sim.pacing_stalls`) are counted beside it, and so
-    are the late commands that waited across one: a late command with a stall is the
-    machine's doing, one without it the transport's or the controller's.
+    are the late commands that waited across one; its ``late_command`` events
+    (:mod:`tse_sim.command_latency`) split each late command's wall time into transport
+    (publisher's write to this process's middleware) and queue (to the plant step).
 
 Each threshold is a module constant with the reason next to it. No ROS import.
 """
@@ -292,7 +293,8 @@ def stamp_order_check(reversals: Mapping[str, Any], discontinuities: int) -> Che
 def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.ndarray,
                            held_t_s: np.ndarray, held_v: np.ndarray,
                            limit_s: float = DELIVERY_LIMIT_S,
-                           stalls: Sequence[tuple[float, float]] | None = None) -> Check:
+                           stalls: Sequence[tuple[float, float]] | None = None,
+                           late_reports: Sequence[Mapping[str, Any]] | None = None) -> Check:
     """How late the plant applied each command (sim time, s), from the bag's two streams.
 
     Parameters
@@ -307,6 +309,9 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
         Largest delay of a passing run.
     stalls : sequence of (sim time s, wall gap ms), optional
         The simulator's pacing stalls (its ``pacing_stall`` events); None: not known.
+    late_reports : sequence of mappings, optional
+        The simulator's ``late_command`` event details for this actuator (``transport_ms``,
+        ``queue_ms``): where the wall time of each late command went; None: not known.
 
     Every change of the held value is matched with the latest command of that value published
     at or before it (exact: the simulator holds the double it received); its delay is the
@@ -359,6 +364,14 @@ def command_delivery_check(name: str, command_t_s: np.ndarray, command_v: np.nda
             'late_across_a_stall': int(sum(
                 1 for a, b in late_spans
                 if np.any((stall_t >= a - 1e-6) & (stall_t <= b + 1e-6))))})
+    if late_reports is not None:
+        tr = [float(r['transport_ms']) for r in late_reports]
+        qu = [float(r['queue_ms']) for r in late_reports]
+        figures.update({
+            'reported_late': len(tr),
+            'late_mostly_in_transport': int(sum(1 for a, b in zip(tr, qu) if a > b)),
+            'largest_transport_ms': _round(max(tr, default=0.0)),
+            'largest_queue_ms': _round(max(qu, default=0.0))})
     ok = not d.size or float(d.max()) <= limit_s
     return Check(f'command_delivery {name}', bool(ok), figures, thr, why)
 
@@ -492,31 +505,40 @@ def _delivery_checks(bag_path: str | Path, namespace: str) -> list[Check]:
     """``command_delivery`` of each simulated actuator whose read-back the bag holds."""
     pairs = [(_abs(namespace, c), _abs(namespace, h)) for c, h in ACTUATOR_TOPICS]
     streams = read_bag_series(bag_path, [t for pair in pairs for t in pair])
-    stalls = _pacing_stalls(bag_path, namespace)
+    stalls, late = _simulator_reports(bag_path, namespace)
     checks = []
     for (cmd, held), (rel, _) in zip(pairs, ACTUATOR_TOPICS):
         if held not in streams:
             continue
         ct, cv = streams.get(cmd, (np.zeros(0, dtype=np.int64), np.zeros(0)))
         ht, hv = streams[held]
+        reports = None if late is None else [r for r in late if r.get('topic') == cmd]
         checks.append(command_delivery_check(rel.rsplit('/', 1)[0], ct * 1e-9, cv,
-                                             ht * 1e-9, hv, stalls=stalls))
+                                             ht * 1e-9, hv, stalls=stalls,
+                                             late_reports=reports))
     return checks
 
 
-def _pacing_stalls(bag_path: str | Path, namespace: str) -> list[tuple[float, float]] | None:
-    """(sim time s, wall gap ms) of the simulator's ``pacing_stall`` events; None without
-    its events topic in the bag."""
+def _simulator_reports(bag_path: str | Path, namespace: str
+                       ) -> tuple[list[tuple[float, float]] | None, list[dict] | None]:
+    """From the simulator's events in the bag: (sim time s, wall gap ms) of each
+    ``pacing_stall`` and the detail of each ``late_command``; (None, None) without its
+    events topic in the bag."""
     topic = _abs(namespace, 'events')
     texts = read_bag_strings(bag_path, [topic]).get(topic)
     if texts is None:
-        return None
-    out = []
+        return None, None
+    stalls, late = [], []
     for text in texts[1]:
         try:
             d = json.loads(text)
             if d.get('kind') == 'pacing_stall':
-                out.append((float(d['time_s']), float(d['detail']['wall_gap_ms'])))
-        except (ValueError, TypeError, KeyError):
-            continue                      # a broken record is not a stall
-    return out
+                stalls.append((float(d['time_s']), float(d['detail']['wall_gap_ms'])))
+            elif d.get('kind') == 'late_command':
+                detail = d['detail']
+                late.append({'topic': str(detail['topic']),
+                             'transport_ms': float(detail['transport_ms']),
+                             'queue_ms': float(detail['queue_ms'])})
+        except (ValueError, TypeError, KeyError, AttributeError):
+            continue                      # a broken record counts as nothing
+    return stalls, late

@@ -39,7 +39,7 @@ __all__ = ['SetpointStep', 'Staircase', 'speed_range_staircase', 'scenario_actio
            'noise_band_c', 'plot_speed_range', 'speed_range_report']
 
 # The kick of a set-point step is its overshoot within the first 300 s, a third of a 900 s
-# tread. The n-PI's kicks peak 71-76 s after the step and the n-MPC's step responses are over
+# tread. The n-PI's kicks peak 68-83 s after the step and the n-MPC's step responses are over
 # within about 270 s; later excursions beyond the set-point are the plant's hour-scale
 # wander (the worst whole-tread overshoot of the global n-MPC came 518 / 894 / 883 s after
 # the step on seeds 0-2 of the pure bench), which the fast-noise band does not contain.

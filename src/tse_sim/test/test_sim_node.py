@@ -269,11 +269,16 @@ def test_a_stopped_process_reports_its_pacing_stall_on_the_events_topic(graph):
     its pacing stood still and what it cost in sim time, and counts it in its diagnostics."""
     import signal
     import time
+    from std_msgs.msg import Float64
     proc, client, boxes = graph
+    cmd = client.node.create_publisher(Float64, f'{NS}/drive/screw_speed/command', 10)
+    client.wait_until(lambda: cmd.get_subscription_count() > 0, 10.0, what='sim subscribed')
     n0 = len(boxes['events'])
     proc.signal(signal.SIGSTOP)
     try:
-        time.sleep(0.3)           # the stall itself, not a wait for discovery
+        time.sleep(0.1)           # the stall itself, not a wait for discovery
+        cmd.publish(Float64(data=141.0))   # written while the simulator cannot receive it
+        time.sleep(0.2)
     finally:
         proc.signal(signal.SIGCONT)
 
@@ -288,6 +293,13 @@ def test_a_stopped_process_reports_its_pacing_stall_on_the_events_topic(graph):
         rtf * (big['detail']['wall_gap_ms'] / 1e3 - 0.1 / rtf), rel=1e-3)
     assert big['time_s'] > 0.0
     assert big['detail']['steal_ms'] is None or big['detail']['steal_ms'] >= 0.0
+    # the command's time went into transport: its process stored it only after SIGCONT
+    client.wait_until(lambda: any(json.loads(m.data)['kind'] == 'late_command'
+                                  for m in boxes['events'][n0:]), 10.0, what='late_command')
+    late = [json.loads(m.data)['detail'] for m in boxes['events'][n0:]
+            if json.loads(m.data)['kind'] == 'late_command']
+    assert late[0]['topic'] == f'{NS}/drive/screw_speed/command'
+    assert late[0]['transport_ms'] >= 150.0 and late[0]['queue_ms'] < late[0]['transport_ms']
 
 
 def test_sigint_stops_the_node_cleanly(graph):

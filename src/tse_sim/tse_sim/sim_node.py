@@ -29,7 +29,10 @@ Topics (relative, node run in namespace ``/tse``)
     ``pacing_stall`` is the node's own: from the end of one pacing tick to the start of the
     next at least 0.5 s of sim time went by (``wall_gap_ms``, ``sim_behind_s``, the
     hypervisor's ``steal_ms`` across it; :mod:`tse_sim.pacing_stalls`), after which the plant
-    caught up in a burst.
+    caught up in a burst; kind ``late_command``: a command reached the plant at least 0.5 s of
+    sim time after its publisher wrote it, split into ``transport_ms`` (write -> stored by the
+    middleware here) and ``queue_ms`` (stored -> taken before a plant step;
+    :mod:`tse_sim.command_latency`).
     Subscribed, ``std_msgs/Float64``: ``drive/screw_speed/command`` (rpm) and
     ``feeder/feed_rate/command`` (kg/h).  A NaN/inf command is ignored (the previous one is
     held), an out-of-range one is clamped (profile ranges); both are counted, logged once per
@@ -114,6 +117,7 @@ from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_I
                                     LAB_RESULT_FIELDS, LAB_RESULT_LABEL, LAB_RESULT_TOPIC,
                                     TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LabResult)
 from tse_bringup.node_main import run_node
+from tse_sim.command_latency import CommandLatency
 from tse_sim.events import EVENT_KINDS, SENSOR_FAULT_MODES, event_detail, event_from_dict
 from tse_sim.lab_samples import LabSample, LabSampler
 from tse_sim.pacing_stalls import StallWatch
@@ -261,6 +265,7 @@ class SimNode(TseNode):
         self._rtf_achieved = 0.0
         self._last_paused_pub = -math.inf
         self._stalls = StallWatch()
+        self._command_latency = CommandLatency()
         # The offset parameter defaults to the profile's value; an explicit one wins.  The
         # plant is reset after, so that it starts at steady state with that offset.
         offset = p['drive.speed_offset_rpm']
@@ -369,6 +374,13 @@ class SimNode(TseNode):
                     got = None
                 if got is None:
                     break
+                info = got[1] if len(got) > 1 and isinstance(got[1], dict) else {}
+                late = self._command_latency.take(
+                    sub.topic_name, info.get('source_timestamp'),
+                    info.get('received_timestamp'), time.time_ns(),
+                    self.params['real_time_factor'])
+                if late is not None:     # in the bag: transport or the simulator's own queue
+                    self._node_event('late_command', late.to_dict())
                 sub.callback(got[0])
                 n += 1
         return n
@@ -586,6 +598,9 @@ class SimNode(TseNode):
                   'pacing_stalls': self._stalls.stalls,
                   'largest_pacing_gap_ms': round(self._stalls.largest_gap_ms, 3),
                   'longest_tick_ms': round(self._stalls.longest_tick_ms, 3),
+                  'late_commands': self._command_latency.late,
+                  'command_transport_max_ms': round(self._command_latency.max_transport_ms, 3),
+                  'command_queue_max_ms': round(self._command_latency.max_queue_ms, 3),
                   'steal_s': self._stalls.steal_since_start_s(),
                   'published_measurements': self._published,
                   'drive_tripped': plant.drive_tripped,
