@@ -78,7 +78,6 @@ import bisect
 import contextlib
 import math
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -89,6 +88,7 @@ import numpy as np
 
 from tse_bringup.realtime import set_thread_priority
 from tse_bringup.results_page import ResultsPage
+from tse_bringup.testing.busy_load import start_busy, stop_busy
 from tse_bringup.testing.ros_processes import NodeSubprocess, TestNode, claim_domain_id
 from tse_drivers.loop_thread import LoopThread
 from tse_drivers.register_server import RegisterServer, RegisterServerSettings
@@ -167,24 +167,6 @@ def match_writes(commands: list[tuple[float, int]], writes: list[tuple[float, in
 def _cpu_seconds(pid: int) -> float:
     fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def start_busy(n: int) -> list[subprocess.Popen]:
-    """``n`` busy-loop processes (pure CPU spin) to load the machine."""
-    return [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
-                             stdin=subprocess.DEVNULL) for _ in range(n)]
-
-
-def stop_busy(procs: list[subprocess.Popen]) -> None:
-    """Stop the processes of :func:`start_busy` (each by its own handle)."""
-    for p in procs:
-        p.terminate()
-    for p in procs:
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
 
 
 class RunQueueSampler:

@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from tse_bringup.results_page import ResultsPage
+from tse_bringup.testing.busy_load import start_busy, stop_busy
 
 SLEEP_S = 0.001
 THRESHOLDS_MS = (5.0, 20.0)     # 20 ms: 1 s of sim time at 50x
@@ -99,17 +98,14 @@ def main() -> None:
               'steal" = the long wake-ups across which `/proc/stat` counted steal time (the '
               'hypervisor ran something else on the vCPU; 10 ms resolution, so a short '
               'stolen stall can show none). 20 ms = 1 s of sim time at 50x.'))
-    busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
-            for _ in range(args.busy)]
+    busy = start_busy(args.busy)
     try:
         time.sleep(1.0)       # let the busy processes reach their cores
         runs = [measure('normal', args.seconds, args.priority),
                 measure('fifo', args.seconds, args.priority)]
         load = os.getloadavg()
     finally:
-        for p in busy:
-            p.kill()
-            p.wait()
+        stop_busy(busy)
     header = ['policy', 'sleeps', 'p50 (ms)', 'p99 (ms)', 'p99.99 (ms)', 'max (ms)']
     for thr in THRESHOLDS_MS:
         header += [f'> {thr:g} ms', f'> {thr:g} ms with steal']
