@@ -1,5 +1,5 @@
-"""Stalls of the simulator's pacing: wall time between the end of one timer tick and the start
-of the next that matters in sim time, with the hypervisor's steal time across each.
+"""Stalls of the simulator's pacing: wall time between two plant steps (the moments it takes
+commands) that matters in sim time, with the hypervisor's steal time across each.
 
 The simulator paces the plant on wall time (:mod:`tse_sim.sim_node`). When its process does
 not run for a while (another process on the core, or the host running something else on the
@@ -7,9 +7,9 @@ virtual CPU), the plant catches up in a burst afterwards and a command published
 reaches the plant that much later in sim time: at 50x a 20 ms stall is 1 s of sim time, the
 run's command-delivery limit (:data:`tse_bringup.run_validity.DELIVERY_LIMIT_S`). Reporting
 each stall as it happens lets a run that turns out invalid say where the time went. A stall
-is counted from the end of a tick: a tick that steps a burst of plant steps takes commands
-before each of them (it is busy, not stalled), and its own length is reported apart
-(:attr:`StallWatch.longest_tick_ms`).
+is counted between plant steps, not timer ticks: a tick that steps a burst takes commands
+before each step (busy, not stalled), while a process stopped in the middle of a burst is
+stalled all the same. The longest tick is reported apart (:attr:`StallWatch.longest_tick_ms`).
 
 Steal time is the ``steal`` column of ``/proc/stat`` (the time the hypervisor gave this
 machine's virtual CPUs to something else), counted in USER_HZ ticks (10 ms). No ROS here.
@@ -43,7 +43,7 @@ def read_steal_s() -> float | None:
 class PacingStall:
     """One stall: the wall gap between two ticks, what it cost in sim time, the steal in it."""
 
-    wall_gap_ms: float           # from the end of the previous tick to the start of this one
+    wall_gap_ms: float           # from the previous plant step to this one
     sim_behind_s: float          # (gap - tick period) x real-time factor
     steal_ms: float | None       # steal counted between the readings around the gap
 
@@ -56,7 +56,8 @@ class PacingStall:
 class StallWatch:
     """Watches the pacing timer's ticks for stalls of at least ``STALL_SIM_S`` of sim time.
 
-    Call :meth:`tick` when a tick starts and :meth:`tick_done` when it ends.
+    Call :meth:`step` before every plant step, :meth:`tick_started` and :meth:`tick_done`
+    around every timer tick.
 
     Parameters
     ----------
@@ -66,7 +67,7 @@ class StallWatch:
 
     def __init__(self, read_steal: Callable[[], float | None] = read_steal_s) -> None:
         self._read_steal = read_steal
-        self._last_tick: float | None = None      # when the previous tick ended
+        self._last_step: float | None = None
         self._tick_start: float | None = None
         self._steal_at: tuple[float, float | None] | None = None
         self.stalls = 0
@@ -76,17 +77,17 @@ class StallWatch:
 
     def reset(self) -> None:
         """Forget the last tick (after a pause or a change of the timer)."""
-        self._last_tick = self._tick_start = None
+        self._last_step = self._tick_start = None
 
     def steal_since_start_s(self) -> float | None:
         """Steal time counted since this watch was made (s), None where none is counted."""
         now = self._read_steal()
         return None if now is None or self._steal_start is None else now - self._steal_start
 
-    def tick(self, now_s: float, real_time_factor: float, period_s: float
+    def step(self, now_s: float, real_time_factor: float, period_s: float
              ) -> PacingStall | None:
-        """A timer tick starts at wall time ``now_s``; the stall that ended with it, if any."""
-        last, self._last_tick, self._tick_start = self._last_tick, None, now_s
+        """A plant step starts at wall time ``now_s``; the stall that ended with it, if any."""
+        last, self._last_step = self._last_step, now_s
         if self._steal_at is None or now_s - self._steal_at[0] >= STEAL_READ_PERIOD_S:
             before = self._steal_at
             self._steal_at = (now_s, self._read_steal())
@@ -105,8 +106,11 @@ class StallWatch:
             steal = 1e3 * (self._steal_at[1] - before[1])
         return PacingStall(1e3 * gap, behind, steal)
 
+    def tick_started(self, now_s: float) -> None:
+        """A timer tick starts at wall time ``now_s``."""
+        self._tick_start = now_s
+
     def tick_done(self, now_s: float) -> None:
-        """The tick that started at the last :meth:`tick` ended at wall time ``now_s``."""
+        """The tick of the last :meth:`tick_started` ended at wall time ``now_s``."""
         if self._tick_start is not None:
             self.longest_tick_ms = max(self.longest_tick_ms, 1e3 * (now_s - self._tick_start))
-        self._last_tick = now_s

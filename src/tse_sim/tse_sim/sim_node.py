@@ -26,8 +26,8 @@ Topics (relative, node run in namespace ``/tse``)
     controllers start AUTO from them.  ``events`` (``std_msgs/String``): one JSON object
     ``{"time_s", "kind", "detail"}`` per plant event as it happens (injected events, their
     ends, drive trips, bad commands, resets), so a recorder keeps them in the bag; kind
-    ``pacing_stall`` is the node's own: from the end of one pacing tick to the start of the
-    next at least 0.5 s of sim time went by (``wall_gap_ms``, ``sim_behind_s``, the
+    ``pacing_stall`` is the node's own: between two plant steps at least 0.5 s of sim time
+    went by (``wall_gap_ms``, ``sim_behind_s``, the
     hypervisor's ``steal_ms`` across it; :mod:`tse_sim.pacing_stalls`), after which the plant
     caught up in a burst; kind ``late_command``: a command reached the plant at least 0.5 s of
     sim time after its publisher wrote it, split into ``transport_ms`` (write -> stored by the
@@ -323,8 +323,8 @@ class SimNode(TseNode):
     def _make_timer(self) -> None:
         if self._timer is not None:
             self.destroy_timer(self._timer)
-        period = max(self._dt / self.params['real_time_factor'], _MIN_TICK_S)
-        self._timer = self.create_timer(period, self._tick, clock=self._wall)
+        self._tick_period_s = max(self._dt / self.params['real_time_factor'], _MIN_TICK_S)
+        self._timer = self.create_timer(self._tick_period_s, self._tick, clock=self._wall)
         self._stalls.reset()
 
     def _tick(self) -> None:
@@ -339,11 +339,8 @@ class SimNode(TseNode):
                 self._last_paused_pub = now
                 self._republish()
             return
-        rtf = self.params['real_time_factor']
-        stall = self._stalls.tick(now, rtf, max(self._dt / rtf, _MIN_TICK_S))
-        if stall is not None:         # in the bag with the plant's events: where time went
-            self._node_event('pacing_stall', stall.to_dict())
-        target = self._sim0 + rtf * (now - self._wall0)
+        self._stalls.tick_started(now)
+        target = self._sim0 + self.params['real_time_factor'] * (now - self._wall0)
         due = int((target - self.plant.time_s) / self._dt + 1e-6)
         if due > _MAX_BURST:
             self._late_steps += due - _MAX_BURST
@@ -374,7 +371,7 @@ class SimNode(TseNode):
                     got = None
                 if got is None:
                     break
-                info = got[1] if len(got) > 1 and isinstance(got[1], dict) else {}
+                info = got[1]                  # rmw message info: the two stamps
                 late = self._command_latency.take(
                     sub.topic_name, info.get('source_timestamp'),
                     info.get('received_timestamp'), time.time_ns(),
@@ -386,6 +383,10 @@ class SimNode(TseNode):
         return n
 
     def _step(self) -> None:
+        stall = self._stalls.step(time.monotonic(), self.params['real_time_factor'],
+                                  self._tick_period_s)
+        if stall is not None:         # in the bag with the plant's events: where time went
+            self._node_event('pacing_stall', stall.to_dict())
         self._take_commands()
         cmd = None
         if (self._new_speed is not None or self._new_feed is not None
