@@ -459,10 +459,15 @@ class TseNode(Node):
         values: dict[str, Any] = {}
         for pub in self.publishers:
             values[f'publisher {pub.topic_name}'] = pub.get_subscription_count()
-        for sub in self.subscriptions:
+        for sub in (*self.subscriptions, *self.helper_subscriptions()):
             values[f'subscription {sub.topic_name}'] = sub.get_publisher_count()
         return self.make_status(DiagLevel.OK, f'{len(values)} endpoints', values,
                                 component=LINKS_COMPONENT)
+
+    def helper_subscriptions(self) -> tuple:
+        """Subscriptions this node takes from that live on a helper node of its own (the
+        simulator's command participant); in :meth:`links_status` with its own."""
+        return ()
 
     def publish_diagnostics(self) -> None:
         """Publish :meth:`diagnostics` and :meth:`links_status` as one ``DiagnosticArray``."""

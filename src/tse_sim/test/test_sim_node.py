@@ -119,8 +119,10 @@ def test_bad_profile_or_unknown_parameter_is_a_configuration_error(context):
         SimNode(context=context, parameter_overrides=[Parameter('bogus', value=1.0)])
 
 
-def test_a_plant_step_applies_every_waiting_command_in_order(context):
-    """Commands queued while the simulator is busy reach the plant at its next step.
+@pytest.mark.parametrize('own_participant', [False, True])
+def test_a_plant_step_applies_every_waiting_command_in_order(context, own_participant):
+    """Commands queued while the simulator is busy reach the plant at its next step, whether
+    they come through the simulator's participant or one of their own.
 
     No executor spins the node: only the step itself can take them (the executor takes one
     message per wait, and a simulator behind schedule has its timer ready on every wait).
@@ -130,9 +132,18 @@ def test_a_plant_step_applies_every_waiting_command_in_order(context):
 
     from tse_bringup.qos import COMMAND_QOS
     from tse_sim.sim_node import SimNode
-    node = SimNode(context=context, parameter_overrides=[Parameter('noise', value=False)])
+    node = SimNode(context=context, parameter_overrides=[
+        Parameter('noise', value=False), Parameter('command_participant', value=own_participant)])
     talker = rclpy.create_node('command_burst', context=context)
     try:
+        want = 'extruder_sim_commands' if own_participant else 'extruder_sim'
+
+        def reader_names() -> set[str]:     # an endpoint can be seen before its node's name
+            return {i.node_name for i in
+                    talker.get_subscriptions_info_by_topic('/feeder/feed_rate/command')}
+        wait_until(lambda: reader_names() == {want}, 10.0, what=f'{want} reads the commands')
+        links = {kv.key: kv.value for kv in node.links_status().values}
+        assert 'subscription /feeder/feed_rate/command' in links
         pub = talker.create_publisher(Float64, 'feeder/feed_rate/command', COMMAND_QOS)
         sub = node._command_subs[1]
         wait_until(lambda: pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0,
@@ -155,6 +166,7 @@ def test_a_plant_step_applies_every_waiting_command_in_order(context):
         assert node.plant.time_s > t0
     finally:
         talker.destroy_node()
+        node.on_shutdown()
         node.destroy_node()
 
 
@@ -365,9 +377,10 @@ def test_a_lab_interval_shorter_than_a_container_is_a_configuration_error(contex
 @pytest.fixture(scope='module')
 def material_graph():
     with claim_domain_id(40, 49) as lease:
+        # the commands through a participant of their own (the first process: the node's)
         proc = NodeSubprocess('tse_sim.sim_node', lease.domain_id, namespace=NS,
                               params={'real_time_factor': 50.0, 'noise': False, 'seed': 3,
-                                      **LAB})
+                                      'command_participant': True, **LAB})
         client = TestNode(lease.domain_id, name='sim_node_material_test')
         try:
             boxes = {t: client.subscribe(Float64, f'{NS}/{t}') for t in (
@@ -486,3 +499,26 @@ def test_lab_parameters_are_declared_read_only(material_graph):
     desc = client.describe_parameters(FQN, ['lab.repeatability_pct'])[0]
     assert desc.read_only and desc.floating_point_range[0].to_value == 50.0
     assert '2-sigma' in desc.description
+
+
+def test_the_command_participant_holds_the_readers_and_stops_cleanly(material_graph):
+    """The blend command above went through the helper node ``extruder_sim_commands`` (its
+    own participant); the simulator reports its readers in its links and stops cleanly."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    proc, client, _ = material_graph
+    topic = f'{NS}/{BLEND_COMMAND_TOPIC}'
+    client.wait_until(lambda: {i.node_name for i in client.node.get_subscriptions_info_by_topic(
+        topic)} == {'extruder_sim_commands'}, 10.0, what='the helper node reads the blend')
+    diags = client.subscribe(DiagnosticArray, '/diagnostics')
+
+    def links() -> dict:
+        for msg in diags:
+            for st in msg.status:
+                if st.name == f'{FQN}: links':
+                    return {kv.key: kv.value for kv in st.values}
+        return {}
+    client.wait_until(lambda: links(), 10.0, what='links status')
+    assert f'subscription {topic}' in links()
+    assert f'subscription {NS}/drive/screw_speed/command' in links()
+    assert proc.stop(timeout_s=10.0) == 0
+    assert 'Traceback' not in proc.output()

@@ -84,6 +84,11 @@ Parameters
     (live, default from the profile's +1 rpm: the thesis's uncorrected one-way DAC offset);
     ``nice`` (read-only, -20-19, 0: every thread of the process at this nice value, the
     normal policy kept; below 0 needs CAP_SYS_NICE, else a warning);
+    ``command_participant`` (read-only, false): true subscribes to the commands from a helper
+    node ``extruder_sim_commands`` in a DDS participant of its own
+    (:mod:`tse_sim.command_participant`), so they do not share a reception thread with the
+    acknowledgements of the simulator's publications; it is never spun, the commands are taken
+    before each step as above, and the simulator's links report its readers;
     the ``event.*`` parameters above (live); ``lab.interval_s`` (1800 s, 0 = on demand only),
     ``lab.delay_s`` (1200 s), ``lab.container_s`` (50 s), ``lab.repeatability_pct`` (+-3 %,
     a 2-sigma band), ``lab.viscosity_repeatability_pct`` (+-2 %), ``lab.seed`` (-1: derived
@@ -118,6 +123,7 @@ from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_I
                                     TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LabResult)
 from tse_bringup.node_main import run_node
 from tse_sim.command_latency import CommandLatency
+from tse_sim.command_participant import CommandParticipant
 from tse_sim.events import EVENT_KINDS, SENSOR_FAULT_MODES, event_detail, event_from_dict
 from tse_sim.lab_samples import LabSample, LabSampler
 from tse_sim.pacing_stalls import StallWatch
@@ -183,6 +189,9 @@ def _param_specs() -> list[ParamSpec]:
                   'actual screw speed minus commanded (one-way DAC path; default: the '
                   "profile's value)", 'rpm', -10.0, 10.0),
         nice_spec('the thread that steps the plant'),
+        ParamSpec('command_participant', False, 'take the commands through a DDS participant '
+                  'of their own (its own reception thread, apart from the acknowledgements '
+                  "of the simulator's publications)", read_only=True),
     ]
     for kind, fields in EVENT_PARAMS.items():
         for name, default, text, unit, lo, hi, choices in fields:
@@ -245,11 +254,13 @@ class SimNode(TseNode):
         self._events_pub = self.create_publisher(String, 'events', QoSProfile(
             depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
+        self._command_participant = (
+            CommandParticipant(f'{NODE_NAME}_commands', self.get_namespace(),
+                               self.context.get_domain_id())
+            if p['command_participant'] else None)
         self._command_subs = [
-            self.create_subscription(Float64, 'drive/screw_speed/command', self._on_speed,
-                                     COMMAND_QOS),
-            self.create_subscription(Float64, 'feeder/feed_rate/command', self._on_feed,
-                                     COMMAND_QOS)]
+            self._command_subscription('drive/screw_speed/command', self._on_speed),
+            self._command_subscription('feeder/feed_rate/command', self._on_feed)]
         for kind in EVENT_KINDS:
             self.create_service(Trigger, f'~/event/{kind}',
                                 lambda req, res, kind=kind: self._on_event(kind, res))
@@ -302,13 +313,25 @@ class SimNode(TseNode):
                                                    MEASUREMENT_PUB_QOS)
         self._lab_pub = self.create_publisher(Float64MultiArray, LAB_RESULT_TOPIC, LATCHED_QOS)
         self._lab_mi_pub = self.create_publisher(Float64, LAB_MELT_INDEX_TOPIC, LATCHED_QOS)
-        self._command_subs.append(self.create_subscription(
-            Float64, BLEND_COMMAND_TOPIC, self._on_blend, COMMAND_QOS))
+        self._command_subs.append(self._command_subscription(BLEND_COMMAND_TOPIC,
+                                                             self._on_blend))
         seed = p['lab.seed'] if p['lab.seed'] >= 0 else [p['seed'], _LAB_STREAM]
         self.lab = LabSampler(p['lab.interval_s'], p['lab.delay_s'], p['lab.container_s'],
                               p['lab.repeatability_pct'], p['lab.viscosity_repeatability_pct'],
                               rng=np.random.default_rng(seed))
         self.create_service(Trigger, '~/lab/sample', self._on_lab_sample)
+
+    def _command_subscription(self, topic: str, callback: Any) -> Any:
+        """A ``COMMAND_QOS`` subscription on ``topic`` (as this node resolves it), on this
+        node or on the node of the command participant (never spun: taken before each step)."""
+        if self._command_participant is None:
+            return self.create_subscription(Float64, topic, callback, COMMAND_QOS)
+        return self._command_participant.node.create_subscription(
+            Float64, self.resolve_topic_name(topic), callback, COMMAND_QOS)
+
+    def helper_subscriptions(self) -> tuple:
+        return (() if self._command_participant is None
+                else tuple(self._command_participant.node.subscriptions))
 
     # -- time -------------------------------------------------------------------------------
     @property
@@ -626,6 +649,9 @@ class SimNode(TseNode):
             self.get_logger().info(text)
         else:  # after SIGINT the context is gone and /rosout with it
             print(f'[{NODE_NAME}] {text}', file=sys.stderr)
+        if self._command_participant is not None:
+            self._command_subs = []
+            self._command_participant.destroy()
 
 
 def main(args: list[str] | None = None) -> int:
