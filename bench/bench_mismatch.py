@@ -31,12 +31,16 @@ the tm_step / pm_step / PP targets. The bench tunes nothing.
 
 Usage::
 
-    .venv/bin/python bench/bench_mismatch.py [--seed 0] [--quick] [--chapters 6,7]
+    .venv/bin/python bench/bench_mismatch.py [--seed 0] [--seeds 3] [--jobs 2] [--quick]
+        [--chapters 6,7]
         [--ch6-plants a,b] [--ch7-plants a,b] [--ch6-controllers ...] [--ch7-controllers ...]
         [--hold 900] [--results-dir docs/results]
 
-``--quick``: the nominal and one mismatched plant per chapter, treads of 300 s, the shipped
-controllers only (a smoke run). With ``--results-dir`` it writes ``mismatch.md`` and
+``--seeds N`` runs every cell on seeds ``seed`` .. ``seed + N - 1`` (the plants' noise and,
+on ``thesis_ch7``, its hour-scale wander differ) and counts, per plant, the seeds on which
+each verdict holds: a failed seed is reported, never averaged away. ``--jobs`` runs the cells
+in that many processes (the results do not depend on it). ``--quick``: the nominal and one
+mismatched plant per chapter, treads of 300 s, the shipped controllers only (a smoke run). With ``--results-dir`` it writes ``mismatch.md`` and
 ``mismatch.json`` (:mod:`tse_bringup.results_page`).
 """
 from __future__ import annotations
@@ -97,6 +101,10 @@ NPI = 'npi'
 IAE_MARGIN = 1.10            # the n-MPC's IAE at most 10 % above the n-PI's
 TV_FRACTION = 1.0 / 3.0      # at no more than a third of its TV(N)
 CH7_LIMITS = SpeedLimits(95.0, 165.0, 5.0)
+#: ``--no-drift``: the hour-scale wander and the heat-loss drift of ``thesis_ch7`` off (the
+#: white noise and the surging stay), to tell a controller's kicks from slow disturbance; the
+#: Hammerstein plants have neither.
+NO_DRIFT = {'noise.wander.enabled': False, 'noise.drift.enabled': False}
 
 
 # --------------------------------------------------------------------------- ch. 6
@@ -207,11 +215,11 @@ def _time_cell(m: dict) -> float:
     return m.get('settling_time_s', m.get('recovery_time_s', float('nan')))
 
 
-def ch6_row(controller: str, plant: str, scenario: str, res: dict) -> list:
+def ch6_row(controller: str, plant: str, scenario: str, res: dict, seed: int = 0) -> list:
     """One row of the ch. 6 table."""
     tm, pm = res['cv']['T_m'], res['cv']['P_m']
     failed = [k for k, v in res['targets_met'].items() if not v]
-    return [controller, plant, scenario, f'{tm["iae"]:.1f}', f'{pm["iae"]:.0f}',
+    return [controller, plant, scenario, str(seed), f'{tm["iae"]:.1f}', f'{pm["iae"]:.0f}',
             _fmt_s(_time_cell(tm)), _fmt_s(_time_cell(pm)),
             f'{pm["max_deviation_smoothed_from_setpoint"]:.1f}/{pm["noise_2sigma_raw"]:.1f}'
             if scenario == 'tm_step' else '—',
@@ -224,18 +232,19 @@ def _fmt_s(v: float) -> str:
     return f'{v:.0f}'
 
 
-CH6_HEADER = ['controller', 'plant', 'scenario', 'IAE T_m °C·s', 'IAE P_m psi·s',
+CH6_HEADER = ['controller', 'plant', 'scenario', 'seed', 'IAE T_m °C·s', 'IAE P_m psi·s',
               'settle/recover T_m s', 'settle/recover P_m s', 'P_m dev/noise psi',
               'violations', 'targets met']
 
 
 # --------------------------------------------------------------------------- ch. 7
 
-def _ch7_args(move_weight: float) -> argparse.Namespace:
-    """The settings ``bench_multimodel_speed_range.make_controller`` reads (its defaults)."""
+def _ch7_args(move_weight: float, global_set: tuple[str, ...] = ()) -> argparse.Namespace:
+    """The settings ``bench_multimodel_speed_range.make_controller`` reads (its defaults);
+    ``global_set``: ``KEY=VALUE`` overrides of ``nmpc_global``'s settings."""
     return argparse.Namespace(ts=4.0, move_weight=move_weight, input_weight=0.01,
                               horizon=10, control_horizon=1, dist_ratio=1.0,
-                              setpoint_weight=1.0, global_set=[])
+                              setpoint_weight=1.0, global_set=list(global_set))
 
 
 def staircase_for(plant_variant: PlantVariant, plant, hold_s: float, settle_s: float
@@ -256,14 +265,16 @@ def staircase_for(plant_variant: PlantVariant, plant, hold_s: float, settle_s: f
 
 def run_ch7(controller: str, plant_variant: PlantVariant, seed: int = 0,
             hold_s: float = 900.0, settle_s: float = 600.0,
-            extra_overrides: dict | None = None) -> dict:
-    """One ``speed_range`` run; :func:`speed_range_metrics` as a dict (and the wall time)."""
+            extra_overrides: dict | None = None, global_set: tuple[str, ...] = ()) -> dict:
+    """One ``speed_range`` run; :func:`speed_range_metrics` as a dict (and the wall time).
+    ``extra_overrides`` change a profile plant (e.g. :data:`NO_DRIFT`), ``global_set`` the
+    settings of ``nmpc_global`` (``KEY=VALUE``)."""
     builder, mw = CH7_CONTROLLERS[controller]
     spec = thesis_ch7_spec()
     mem = RegimeMemberships(spec.membership_settings('triangular'))
     plant = plant_variant.build(seed, DT, extra_overrides)
     stair = staircase_for(plant_variant, plant, hold_s, settle_s)
-    loop = ClosedLoop(MultimodelLoop(ch7_bench.make_controller(builder, _ch7_args(mw),
+    loop = ClosedLoop(MultimodelLoop(ch7_bench.make_controller(builder, _ch7_args(mw, global_set),
                                                                CH7_LIMITS), CH7_LIMITS),
                       mem, ts_s=4.0, dt_s=DT)
     t0 = time.perf_counter()
@@ -282,12 +293,32 @@ def run_ch7(controller: str, plant_variant: PlantVariant, seed: int = 0,
             'setpoints_c': [s.setpoint_c for s in stair.steps], 'wall_s': wall}
 
 
-CH7_HEADER = ['controller', 'plant', 'IAE °C·s', 'TV(N) rpm', 'worst dip °C',
+#: Speeds (rpm) of the static-gain table: the Table 7.1 speeds and between them.
+GAIN_TABLE_SPEEDS_RPM = (100.0, 110.0, 115.0, 120.0, 125.0, 130.0, 140.0, 150.0, 160.0)
+
+
+def static_gain_rows(speeds_rpm: tuple[float, ...] = GAIN_TABLE_SPEEDS_RPM) -> list[list[str]]:
+    """dT_m/dN at steady state (degC/rpm, central difference over +-0.5 rpm) of the global
+    model eq. 7.3 (what ``nmpc_global`` plans with) and of the Hammerstein plant (Table 7.1's
+    local gains), and their ratio: where the plant is the more sensitive, the planner's
+    moves are too large for it."""
+    gm = GlobalModel(thesis_ch7_spec())
+    ham = variant('hammerstein').build()
+    rows = []
+    for n in speeds_rpm:
+        k_model = float(gm.steady_state(n + 0.5) - gm.steady_state(n - 0.5))
+        k_plant = float(ham.static_map(n + 0.5) - ham.static_map(n - 0.5))
+        rows.append([f'{n:.0f}', f'{k_model:.4f}', f'{k_plant:.4f}',
+                     f'{k_plant / k_model:.2f}' if abs(k_model) > 1e-9 else '—'])
+    return rows
+
+
+CH7_HEADER = ['controller', 'plant', 'seed', 'IAE °C·s', 'TV(N) rpm', 'worst dip °C',
               'worst kick °C', 'worst overshoot °C', 'violations']
 
 
-def ch7_row(controller: str, plant: str, r: dict) -> list:
-    return [controller, plant, f'{r["iae"]:.1f}', f'{r["tv_n"]:.1f}', f'{r["worst_dip"]:.3f}',
+def ch7_row(controller: str, plant: str, r: dict, seed: int = 0) -> list:
+    return [controller, plant, str(seed), f'{r["iae"]:.1f}', f'{r["tv_n"]:.1f}', f'{r["worst_dip"]:.3f}',
             f'{r["worst_kick"]:.3f}', f'{r["worst_overshoot"]:.3f}', str(r['violations'])]
 
 
@@ -317,7 +348,14 @@ def _select(names: str, pool: tuple[PlantVariant, ...]) -> list[PlantVariant]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--seed', type=int, default=0, help='first seed')
+    ap.add_argument('--seeds', type=int, default=1, help='seeds seed .. seed + N - 1')
+    ap.add_argument('--jobs', type=int, default=1, help='processes running the cells')
+    ap.add_argument('--global-set', action='append', default=[], metavar='KEY=VALUE',
+                    help='ch. 7: override a setting of nmpc_global (NmpcSettings field), '
+                         'repeatable; the page says so')
+    ap.add_argument('--no-drift', action='store_true',
+                    help='ch. 7: eq. 7.3 plants without the hour-scale wander and the drift')
     ap.add_argument('--chapters', default='6,7')
     ap.add_argument('--ch6-plants', default='', help='comma list (default: all of CH6_SET)')
     ap.add_argument('--ch7-plants', default='', help='comma list (default: all of CH7_SET)')
@@ -351,60 +389,123 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _variations_text(args: argparse.Namespace) -> str:
+    """What this run changed from the shipped set-up (empty: nothing)."""
+    parts = []
+    if getattr(args, 'global_set', None):
+        parts.append(f'`{SHIPPED_NMPC}` run with ' + ', '.join(
+            f'`{kv}`' for kv in args.global_set) + ' (not as shipped)')
+    if getattr(args, 'no_drift', False):
+        parts.append('eq. 7.3 plants without the hour-scale wander and the drift '
+                     '(`--no-drift`)')
+    return (' This run: ' + '; '.join(parts) + '.') if parts else ''
+
+
+def _seeds_text(seeds: list[int]) -> str:
+    return f'Seed {seeds[0]}' if len(seeds) == 1 else f'Seeds {seeds[0]}–{seeds[-1]}'
+
+
+def seeds_of(args: argparse.Namespace) -> list[int]:
+    """The seeds of a run: ``seed`` .. ``seed + seeds - 1``."""
+    return list(range(args.seed, args.seed + max(1, int(getattr(args, 'seeds', 1)))))
+
+
+def _run_cells(fn, cells: list[tuple], jobs: int, show) -> list:
+    """``fn(*cell)`` for every cell, in order, in ``jobs`` processes (1: here); ``show(i,
+    cell, result, wall_s)`` prints each as it comes."""
+    results: list = [None] * len(cells)
+    if jobs <= 1:
+        for i, cell in enumerate(cells):
+            t0 = time.perf_counter()
+            results[i] = fn(*cell)
+            show(i, cell, results[i], time.perf_counter() - t0)
+        return results
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        t0 = time.perf_counter()
+        futures = [pool.submit(fn, *cell) for cell in cells]
+        for i, fut in enumerate(futures):
+            results[i] = fut.result()
+            show(i, cells[i], results[i], time.perf_counter() - t0)
+    return results
+
+
 def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
     """Run the selected chapters; the data of the page (rows, verdicts, per-run figures)."""
-    out: dict = {'seed': args.seed, 'ch6': {}, 'ch7': {}}
+    seeds = seeds_of(args)
+    jobs = int(getattr(args, 'jobs', 1))
+    out: dict = {'seeds': seeds, 'ch6': {}, 'ch7': {}}
     if 6 in chapters:
         plants = _select(args.ch6_plants, CH6_SET)
         ctrls = args.ch6_controllers.split(',')
         scen = args.ch6_scenarios.split(',')
-        total, k = len(plants) * len(ctrls) * len(scen), 0
-        rows, runs = [], []
-        for pv in plants:
-            for c in ctrls:
-                for sc in scen:
-                    k += 1
-                    t0 = time.perf_counter()
-                    res = run_ch6(c, pv, sc, args.seed)
-                    row = ch6_row(c, pv.name, sc, res)
-                    print(f'[ch6 {k}/{total}] ' + ' | '.join(row)
-                          + f'  [{time.perf_counter() - t0:.1f} s]', flush=True)
-                    rows.append(row)
-                    runs.append({'controller': c, 'plant': pv.name, 'scenario': sc, **res})
+        cells = [(c, pv, sc, seed) for pv in plants for c in ctrls for seed in seeds
+                 for sc in scen]
+        rows: list = [None] * len(cells)
+
+        def show6(i, cell, res, wall):
+            c, pv, sc, seed = cell
+            rows[i] = ch6_row(c, pv.name, sc, res, seed)
+            print(f'[ch6 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i]) + f'  [{wall:.1f} s]',
+                  flush=True)
+        results = _run_cells(run_ch6, cells, jobs, show6)
+        runs = [{'controller': c, 'plant': pv.name, 'scenario': sc, 'seed': seed, **res}
+                for (c, pv, sc, seed), res in zip(cells, results)]
         verdicts = []
         for c in ctrls:
             for pv in plants:
-                mine = [r for r in runs if r['controller'] == c and r['plant'] == pv.name]
-                failed = [f'{r["scenario"]}: {k}' for r in mine
-                          for k, v in r['targets_met'].items() if not v]
+                failed_seeds, failed = [], []
+                for seed in seeds:
+                    mine = [r for r in runs if r['controller'] == c and r['plant'] == pv.name
+                            and r['seed'] == seed]
+                    bad = [f'seed {seed} {r["scenario"]}: {k}' for r in mine
+                           for k, v in r['targets_met'].items() if not v]
+                    if bad:
+                        failed_seeds.append(seed)
+                        failed += bad
+                met = len(seeds) - len(failed_seeds)
                 verdicts.append([c, pv.name, 'met' if not failed else 'NOT met',
-                                 '; '.join(failed) or '—'])
+                                 f'{met} of {len(seeds)}', '; '.join(failed) or '—'])
         out['ch6'] = {'plants': {pv.name: pv.description for pv in plants}, 'rows': rows,
                       'verdicts': verdicts, 'runs': runs}
     if 7 in chapters:
         plants = _select(args.ch7_plants, CH7_SET)
         ctrls = args.ch7_controllers.split(',')
-        total, k = len(plants) * len(ctrls), 0
-        results, rows = {}, []
+        extra = NO_DRIFT if getattr(args, 'no_drift', False) else None
+        global_set = tuple(getattr(args, 'global_set', ()) or ())
+        cells = [(c, pv, seed, args.hold, args.settle, extra, global_set) for pv in plants
+                 for seed in seeds for c in ctrls]
+        rows = [None] * len(cells)
+
+        def show7(i, cell, r, wall):
+            c, pv, seed = cell[:3]
+            rows[i] = ch7_row(c, pv.name, r, seed)
+            print(f'[ch7 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i])
+                  + f'  [{r["wall_s"]:.1f} s]', flush=True)
+        found = _run_cells(run_ch7, cells, jobs, show7)
+        by_seed: dict[int, dict] = {seed: {} for seed in seeds}
+        for (c, pv, seed, *_), r in zip(cells, found):
+            by_seed[seed][(c, pv.name)] = r
+        verdicts, summary = [], []
         for pv in plants:
-            for c in ctrls:
-                k += 1
-                r = run_ch7(c, pv, args.seed, args.hold, args.settle)
-                results[(c, pv.name)] = r
-                row = ch7_row(c, pv.name, r)
-                rows.append(row)
-                print(f'[ch7 {k}/{total}] ' + ' | '.join(row) + f'  [{r["wall_s"]:.1f} s]',
+            oks = []
+            for seed in seeds:
+                ok, text = ch7_verdict(by_seed[seed], pv.name)
+                oks.append(ok)
+                verdicts.append([pv.name, str(seed),
+                                 '—' if ok is None else ('met' if ok else 'NOT met'), text])
+                print(f'[ch7 verdict] {pv.name} seed {seed}: {verdicts[-1][2]}: {text}',
                       flush=True)
-        verdicts = []
-        for pv in plants:
-            ok, text = ch7_verdict(results, pv.name)
-            verdicts.append([pv.name, '—' if ok is None else ('met' if ok else 'NOT met'),
-                             text])
-            print(f'[ch7 verdict] {pv.name}: {verdicts[-1][1]}: {text}', flush=True)
+            if any(ok is None for ok in oks):
+                summary.append([pv.name, '—', 'not run'])
+                continue
+            failed = [str(seed) for seed, ok in zip(seeds, oks) if not ok]
+            summary.append([pv.name, f'{oks.count(True)} of {len(seeds)}',
+                            ', '.join(failed) or '—'])
         out['ch7'] = {'plants': {pv.name: pv.description for pv in plants}, 'rows': rows,
-                      'verdicts': verdicts,
-                      'runs': [{'controller': c, 'plant': p, **r}
-                               for (c, p), r in results.items()]}
+                      'verdicts': verdicts, 'summary': summary,
+                      'runs': [{'controller': c, 'plant': pv.name, 'seed': seed, **r}
+                               for (c, pv, seed, *_), r in zip(cells, found)]}
     return out
 
 
@@ -413,7 +514,9 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
     page = ResultsPage(
         args.page, 'Every controller on every plant of the model-mismatch set (pure Python)',
         command=None,
-        note=(f'Seed {args.seed}, one run per cell (no spread). Plants: `tse_sim.mismatch_set`'
+        note=(f'{_seeds_text(seeds_of(args))}, one run per cell and seed; every seed is '
+              f'judged on its own (a seed that fails is counted, not averaged). Plants: '
+              f'`tse_sim.mismatch_set`'
               f'. ch. 6: `bench_mpc_tuning` scenarios in `MpcLoop` (EWMA α 0.03, 1 s samples, '
               f'AUTO at 5 s from the held commands), targets of `closed_loop_report.TARGETS`, '
               f'violations counted on the command stream, the held commands at every 0.1 s '
@@ -423,13 +526,14 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
               f'(set-points from its own static map). Targets (issue 15): shipped n-MPC '
               f'(`{SHIPPED_NMPC}`) IAE ≤ 1.10 × n-PI IAE and TV(N) ≤ n-PI TV(N) / 3 on every '
               f'plant; the ch. 6 controller meets the tm_step / pm_step / pp_disturbance '
-              f'targets on every plant. Two settings were chosen on this set, so their '
-              f'verdicts here are in-sample: the move weight 0.15 of `nmpc_global` (graph '
-              f'`closed_loop_nmpc_global`; 0.3 before), from a sweep on seed 0 (move weight '
-              f'0.1 / 0.15, disturbance ratio 0.2 / 0.4), and the whole tuning of '
-              f'`mpc_robust` (graph `closed_loop_mpc_robust`, from a sweep on seed 0 checked '
-              f'on seeds 1 and 2: design note 2026-12-25-ch6-robust-tuning); nothing else '
-              f'was tuned for this page.'))
+              f'targets on every plant. Two settings were chosen on this set, on seed 0, so '
+              f'their seed-0 verdicts are in-sample and the other seeds\' are not: the move '
+              f'weight 0.15 of `nmpc_global` (the `nmpc` node\'s default; 0.3 before), from '
+              f'a sweep on seed 0 (move weight 0.1 / 0.15, disturbance ratio 0.2 / 0.4), and '
+              f'the whole tuning of `mpc_robust` (graph `closed_loop_mpc_robust`, from a sweep '
+              f'on seed 0 checked on seeds 1 and 2: design note '
+              f'2026-12-25-ch6-robust-tuning); nothing else was tuned for this page.'
+              + _variations_text(args)))
     if out['ch6']:
         page.table(['plant', 'what it changes'], list(out['ch6']['plants'].items()),
                    caption='ch. 6 plants (profile `thesis_ch6`).')
@@ -439,9 +543,10 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
                            'polypropylene (10 s moving average; bands 0.2 °C, 5 psi; never = '
                            'not inside the band at the end). P_m dev/noise: largest 10 s-mean '
                            'P_m deviation vs 2σ of the raw noise (tm_step).')
-        page.table(['controller', 'plant', 'verdict', 'targets failed'], out['ch6']['verdicts'],
+        page.table(['controller', 'plant', 'verdict', 'seeds met', 'targets failed'],
+                   out['ch6']['verdicts'],
                    caption='ch. 6 per controller and plant: all the targets of the three '
-                           'scenarios.')
+                           'scenarios, on every seed.')
     if out['ch7']:
         page.table(['plant', 'what it changes'], list(out['ch7']['plants'].items()),
                    caption='ch. 7 plants.')
@@ -450,8 +555,19 @@ def write_page(args: argparse.Namespace, out: dict) -> ResultsPage:
                            'overshoot: largest inverse-response dip, overshoot within '
                            f'{KICK_WINDOW_S:.0f} s of the step and overshoot over the whole '
                            'tread, at treads where a weight changes by more than 0.25.')
-        page.table(['plant', 'verdict', 'figures'], out['ch7']['verdicts'],
-                   caption=f'ch. 7 per plant: `{SHIPPED_NMPC}` against `{NPI}`.')
+        page.table(['N rpm', 'eq. 7.3 (model) °C/rpm', 'Hammerstein °C/rpm', 'plant / model'],
+                   static_gain_rows(),
+                   caption='ch. 7: static gain dT_m/dN of the global model eq. 7.3 (what '
+                           f'`{SHIPPED_NMPC}` plans with) and of the Hammerstein plant (Table '
+                           '7.1\'s local gains); a ratio above 1: the plant moves more than '
+                           'the planner expects.')
+        page.table(['plant', 'seeds met', 'seeds failed'], out['ch7']['summary'],
+                   caption=f'ch. 7 per plant, issue 15\'s target: `{SHIPPED_NMPC}` against '
+                           f'`{NPI}` on the same seed; plants met on every seed: '
+                           f'{sum(1 for r in out["ch7"]["summary"] if r[2] == "—")} of '
+                           f'{len(out["ch7"]["summary"])}.')
+        page.table(['plant', 'seed', 'verdict', 'figures'], out['ch7']['verdicts'],
+                   caption=f'ch. 7 per plant and seed: `{SHIPPED_NMPC}` against `{NPI}`.')
     return page
 
 
