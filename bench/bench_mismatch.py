@@ -430,6 +430,19 @@ def _run_cells(fn, cells: list[tuple], jobs: int, show) -> list:
     return results
 
 
+def _ch6_cell(controller: str, plant: str, scenario: str, seed: int) -> dict:
+    """:func:`run_ch6` on the plant named ``plant``: a cell a worker process can be sent (a
+    Hammerstein variant's plant factory is a closure, which does not pickle)."""
+    return run_ch6(controller, variant(plant), scenario, seed)
+
+
+def _ch7_cell(controller: str, plant: str, seed: int, hold_s: float, settle_s: float,
+              extra_overrides: dict | None, global_set: tuple[str, ...]) -> dict:
+    """:func:`run_ch7` on the plant named ``plant`` (see :func:`_ch6_cell`)."""
+    return run_ch7(controller, variant(plant), seed, hold_s, settle_s, extra_overrides,
+                   global_set)
+
+
 def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
     """Run the selected chapters; the data of the page (rows, verdicts, per-run figures)."""
     seeds = seeds_of(args)
@@ -439,18 +452,18 @@ def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
         plants = _select(args.ch6_plants, CH6_SET)
         ctrls = args.ch6_controllers.split(',')
         scen = args.ch6_scenarios.split(',')
-        cells = [(c, pv, sc, seed) for pv in plants for c in ctrls for seed in seeds
+        cells = [(c, pv.name, sc, seed) for pv in plants for c in ctrls for seed in seeds
                  for sc in scen]
         rows: list = [None] * len(cells)
 
         def show6(i, cell, res, wall):
-            c, pv, sc, seed = cell
-            rows[i] = ch6_row(c, pv.name, sc, res, seed)
+            c, plant, sc, seed = cell
+            rows[i] = ch6_row(c, plant, sc, res, seed)
             print(f'[ch6 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i]) + f'  [{wall:.1f} s]',
                   flush=True)
-        results = _run_cells(run_ch6, cells, jobs, show6)
-        runs = [{'controller': c, 'plant': pv.name, 'scenario': sc, 'seed': seed, **res}
-                for (c, pv, sc, seed), res in zip(cells, results)]
+        results = _run_cells(_ch6_cell, cells, jobs, show6)
+        runs = [{'controller': c, 'plant': plant, 'scenario': sc, 'seed': seed, **res}
+                for (c, plant, sc, seed), res in zip(cells, results)]
         verdicts = []
         for c in ctrls:
             for pv in plants:
@@ -473,19 +486,19 @@ def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
         ctrls = args.ch7_controllers.split(',')
         extra = NO_DRIFT if getattr(args, 'no_drift', False) else None
         global_set = tuple(getattr(args, 'global_set', ()) or ())
-        cells = [(c, pv, seed, args.hold, args.settle, extra, global_set) for pv in plants
-                 for seed in seeds for c in ctrls]
+        cells = [(c, pv.name, seed, args.hold, args.settle, extra, global_set)
+                 for pv in plants for seed in seeds for c in ctrls]
         rows = [None] * len(cells)
 
         def show7(i, cell, r, wall):
-            c, pv, seed = cell[:3]
-            rows[i] = ch7_row(c, pv.name, r, seed)
+            c, plant, seed = cell[:3]
+            rows[i] = ch7_row(c, plant, r, seed)
             print(f'[ch7 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i])
                   + f'  [{r["wall_s"]:.1f} s]', flush=True)
-        found = _run_cells(run_ch7, cells, jobs, show7)
+        found = _run_cells(_ch7_cell, cells, jobs, show7)
         by_seed: dict[int, dict] = {seed: {} for seed in seeds}
-        for (c, pv, seed, *_), r in zip(cells, found):
-            by_seed[seed][(c, pv.name)] = r
+        for (c, plant, seed, *_), r in zip(cells, found):
+            by_seed[seed][(c, plant)] = r
         verdicts, summary = [], []
         for pv in plants:
             oks = []
@@ -504,8 +517,8 @@ def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
                             ', '.join(failed) or '—'])
         out['ch7'] = {'plants': {pv.name: pv.description for pv in plants}, 'rows': rows,
                       'verdicts': verdicts, 'summary': summary,
-                      'runs': [{'controller': c, 'plant': pv.name, 'seed': seed, **r}
-                               for (c, pv, seed, *_), r in zip(cells, found)]}
+                      'runs': [{'controller': c, 'plant': plant, 'seed': seed, **r}
+                               for (c, plant, seed, *_), r in zip(cells, found)]}
     return out
 
 

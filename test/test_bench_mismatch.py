@@ -24,9 +24,11 @@ def bench():
     try:
         spec = importlib.util.spec_from_file_location('bench_mismatch', BENCH)
         mod = importlib.util.module_from_spec(spec)
+        sys.modules['bench_mismatch'] = mod      # the workers of --jobs find its cells here
         spec.loader.exec_module(mod)
         yield mod
     finally:
+        sys.modules.pop('bench_mismatch', None)
         sys.path.remove(str(BENCH.parent))
 
 
@@ -119,3 +121,12 @@ def test_static_gain_table_shows_where_the_plant_is_more_sensitive(bench):
     assert float(rows['120'][3]) > 4.0
     assert float(rows['100'][3]) == pytest.approx(1.0, abs=0.05)
     assert all(float(r[2]) > 0.1 for r in rows.values())       # Table 7.1: 0.11-0.14
+
+
+def test_worker_processes_give_the_same_table(bench):
+    """``--jobs 2`` sends each cell (a Hammerstein plant too: its factory is a closure) to a
+    worker process; the rows are those of the run in this process, in the same order."""
+    one = bench.run_bench(_args(jobs=1), {7})
+    two = bench.run_bench(_args(jobs=2), {7})
+    assert two['ch7']['rows'] == one['ch7']['rows']
+    assert two['ch7']['summary'] == one['ch7']['summary']
