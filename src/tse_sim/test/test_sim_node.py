@@ -166,8 +166,9 @@ def test_a_plant_step_applies_every_waiting_command_in_order(context, own_partic
         assert node.plant.time_s > t0
     finally:
         talker.destroy_node()
-        node.on_shutdown()
         node.destroy_node()
+    if own_participant:        # the helper's context goes with the node
+        assert not node._command_participant.context.ok()
 
 
 def _clock_s(msg: Clock) -> float:

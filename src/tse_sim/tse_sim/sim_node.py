@@ -649,9 +649,15 @@ class SimNode(TseNode):
             self.get_logger().info(text)
         else:  # after SIGINT the context is gone and /rosout with it
             print(f'[{NODE_NAME}] {text}', file=sys.stderr)
-        if self._command_participant is not None:
-            self._command_subs = []
-            self._command_participant.destroy()
+
+    def destroy_node(self) -> None:
+        try:
+            super().destroy_node()
+        finally:
+            participant = getattr(self, '_command_participant', None)
+            if participant is not None:
+                self._command_subs = []
+                participant.destroy()
 
 
 def main(args: list[str] | None = None) -> int:
