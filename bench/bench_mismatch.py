@@ -412,7 +412,8 @@ def seeds_of(args: argparse.Namespace) -> list[int]:
 
 def _run_cells(fn, cells: list[tuple], jobs: int, show) -> list:
     """``fn(*cell)`` for every cell, in order, in ``jobs`` processes (1: here); ``show(i,
-    cell, result, wall_s)`` prints each as it comes."""
+    cell, result, wall_s)`` prints each as it comes (``wall_s`` None from a worker: its own
+    time is not measured here)."""
     results: list = [None] * len(cells)
     if jobs <= 1:
         for i, cell in enumerate(cells):
@@ -422,11 +423,10 @@ def _run_cells(fn, cells: list[tuple], jobs: int, show) -> list:
         return results
     from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        t0 = time.perf_counter()
         futures = [pool.submit(fn, *cell) for cell in cells]
         for i, fut in enumerate(futures):
             results[i] = fut.result()
-            show(i, cells[i], results[i], time.perf_counter() - t0)
+            show(i, cells[i], results[i], None)
     return results
 
 
@@ -459,8 +459,8 @@ def run_bench(args: argparse.Namespace, chapters: set[int]) -> dict:
         def show6(i, cell, res, wall):
             c, plant, sc, seed = cell
             rows[i] = ch6_row(c, plant, sc, res, seed)
-            print(f'[ch6 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i]) + f'  [{wall:.1f} s]',
-                  flush=True)
+            print(f'[ch6 {i + 1}/{len(cells)}] ' + ' | '.join(rows[i])
+                  + ('' if wall is None else f'  [{wall:.1f} s]'), flush=True)
         results = _run_cells(_ch6_cell, cells, jobs, show6)
         runs = [{'controller': c, 'plant': plant, 'scenario': sc, 'seed': seed, **res}
                 for (c, plant, sc, seed), res in zip(cells, results)]
