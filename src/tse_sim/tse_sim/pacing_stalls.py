@@ -41,7 +41,7 @@ def read_steal_s() -> float | None:
 
 @dataclass(frozen=True)
 class PacingStall:
-    """One stall: the wall gap between two ticks, what it cost in sim time, the steal in it."""
+    """One stall: the wall gap between two plant steps, its cost in sim time, the steal in it."""
 
     wall_gap_ms: float           # from the previous plant step to this one
     sim_behind_s: float          # (gap - tick period) x real-time factor
@@ -54,7 +54,7 @@ class PacingStall:
 
 
 class StallWatch:
-    """Watches the pacing timer's ticks for stalls of at least ``STALL_SIM_S`` of sim time.
+    """Watches the gaps between plant steps for stalls of at least ``STALL_SIM_S`` of sim time.
 
     Call :meth:`step` before every plant step, :meth:`tick_started` and :meth:`tick_done`
     around every timer tick.
@@ -76,7 +76,7 @@ class StallWatch:
         self._steal_start = read_steal()
 
     def reset(self) -> None:
-        """Forget the last tick (after a pause or a change of the timer)."""
+        """Forget the last step and tick (after a pause or a change of the timer)."""
         self._last_step = self._tick_start = None
 
     def steal_since_start_s(self) -> float | None:
