@@ -21,3 +21,21 @@ def test_readme_mermaid_block_is_the_running_closed_loop_mpc(domain_id):
     chart = running_graph_chart(GraphDescription.load(GRAPH), domain_id)
     assert m.group(1) == chart, (
         f'README.md graph is stale; regenerate with `tse graph-diagram {GRAPH}`:\n{chart}')
+
+
+def test_topic_tables_that_never_fill_raise_instead_of_drawing_a_partial_graph(domain_id):
+    """A graph node that is never discovered keeps the tables unsettled: the reading raises
+    GraphNotReady at the timeout rather than returning a table without that node's edges."""
+    from types import SimpleNamespace
+
+    from tse_bringup.cli_graph import graph_topic_tables
+    from tse_bringup.graph_description import NodeLaunch
+    from tse_bringup.launcher import GraphNotReady
+
+    graph = GraphDescription.load(GRAPH)
+    absent = NodeLaunch(name='never_started', module='tse_mpc.ewma_filter_node')
+    # stands in for a GraphLauncher: the reading needs only its domain and graph
+    launcher = SimpleNamespace(domain_id=domain_id, graph=type(graph)(
+        name='absent', description='', namespace='tse', nodes=(absent,)))
+    with pytest.raises(GraphNotReady, match='did not stay unchanged for 0.5 s within 2 s'):
+        graph_topic_tables(launcher, settle_s=0.5, timeout_s=2.0)

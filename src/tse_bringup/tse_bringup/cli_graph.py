@@ -161,6 +161,10 @@ def _run_graphs(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_SETTLE_S = 3.0
+DIAGRAM_RECORDER_DISCOVERY_S = 0.2
+
+
 def register_graph_diagram(subparsers: argparse._SubParsersAction) -> None:
     """Add ``tse graph-diagram``."""
     p = subparsers.add_parser(
@@ -174,18 +178,23 @@ def register_graph_diagram(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--collapse-over', type=int, default=8, metavar='N',
                    help='a node subscribing to more than N topics gets one dashed edge per '
                    'publisher with the count (default 8: the recorder)')
-    p.add_argument('--settle', type=float, default=1.0, metavar='S',
-                   help='the tables must stay unchanged this long (s, default 1)')
+    p.add_argument('--settle', type=float, default=DEFAULT_SETTLE_S, metavar='S',
+                   help='the tables must stay unchanged this long (s, default '
+                   f'{DEFAULT_SETTLE_S:g}: longer than discovery takes on a loaded host)')
     p.add_argument('--output', '-o', type=Path, help='write the chart here too')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one)')
     p.set_defaults(func=_run_graph_diagram)
 
 
-def graph_topic_tables(launcher: GraphLauncher, settle_s: float = 1.0, timeout_s: float = 15.0
+def graph_topic_tables(launcher: GraphLauncher, settle_s: float = DEFAULT_SETTLE_S,
+                       timeout_s: float = 60.0
                        ) -> tuple[dict[str, set[str]], dict[str, set[str]]]:
     """(node -> published topics, node -> subscribed topics) of the running graph.
 
-    Polled until two readings ``settle_s`` apart agree (discovery takes 0.02-3 s).
+    Polled until the readings stay unchanged for ``settle_s`` (discovery takes 0.02-3 s, so
+    a shorter quiet spell can end before a late endpoint shows up). Raises
+    :class:`GraphNotReady` when they have not settled within ``timeout_s``: an unsettled
+    table would draw a graph that is not the running one.
     """
     from tse_bringup.graph_probe import GraphProbe
 
@@ -215,17 +224,20 @@ def graph_topic_tables(launcher: GraphLauncher, settle_s: float = 1.0, timeout_s
             if now != last or not all(now[0].values()):
                 last, stable_since = now, time.monotonic()
             elif time.monotonic() - stable_since >= settle_s:
-                break
-        return last
+                return last
+        raise GraphNotReady(f'the topic tables of {launcher.graph.name} did not stay unchanged '
+                            f'for {settle_s:g} s within {timeout_s:g} s')
     finally:
         probe.close()
 
 
 def running_graph_chart(graph: GraphDescription, domain_id: int, collapse_over: int = 8,
-                        settle_s: float = 1.0) -> str:
+                        settle_s: float = DEFAULT_SETTLE_S) -> str:
     """Start ``graph`` on ``domain_id``, read its topic tables, stop it; the Mermaid chart.
 
-    A recorder of the graph records into a scratch directory that is removed afterwards.
+    A recorder of the graph records into a scratch directory that is removed afterwards and
+    searches for topics every ``DIAGRAM_RECORDER_DISCOVERY_S`` (its subscriptions follow the
+    other nodes' publishers one search later; the table must not settle in between).
     Raises what :class:`GraphLauncher` raises when the graph does not come up.
     """
     import tempfile
@@ -233,8 +245,9 @@ def running_graph_chart(graph: GraphDescription, domain_id: int, collapse_over: 
     from tse_bringup.graph_diagram import mermaid_flowchart
 
     with tempfile.TemporaryDirectory(prefix='tse_graph_diagram_') as scratch:
-        recorders = {n.name: {'output_dir': scratch} for n in graph.nodes
-                     if n.module == 'tse_bringup.recorder_node'}
+        recorders = {n.name: {'output_dir': scratch,
+                              'discovery_period_s': DIAGRAM_RECORDER_DISCOVERY_S}
+                     for n in graph.nodes if n.module == 'tse_bringup.recorder_node'}
         running = graph.with_overrides(recorders)
         launcher = GraphLauncher(running, domain_id=domain_id, use_sim_time=True,
                                  log_sink=lambda line: None)

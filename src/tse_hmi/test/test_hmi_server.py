@@ -761,7 +761,11 @@ def test_lab_result_at_its_sample_time_in_push_and_history(op, quality_line):
     """The HMI runs on sim time: a lab result's window middle is its frame time; it is pushed
     and served with /api/history (so it survives a reload), not placed at its arrival."""
     assert op.ws_connect('/tse') == 101
-    now = wait_for_update(op, lambda u: u['frame']['t'] > 60.0)['frame']['t']
+    # the station's trend starts where it first saw the line (later than sim time 0 on a
+    # slow start): the sample must lie on it
+    status, before = op.get_json('/api/history?line=/tse&span=300&period=1')
+    assert status == 200 and before['t'], before
+    now = wait_for_update(op, lambda u: u['frame']['t'] > before['t'][0] + 60.0)['frame']['t']
     start, end = now - 50.0, now - 40.0
     pub = publish_lab_result(quality_line.test, [start, end, 2.468, 1234.0])
     try:
@@ -821,10 +825,15 @@ def test_lab_result_on_a_station_off_sim_time_is_read_off_the_line_clock(
         status, hist = wall.get_json('/api/history?line=/tse&span=300&period=0')
         assert status == 200 and mine(hist, 2.222) == [point]
         assert hist['t'][0] <= point['t'] <= hist['t'][-1]
+        # the early sample is judged when it arrives (its publisher is discovered on its
+        # own): wait for the station's answer, then it must be on neither list
+        wait_until(lambda: 'of sample [1, 2] s lies outside the recorded clock: not placed '
+                   'on the trend' in hmi.output(), 30.0, what='the unplaced lab result warning')
+        status, hist = wall.get_json('/api/history?line=/tse&span=300&period=0')
+        u = wait_for_update(wall, lambda u: True)
         assert not mine(hist, 3.333) and not mine(u, 3.333)
         wall.close()
     finally:
         for pub in pubs:
             quality_line.test.node.destroy_publisher(pub)
         hmi.stop()
-    assert 'outside the recorded clock: not placed on the trend' in hmi.output()
