@@ -2,7 +2,10 @@
 <!--
   Fast DDS profile of the tse workspace: every participant talks over loopback only.
   - UDPv4 transport restricted to 127.0.0.1 by interfaceWhiteList,
-  - shared-memory transport for same-host data,
+  - shared-memory transport for same-host data, with a listening port of 16384 messages
+    (Fast DDS's default is 512: about 50 ms of a 50x simulator's traffic. A reader stalled
+    longer lost the rest, and reliable repair waits for the writer's heartbeat, so samples
+    sent after the stall arrived up to 1.8 s late; bench/bench_dds_stall.py measures it),
   - builtin transports off (they would bind every interface),
   - discovery through the unicast initial peer 127.0.0.1.
   Start scripts and tests export FASTRTPS_DEFAULT_PROFILES_FILE to this file and refuse to
@@ -22,6 +25,7 @@
       <transport_descriptor>
         <transport_id>tse_shm</transport_id>
         <type>SHM</type>
+        <port_queue_capacity>16384</port_queue_capacity>
       </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="tse_loopback_participant" is_default_profile="true">
