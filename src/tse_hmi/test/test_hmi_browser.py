@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 import pytest
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from tse_bringup.lab_result import LAB_RESULT_LABEL
 from tse_bringup.qos import LATCHED_QOS
@@ -234,6 +234,38 @@ def test_viewer_is_read_only_in_the_browser(browser, ready_line, users):
     assert any(r['user'] == 'vi' and not r['accepted'] for r in audit['records'])
     assert json.dumps(audit)
 
+
+
+def test_event_list_shows_simulator_timing_as_one_counted_line(browser, ready_line, users):
+    """The Alarms tab: the simulator's timing reports are one grey line per kind with the
+    count, the plant's events stay listed beside it."""
+    test = ready_line.test
+    pub = test.node.create_publisher(String, '/tse/events', 50)
+    try:
+        test.wait_until(lambda: any(i.node_name == 'hmi' for i in
+                                    test.node.get_subscriptions_info_by_topic('/tse/events')),
+                        10.0, 'the HMI reading /tse/events')
+        page = browser.new_page()
+        login(page, ready_line.url, 'vi', users['vi'][0])
+        page.evaluate("document.querySelector('[data-tab=alarms]').click()")
+        pub.publish(String(data=json.dumps({'time_s': 40.0, 'kind': 'feeder_stall',
+                                            'detail': {}})))
+        for i in range(3):
+            pub.publish(String(data=json.dumps({'time_s': 41.0 + i, 'kind': 'pacing_stall',
+                                                'detail': {'wall_gap_ms': 30.0 + i},
+                                                'category': 'timing'})))
+        text = page.wait_for(
+            "(() => { const t = [...document.querySelectorAll('#events li.timing')]"
+            ".map((li) => li.textContent); return t.length && t[0].includes('\u00d7 3') "
+            "? t : null; })()", 15.0, what='the counted timing line')
+        assert text == ['simulator timing: pacing_stall \u00d7 3, last at 43 s '
+                        '{"wall_gap_ms":32}']
+        events = page.evaluate("[...document.querySelectorAll('#events li.event')]"
+                               ".map((li) => li.textContent)")
+        assert any('feeder_stall' in e for e in events)
+        assert not any('pacing_stall' in e for e in events)
+    finally:
+        test.node.destroy_publisher(pub)
 
 QC = 'quality_controller'
 PLANNED = 'grade_change.planned'

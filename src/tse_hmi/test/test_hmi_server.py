@@ -341,6 +341,42 @@ def test_every_write_is_audited_to_file_and_events(op, ready_line):
     assert any(r['action'] == 'login' and not r['accepted'] for r in records)
 
 
+def test_simulator_timing_reports_are_counted_not_listed(op, ready_line):
+    """The simulator's pacing_stall / late_command records (category timing) are counted per
+    kind with the last one's detail; the event list keeps what an operator acts on, even
+    after more timing reports than the list holds."""
+    test = ready_line.test
+    pub = test.node.create_publisher(String, '/tse/events', 50)
+    try:
+        test.wait_until(lambda: any(i.node_name == 'hmi' for i in
+                                    test.node.get_subscriptions_info_by_topic('/tse/events')),
+                        10.0, 'the HMI reading /tse/events')
+        test.wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, 'matched')
+        fault = {'time_s': 12.5, 'kind': 'drive_fault', 'detail': {'mode': 'trip'}}
+        pub.publish(String(data=json.dumps(fault)))
+        for i in range(60):
+            kind = 'pacing_stall' if i % 6 else 'late_command'
+            pub.publish(String(data=json.dumps({'time_s': 13.0 + i, 'kind': kind,
+                                                'detail': {'i': i}, 'category': 'timing'})))
+            time.sleep(0.005)
+        assert op.ws_connect('/tse') == 101
+
+        def counted(u):
+            t = {e['kind']: e for e in u.get('timing_events', [])}
+            return (t.get('pacing_stall', {}).get('count') == 50
+                    and t.get('late_command', {}).get('count') == 10)
+        u = wait_for_update(op, counted, 20.0)
+        timing = {e['kind']: e for e in u['timing_events']}
+        assert timing['pacing_stall']['last_time_s'] == 72.0
+        assert timing['pacing_stall']['last_detail'] == {'i': 59}
+        assert timing['late_command']['last_detail'] == {'i': 54}
+        assert not [e for e in u['events'] if e.get('category') == 'timing']
+        assert [e for e in u['events'] if e.get('kind') == 'drive_fault'] == [
+            {**fault, '_received': pytest.approx(time.time(), abs=60.0)}]
+    finally:
+        test.node.destroy_publisher(pub)
+
+
 def test_second_line_and_stale_line(op, ready_line):
     pub = ready_line.test.node.create_publisher(Float64, '/line2/tse/die/melt_temperature', 10)
     deadline = time.monotonic() + 20.0

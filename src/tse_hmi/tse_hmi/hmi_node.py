@@ -26,6 +26,9 @@ middle (:mod:`tse_hmi.lab_points`: how the line's time is mapped onto the frame 
 per line (bounded) and served with ``/api/history`` as ``lab_points``.
 
 Every write is audited to ``audit_file`` and published as JSON on the line's ``events``.
+The simulator's timing reports on ``events`` (category ``timing``:
+:mod:`tse_bringup.event_categories`) are counted per kind (``timing_events``: count, the
+last one's sim time and detail) instead of being listed with the events.
 
 Parameters (read-only unless said): ``users_file`` (required: no default user), ``host``
 (127.0.0.1), ``port`` (8080; 0 = any free port), ``port_file``, ``tls_cert``/``tls_key``,
@@ -55,6 +58,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamSpec, TseNode
+from tse_bringup.event_categories import is_timing
 from tse_bringup.node_main import run_node
 from tse_bringup.qos import COMMAND_QOS, LATCHED_QOS, MEASUREMENT_SUB_QOS
 from tse_hmi.alarms import SEVERITIES, AlarmTable
@@ -179,6 +183,9 @@ class _Line:
         self.frames = FrameBuffer([s.topic for s in CATALOGUE] + DERIVED, buffer_rows)
         self.controllers: dict[str, _Controller] = {}
         self.events: deque[dict] = deque(maxlen=50)
+        # the simulator's timing reports, counted per kind (tse_bringup.event_categories):
+        # listed, they pushed every event an operator acts on out of the 50 within seconds
+        self.timing: dict[str, dict[str, Any]] = {}
         self.weights: list[float] = []
         self.weight_labels: list[str] = []
         self.excitation: dict[str, Any] = {}
@@ -412,6 +419,13 @@ class HmiNode(TseNode):
         except ValueError:
             data = {'text': msg.data}
         data['_received'] = time.time()
+        if is_timing(data):
+            kind = str(data.get('kind', ''))
+            seen = line.timing.get(kind, {'count': 0})
+            line.timing[kind] = {'kind': kind, 'count': seen['count'] + 1,
+                                 'last_time_s': data.get('time_s'),
+                                 'last_detail': data.get('detail'), '_received': data['_received']}
+            return             # the counts go out with the next 1 Hz rebuild
         line.events.append(data)
         self._slow_dirty = True
 
@@ -599,6 +613,7 @@ class HmiNode(TseNode):
         return {'lines': sorted(self._lines), 'diagnostics': diags,
                 'alarms': [a for a in self.alarms.listing() if a['line'] in (line.ns, '/')],
                 'events': list(line.events)[-30:][::-1], 'audit': self.audit.recent(20),
+                'timing_events': sorted(line.timing.values(), key=lambda t: t['kind']),
                 'excitation': exc}
 
     # -- backend interface of the web server (called from its thread) -------------------------

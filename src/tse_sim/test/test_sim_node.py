@@ -306,11 +306,14 @@ def test_a_stopped_process_reports_its_pacing_stall_on_the_events_topic(graph):
         rtf * (big['detail']['wall_gap_ms'] / 1e3 - 0.1 / rtf), rel=1e-3)
     assert big['time_s'] > 0.0
     assert big['detail']['steal_ms'] is None or big['detail']['steal_ms'] >= 0.0
+    assert big['category'] == 'timing'          # an operator station counts, not lists, them
     # the command's time went into transport: its process stored it only after SIGCONT
     client.wait_until(lambda: any(json.loads(m.data)['kind'] == 'late_command'
                                   for m in boxes['events'][n0:]), 10.0, what='late_command')
-    late = [json.loads(m.data)['detail'] for m in boxes['events'][n0:]
-            if json.loads(m.data)['kind'] == 'late_command']
+    late_records = [json.loads(m.data) for m in boxes['events'][n0:]
+                    if json.loads(m.data)['kind'] == 'late_command']
+    assert {r['category'] for r in late_records} == {'timing'}
+    late = [r['detail'] for r in late_records]
     assert late[0]['topic'] == f'{NS}/drive/screw_speed/command'
     assert late[0]['transport_ms'] >= 150.0 and late[0]['queue_ms'] < late[0]['transport_ms']
 

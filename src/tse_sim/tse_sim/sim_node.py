@@ -118,6 +118,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
 from tse_bringup.base_node import DiagLevel, ParamFileError, ParamSpec, TseNode, nice_spec
+from tse_bringup.event_categories import TIMING as EVENT_TIMING
 from tse_bringup.lab_result import (BLEND_COMMAND_TOPIC, BLEND_TOPIC, LAB_MELT_INDEX_TOPIC,
                                     LAB_RESULT_FIELDS, LAB_RESULT_LABEL, LAB_RESULT_TOPIC,
                                     TRUE_MELT_INDEX_TOPIC, TRUE_VISCOSITY_TOPIC, LabResult)
@@ -400,7 +401,7 @@ class SimNode(TseNode):
                     info.get('received_timestamp'), time.time_ns(),
                     self.params['real_time_factor'])
                 if late is not None:     # in the bag: transport or the simulator's own queue
-                    self._node_event('late_command', late.to_dict())
+                    self._node_event('late_command', late.to_dict(), EVENT_TIMING)
                 sub.callback(got[0])
                 n += 1
         return n
@@ -409,7 +410,7 @@ class SimNode(TseNode):
         stall = self._stalls.step(time.monotonic(), self.params['real_time_factor'],
                                   self._tick_period_s)
         if stall is not None:         # in the bag with the plant's events: where time went
-            self._node_event('pacing_stall', stall.to_dict())
+            self._node_event('pacing_stall', stall.to_dict(), EVENT_TIMING)
         self._take_commands()
         cmd = None
         if (self._new_speed is not None or self._new_feed is not None
@@ -469,9 +470,17 @@ class SimNode(TseNode):
             f'{result.viscosity_pa_s:.0f} Pa*s, sample {result.sample_start_s:.1f}-'
             f'{result.sample_end_s:.1f} s')
 
-    def _node_event(self, kind: str, detail: dict[str, Any]) -> None:
-        """Publish a record of the node itself (lab) on ``events``, like the plant's."""
+    def _node_event(self, kind: str, detail: dict[str, Any], category: str | None = None
+                    ) -> None:
+        """Publish a record of the node itself (lab, timing) on ``events``, like the plant's.
+
+        ``category`` :data:`tse_bringup.event_categories.TIMING` marks the simulator's reports on its own pacing
+        and command delivery: thousands an hour under overload, for the run checks and the
+        bag, which an operator station counts instead of listing (:mod:`tse_hmi.hmi_node`).
+        """
         d = {'time_s': round(self.sim_time_s, 9), 'kind': kind, 'detail': detail}
+        if category is not None:
+            d['category'] = category
         self._events_pub.publish(String(data=json.dumps(d, default=str)))
 
     def _publish_setpoints(self) -> None:

@@ -215,6 +215,8 @@
       esc(Object.entries(d.values).slice(0, 12).map((kv) => kv[0] + '=' + kv[1]).join(' · ')) + '</td></tr>').join('');
     const items = m.audit.map((r) => ['action', new Date(r.time * 1000).toLocaleTimeString() + ' ' + r.user + ' ' + r.action + ' ' + r.target + ' ' +
       JSON.stringify(r.old) + ' -> ' + JSON.stringify(r.new) + ' ' + (r.accepted ? 'accepted' : 'REJECTED: ' + r.reason)])
+      .concat((m.timing_events || []).map((t) => ['timing', 'simulator timing: ' + t.kind + ' \u00d7 ' + t.count + ', last at ' + t.last_time_s + ' s ' +
+        JSON.stringify(t.last_detail)]))
       .concat(m.events.filter((e) => e.source !== 'hmi').map((e) => ['event', new Date(e._received * 1000).toLocaleTimeString() + ' ' + JSON.stringify(e)]));
     $('events').innerHTML = items.map((i) => '<li class="' + i[0] + '">' + esc(i[1]) + '</li>').join('');
     document.querySelectorAll('button.ack').forEach((b) => { b.disabled = S.role === 'viewer'; });
