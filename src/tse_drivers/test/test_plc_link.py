@@ -318,7 +318,7 @@ async def second_client_write(url: str, node_id: str, value: float) -> None:
 
 def test_out_of_bounds_foreign_set_point_is_clamped_at_once_and_ramped_back(
         shared_plc, links, tag_table, device_sampler, rate_limited):
-    """250 rpm written into the set-point tag by another client (guard [100, 200] rpm,
+    """250 rpm written into the set-point tag by another client (guard [90, 200] rpm,
     10 rpm/s) while the controller commands 180 rpm: 200 within a command cycle, then 180."""
     dev = shared_plc
     node_id = str(tag_table.command(SPEED_CMD).node_id)

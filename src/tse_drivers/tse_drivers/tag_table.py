@@ -23,7 +23,7 @@ Schema ``tse-plc-tags/1`` (YAML)::
         setpoint_topic: drive/screw_speed/setpoint  # read-back published (default: the
                                         # command topic with /command -> /setpoint)
         readback_tolerance: 0.01        # engineering units
-        guard: {low: 100.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
+        guard: {low: 90.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
                 on_timeout: hold, safe_value: 140.0}
 
 Every key is checked; an unknown key, a duplicate topic or node id, a topic outside the

@@ -9,6 +9,7 @@ time on the MI chart.
 from __future__ import annotations
 
 import json
+import uuid
 from pathlib import Path
 
 import pytest
@@ -237,8 +238,10 @@ def test_viewer_is_read_only_in_the_browser(browser, ready_line, users):
 
 
 def test_event_list_shows_simulator_timing_as_one_counted_line(browser, ready_line, users):
-    """The Alarms tab: the simulator's timing reports are one grey line per kind with the
-    count, the plant's events stay listed beside it."""
+    """The Alarms tab: records of category timing are one grey line per kind with the count,
+    the plant's events stay listed beside it (kinds of this test's own: the line's simulator
+    reports real stalls under load)."""
+    tag = uuid.uuid4().hex[:8]
     test = ready_line.test
     pub = test.node.create_publisher(String, '/tse/events', 50)
     try:
@@ -248,22 +251,23 @@ def test_event_list_shows_simulator_timing_as_one_counted_line(browser, ready_li
         page = browser.new_page()
         login(page, ready_line.url, 'vi', users['vi'][0])
         page.evaluate("document.querySelector('[data-tab=alarms]').click()")
-        pub.publish(String(data=json.dumps({'time_s': 40.0, 'kind': 'feeder_stall',
+        pub.publish(String(data=json.dumps({'time_s': 40.0, 'kind': f'feeder_stall_{tag}',
                                             'detail': {}})))
         for i in range(3):
-            pub.publish(String(data=json.dumps({'time_s': 41.0 + i, 'kind': 'pacing_stall',
+            pub.publish(String(data=json.dumps({'time_s': 41.0 + i, 'kind': f'stall_{tag}',
                                                 'detail': {'wall_gap_ms': 30.0 + i},
                                                 'category': 'timing'})))
         text = page.wait_for(
             "(() => { const t = [...document.querySelectorAll('#events li.timing')]"
-            ".map((li) => li.textContent); return t.length && t[0].includes('\u00d7 3') "
-            "? t : null; })()", 15.0, what='the counted timing line')
-        assert text == ['simulator timing: pacing_stall \u00d7 3, last at 43 s '
+            f".map((li) => li.textContent).filter((x) => x.includes('stall_{tag} '));"
+            " return t.length && t[0].includes('\\u00d7 3') ? t : null; })()", 15.0,
+            what='the counted timing line')
+        assert text == [f'simulator timing: stall_{tag} \u00d7 3, last at 43 s '
                         '{"wall_gap_ms":32}']
         events = page.evaluate("[...document.querySelectorAll('#events li.event')]"
                                ".map((li) => li.textContent)")
-        assert any('feeder_stall' in e for e in events)
-        assert not any('pacing_stall' in e for e in events)
+        assert any(f'feeder_stall_{tag}' in e for e in events)
+        assert not any(f'"stall_{tag}"' in e for e in events)
     finally:
         test.node.destroy_publisher(pub)
 
@@ -316,7 +320,11 @@ def test_quality_faceplate_switch_reset_and_lab_point_at_sample_time(browser, qu
     page.evaluate("document.querySelector('[data-tab=trends]').click()")
     page.evaluate("document.getElementById('window').value = '300'; "
                   "document.getElementById('window').dispatchEvent(new Event('change'))")
-    page.wait_for('window.__hmi.charts.mi && window.__hmi.lastMessage.frame.t > 60', 20.0)
+    # 60 s after the chart's first frame (the station may have started late on the line's
+    # clock): the sample window below lies on the trend
+    page.wait_for('window.__hmi.charts.mi && window.__hmi.charts.mi.data[0].length && '
+                  'window.__hmi.lastMessage.frame.t > window.__hmi.charts.mi.data[0][0] + 60',
+                  40.0)
     now = page.evaluate('window.__hmi.lastMessage.frame.t')
     # the window's middle off the frames' 0.1 s grid: on it, the inserted x could be a frame's
     # own x and the joined-series check below would see that frame's value

@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -342,36 +343,43 @@ def test_every_write_is_audited_to_file_and_events(op, ready_line):
 
 
 def test_simulator_timing_reports_are_counted_not_listed(op, ready_line):
-    """The simulator's pacing_stall / late_command records (category timing) are counted per
-    kind with the last one's detail; the event list keeps what an operator acts on, even
-    after more timing reports than the list holds."""
+    """Records of category timing (the simulator's pacing_stall / late_command) are counted
+    per kind with the last one's detail; the event list keeps what an operator acts on, even
+    after more timing records than the list holds. Kinds of this test's own (the line's
+    simulator reports real stalls under load, and these must not be counted into them)."""
     test = ready_line.test
-    pub = test.node.create_publisher(String, '/tse/events', 50)
+    tag = uuid.uuid4().hex[:8]
+    stall, late = f'test_stall_{tag}', f'test_late_{tag}'
+    pub = test.node.create_publisher(String, '/tse/events', 100)
     try:
         test.wait_until(lambda: any(i.node_name == 'hmi' for i in
                                     test.node.get_subscriptions_info_by_topic('/tse/events')),
                         10.0, 'the HMI reading /tse/events')
         test.wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, 'matched')
-        fault = {'time_s': 12.5, 'kind': 'drive_fault', 'detail': {'mode': 'trip'}}
+        fault = {'time_s': 12.5, 'kind': f'drive_fault_{tag}', 'detail': {'mode': 'trip'}}
         pub.publish(String(data=json.dumps(fault)))
         for i in range(60):
-            kind = 'pacing_stall' if i % 6 else 'late_command'
+            kind = stall if i % 6 else late
             pub.publish(String(data=json.dumps({'time_s': 13.0 + i, 'kind': kind,
                                                 'detail': {'i': i}, 'category': 'timing'})))
             time.sleep(0.005)
         assert op.ws_connect('/tse') == 101
+        seen: list = []
 
         def counted(u):
             t = {e['kind']: e for e in u.get('timing_events', [])}
-            return (t.get('pacing_stall', {}).get('count') == 50
-                    and t.get('late_command', {}).get('count') == 10)
-        u = wait_for_update(op, counted, 20.0)
+            seen[:] = [{k: t[k].get('count') for k in (stall, late) if k in t}]
+            return t.get(stall, {}).get('count') == 50 and t.get(late, {}).get('count') == 10
+        try:
+            u = wait_for_update(op, counted, 20.0)
+        except TimeoutError:
+            raise AssertionError(f'counts last pushed: {seen}') from None
         timing = {e['kind']: e for e in u['timing_events']}
-        assert timing['pacing_stall']['last_time_s'] == 72.0
-        assert timing['pacing_stall']['last_detail'] == {'i': 59}
-        assert timing['late_command']['last_detail'] == {'i': 54}
+        assert timing[stall]['last_time_s'] == 72.0
+        assert timing[stall]['last_detail'] == {'i': 59}
+        assert timing[late]['last_detail'] == {'i': 54}
         assert not [e for e in u['events'] if e.get('category') == 'timing']
-        assert [e for e in u['events'] if e.get('kind') == 'drive_fault'] == [
+        assert [e for e in u['events'] if e.get('kind') == fault['kind']] == [
             {**fault, '_received': pytest.approx(time.time(), abs=60.0)}]
     finally:
         test.node.destroy_publisher(pub)

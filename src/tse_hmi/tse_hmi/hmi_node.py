@@ -99,6 +99,10 @@ _STALE_DIAG_S = 5.0
 _START_ONLY = ('lines', 'allowed_origins')
 _TRIGGER = 'die/melt_temperature'
 _SLOW_PERIOD_S = 1.0
+# queue of the events subscription: records come in bursts behind a stalled simulator (a
+# pacing stall and its late commands together), and a burst must not push a drive trip out
+# before the executor takes it; 1000 short strings cost little
+_EVENTS_DEPTH = 1000
 _LAB_TOPIC = 'quality/lab/result'
 _LAB_PUSHED = 5          # newest lab points in every push (the page merges them by window)
 # no QoS-event waitables per entity (rclpy's defaults add one or two each; with 40 entities
@@ -298,7 +302,7 @@ class HmiNode(TseNode):
             cb = (self._on_trigger_sample if sig.topic == _TRIGGER else self._on_sample)
             out[sig.topic] = (Float64, lambda msg, t=sig.topic, ln=line, f=cb:
                               f(ln, t, msg.data), qos)
-        out['events'] = (String, lambda m, ln=line: self._on_event(ln, m), 50)
+        out['events'] = (String, lambda m, ln=line: self._on_event(ln, m), _EVENTS_DEPTH)
         out['scheduler/weights'] = (Float64MultiArray, lambda m, ln=line:
                                     self._on_weights(ln, m), MEASUREMENT_SUB_QOS)
         out['excitation/progress'] = (Float64, lambda m, ln=line: ln.excitation.update(

@@ -34,9 +34,11 @@ tags:
   - {topic: barrel/zone5/temperature, node_id: "ns=2;s=ZSK25.Barrel.Zone5.Temperature",
      data_type: Int16, scale: 0.1, range: [0.0, 400.0], unit: degC}
 commands:
-  # Bounds and rate limit of the bridge itself (last line of defence): looser than the MPC's
-  # N in [110, 170] rpm, 5 rpm/s (thesis ch. 6); 200 rpm is the machine's limit (zone 4
-  # oscillates above it, thesis ch. 3).
+  # Bounds and rate limit of the bridge itself (last line of defence): looser than every
+  # shipped controller's, the MPC's N in [110, 170] rpm, 5 rpm/s (thesis ch. 6) and the
+  # multimodel controllers' [95, 165] rpm (ch. 7's 100-160 with 5 rpm of room;
+  # test/test_actuator_envelopes.py); 200 rpm is the machine's limit (zone 4 oscillates
+  # above it, thesis ch. 3).
   - topic: drive/screw_speed/command
     node_id: "ns=2;s=ZSK25.Drive.SpeedSetpoint"
     data_type: Double
@@ -46,5 +48,5 @@ commands:
     # drive follows, for the controllers' bumpless start (a contract with them).
     setpoint_topic: drive/screw_speed/setpoint
     readback_tolerance: 0.001
-    guard: {low: 100.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
+    guard: {low: 90.0, high: 200.0, rate_limit_per_s: 10.0, watchdog_timeout_s: 3.0,
             on_timeout: hold, safe_value: 140.0, max_step_dt_s: 0.2}
