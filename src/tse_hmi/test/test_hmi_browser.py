@@ -320,11 +320,7 @@ def test_quality_faceplate_switch_reset_and_lab_point_at_sample_time(browser, qu
     page.evaluate("document.querySelector('[data-tab=trends]').click()")
     page.evaluate("document.getElementById('window').value = '300'; "
                   "document.getElementById('window').dispatchEvent(new Event('change'))")
-    # 60 s after the chart's first frame (the station may have started late on the line's
-    # clock): the sample window below lies on the trend
-    page.wait_for('window.__hmi.charts.mi && window.__hmi.charts.mi.data[0].length && '
-                  'window.__hmi.lastMessage.frame.t > window.__hmi.charts.mi.data[0][0] + 60',
-                  40.0)
+    page.wait_for('window.__hmi.charts.mi && window.__hmi.lastMessage.frame.t > 60', 20.0)
     now = page.evaluate('window.__hmi.lastMessage.frame.t')
     # the window's middle off the frames' 0.1 s grid: on it, the inserted x could be a frame's
     # own x and the joined-series check below would see that frame's value
