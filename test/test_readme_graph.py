@@ -32,10 +32,9 @@ def test_topic_tables_that_never_fill_raise_instead_of_drawing_a_partial_graph(d
     from tse_bringup.graph_description import NodeLaunch
     from tse_bringup.launcher import GraphNotReady
 
-    graph = GraphDescription.load(GRAPH)
     absent = NodeLaunch(name='never_started', module='tse_mpc.ewma_filter_node')
     # stands in for a GraphLauncher: the reading needs only its domain and graph
-    launcher = SimpleNamespace(domain_id=domain_id, graph=type(graph)(
+    launcher = SimpleNamespace(domain_id=domain_id, graph=GraphDescription(
         name='absent', description='', namespace='tse', nodes=(absent,)))
     with pytest.raises(GraphNotReady, match='did not stay unchanged for 0.5 s within 2 s'):
         graph_topic_tables(launcher, settle_s=0.5, timeout_s=2.0)

@@ -428,7 +428,7 @@ class HmiNode(TseNode):
             seen = line.timing.get(kind, {'count': 0})
             line.timing[kind] = {'kind': kind, 'count': seen['count'] + 1,
                                  'last_time_s': data.get('time_s'),
-                                 'last_detail': data.get('detail'), '_received': data['_received']}
+                                 'last_detail': data.get('detail')}
             return             # the counts go out with the next 1 Hz rebuild
         line.events.append(data)
         self._slow_dirty = True

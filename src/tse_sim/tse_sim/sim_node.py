@@ -474,9 +474,10 @@ class SimNode(TseNode):
                     ) -> None:
         """Publish a record of the node itself (lab, timing) on ``events``, like the plant's.
 
-        ``category`` :data:`tse_bringup.event_categories.TIMING` marks the simulator's reports on its own pacing
-        and command delivery: thousands an hour under overload, for the run checks and the
-        bag, which an operator station counts instead of listing (:mod:`tse_hmi.hmi_node`).
+        ``category`` :data:`tse_bringup.event_categories.TIMING` marks the simulator's
+        reports on its own pacing and command delivery: thousands an hour under overload, for
+        the run checks and the bag, which an operator station counts instead of listing
+        (:mod:`tse_hmi.hmi_node`).
         """
         d = {'time_s': round(self.sim_time_s, 9), 'kind': kind, 'detail': detail}
         if category is not None:
